@@ -1,0 +1,136 @@
+"""`april train | reproduce | bench | serve | config`: the command line, the one door above core and server.
+
+Each command imports what it needs when it is called, so `april --help` is instant and the core
+never imports the server (``april serve`` imports ``server`` only when run, as ``mlflow server``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from april.config import ConfigError, RunConfig, load_config
+
+app = typer.Typer(
+    help="APRiL Lab: Auto-Perceptive Reinforcement Learning, from the command line.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+# name → "module:function"; each function takes (quick: bool) and returns the figures it wrote.
+BENCHES: dict[str, str] = {
+    "envs": "april.bench.envs:run",
+    "gp": "april.bench.gp:run",
+    "agent": "april.bench.agent:run",
+    "server": "server.bench:run",
+    "viewer": "server.viewer.bench:run",
+}
+
+
+def _fail(msg: str) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _config(config: Path | None, overrides: list[str] | None) -> RunConfig:
+    try:
+        return load_config(config, overrides or [])
+    except ConfigError as e:
+        _fail(str(e))
+        raise  # unreachable
+
+
+@app.callback()
+def _main(verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")] = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
+    )
+
+
+@app.command()
+def train(
+    config: Annotated[Path | None, typer.Option(help="RunConfig as JSON or TOML.")] = None,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a field: --set perception.omega=0.5")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="Run folder (metrics, checkpoints, evaluation).")] = Path("runs"),
+    resume: Annotated[bool, typer.Option(help="Resume from the run folder's last checkpoint.")] = True,
+) -> None:
+    """Train one APRiL run with a progress bar; write metrics, checkpoints and the evaluation."""
+    cfg = _config(config, set_)
+    from april.metrics import ConsoleSink, FileSink, TeeSink
+    from april.pipeline import run
+
+    run_dir = out / f"{cfg.name}-seed{cfg.seed}"
+    console, files = ConsoleSink(cfg.name), FileSink(run_dir)
+    (run_dir / "config.json").write_text(cfg.model_dump_json(indent=2))
+    try:
+        final = run(cfg, TeeSink(console, files), run_dir, resume=resume)
+    finally:
+        console.close()
+        files.close()
+    typer.echo(json.dumps(final, indent=2))
+    typer.echo(f"run folder: {run_dir}")
+
+
+@app.command()
+def reproduce(
+    table: Annotated[int | None, typer.Option(help="2 (reach) or 3 (reach_obstacle); both if omitted.")] = None,
+    seeds: Annotated[int, typer.Option(min=1, max=20, help="Seeds per row.")] = 3,
+    quick: Annotated[bool, typer.Option(help="A small budget for a smoke run.")] = False,
+) -> None:
+    """Run the paper's Table 2 / Table 3 rows and write results/table{2,3}.{csv,md}."""
+    if table not in (None, 2, 3):
+        _fail(f"--table: must be 2 or 3, got {table}")
+    from april.reproduce import main as reproduce_main
+
+    reproduce_main(tables=[table] if table else [2, 3], seeds=seeds, quick=quick)
+
+
+@app.command()
+def bench(
+    name: Annotated[str, typer.Argument(help=f"One of: {', '.join(BENCHES)}.")],
+    quick: Annotated[bool, typer.Option(help="Smaller sizes (smoke test of the benchmark itself).")] = False,
+) -> None:
+    """Run a benchmark; print its table and write results/NAME.json and results/NAME.md."""
+    if name not in BENCHES:
+        _fail(f"bench: unknown benchmark {name!r}; allowed: {', '.join(BENCHES)}")
+    module, func = BENCHES[name].split(":")
+    getattr(importlib.import_module(module), func)(quick=quick)
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Bind address (default 127.0.0.1).")] = None,
+    port: Annotated[int | None, typer.Option(help="HTTP port (default 8000).")] = None,
+) -> None:
+    """Start the dashboard: API, job dispatcher and 3-D viewer; print their URLs."""
+    from server.main import serve as serve_main
+
+    serve_main(host=host, port=port)
+
+
+@app.command("config")
+def config_cmd(
+    markdown: Annotated[bool, typer.Option(help="Print every field with its default as markdown.")] = False,
+    config: Annotated[Path | None, typer.Option(help="Validate this file and print it resolved.")] = None,
+    set_: Annotated[list[str] | None, typer.Option("--set", help="Override a field.")] = None,
+) -> None:
+    """Print the resolved RunConfig (defaults + file + --set), or the field reference."""
+    if markdown:
+        from april.docs import config_markdown
+
+        typer.echo(config_markdown())
+        return
+    typer.echo(_config(config, set_).model_dump_json(indent=2))
+
+
+def main() -> None:  # pragma: no cover - console entry
+    sys.exit(app())

@@ -1,0 +1,129 @@
+"""Random-policy exploration data: the transitions the GP fits and the frames the auto-encoder sees.
+
+One :class:`Dataset` holds N transitions (s̄_t, a_t, s̄_{t+1}, r_t) with the image o_t and the joint
+positions at s̄_t, plus optional goal-diverse frames: the same arm pose rendered with the goal
+re-placed at random (``ExploreConfig.goal_resamples`` per step), because each random episode has
+only one goal and a perception network trained on 15 goals cannot place a new one. Every extra
+render is counted in ``renders`` (simulator time).
+
+Saved as one ``.npz`` with the env config (JSON) beside the arrays.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from april.config import EnvConfig
+from april.envs.policies import random_action
+
+
+@dataclass
+class Dataset:
+    states: np.ndarray  # (N, 6) s̄_t
+    actions: np.ndarray  # (N, 3) a_t in [-1, 1]
+    next_states: np.ndarray  # (N, 6) s̄_{t+1}
+    rewards: np.ndarray  # (N,)
+    terminals: np.ndarray  # (N,) bool: success at t+1
+    episode: np.ndarray  # (N,) episode index
+    qpos: np.ndarray  # (N, nq) joint positions at s̄_t
+    images: np.ndarray  # (N, H, W, 3) uint8 o_t, or (0,) when not rendered
+    extra_images: np.ndarray  # (K, H, W, 3) uint8 goal-resampled frames
+    extra_states: np.ndarray  # (K, 6) their s̄ (same arm, new goal)
+    renders: int
+    env_config: EnvConfig
+
+    def __len__(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_episodes(self) -> int:
+        return int(len(np.unique(self.episode))) if len(self.episode) else 0
+
+    def perception_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """All frames and their semantic targets: (M, H, W, 3) uint8, (M, 6)."""
+        if self.images.ndim != 4:
+            raise ValueError("this dataset was collected without images (env.render=False)")
+        imgs = np.concatenate([self.images, self.extra_images]) if len(self.extra_images) else self.images
+        sts = np.concatenate([self.states, self.extra_states]) if len(self.extra_states) else self.states
+        return imgs, sts
+
+    def save(self, path: str | Path) -> Path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("env_config", "renders")}
+        np.savez_compressed(
+            p, **arrays, renders=np.array(self.renders), env_config=np.array(self.env_config.model_dump_json())
+        )
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path) -> Dataset:
+        with np.load(Path(path), allow_pickle=False) as z:
+            kw = {k: z[k] for k in z.files if k not in ("env_config", "renders")}
+            cfg = EnvConfig.model_validate(json.loads(str(z["env_config"])))
+            return cls(**kw, renders=int(z["renders"]), env_config=cfg)
+
+
+def collect_random(
+    env_cfg: EnvConfig,
+    episodes: int,
+    seed: int = 0,
+    goal_resamples: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> Dataset:
+    """Run ``episodes`` random-policy episodes (reset seeds ``seed``, ``seed+1``, ...)."""
+    from april.envs import make
+
+    if episodes < 0:
+        raise ValueError(f"explore.episodes: must be ≥ 0, got {episodes}")
+    env = make(env_cfg)
+    rng = np.random.default_rng(seed)
+    goal_rng = np.random.default_rng(seed + 7919)
+    cols: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "term", "ep", "q", "img", "ximg", "xs")}
+    try:
+        for ep in range(episodes):
+            obs, info = env.reset(seed=seed + ep)
+            done = False
+            while not done:
+                s, q = obs["state"], info["qpos"]
+                if env_cfg.render:
+                    cols["img"].append(obs["image"])
+                    for _ in range(goal_resamples):
+                        g = env.sample_goal(goal_rng)
+                        cols["ximg"].append(env.render_with_goal(g))
+                        cols["xs"].append(np.concatenate([s[:3], g]))
+                a = random_action(rng)
+                obs, r, term, trunc, info = env.step(a)
+                for k, v in (("s", s), ("a", a), ("s2", obs["state"]), ("r", r), ("term", term),
+                             ("ep", ep), ("q", q)):
+                    cols[k].append(v)
+                done = term or trunc
+            if progress is not None:
+                progress((ep + 1) / max(episodes, 1))
+    finally:
+        env.close()
+    size = env_cfg.image_size
+    img_shape = (0, size, size, 3)
+
+    def arr(key: str, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
+        return np.asarray(cols[key], dtype=dtype) if cols[key] else np.zeros(shape, dtype=dtype)
+
+    return Dataset(
+        states=arr("s", (0, 6)),
+        actions=arr("a", (0, 3)),
+        next_states=arr("s2", (0, 6)),
+        rewards=arr("r", (0,)),
+        terminals=arr("term", (0,), bool),
+        episode=arr("ep", (0,), np.int64),
+        qpos=arr("q", (0, env.model.nq)),
+        images=arr("img", img_shape, np.uint8),
+        extra_images=arr("ximg", img_shape, np.uint8),
+        extra_states=arr("xs", (0, 6)),
+        renders=env.renders,
+        env_config=env_cfg,
+    )

@@ -1,0 +1,79 @@
+"""Offscreen rendering of a MuJoCo model from the configured fixed camera (EGL, headless).
+
+Every render in the package goes through :func:`make_renderer`, which is where one crash is fixed
+for the whole package: with PyPI's torch (which brings triton and its own LLVM), building a torch
+optimizer *after* Mesa's EGL driver has been loaded kills the process in libLLVM. Loading
+``torch._dynamo`` first makes triton's LLVM the one the process resolves, and the clash goes away.
+``tests/envs/test_render_then_train.py`` renders, builds Adam and trains a step in one process.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import weakref
+
+import mujoco
+import numpy as np
+
+from april.config import CameraConfig
+
+log = logging.getLogger(__name__)
+_llvm_order_fixed = False
+_live: weakref.WeakSet[Renderer] = weakref.WeakSet()
+
+
+def _close_all() -> None:
+    """Free GL contexts before EGL is torn down (else noisy EGL_NOT_INITIALIZED at exit)."""
+    for r in list(_live):
+        r.close()
+
+
+def _load_torch_llvm_first() -> None:
+    """Import torch._dynamo (and with it triton) before Mesa's LLVM is loaded. Idempotent."""
+    global _llvm_order_fixed
+    if _llvm_order_fixed:
+        return
+    try:
+        import torch._dynamo  # noqa: F401
+    except ImportError:  # torch is a dependency, but rendering alone should not need it
+        log.debug("torch not importable; skipping the LLVM load-order fix")
+    _llvm_order_fixed = True
+
+
+def make_camera(cfg: CameraConfig) -> mujoco.MjvCamera:
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.distance = cfg.distance
+    cam.azimuth = cfg.azimuth
+    cam.elevation = cfg.elevation
+    cam.lookat[:] = cfg.lookat
+    return cam
+
+
+class Renderer:
+    """An RGB renderer bound to one model and one camera."""
+
+    def __init__(self, model: mujoco.MjModel, size: int, camera: CameraConfig) -> None:
+        _load_torch_llvm_first()
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        self.size = size
+        self.camera_cfg = camera
+        self.camera = make_camera(camera)
+        self.option = mujoco.MjvOption()
+        self._r = mujoco.Renderer(model, height=size, width=size)
+        self._closed = False
+        if not _live:  # after mujoco.egl registered its own exit hook, so ours runs first
+            atexit.register(_close_all)
+        _live.add(self)
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """(size, size, 3) uint8."""
+        self._r.update_scene(data, camera=self.camera, scene_option=self.option)
+        return self._r.render().copy()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._r.close()
