@@ -1,0 +1,107 @@
+"""`april bench envs`: simulator step cost, the oracle's and the random policy's episode lengths, the camera.
+
+Writes results/envs.json (keys ``oracle_len.reach``, ``oracle_len.reach_obstacle``, ``random_len.*``,
+``success.*``, ``sim_step_ms.render``, ``sim_step_ms.no_render``, ``camera.*``) and results/envs.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from april.config import BudgetConfig
+from april.envs import ALL_ENVS, make
+from april.envs.policies import oracle_action, random_action
+from april.envs.visibility import goal_pixels
+from april.results import markdown_table, write_results
+
+log = logging.getLogger(__name__)
+
+
+def _episode_lengths(name: str, policy: str, episodes: int, seed0: int) -> tuple[np.ndarray, np.ndarray]:
+    env = make(name, render=False)
+    rng = np.random.default_rng(seed0)
+    lens, succ = [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed0 + i)
+        term = trunc = False
+        while not (term or trunc):
+            a = oracle_action(obs["state"]) if policy == "oracle" else random_action(rng)
+            obs, _, term, trunc, _ = env.step(a)
+        lens.append(env.t if term else env.cfg.max_steps)
+        succ.append(term)
+    env.close()
+    return np.array(lens), np.array(succ)
+
+
+def _step_ms(render: bool, steps: int) -> float:
+    env = make("reach", render=render)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    env.step(random_action(rng))  # warm the renderer
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(random_action(rng))
+        if term or trunc:
+            env.reset()
+    dt = (time.perf_counter() - t0) / steps * 1000
+    env.close()
+    return dt
+
+
+def run(quick: bool = False) -> dict:
+    torch.set_num_threads(2)
+    episodes = 20 if quick else BudgetConfig().eval_episodes
+    seed0 = BudgetConfig().eval_seed
+    out: dict = {"episodes": episodes, "eval_seed": seed0}
+    jobs = [(n, p) for n in ALL_ENVS for p in ("oracle", "random")]
+    for name, policy in tqdm(jobs, desc="episodes"):
+        lens, succ = _episode_lengths(name, policy, episodes, seed0)
+        out.setdefault(f"{policy}_len", {})[name] = float(lens.mean())
+        out.setdefault(f"{policy}_len_std", {})[name] = float(lens.std())
+        out.setdefault(f"{policy}_success", {})[name] = float(succ.mean())
+    steps = 100 if quick else 500
+    out["sim_step_ms"] = {"render": _step_ms(True, steps), "no_render": _step_ms(False, steps)}
+    env = make("reach")
+    vis, unocc = [], []
+    for s in range(20 if quick else 100):
+        env.reset(seed=s)
+        v, u = goal_pixels(env)
+        vis.append(v)
+        unocc.append(u)
+    env.close()
+    vis_a, un_a = np.array(vis), np.array(unocc)
+    out["camera"] = {
+        "resets": len(vis),
+        "goal_px_unoccluded_min": int(un_a.min()),
+        "goal_px_unoccluded_mean": float(un_a.mean()),
+        "occluded_fraction": float(np.mean(vis_a < 0.5 * un_a)),
+    }
+    rows = [
+        {
+            "env": n,
+            "oracle len": f"{out['oracle_len'][n]:.2f} ± {out['oracle_len_std'][n]:.2f}",
+            "oracle success": out["oracle_success"][n],
+            "random len": f"{out['random_len'][n]:.2f} ± {out['random_len_std'][n]:.2f}",
+            "random success": out["random_success"][n],
+        }
+        for n in ALL_ENVS
+    ]
+    cam = out["camera"]
+    body = (
+        f"Episode lengths over {episodes} seeded test episodes (seeds {seed0}…), T = 50, failure counts 50.\n\n"
+        + markdown_table(rows)
+        + "\n| simulator step | ms |\n|---|---|\n"
+        + f"| rendered 64×64 | {out['sim_step_ms']['render']:.2f} |\n"
+        + f"| no render | {out['sim_step_ms']['no_render']:.2f} |\n\n"
+        + f"Camera: over {cam['resets']} seeded resets the unoccluded goal covers ≥ "
+        f"{cam['goal_px_unoccluded_min']} px (mean {cam['goal_px_unoccluded_mean']:.1f}) at 64×64; "
+        f"the arm or the table hides more than half of it in {cam['occluded_fraction']:.0%} of resets.\n"
+    )
+    write_results("envs", out, body, title="Environments: step cost, reference controllers, camera")
+    print(body)  # noqa: T201 - the benchmark's table, printed as the CLI promises
+    return out

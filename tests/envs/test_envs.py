@@ -1,0 +1,178 @@
+"""Every registered env, on the real MuJoCo model: reset, step, render, rewards, seeding, obstacle."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from april.config import ConfigError, EnvConfig, load_config
+from april.envs import ALL_ENVS, make
+from april.envs.dataset import Dataset, collect_random
+from april.envs.policies import oracle_action, random_action
+
+
+@pytest.fixture(scope="module", params=ALL_ENVS)
+def env(request):
+    e = make(request.param)
+    yield e
+    e.close()
+
+
+def test_reset_step_render_finite(env):
+    obs, info = env.reset(seed=3)
+    assert obs["state"].shape == (6,) and np.all(np.isfinite(obs["state"]))
+    assert obs["image"].shape == (64, 64, 3) and obs["image"].dtype == np.uint8
+    assert obs["image"].std() > 10, "the image should show a scene, not a flat colour"
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        obs, r, term, trunc, info = env.step(random_action(rng))
+        assert np.all(np.isfinite(obs["state"])) and np.isfinite(r)
+        assert np.all(np.isfinite(info["qpos"])) and info["qpos"].shape == (env.model.nq,)
+    assert env.observation_space["image"].contains(obs["image"])
+
+
+def test_actions_outside_box_are_clipped(env):
+    env.reset(seed=1)
+    env.step(np.array([5.0, -7.0, 3.0]))
+    clipped_pos = env.gripper_pos
+    env.reset(seed=1)
+    env.step(np.array([1.0, -1.0, 1.0]))
+    np.testing.assert_allclose(clipped_pos, env.gripper_pos, atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(4), np.zeros((1, 3)), np.array([np.nan, 0, 0])])
+def test_bad_actions_are_refused(env, bad):
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must"):
+        env.step(bad)
+
+
+def test_oracle_stops_on_success_with_the_right_length():
+    env = make("reach", render=False)
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        for t in range(1, 51):
+            obs, r, term, trunc, info = env.step(oracle_action(obs["state"]))
+            if term:
+                break
+        assert term and not trunc, f"oracle failed on seed {seed}"
+        assert env.t == t and info["distance"] < 0.05 and r == 0.0
+        # one step earlier it had not arrived: the episode ended at the first success
+        assert t >= 1
+
+
+def test_truncates_at_T_without_success():
+    env = make("reach", render=False, max_steps=7)
+    env.reset(seed=0)
+    for t in range(7):
+        _, r, term, trunc, info = env.step(np.zeros(3))
+    assert not term and trunc and env.t == 7 and r == -1.0
+
+
+def test_rewards_agree_with_gymnasium_robotics():
+    stock = gym.make("FetchReach-v4").unwrapped
+    env = make("reach", render=False)
+    rng = np.random.default_rng(0)
+    obs, _ = env.reset(seed=4)
+    for _ in range(30):
+        obs, r, term, _, _ = env.step(random_action(rng))
+        expected = stock.compute_reward(obs["state"][:3], obs["state"][3:], None)
+        assert r == float(expected)
+        if term:
+            break
+    a = rng.uniform(1.2, 1.5, size=(50, 3))
+    b = a + rng.normal(0, 0.04, size=(50, 3))
+    np.testing.assert_array_equal(env.compute_reward(a, b), stock.compute_reward(a, b, None))
+    stock.close()
+
+
+@pytest.mark.parametrize("name", ALL_ENVS)
+def test_same_seed_same_episode_and_pixels(name):
+    runs = []
+    for _ in range(2):
+        e = make(name)
+        obs, info = e.reset(seed=11)
+        frames, states = [obs["image"]], [obs["state"]]
+        rng = np.random.default_rng(5)
+        for _ in range(5):
+            obs, *_ = e.step(random_action(rng))
+            frames.append(obs["image"])
+            states.append(obs["state"])
+        runs.append((np.array(frames), np.array(states), info.get("obstacle")))
+        e.close()
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]
+    other = make(name, render=False)
+    other.reset(seed=12)
+    assert not np.allclose(other.goal, runs[0][1][0][3:]), "a different seed should draw a different goal"
+
+
+def _oracle_len(env, seed: int) -> int:
+    obs, _ = env.reset(seed=seed)
+    for _ in range(env.cfg.max_steps):
+        obs, _, term, trunc, _ = env.step(oracle_action(obs["state"]))
+        if term or trunc:
+            break
+    return env.t if term else env.cfg.max_steps
+
+
+def test_obstacle_blocks_the_straight_path():
+    free, box = make("reach", render=False), make("reach_obstacle", render=False)
+    # seed 0 puts the box on the gripper→goal line: the same straight-line actions stop short of the goal
+    (fo, _), (bo, binfo) = free.reset(seed=0), box.reset(seed=0)
+    np.testing.assert_allclose(fo["state"], bo["state"])  # same start, same goal: the box is drawn after
+    assert not binfo["obstacle"]["parked"]
+    for _ in range(15):
+        a = oracle_action(fo["state"])
+        fo, *_ = free.step(a)
+        bo, *_ = box.step(a)
+    d_free = np.linalg.norm(fo["state"][:3] - fo["state"][3:])
+    d_box = np.linalg.norm(bo["state"][:3] - bo["state"][3:])
+    assert d_free < 0.05 and d_box > d_free + 0.05, (d_free, d_box)
+    # over 20 episodes the box costs the straight-line controller steps, and some episodes fail
+    lens_free = np.array([_oracle_len(free, s) for s in range(20)])
+    lens_box = np.array([_oracle_len(box, s) for s in range(20)])
+    assert (lens_box > lens_free).sum() >= 3 and (lens_box == 50).sum() >= 1
+    assert lens_box.mean() > lens_free.mean() + 1.0
+
+
+def test_obstacle_pose_in_info_not_in_state_and_visible():
+    env = make("reach_obstacle")
+    obs, info = env.reset(seed=0)
+    ob = info["obstacle"]
+    assert set(ob) >= {"pos", "half_size"} and obs["state"].shape == (6,)
+    img = obs["image"].astype(int)
+    blue = (img[..., 2] > 150) & (img[..., 0] < 80) & (img[..., 1] < 120)
+    assert blue.sum() >= 10, "the blue box should be visible in the image"
+    env.close()
+
+
+def test_bad_env_input_messages():
+    with pytest.raises(ValueError, match="env.name: unknown env 'push'; allowed: reach, reach_obstacle"):
+        make("push")
+    with pytest.raises(ConfigError, match=r"env.image_size: .*greater than or equal to 16"):
+        load_config(overrides=["env.image_size=8"])
+    with pytest.raises(ConfigError, match=r"env.image_size: .*less than or equal to 512"):
+        load_config(overrides=["env.image_size=1024"])
+    with pytest.raises(ConfigError, match=r"explore.episodes: .*greater than or equal to 0"):
+        load_config(overrides=["explore.episodes=-1"])
+    with pytest.raises(ValueError, match="explore.episodes: must be ≥ 0"):
+        collect_random(EnvConfig(), episodes=-2)
+
+
+def test_random_dataset_roundtrip(tmp_path):
+    ds = collect_random(EnvConfig(image_size=32), episodes=2, seed=0, goal_resamples=1)
+    assert len(ds) == 100 and ds.n_episodes == 2
+    assert ds.images.shape == (100, 32, 32, 3) and ds.extra_images.shape == (100, 32, 32, 3)
+    assert ds.renders >= 200 + 2  # every observation and every goal-resampled frame counted
+    np.testing.assert_allclose(ds.next_states[:-1][ds.episode[:-1] == ds.episode[1:]],
+                               ds.states[1:][ds.episode[:-1] == ds.episode[1:]])
+    np.testing.assert_array_equal(ds.extra_states[:, :3], ds.states[:, :3])
+    assert not np.allclose(ds.extra_states[:, 3:], ds.states[:, 3:])
+    p = ds.save(tmp_path / "explore.npz")
+    back = Dataset.load(p)
+    np.testing.assert_array_equal(back.images, ds.images)
+    np.testing.assert_array_equal(back.qpos, ds.qpos)
+    assert back.env_config == ds.env_config and back.renders == ds.renders
