@@ -174,8 +174,9 @@ class FileSink(NullSink):
         self._episodes = (self.dir / "episodes.jsonl").open("a")
 
     def metric(self, key: str, value: float, step: int) -> None:
-        self._metrics.write(json.dumps({"key": key, "value": float(value), "step": int(step),
-                                        "t": time.time()}) + "\n")
+        self._metrics.write(
+            json.dumps({"key": key, "value": float(value), "step": int(step), "t": time.time()}) + "\n"
+        )
         self._metrics.flush()
 
     def episode(self, record: EpisodeRecord) -> None:

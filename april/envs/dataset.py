@@ -55,9 +55,14 @@ class Dataset:
     def save(self, path: str | Path) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("env_config", "renders")}
+        arrays = {
+            f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("env_config", "renders")
+        }
         np.savez_compressed(
-            p, **arrays, renders=np.array(self.renders), env_config=np.array(self.env_config.model_dump_json())
+            p,
+            **arrays,
+            renders=np.array(self.renders),
+            env_config=np.array(self.env_config.model_dump_json()),
         )
         return p
 
@@ -99,8 +104,15 @@ def collect_random(
                         cols["xs"].append(np.concatenate([s[:3], g]))
                 a = random_action(rng)
                 obs, r, term, trunc, info = env.step(a)
-                for k, v in (("s", s), ("a", a), ("s2", obs["state"]), ("r", r), ("term", term),
-                             ("ep", ep), ("q", q)):
+                for k, v in (
+                    ("s", s),
+                    ("a", a),
+                    ("s2", obs["state"]),
+                    ("r", r),
+                    ("term", term),
+                    ("ep", ep),
+                    ("q", q),
+                ):
                     cols[k].append(v)
                 done = term or trunc
             if progress is not None:

@@ -40,7 +40,14 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv
+
+try:  # gymnasium-robotics prints a notice about Adroit envs at import; it concerns none of ours
+    import farama_notifications
+
+    farama_notifications.notifications.pop("gymnasium_robotics", None)
+except ImportError:  # pragma: no cover - the notice package is optional
+    pass
+from gymnasium_robotics.envs.fetch.reach import MujocoFetchReachEnv  # noqa: E402
 
 from april.config import EnvConfig, EnvName
 from april.envs.render import Renderer

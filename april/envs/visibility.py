@@ -5,8 +5,8 @@ Used by the camera test and ``april bench envs``: an unoccluded goal must cover 
 
 from __future__ import annotations
 
-from contextlib import contextmanager
 from collections.abc import Iterator
+from contextlib import contextmanager
 
 import mujoco
 import numpy as np
@@ -35,8 +35,12 @@ def goal_pixels(env: ReachEnv) -> tuple[int, int]:
     """
     m = env.model
     target = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "target0")]
-    robot = [g for g in range(m.ngeom) if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
-             and mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g]).startswith("robot0:")]
+    robot = [
+        g
+        for g in range(m.ngeom)
+        if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g])
+        and mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, m.geom_bodyid[g]).startswith("robot0:")
+    ]
 
     def count() -> int:
         with_goal = env.render().astype(np.int16)

@@ -52,20 +52,21 @@ def test_oracle_stops_on_success_with_the_right_length():
     env = make("reach", render=False)
     for seed in range(5):
         obs, _ = env.reset(seed=seed)
-        for t in range(1, 51):
+        steps, term, trunc, dists = 0, False, False, []
+        while not (term or trunc):
             obs, r, term, trunc, info = env.step(oracle_action(obs["state"]))
-            if term:
-                break
+            steps += 1
+            dists.append(info["distance"])
         assert term and not trunc, f"oracle failed on seed {seed}"
-        assert env.t == t and info["distance"] < 0.05 and r == 0.0
-        # one step earlier it had not arrived: the episode ended at the first success
-        assert t >= 1
+        assert env.t == steps and info["distance"] < 0.05 and r == 0.0
+        # the episode ended at the first success: every earlier step was outside the radius
+        assert all(d >= 0.05 for d in dists[:-1])
 
 
 def test_truncates_at_T_without_success():
     env = make("reach", render=False, max_steps=7)
     env.reset(seed=0)
-    for t in range(7):
+    for _ in range(7):
         _, r, term, trunc, info = env.step(np.zeros(3))
     assert not term and trunc and env.t == 7 and r == -1.0
 
@@ -167,8 +168,10 @@ def test_random_dataset_roundtrip(tmp_path):
     assert len(ds) == 100 and ds.n_episodes == 2
     assert ds.images.shape == (100, 32, 32, 3) and ds.extra_images.shape == (100, 32, 32, 3)
     assert ds.renders >= 200 + 2  # every observation and every goal-resampled frame counted
-    np.testing.assert_allclose(ds.next_states[:-1][ds.episode[:-1] == ds.episode[1:]],
-                               ds.states[1:][ds.episode[:-1] == ds.episode[1:]])
+    np.testing.assert_allclose(
+        ds.next_states[:-1][ds.episode[:-1] == ds.episode[1:]],
+        ds.states[1:][ds.episode[:-1] == ds.episode[1:]],
+    )
     np.testing.assert_array_equal(ds.extra_states[:, :3], ds.states[:, :3])
     assert not np.allclose(ds.extra_states[:, 3:], ds.states[:, 3:])
     p = ds.save(tmp_path / "explore.npz")
