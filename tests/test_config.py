@@ -1,0 +1,59 @@
+"""The one config tree: validation messages name the field, overrides parse, the reference is current."""
+
+from pathlib import Path
+
+import pytest
+from pydantic import ValidationError
+
+from april.config import ConfigError, RunConfig, load_config, parse_override
+from april.docs import config_markdown
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_defaults_are_valid_and_frozen():
+    cfg = RunConfig()
+    assert cfg.env.max_steps == 50 and cfg.explore.episodes == 15
+    with pytest.raises(ValidationError):
+        cfg.seed = 3  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("perception.m=8", r"perception.m: .*less than or equal to 6"),
+        ("perception.omega=-1", r"perception.omega: .*greater than or equal to 0"),
+        ("a2c.gamma=1.5", r"a2c.gamma: .*less than or equal to 1"),
+        ("replay.capacity=0", r"replay.capacity: .*greater than or equal to 1"),
+        ("budget.iterations=-3", r"budget.iterations: .*greater than or equal to 0"),
+        ('env.name="push"', r"env.name: Input should be 'reach' or 'reach_obstacle'"),
+        ('seed="abc"', r"seed: Input should be a valid integer"),
+        ("a2c.learning_rate=0.1", r"a2c.learning_rate: Extra inputs are not permitted"),
+    ],
+)
+def test_bad_config_is_refused_with_the_field(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(overrides=[override])
+
+
+def test_m_not_above_n_message():
+    with pytest.raises(ConfigError, match=r"perception.m: m \(6\) must not exceed n \(5\)"):
+        load_config(overrides=["perception.n=5", "perception.m=6"])
+
+
+def test_overrides_and_files(tmp_path):
+    assert parse_override("a2c.lr=3e-4") == ("a2c.lr", 3e-4)
+    assert parse_override("env.name=reach_obstacle") == ("env.name", "reach_obstacle")
+    with pytest.raises(ConfigError, match="expected key=value"):
+        parse_override("a2c.lr")
+    f = tmp_path / "c.json"
+    f.write_text('{"perception": {"n": 8, "m": 6}, "seed": 2}')
+    cfg = load_config(f, ["perception.omega=0.5"])
+    assert (cfg.perception.n, cfg.perception.m, cfg.perception.omega, cfg.seed) == (8, 6, 0.5, 2)
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "missing.json")
+
+
+def test_config_reference_is_current():
+    committed = (ROOT / "docs" / "config.md").read_text()
+    assert committed.strip() == config_markdown().strip(), "docs/config.md is stale: run `april config --markdown > docs/config.md`"
