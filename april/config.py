@@ -15,7 +15,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 
 class Section(BaseModel):
@@ -138,6 +138,12 @@ class ReplayConfig(Section):
     """FIFO episode replay buffer Ω (paper §3.1)."""
 
     capacity: int = Field(20_000, ge=1, le=10_000_000, description="M: episodes kept (oldest forgotten).")
+    failure_tail: bool = Field(
+        True,
+        description="Unsuccessful episodes add the discounted tail of the −1 rewards they would keep "
+        "collecting, γ^(j−t)·(−1/(1−γ)), to their Monte-Carlo return R_t (a departure: without it "
+        "V(s) depends on the time left). False: the plain sum of eq. (1).",
+    )
 
 
 class HERConfig(Section):
@@ -154,18 +160,38 @@ class PerceptionConfig(Section):
     n: int = Field(6, ge=1, le=256, description="Latent size n.")
     m: int = Field(6, ge=0, le=6, description="Semantic dims m ≤ n conditioned on s̄ (≤ 6).")
     omega: float = Field(1.0, ge=0.0, le=1000.0, description="Conditioning weight ω (0: none).")
-    channels: tuple[int, ...] = Field((32, 64, 64, 128), description="Encoder conv channels.")
-    coord_channels: bool = Field(True, description="Append x/y coordinate channels to the input.")
+    channels: tuple[int, ...] = Field(
+        (32, 64, 64, 128),
+        min_length=1,
+        max_length=6,
+        description="Encoder conv channels, one stride-2 layer each (the decoder mirrors them); "
+        "env.image_size must be divisible by 2**len(channels).",
+    )
+    kernel: int = Field(3, ge=1, le=7, description="Encoder conv kernel size (odd).")
+    hidden: int = Field(256, ge=4, le=4096, description="Width of the fully connected layer each side.")
+    coord_channels: bool = Field(
+        True, description="Append x/y coordinate channels to the encoder input and every decoder level."
+    )
+    spatial_softmax: bool = Field(
+        True,
+        description="Add a spatial soft-argmax (expected x/y per channel, Finn et al. [13]) of the "
+        "second-to-last encoder map to the flattened features.",
+    )
     epochs: int = Field(30, ge=0, le=10_000, description="Training epochs over the frames.")
     batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
-    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate.")
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
+    val_fraction: float = Field(
+        0.1, ge=0.0, lt=1.0, description="Share of episodes held out to report the per-axis error."
+    )
     finetune: bool = Field(False, description="Fine-tune on simulator frames collected during RL.")
 
-    @model_validator(mode="after")
-    def _m_le_n(self) -> PerceptionConfig:
-        if self.m > self.n:
-            raise ValueError(f"m ({self.m}) must not exceed n ({self.n})")
-        return self
+    @field_validator("m")
+    @classmethod
+    def _m_le_n(cls, m: int, info: ValidationInfo) -> int:
+        n = info.data.get("n")
+        if n is not None and m > n:
+            raise ValueError(f"m ({m}) must not exceed n ({n})")
+        return m
 
 
 class BudgetConfig(Section):
@@ -182,6 +208,21 @@ class BudgetConfig(Section):
     eval_seed: int = Field(10_000, ge=0, description="Seed of the first test episode.")
     eval_deterministic: bool = Field(True, description="Test with the policy mean (not samples).")
     checkpoint_every: int = Field(10, ge=1, le=100_000, description="Iterations between checkpoints.")
+    eval_every: int = Field(
+        10, ge=0, le=100_000, description="Iterations between monitoring evaluations (0: final only)."
+    )
+    eval_every_episodes: int = Field(
+        20,
+        ge=1,
+        le=10_000,
+        description="Test episodes (the first of the fixed set) per monitoring evaluation.",
+    )
+    record_frames: int = Field(
+        2,
+        ge=0,
+        le=10_000,
+        description="Final-evaluation episodes whose RGB frames are kept in their records.",
+    )
 
 
 class RunConfig(Section):
