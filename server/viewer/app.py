@@ -1,0 +1,384 @@
+"""The 3-D viewer: a viser server in the dashboard process, with one independent session per client.
+
+Each browser tab (a viser client) gets its own :class:`Session`: its own scene (``client.scene``),
+panel (``client.gui``), selected run and episode, playback position and latent sliders, so two
+people looking at different runs do not fight. Runs, episodes and artifacts are read through a
+:class:`~server.viewer.source.ViewerSource` (the dashboard's SQLite database in production).
+
+## Telling the viewer what to show (the web page's side)
+
+Open (or embed in an iframe) ``http://<host>:<viewer port>/?run=<run id>&episode=<episode id>``:
+``run`` is the run's id (``RunPublic.id``), ``episode`` optionally the episode's row id
+(``EpisodePublic.id``). Without ``episode`` the run's first test episode is shown; without
+``run``, the newest run. The viewer port is ``ViewerHandle.port`` (read back, since viser moves
+to the next port when its port is taken). The panel's run and episode pickers change the
+selection afterwards, for that tab only.
+
+How the query string reaches the server: viser's page does not send its URL, so on connect the
+server runs one line of JavaScript in the tab that copies ``location.search`` into the tab's
+localStorage (viser's own namespace, a per-connection key) and reads it back with
+``client.local_storage.get_item``. This uses viser's ``RunJavascriptMessage`` (the message
+behind ``add_plotly``), which has no public wrapper in viser 1.1.1.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import threading
+import urllib.parse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import mujoco
+import numpy as np
+import viser
+from viser import _messages as vm
+
+from april.config import EnvConfig, RLInput
+from april.envs import make
+from server.viewer.frames import EpisodeRenderer
+from server.viewer.playback import Playback, prepare_episode
+from server.viewer.scene import MujocoScene, build_scene
+from server.viewer.sliders import LatentSliders
+from server.viewer.source import (
+    GP_ARTIFACT,
+    PERCEPTION_ARTIFACT,
+    DatabaseSource,
+    EpisodeInfo,
+    RunInfo,
+    ViewerSource,
+)
+
+log = logging.getLogger(__name__)
+
+QUERY_TIMEOUT_S = 3.0
+BLANK_GREY = 40
+
+
+def parse_query(search: str | None) -> tuple[int | None, int | None]:
+    """``?run=3&episode=17`` → (3, 17); missing or malformed values are None."""
+    q = urllib.parse.parse_qs((search or "").lstrip("?"))
+
+    def num(key: str) -> int | None:
+        try:
+            return int(q[key][0])
+        except (KeyError, ValueError, IndexError):
+            return None
+
+    return num("run"), num("episode")
+
+
+class _Models:
+    """Per-process caches: one MuJoCo model per env config, decoders, GPs and renderers per run."""
+
+    def __init__(self, source: ViewerSource) -> None:
+        self.source = source
+        self._lock = threading.Lock()
+        self._envs: dict[str, tuple[mujoco.MjModel, np.ndarray]] = {}
+        self._renderers: dict[str, EpisodeRenderer] = {}
+        self._decoders: dict[int, tuple[Any, str]] = {}
+        self._gps: dict[int, Any] = {}
+
+    def env(self, cfg: EnvConfig) -> tuple[mujoco.MjModel, np.ndarray]:
+        """The compiled model of this env and its reset qpos."""
+        key = cfg.model_dump_json()
+        with self._lock:
+            if key not in self._envs:
+                env = make(cfg, render=False)
+                env.reset(seed=0)
+                self._envs[key] = (env.model, env.qpos())
+            return self._envs[key]
+
+    def renderer(self, cfg: EnvConfig) -> EpisodeRenderer:
+        key = cfg.model_dump_json()
+        with self._lock:
+            if key not in self._renderers:
+                self._renderers[key] = EpisodeRenderer(cfg)
+            return self._renderers[key]
+
+    def decoder(self, run: RunInfo) -> tuple[Any, str]:
+        """(PerceptionModel or None, why there is none)."""
+        with self._lock:
+            if run.id in self._decoders and self._decoders[run.id][0] is not None:
+                return self._decoders[run.id]
+        path = self.source.artifact(run.id, PERCEPTION_ARTIFACT)
+        if path is None:
+            if run.config.input == RLInput.gt:
+                why = (
+                    "This run's policy reads the ground-truth state s̄ (input `gt`): no perception "
+                    "network was trained, so there is no decoder to drive."
+                )
+            else:
+                why = (
+                    f"No `{PERCEPTION_ARTIFACT}` artifact for run #{run.id} yet (status "
+                    f"`{run.status}`): the sliders appear once its decoder is trained. Reselect the run then."
+                )
+            return None, why
+        from april.perception import PerceptionModel
+
+        model = PerceptionModel.load(path)
+        with self._lock:
+            self._decoders[run.id] = (model, "")
+        return model, ""
+
+    def gp(self, run: RunInfo) -> Any:
+        with self._lock:
+            if run.id in self._gps:
+                return self._gps[run.id]
+        path = self.source.artifact(run.id, GP_ARTIFACT)
+        if path is None:
+            return None
+        from april.dynamics import GPDynamics
+
+        gp = GPDynamics.load(path)
+        with self._lock:
+            self._gps[run.id] = gp
+        return gp
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        self._renderers.clear()
+
+
+class Session:
+    """One client's viewer: run/episode pickers, scene, playback and sliders (module doc)."""
+
+    def __init__(self, app: ViewerApp, client: viser.ClientHandle) -> None:
+        self.app, self.client = app, client
+        self.gui, self.api = client.gui, client.scene
+        self.run: RunInfo | None = None
+        self.episodes: list[EpisodeInfo] = []
+        self.scene: MujocoScene | None = None
+        self.playback: Playback | None = None
+        self.sliders: LatentSliders | None = None
+        self._folders: list[Any] = []
+        self._lock = threading.RLock()
+        self._runs: dict[str, int] = {}
+        self._eps: dict[str, int] = {}
+        with self.gui.add_folder("Run"):
+            self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
+            self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
+            self.refresh_button = self.gui.add_button("Refresh lists")
+        self.run_pick.on_update(lambda _: self._picked_run())
+        self.episode_pick.on_update(lambda _: self._picked_episode())
+        self.refresh_button.on_click(lambda _: self.refresh_runs())
+
+    # --- selection ----------------------------------------------------------------------------
+    def refresh_runs(self) -> list[RunInfo]:
+        runs = self.app.source.runs()
+        self._runs = {r.label: r.id for r in runs}
+        if runs:
+            current = (
+                self.run.label if self.run is not None and self.run.label in self._runs else runs[0].label
+            )
+            self.run_pick.options = list(self._runs)
+            self.run_pick.value = current
+        return runs
+
+    def _picked_run(self) -> None:
+        run_id = self._runs.get(str(self.run_pick.value))
+        if run_id is not None and (self.run is None or self.run.id != run_id):
+            self.select(run_id)
+
+    def _picked_episode(self) -> None:
+        ep = self._eps.get(str(self.episode_pick.value))
+        if ep is not None and self.playback is not None:
+            self.select_episode(ep)
+
+    def select(self, run_id: int | None, episode_id: int | None = None) -> None:
+        """Show run ``run_id`` (newest when None) at episode ``episode_id`` (its first when None)."""
+        with self._lock:
+            runs = self.refresh_runs()
+            if not runs:
+                return
+            run = self.app.source.run(run_id) if run_id is not None else runs[0]
+            if run is None:
+                log.warning("viewer: no run %s; showing the newest", run_id)
+                run = runs[0]
+            if self.run is None or self.run.id != run.id or self.scene is None:
+                self._build(run)
+            self.run_pick.value = run.label
+            self.episodes = self.app.source.episodes(run.id)
+            self._eps = {f"{e.label} (id {e.id})": e.id for e in self.episodes}
+            if self.episodes:
+                self.episode_pick.options = list(self._eps)
+            else:
+                self.episode_pick.options = ["(no episodes)"]
+            ids = [e.id for e in self.episodes]
+            target = episode_id if episode_id in ids else (ids[0] if ids else None)
+            if target is not None:
+                self.select_episode(target)
+
+    def _build(self, run: RunInfo) -> None:
+        """(Re)build scene, playback and sliders for ``run`` (only when the run changes)."""
+        self._teardown()
+        self.run = run
+        model, qpos0 = self.app.models.env(run.config.env)
+        self.data = mujoco.MjData(model)
+        self.data.qpos[:] = qpos0
+        mujoco.mj_kinematics(model, self.data)
+        size = run.config.env.image_size
+        blank = np.full((size, size, 3), BLANK_GREY, np.uint8)
+        self.scene = build_scene(self.api, model, self.data, run.config.env.camera, image=blank)
+        decoder, why = self.app.models.decoder(run)
+        self.decoder = decoder
+        self.gp = self.app.models.gp(run)
+        folder = self.gui.add_folder("Playback")
+        self._folders.append(folder)
+        with folder:
+            self.playback = Playback(self.scene, self.gui, self.client.atomic, blank)
+        folder = self.gui.add_folder("Latent sliders")
+        self._folders.append(folder)
+        with folder:
+            self.sliders = LatentSliders(
+                self.gui, self.scene, decoder, blank=blank, current_frame=self._current_frame, reason=why
+            )
+
+    def _current_frame(self) -> np.ndarray | None:
+        pb = self.playback
+        if pb is None or pb.view is None or pb.view.frames is None:
+            return None
+        return pb.view.frames[pb.t]
+
+    def select_episode(self, episode_id: int) -> None:
+        with self._lock:
+            if self.run is None or self.scene is None or self.playback is None:
+                return
+            record = self.app.source.episode(episode_id)
+            cfg = self.run.config
+            render = None if record.frames is not None else self.app.models.renderer(cfg.env).render
+            m = cfg.perception.m if cfg.input != RLInput.gt else 0
+            view = prepare_episode(
+                record, self.scene.model, self.data, perception=self.decoder, gp=self.gp, render=render, m=m
+            )
+            self.playback.load(view)
+            label = next((k for k, v in self._eps.items() if v == episode_id), None)
+            if label is not None and self.episode_pick.value != label:
+                self.episode_pick.value = label
+
+    def _teardown(self) -> None:
+        if self.playback is not None:
+            self.playback.close()
+        for f in self._folders:
+            f.remove()
+        self._folders = []
+        if self.scene is not None:
+            self.scene.root.remove()
+        self.scene = self.playback = self.sliders = None
+
+    def close(self) -> None:
+        if self.playback is not None:
+            self.playback.close()
+
+
+class ViewerApp:
+    """The viser server and its sessions (module doc)."""
+
+    def __init__(self, source: ViewerSource, *, host: str = "127.0.0.1", port: int = 8080) -> None:
+        self.source = source
+        self.models = _Models(source)
+        self.server = viser.ViserServer(host=host, port=port, label="APRiL viewer", verbose=False)
+        self.host = host
+        self.server.scene.set_up_direction("+z")
+        self.server.initial_camera.position = (2.3, 0.2, 1.25)
+        self.server.initial_camera.look_at = (1.3, 0.75, 0.55)
+        self.sessions: dict[int, Session] = {}
+        self._ready = threading.Condition()
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(self._disconnect)
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}"
+
+    def _connect(self, client: viser.ClientHandle) -> None:
+        session = Session(self, client)
+        self.sessions[client.client_id] = session
+        run_id, episode_id = parse_query(read_search(client))
+        try:
+            session.select(run_id, episode_id)
+        except Exception:
+            log.exception(
+                "viewer: could not show run %s episode %s to client %d", run_id, episode_id, client.client_id
+            )
+        with self._ready:
+            session.ready = True  # type: ignore[attr-defined]
+            self._ready.notify_all()
+
+    def _disconnect(self, client: viser.ClientHandle) -> None:
+        session = self.sessions.pop(client.client_id, None)
+        if session is not None:
+            session.close()
+
+    def wait_ready(self, count: int = 1, timeout: float = 30.0) -> list[Session]:
+        """Block until ``count`` sessions have finished their first selection (tests, bench)."""
+        with self._ready:
+            self._ready.wait_for(
+                lambda: sum(getattr(s, "ready", False) for s in self.sessions.values()) >= count, timeout
+            )
+        return [s for s in self.sessions.values() if getattr(s, "ready", False)]
+
+    def stop(self) -> None:
+        for s in list(self.sessions.values()):
+            s.close()
+        self.sessions.clear()
+        self.server.stop()
+        self.models.close()
+
+
+def read_search(client: viser.ClientHandle, timeout: float = QUERY_TIMEOUT_S) -> str:
+    """The tab's ``location.search`` (module doc); "" when the tab does not answer in time."""
+    key = f"april.search.{secrets.token_hex(6)}"
+    js = f"try{{localStorage.setItem({('viser-user:' + key)!r}, window.location.search)}}catch(e){{}}"
+    client._websock_connection.queue_message(vm.RunJavascriptMessage(source=js))
+    try:
+        value = client.local_storage.get_item(key, timeout=timeout)
+    except (TimeoutError, RuntimeError) as e:
+        log.info("viewer: client %d did not report its URL (%s); showing defaults", client.client_id, e)
+        return ""
+    client.local_storage.remove_item(key)
+    return value or ""
+
+
+class _Settings(Protocol):
+    viser_port: int
+    database_url: str
+    artifacts_dir: Path
+
+
+@dataclass
+class ViewerHandle:
+    """What the dashboard keeps of the running viewer: its real port and URL, and how to stop it."""
+
+    app: ViewerApp
+
+    @property
+    def port(self) -> int:
+        return self.app.port
+
+    @property
+    def url(self) -> str:
+        return self.app.url
+
+    def stop(self) -> None:
+        self.app.stop()
+
+
+def start_viewer(settings: _Settings, source: ViewerSource | None = None) -> ViewerHandle:
+    """Start the viewer on ``settings.viser_port`` (or the next free one) reading the dashboard's
+    database. The viewer has no token check, so it binds loopback whatever ``settings.host`` is."""
+    host = getattr(settings, "host", "127.0.0.1")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        log.warning("viewer: binding 127.0.0.1, not %s: viser has no token check", host)
+        host = "127.0.0.1"
+    src = source or DatabaseSource(settings.database_url, settings.artifacts_dir)
+    app = ViewerApp(src, host=host, port=int(settings.viser_port))
+    log.info("viewer: %s", app.url)
+    return ViewerHandle(app)

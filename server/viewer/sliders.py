@@ -1,0 +1,186 @@
+"""Latent sliders: one slider per latent dim of a run's decoder φ_dec (paper §3.2, eq. 9-11).
+
+The first m sliders are the semantic dims, named after s̄ = (x, y, z, gx, gy, gz) and ranging over
+the decoder's training range in metres (``PerceptionModel.semantic_range``); the other n − m are
+auxiliary dims ranging over ±3 std of their training distribution (``latent_mean``/``latent_std``).
+Moving a slider decodes the latent at once and shows the image (upscaled), and moves the
+perceived gripper/goal marker in the scene for a semantic dim. "Encode this frame" sets the sliders
+to φ_enc of the current playback frame; "reset" returns to that encoding.
+
+Sliders dragged faster than the decoder runs are coalesced: a decode always uses the latest
+values, and at most one decode per client runs at a time, so latency stays one decode long.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+import viser
+
+from april.metrics import SEMANTIC_NAMES
+from server.viewer.playback import upscale
+from server.viewer.scene import MujocoScene
+
+log = logging.getLogger(__name__)
+
+SLIDER_STEPS = 200  # resolution of each slider over its range
+AUX_STD = 3.0
+
+
+class Decoder(Protocol):
+    """The part of ``april.perception.PerceptionModel`` the sliders use."""
+
+    n: int
+    m: int
+    semantic_range: np.ndarray  # (m, 2) metres
+    latent_mean: np.ndarray  # (n,)
+    latent_std: np.ndarray  # (n,)
+
+    def encode(self, images: np.ndarray) -> np.ndarray: ...
+
+    def decode(self, latents: np.ndarray) -> np.ndarray: ...
+
+
+def slider_ranges(decoder: Decoder) -> list[tuple[str, float, float]]:
+    """(label, min, max) of each latent dim (module doc)."""
+    out = []
+    for i in range(decoder.n):
+        if i < decoder.m:
+            lo, hi = (float(v) for v in decoder.semantic_range[i])
+            name = f"{SEMANTIC_NAMES[i]} (m)" if i < len(SEMANTIC_NAMES) else f"s{i}"
+        else:
+            mu, sd = float(decoder.latent_mean[i]), float(decoder.latent_std[i])
+            sd = sd if sd > 1e-6 else 1.0
+            lo, hi = mu - AUX_STD * sd, mu + AUX_STD * sd
+            name = f"aux z{i}"
+        if hi <= lo:
+            hi = lo + 1e-3
+        out.append((name, lo, hi))
+    return out
+
+
+class LatentSliders:
+    """The sliders panel of one client (module doc). Without a decoder it explains why it is empty."""
+
+    def __init__(
+        self,
+        gui: viser.GuiApi,
+        scene: MujocoScene,
+        decoder: Decoder | None,
+        *,
+        blank: np.ndarray,
+        current_frame: Callable[[], np.ndarray | None] = lambda: None,
+        reason: str = "",
+    ) -> None:
+        self.gui, self.scene, self.decoder = gui, scene, decoder
+        self.current_frame = current_frame
+        self.sliders: list[Any] = []
+        self.latencies_ms: list[float] = []
+        self.decodes = 0
+        self._lock = threading.Lock()
+        self._busy = False
+        self._dirty = False
+        self._suspend = False
+        self._anchor: np.ndarray | None = None
+        self._arrived = 0.0
+        if decoder is None:
+            self.note = gui.add_markdown(
+                reason
+                or "This run has no decoder: its policy reads the ground-truth state s̄, so no "
+                "perception network was trained and there is nothing to decode."
+            )
+            self.image = None
+            return
+        self.note = gui.add_markdown(
+            f"φ_dec with n = {decoder.n} latent dims, the first m = {decoder.m} in metres."
+        )
+        self.image = gui.add_image(upscale(blank), label="decoded φ_dec(z)", format="png")
+        self.encode_button = gui.add_button("Encode this frame")
+        self.reset_button = gui.add_button("Reset")
+        start = np.array([(lo + hi) / 2 for _, lo, hi in slider_ranges(decoder)])
+        for i, (name, lo, hi) in enumerate(slider_ranges(decoder)):
+            s = gui.add_slider(
+                name, min=lo, max=hi, step=(hi - lo) / SLIDER_STEPS, initial_value=float(start[i])
+            )
+            s.on_update(self._on_slider)
+            self.sliders.append(s)
+        self.encode_button.on_click(lambda _: self.encode_current())
+        self.reset_button.on_click(lambda _: self.reset())
+        self._anchor = start
+        self.refresh()
+
+    # --- values -------------------------------------------------------------------------------
+    def latent(self) -> np.ndarray:
+        """The latent the sliders show, (n,)."""
+        return np.array([float(s.value) for s in self.sliders], dtype=np.float64)
+
+    def set_latent(self, z: np.ndarray) -> None:
+        """Set every slider (clipped to its range) and decode once."""
+        if self.decoder is None:
+            return
+        self._suspend = True
+        try:
+            for s, v in zip(self.sliders, np.asarray(z, dtype=np.float64), strict=True):
+                s.value = float(np.clip(v, s.min, s.max))
+        finally:
+            self._suspend = False
+        self.refresh()
+
+    def encode_current(self) -> np.ndarray | None:
+        """Set the sliders to φ_enc of the current playback frame; it becomes the reset point."""
+        frame = self.current_frame()
+        if self.decoder is None or frame is None:
+            return None
+        z = np.asarray(self.decoder.encode(frame[None]))[0]
+        self._anchor = z
+        self.set_latent(z)
+        return z
+
+    def reset(self) -> None:
+        """Back to the last encoded frame (or the ranges' centres before any encoding)."""
+        if self._anchor is not None:
+            self.set_latent(self._anchor)
+
+    # --- decoding -----------------------------------------------------------------------------
+    def _on_slider(self, _event: Any) -> None:
+        if not self._suspend:
+            self.refresh()
+
+    def refresh(self) -> None:
+        """Decode the current slider values and show the image (coalescing; see module doc)."""
+        if self.decoder is None:
+            return
+        with self._lock:
+            self._dirty = True
+            self._arrived = self._arrived or time.perf_counter()
+            if self._busy:
+                return
+            self._busy = True
+        while True:
+            with self._lock:
+                if not self._dirty:
+                    self._busy = False
+                    return
+                self._dirty = False
+                arrived, self._arrived = self._arrived, 0.0
+            self._decode_and_show(self.latent())
+            self.latencies_ms.append((time.perf_counter() - arrived) * 1000.0)
+
+    def _decode_and_show(self, z: np.ndarray) -> None:
+        assert self.decoder is not None and self.image is not None
+        img = np.asarray(self.decoder.decode(z[None]))[0]
+        self.image.image = upscale(img)
+        self.decodes += 1
+        if self.decoder.m >= 3:
+            self.scene.set_perceived(z[: min(self.decoder.m, 6)])
+
+    def decoded(self) -> np.ndarray:
+        """The image last shown (H·4, W·4, 3)."""
+        if self.image is None:
+            raise RuntimeError("sliders: this run has no decoder, so there is no decoded image")
+        return self.image.image

@@ -1,0 +1,216 @@
+"""Where the viewer reads runs, episodes and artifacts: the server's SQLite database, or memory.
+
+:class:`DatabaseSource` reads the dashboard's own tables through ``server.crud`` (read-only
+sessions, so it never blocks a writer): a run's config JSON, its episodes (the
+``EpisodeRecord`` JSON in ``episode.data``, frames in the ``.npz`` at ``episode.frames_path``),
+and its artifacts by name (``perception.pt``, ``gp.pt``). :class:`MemorySource` holds the same
+things in memory, for a viewer started from a script or a notebook on records made in-process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from april.config import RunConfig
+from april.metrics import EpisodeRecord
+
+log = logging.getLogger(__name__)
+
+PERCEPTION_ARTIFACT = "perception.pt"
+GP_ARTIFACT = "gp.pt"
+VIEWABLE_PHASES = ("eval", "test", "sim", "explore", "imagined")  # the order the picker lists them
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """A run as the viewer's picker shows it."""
+
+    id: int
+    name: str
+    status: str
+    config: RunConfig
+
+    @property
+    def label(self) -> str:
+        p = self.config.perception
+        return f"#{self.id} {self.name} · {self.config.env.name.value} · {self.config.input.value} · n={p.n} m={p.m}"
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """An episode row: which run, phase, index, length and whether it succeeded."""
+
+    id: int
+    run_id: int
+    phase: str
+    index: int
+    length: int
+    success: bool
+
+    @property
+    def label(self) -> str:
+        mark = "✓" if self.success else "✗"
+        return f"{self.phase} #{self.index} · {self.length} steps {mark}"
+
+
+def record_from_json(data: dict[str, Any], frames: np.ndarray | None = None) -> EpisodeRecord:
+    """An :class:`EpisodeRecord` from its ``to_json()`` dict (unknown keys from newer schemas are kept
+    out, missing optional ones take their defaults)."""
+    known = {f.name for f in fields(EpisodeRecord)}
+    kwargs = {k: v for k, v in data.items() if k in known and k != "frames"}
+    return EpisodeRecord(**kwargs, frames=frames)
+
+
+class ViewerSource(Protocol):
+    """What the viewer needs to read."""
+
+    def runs(self) -> list[RunInfo]: ...
+
+    def run(self, run_id: int) -> RunInfo | None: ...
+
+    def episodes(self, run_id: int) -> list[EpisodeInfo]: ...
+
+    def episode(self, episode_id: int) -> EpisodeRecord: ...
+
+    def artifact(self, run_id: int, name: str) -> Path | None: ...
+
+
+def sort_episodes(eps: list[EpisodeInfo]) -> list[EpisodeInfo]:
+    """Test episodes first (the ones the metric is computed on), then the other phases."""
+
+    def key(e: EpisodeInfo) -> tuple[int, int, int]:
+        rank = VIEWABLE_PHASES.index(e.phase) if e.phase in VIEWABLE_PHASES else len(VIEWABLE_PHASES)
+        return rank, e.index, e.id
+
+    return sorted(eps, key=key)
+
+
+class DatabaseSource:
+    """Reads the dashboard's SQLite database through ``server.crud`` (see module doc)."""
+
+    def __init__(self, database_url: str, artifacts_dir: str | Path | None = None) -> None:
+        from server.db import make_engine
+
+        self.engine = make_engine(database_url)
+        self.artifacts_dir = Path(artifacts_dir) if artifacts_dir else None
+
+    def _info(self, row: Any) -> RunInfo:
+        return RunInfo(
+            id=int(row.id),
+            name=row.name,
+            status=str(row.status),
+            config=RunConfig.model_validate_json(row.config),
+        )
+
+    def runs(self) -> list[RunInfo]:
+        from server import crud
+        from server.db import read_session
+
+        with read_session(self.engine) as s:
+            rows, _ = crud.list_runs(s, limit=500)
+            return [self._info(r) for r in rows]
+
+    def run(self, run_id: int) -> RunInfo | None:
+        from server import crud
+        from server.db import read_session
+
+        with read_session(self.engine) as s:
+            row = crud.get_run(s, run_id=run_id)
+            return None if row is None else self._info(row)
+
+    def episodes(self, run_id: int) -> list[EpisodeInfo]:
+        from server import crud
+        from server.db import read_session
+
+        with read_session(self.engine) as s:
+            rows = crud.list_episodes(s, run_id=run_id, limit=10_000)
+            eps = [
+                EpisodeInfo(int(r.id), int(r.run_id), r.phase, int(r.index), int(r.length), bool(r.success))
+                for r in rows
+            ]
+        return sort_episodes(eps)
+
+    def episode(self, episode_id: int) -> EpisodeRecord:
+        from server.db import read_session
+        from server.models import Episode
+
+        with read_session(self.engine) as s:
+            row = s.get(Episode, episode_id)
+            if row is None:
+                raise KeyError(f"viewer: no episode with id {episode_id}; pick one from the run's list")
+            data, frames_path = json.loads(row.data), row.frames_path
+        frames = None
+        if frames_path:
+            p = self._resolve(frames_path)
+            if p.exists():
+                with np.load(p) as z:
+                    frames = np.asarray(z["frames"], dtype=np.uint8)
+            else:
+                log.warning("viewer: episode %d frames file %s is missing; rendering instead", episode_id, p)
+        return record_from_json(data, frames)
+
+    def artifact(self, run_id: int, name: str) -> Path | None:
+        from server import crud
+        from server.db import read_session
+
+        with read_session(self.engine) as s:
+            art = crud.get_artifact(s, run_id=run_id, name=name)
+            path = None if art is None else self._resolve(art.path)
+        return path if path is not None and path.exists() else None
+
+    def _resolve(self, path: str) -> Path:
+        p = Path(path)
+        if not p.is_absolute() and self.artifacts_dir is not None:
+            p = self.artifacts_dir / p
+        return p
+
+
+@dataclass
+class MemorySource:
+    """Runs, episodes and artifact paths held in memory (scripts, notebooks, tests)."""
+
+    _runs: dict[int, RunInfo] = field(default_factory=dict)
+    _episodes: dict[int, tuple[EpisodeInfo, EpisodeRecord]] = field(default_factory=dict)
+    _artifacts: dict[tuple[int, str], Path] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add_run(self, cfg: RunConfig, *, name: str | None = None, status: str = "succeeded") -> int:
+        with self._lock:
+            run_id = len(self._runs) + 1
+            self._runs[run_id] = RunInfo(run_id, name or cfg.name, status, cfg)
+        return run_id
+
+    def add_episode(self, run_id: int, record: EpisodeRecord) -> int:
+        with self._lock:
+            ep_id = len(self._episodes) + 1
+            info = EpisodeInfo(ep_id, run_id, record.phase, record.index, record.length, record.success)
+            self._episodes[ep_id] = (info, record)
+        return ep_id
+
+    def add_artifact(self, run_id: int, name: str, path: Path) -> None:
+        self._artifacts[(run_id, name)] = Path(path)
+
+    def runs(self) -> list[RunInfo]:
+        return sorted(self._runs.values(), key=lambda r: -r.id)
+
+    def run(self, run_id: int) -> RunInfo | None:
+        return self._runs.get(run_id)
+
+    def episodes(self, run_id: int) -> list[EpisodeInfo]:
+        return sort_episodes([i for i, _ in self._episodes.values() if i.run_id == run_id])
+
+    def episode(self, episode_id: int) -> EpisodeRecord:
+        if episode_id not in self._episodes:
+            raise KeyError(f"viewer: no episode with id {episode_id}; pick one from the run's list")
+        return self._episodes[episode_id][1]
+
+    def artifact(self, run_id: int, name: str) -> Path | None:
+        p = self._artifacts.get((run_id, name))
+        return p if p is not None and p.exists() else None
