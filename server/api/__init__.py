@@ -1,0 +1,1 @@
+"""The REST API under ``/api``: one router per resource in ``routes/``."""

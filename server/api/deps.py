@@ -1,0 +1,57 @@
+"""Request dependencies: the database session, the engine (for writes), settings, the run by id."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from sqlalchemy import Engine
+from sqlmodel import Session
+
+from server import crud
+from server.events import EventHub
+from server.models import Run
+from server.settings import Settings
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    """A read session on the app's engine (writes go through ``server.db.write_session``)."""
+    with Session(request.app.state.engine, expire_on_commit=False) as session:
+        yield session
+
+
+def get_engine(request: Request) -> Engine:
+    return request.app.state.engine
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_hub(request: Request) -> EventHub:
+    return request.app.state.hub
+
+
+SessionDep = Annotated[Session, Depends(get_db)]
+EngineDep = Annotated[Engine, Depends(get_engine)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+HubDep = Annotated[EventHub, Depends(get_hub)]
+
+
+def get_run_or_404(run_id: int, session: SessionDep) -> Run:
+    """The run with this id, or 404 naming it."""
+    run = crud.get_run(session, run_id=run_id)
+    if run is None:
+        raise HTTPException(status_code=404, detail=f"run {run_id} not found")
+    return run
+
+
+RunDep = Annotated[Run, Depends(get_run_or_404)]
+
+
+def wake_dispatcher(request: Request) -> None:
+    """Ask the dispatcher (if this server runs one) to tick now."""
+    dispatcher = getattr(request.app.state, "dispatcher", None)
+    if dispatcher is not None:
+        dispatcher.wake()

@@ -1,0 +1,70 @@
+"""Health, the RunConfig schema, the paper presets and the viewer's address."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from pydantic import BaseModel
+
+from april.config import RunConfig
+from server.api.deps import SessionDep
+from server.db import SCHEMA_VERSION
+from server.presets import Preset, presets
+
+router = APIRouter(tags=["meta"])
+
+
+class Health(BaseModel):
+    """The server is up and the database answers."""
+
+    status: str
+    schema_version: int
+    executor: str
+    dispatcher: bool
+
+
+class ViewerInfo(BaseModel):
+    """Where the 3-D viewer listens (``available`` false with the reason when it does not)."""
+
+    available: bool
+    port: int | None = None
+    url: str | None = None
+    reason: str | None = None
+
+
+@router.get("/health")
+def health(session: SessionDep, request: Request) -> Health:
+    """Liveness and the database's schema version (no token needed)."""
+    session.connection().exec_driver_sql("SELECT 1")
+    s = request.app.state.settings
+    return Health(status="ok", schema_version=SCHEMA_VERSION, executor=s.executor,
+                  dispatcher=getattr(request.app.state, "dispatcher", None) is not None)  # fmt: skip
+
+
+@router.get("/config/schema")
+def config_schema() -> dict[str, Any]:
+    """The RunConfig JSON schema with every default and description (for the launch form)."""
+    return RunConfig.model_json_schema()
+
+
+@router.get("/config/defaults")
+def config_defaults() -> RunConfig:
+    """The default RunConfig."""
+    return RunConfig()
+
+
+@router.get("/presets")
+def list_presets() -> list[Preset]:
+    """One RunConfig per row of the paper's Tables 2 and 3, with the paper's number."""
+    return presets()
+
+
+@router.get("/viewer")
+def viewer(request: Request) -> ViewerInfo:
+    """The viser viewer's port and URL, or why it is not running."""
+    handle = getattr(request.app.state, "viewer", None)
+    if handle is None:
+        return ViewerInfo(available=False, reason=getattr(request.app.state, "viewer_reason", "not started"))
+    host = request.url.hostname or "127.0.0.1"
+    return ViewerInfo(available=True, port=handle.port, url=f"http://{host}:{handle.port}")

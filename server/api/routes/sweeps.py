@@ -1,0 +1,80 @@
+"""Sweeps: a grid over config fields (or a paper table over seeds) expanded into runs of one group."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request
+from pydantic import ValidationError
+
+from april.config import RunConfig, _set_path, format_validation_error
+from server import crud
+from server.api.deps import EngineDep, wake_dispatcher
+from server.db import write_session
+from server.models import SweepCreate, SweepPublic
+from server.presets import table_presets
+
+router = APIRouter(prefix="/sweeps", tags=["sweeps"])
+
+MAX_SWEEP_RUNS = 1000
+
+
+def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
+    """The group name and the validated configs of a sweep (422 naming the bad point)."""
+    group = sweep.group or sweep.base.group or f"sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    trees: list[dict[str, Any]] = []
+    if sweep.preset:
+        try:
+            rows = table_presets(sweep.preset)
+        except ValueError as e:
+            raise HTTPException(422, detail=str(e)) from None
+        for row in rows:
+            for seed in sweep.seeds or [0]:
+                tree = row.config.model_dump(mode="json")
+                tree.update(seed=seed, name=f"{tree['name']}-s{seed}")
+                trees.append(tree)
+    else:
+        if not sweep.grid:
+            raise HTTPException(
+                422, detail="sweep: give a grid (e.g. {'perception.omega': [0, 0.5, 1]}) or a preset"
+            )
+        for path, values in sweep.grid.items():
+            if not values:
+                raise HTTPException(422, detail=f"grid.{path}: needs at least one value")
+        total = 1
+        for values in sweep.grid.values():
+            total *= len(values)
+        if total > MAX_SWEEP_RUNS:
+            raise HTTPException(422, detail=f"grid: {total} runs exceed the cap of {MAX_SWEEP_RUNS}")
+        paths = list(sweep.grid)
+        for point in itertools.product(*sweep.grid.values()):
+            tree = sweep.base.model_dump(mode="json")
+            for path, value in zip(paths, point, strict=True):
+                _set_path(tree, path, value)
+            label = ",".join(f"{p.split('.')[-1]}={v}" for p, v in zip(paths, point, strict=True))
+            tree["name"] = f"{sweep.base.name} {label}"[:200]
+            trees.append(tree)
+    if len(trees) > MAX_SWEEP_RUNS:
+        raise HTTPException(422, detail=f"sweep: {len(trees)} runs exceed the cap of {MAX_SWEEP_RUNS}")
+    configs = []
+    for i, tree in enumerate(trees):
+        tree["group"] = group
+        try:
+            configs.append(RunConfig.model_validate(tree))
+        except ValidationError as e:
+            raise HTTPException(
+                422, detail=f"sweep point {i} ({tree['name']}): {format_validation_error(e)}"
+            ) from None
+    return group, configs
+
+
+@router.post("", status_code=201)
+def create_sweep(sweep: SweepCreate, engine: EngineDep, request: Request) -> SweepPublic:
+    """Expand a grid or a paper table into runs sharing a group; queue them all (or none)."""
+    group, configs = expand(sweep)
+    with write_session(engine) as session:
+        runs = [crud.to_public(crud.create_run(session, cfg=cfg)) for cfg in configs]
+    wake_dispatcher(request)
+    return SweepPublic(group=group, count=len(runs), runs=runs)

@@ -1,0 +1,73 @@
+"""Token check: when a token is configured, every route but ``/api/health`` needs it (else 401).
+
+The token may come as ``Authorization: Bearer <token>``, an ``X-April-Token`` header, a ``token``
+query parameter (for ``EventSource``, which cannot set headers) or the ``april_token`` cookie, which
+a page load with ``?token=`` sets so the page's own requests carry it. A pure ASGI middleware, so
+SSE streams pass through untouched.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+from http.cookies import SimpleCookie
+from urllib.parse import parse_qs
+
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+OPEN_PATHS = frozenset({"/api/health"})
+COOKIE = "april_token"
+
+
+class TokenMiddleware:
+    """Refuses requests without the configured token with 401."""
+
+    def __init__(self, app: ASGIApp, token: str) -> None:
+        self.app, self.token = app, token
+
+    def _given(self, scope: Scope) -> tuple[str | None, bool]:
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        auth = headers.get("authorization", "")
+        if auth.lower().startswith("bearer "):
+            return auth[7:].strip(), False
+        if "x-april-token" in headers:
+            return headers["x-april-token"], False
+        query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+        if "token" in query:
+            return query["token"][0], True
+        cookie = SimpleCookie(headers.get("cookie", ""))
+        if COOKIE in cookie:
+            return cookie[COOKIE].value, False
+        return None, False
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket") or scope["path"] in OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        given, from_query = self._given(scope)
+        if given is None or not hmac.compare_digest(given.encode(), self.token.encode()):
+            if scope["type"] == "websocket":
+                await send({"type": "websocket.close", "code": 4401})
+                return
+            why = "missing" if given is None else "wrong"
+            body = json.dumps(
+                {
+                    "detail": f"API token {why}: send 'Authorization: Bearer <APRIL_TOKEN>' or ?token=<APRIL_TOKEN>"
+                }
+            ).encode()
+            await send({"type": "http.response.start", "status": 401, "headers": [
+                (b"content-type", b"application/json"), (b"www-authenticate", b"Bearer"),
+                (b"content-length", str(len(body)).encode())]})  # fmt: skip
+            await send({"type": "http.response.body", "body": body})
+            return
+        if not from_query:
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_cookie(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                cookie = f"{COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict".encode()
+                message = {**message, "headers": [*message.get("headers", []), (b"set-cookie", cookie)]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)

@@ -1,0 +1,361 @@
+"""Database operations, keyword-only, one transaction each (the full-stack template's crud module).
+
+Writes take a session from :func:`server.db.write_session` (BEGIN IMMEDIATE); every state change
+also appends an :class:`~server.models.Event` in the same transaction, which is what SSE streams.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from sqlalchemy import Engine, func, text, update
+from sqlmodel import Session, col, delete, select
+
+from april.config import RLInput, RunConfig
+from server.models import (
+    TERMINAL,
+    Artifact,
+    Episode,
+    Event,
+    Metric,
+    Run,
+    RunPublic,
+    RunStatus,
+    utcnow,
+)
+
+SORTABLE = ("id", "created_at", "started_at", "finished_at", "name", "status", "seed", "n", "m", "omega")
+
+
+# --- events -----------------------------------------------------------------------------------
+def add_event(session: Session, *, run_id: int | None, kind: str, data: dict[str, Any]) -> None:
+    """Append one event (the SSE log) in the caller's transaction."""
+    session.add(Event(run_id=run_id, kind=kind, data=json.dumps(data), created_at=time.time()))
+
+
+def events_after(
+    session: Session, *, after_id: int, run_id: int | None = None, limit: int = 1000
+) -> list[Event]:
+    """Events with id > ``after_id`` (optionally of one run), oldest first."""
+    q = select(Event).where(Event.id > after_id)
+    if run_id is not None:
+        q = q.where(Event.run_id == run_id)
+    return list(session.exec(q.order_by(col(Event.id)).limit(limit)))
+
+
+def last_event_id(session: Session) -> int:
+    """The id of the newest event (0 when there is none)."""
+    return int(session.exec(select(func.max(Event.id))).one() or 0)
+
+
+def prune_events(session: Session, *, keep: int) -> int:
+    """Delete all but the newest ``keep`` events; return how many went."""
+    newest = last_event_id(session)
+    result = session.exec(delete(Event).where(col(Event.id) <= newest - keep))  # type: ignore[call-overload]
+    return int(result.rowcount or 0)
+
+
+def _status_event(session: Session, run: Run) -> None:
+    add_event(
+        session,
+        run_id=run.id,
+        kind="status",
+        data={"run_id": run.id, "status": run.status, "error": run.error, "attempts": run.attempts},
+    )
+
+
+# --- runs -------------------------------------------------------------------------------------
+def run_columns(cfg: RunConfig) -> dict[str, Any]:
+    """The denormalised, filterable columns of a config (n, m, ω only where perception is used)."""
+    perceives = cfg.input != RLInput.gt
+    p = cfg.perception
+    return {
+        "name": cfg.name,
+        "group": cfg.group,
+        "env": str(cfg.env.name),
+        "input": str(cfg.input),
+        "n": p.n if perceives else None,
+        "m": p.m if perceives else None,
+        "omega": p.omega if perceives else None,
+        "seed": cfg.seed,
+    }
+
+
+def create_run(session: Session, *, cfg: RunConfig) -> Run:
+    """Store a validated config as a queued run."""
+    run = Run(**run_columns(cfg), config=cfg.model_dump_json())
+    session.add(run)
+    session.flush()
+    _status_event(session, run)
+    return run
+
+
+def get_run(session: Session, *, run_id: int) -> Run | None:
+    """One run by id, or None."""
+    return session.get(Run, run_id)
+
+
+def to_public(run: Run) -> RunPublic:
+    """The API view of a run row."""
+    return RunPublic.model_validate(run, from_attributes=True)
+
+
+def list_runs(
+    session: Session,
+    *,
+    status: Sequence[str] = (),
+    env: str | None = None,
+    input: str | None = None,
+    group: str | None = None,
+    n: int | None = None,
+    m: int | None = None,
+    omega: float | None = None,
+    name: str | None = None,
+    params: dict[str, Any] | None = None,
+    sort: str = "id",
+    descending: bool = True,
+    offset: int = 0,
+    limit: int = 50,
+) -> tuple[list[Run], int]:
+    """A filtered, sorted page of runs and the total count. ``params`` filters on any config field
+    by dotted path (``{"a2c.lr": 0.001}``) through SQLite's ``json_extract``."""
+    q = select(Run)
+    if status:
+        q = q.where(col(Run.status).in_(list(status)))
+    for column, value in ((Run.env, env), (Run.input, input), (Run.group, group), (Run.n, n), (Run.m, m)):
+        if value is not None:
+            q = q.where(column == value)
+    if omega is not None:
+        q = q.where(func.abs(col(Run.omega) - omega) < 1e-9)
+    if name:
+        q = q.where(col(Run.name).contains(name))
+    for i, (path, value) in enumerate((params or {}).items()):
+        q = q.where(
+            text(f"json_extract(run.config, :p{i}) = :v{i}").bindparams(
+                **{f"p{i}": f"$.{path}", f"v{i}": value}
+            )
+        )
+    count = session.exec(select(func.count()).select_from(q.subquery())).one()
+    order = getattr(Run, sort)
+    q = q.order_by(
+        col(order).desc() if descending else col(order).asc(),
+        col(Run.id).desc() if descending else col(Run.id),
+    )
+    return list(session.exec(q.offset(offset).limit(limit))), int(count)
+
+
+def claim_next_run(session: Session, *, executor: str) -> Run | None:
+    """Atomically move the oldest queued run to ``running`` (inside a BEGIN IMMEDIATE session)."""
+    run = session.exec(
+        select(Run).where(Run.status == RunStatus.queued).order_by(col(Run.id)).limit(1)
+    ).first()
+    if run is None:
+        return None
+    run.status = RunStatus.running
+    run.started_at = utcnow()
+    run.heartbeat_at = run.started_at
+    run.attempts += 1
+    run.executor = executor
+    run.error = None
+    session.add(run)
+    _status_event(session, run)
+    return run
+
+
+def set_status(
+    session: Session,
+    *,
+    run_id: int,
+    status: RunStatus,
+    error: str | None = None,
+    final: dict[str, float] | None = None,
+    worker: str | None = None,
+    only_from: Iterable[RunStatus] | None = None,
+) -> Run | None:
+    """Move a run to ``status`` (only from the states in ``only_from`` if given); None if not moved."""
+    run = session.get(Run, run_id)
+    if run is None or (only_from is not None and run.status not in set(only_from)):
+        return None
+    run.status = status
+    if error is not None:
+        run.error = error
+    if final is not None:
+        run.final = json.dumps(final)
+    if worker is not None:
+        run.worker = worker
+    if status in TERMINAL:
+        run.finished_at = utcnow()
+    if status == RunStatus.queued:
+        run.cancel_requested = False
+    session.add(run)
+    _status_event(session, run)
+    return run
+
+
+def request_cancel(session: Session, *, run: Run) -> Run:
+    """Cancel a queued run now; flag a running one for the dispatcher to stop."""
+    if run.status in (RunStatus.queued, RunStatus.interrupted):
+        run.status = RunStatus.cancelled
+        run.finished_at = utcnow()
+        _status_event(session, run)
+    elif run.status == RunStatus.running:
+        run.cancel_requested = True
+        add_event(
+            session,
+            run_id=run.id,
+            kind="status",
+            data={"run_id": run.id, "status": run.status, "cancel_requested": True},
+        )
+    session.add(run)
+    return run
+
+
+def retry_run(session: Session, *, run: Run) -> Run:
+    """Re-queue a finished run (it resumes from its last checkpoint)."""
+    run.status = RunStatus.queued
+    run.cancel_requested = False
+    run.finished_at = None
+    run.error = None
+    session.add(run)
+    _status_event(session, run)
+    return run
+
+
+def interrupt_orphans(session: Session) -> list[int]:
+    """Runs left ``running`` by a dead server become ``interrupted``, then ``queued`` (resume)."""
+    ids: list[int] = []
+    for run in session.exec(
+        select(Run).where(col(Run.status).in_([RunStatus.running, RunStatus.interrupted]))
+    ):
+        if run.status == RunStatus.running:
+            run.status = RunStatus.interrupted
+            _status_event(session, run)
+        run.status = RunStatus.queued
+        run.cancel_requested = False
+        session.add(run)
+        _status_event(session, run)
+        ids.append(int(run.id or 0))
+    return ids
+
+
+def delete_run(session: Session, *, run: Run) -> None:
+    """Delete a run and its metrics, episodes, artifacts and events (files are the caller's)."""
+    for table in (Metric, Episode, Artifact, Event):
+        session.exec(delete(table).where(table.run_id == run.id))  # type: ignore[call-overload]
+    session.delete(run)
+    add_event(session, run_id=None, kind="deleted", data={"run_id": run.id})
+
+
+def update_progress(session: Session, *, run_id: int, phase: str, fraction: float, message: str) -> None:
+    """Record a run's phase and progress (and its heartbeat)."""
+    session.exec(
+        update(Run)  # type: ignore[call-overload]
+        .where(col(Run.id) == run_id)
+        .values(phase=phase, progress=fraction, message=message, heartbeat_at=utcnow())
+    )
+    add_event(
+        session,
+        run_id=run_id,
+        kind="progress",
+        data={"run_id": run_id, "phase": phase, "fraction": fraction, "message": message},
+    )
+
+
+# --- metrics ----------------------------------------------------------------------------------
+def add_metrics(session: Session, *, run_id: int, points: Sequence[tuple[str, float, int, float]]) -> None:
+    """Insert (key, value, step, wall_time) points in one statement and announce them as one event."""
+    if not points:
+        return
+    session.connection().exec_driver_sql(
+        "INSERT INTO metric (run_id, key, step, value, wall_time) VALUES (?, ?, ?, ?, ?)",
+        [(run_id, k, int(s), float(v), float(t)) for k, v, s, t in points],
+    )
+    add_event(
+        session,
+        run_id=run_id,
+        kind="metrics",
+        data={"run_id": run_id, "points": [[k, s, v, t] for k, v, s, t in points]},
+    )
+
+
+def read_metrics(
+    engine: Engine,
+    *,
+    run_id: int,
+    keys: Sequence[str] = (),
+    since_step: int | None = None,
+    max_points: int | None = None,
+) -> tuple[dict[str, dict[str, list[float]]], bool]:
+    """Columnar series by key, ordered by step; each longer than ``max_points`` is strided down
+    (every k-th point, the last always kept). Raw driver SQL: 100k points in well under 300 ms."""
+    sql = "SELECT key, step, value, wall_time FROM metric WHERE run_id = ?"
+    args: list[Any] = [run_id]
+    if keys:
+        sql += f" AND key IN ({','.join('?' * len(keys))})"
+        args += list(keys)
+    if since_step is not None:
+        sql += " AND step > ?"
+        args.append(since_step)
+    sql += " ORDER BY key, step, id"
+    series: dict[str, dict[str, list[float]]] = {}
+    with engine.connect() as conn:
+        rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
+    for key, step, value, wall in rows:
+        s = series.get(key)
+        if s is None:
+            s = series[key] = {"steps": [], "values": [], "wall_time": []}
+        s["steps"].append(step)
+        s["values"].append(value)
+        s["wall_time"].append(wall)
+    downsampled = False
+    if max_points:
+        for key, s in series.items():
+            n = len(s["steps"])
+            if n > max_points:
+                stride = -(-n // max_points)
+                idx = list(range(0, n - 1, stride)) + [n - 1]
+                series[key] = {c: [v[i] for i in idx] for c, v in s.items()}
+                downsampled = True
+    return series, downsampled
+
+
+def metric_keys(session: Session, *, run_id: int) -> list[str]:
+    """The distinct metric keys a run has reported."""
+    return list(
+        session.exec(select(Metric.key).where(Metric.run_id == run_id).distinct().order_by(Metric.key))
+    )
+
+
+# --- episodes and artifacts -------------------------------------------------------------------
+def list_episodes(
+    session: Session, *, run_id: int, phase: str | None = None, offset: int = 0, limit: int = 100
+) -> list[Episode]:
+    """A run's episodes in report order, optionally of one phase."""
+    q = select(Episode).where(Episode.run_id == run_id)
+    if phase:
+        q = q.where(Episode.phase == phase)
+    return list(session.exec(q.order_by(col(Episode.id)).offset(offset).limit(limit)))
+
+
+def upsert_artifact(session: Session, *, run_id: int, name: str, path: str, size: int, sha256: str) -> None:
+    """Record (or replace) a run's artifact by name."""
+    art = session.exec(select(Artifact).where(Artifact.run_id == run_id, Artifact.name == name)).first()
+    if art is None:
+        art = Artifact(run_id=run_id, name=name, path=path, size=size, sha256=sha256)
+    else:
+        art.path, art.size, art.sha256, art.created_at = path, size, sha256, utcnow()
+    session.add(art)
+    add_event(session, run_id=run_id, kind="artifact", data={"run_id": run_id, "name": name, "size": size})
+
+
+def list_artifacts(session: Session, *, run_id: int) -> list[Artifact]:
+    """A run's artifacts by name."""
+    return list(session.exec(select(Artifact).where(Artifact.run_id == run_id).order_by(Artifact.name)))
+
+
+def get_artifact(session: Session, *, run_id: int, name: str) -> Artifact | None:
+    """One artifact of a run by name, or None."""
+    return session.exec(select(Artifact).where(Artifact.run_id == run_id, Artifact.name == name)).first()

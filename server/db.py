@@ -1,0 +1,135 @@
+"""The SQLite engine: WAL, ``busy_timeout``, ``BEGIN IMMEDIATE`` writes, versioned schema.
+
+Every process (the server and each worker) makes its own engine with :func:`make_engine`. Reads
+begin DEFERRED so they never wait for a writer (WAL readers see a snapshot); writes go through
+:func:`write_session`, whose transactions begin IMMEDIATE so two writers queue on the
+``busy_timeout`` instead of failing with "database is locked" when a read lock would need upgrading.
+
+The schema is made once, by :func:`init_db`, before any worker starts. ``schema_version`` holds the
+version; :data:`MIGRATIONS` upgrades an older database in place, so a newer server opens an older
+file without losing anything.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, event, inspect, text
+from sqlalchemy.engine import Connection
+from sqlmodel import Session, SQLModel, create_engine
+
+from server import models  # noqa: F401  (registers the tables)
+
+log = logging.getLogger(__name__)
+
+BUSY_TIMEOUT_MS = 30_000
+SCHEMA_VERSION = 2
+
+
+def make_engine(url: str) -> Engine:
+    """An engine whose connections use WAL, a 30 s busy timeout and foreign keys."""
+    if url.startswith("sqlite:///") and not url.endswith(":memory:"):
+        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    engine = create_engine(
+        url, connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_MS / 1000}, pool_size=20
+    )
+
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        # Autocommit at the driver level: SQLAlchemy's "begin" hook below emits BEGIN itself.
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute(f"PRAGMA busy_timeout={BUSY_TIMEOUT_MS}")
+        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Connection) -> None:
+        conn.exec_driver_sql(f"BEGIN {conn.get_execution_options().get('sqlite_begin', 'DEFERRED')}")
+
+    return engine
+
+
+def writer(engine: Engine) -> Engine:
+    """The same engine with transactions that begin IMMEDIATE (take the write lock up front)."""
+    return engine.execution_options(sqlite_begin="IMMEDIATE")
+
+
+@contextmanager
+def write_session(engine: Engine) -> Iterator[Session]:
+    """A short write transaction: ``BEGIN IMMEDIATE`` … ``COMMIT`` (rolled back on error)."""
+    with Session(writer(engine), expire_on_commit=False) as session:
+        with session.begin():
+            yield session
+
+
+@contextmanager
+def read_session(engine: Engine) -> Iterator[Session]:
+    """A read-only session (DEFERRED: sees one WAL snapshot, never blocks writers)."""
+    with Session(engine, expire_on_commit=False) as session:
+        yield session
+
+
+# --- schema versions --------------------------------------------------------------------------
+def _v2_run_heartbeat_and_episode_frames(conn: Connection) -> None:
+    """v2: runs get ``heartbeat_at``; episodes get ``frames_path`` (frames moved to .npz files)."""
+    cols = {c["name"] for c in inspect(conn).get_columns("run")}
+    if "heartbeat_at" not in cols:
+        conn.exec_driver_sql("ALTER TABLE run ADD COLUMN heartbeat_at DATETIME")
+    cols = {c["name"] for c in inspect(conn).get_columns("episode")}
+    if "frames_path" not in cols:
+        conn.exec_driver_sql("ALTER TABLE episode ADD COLUMN frames_path VARCHAR")
+
+
+# version → the step that brings a database from version-1 to version.
+MIGRATIONS: dict[int, Callable[[Connection], None]] = {2: _v2_run_heartbeat_and_episode_frames}
+
+
+def schema_version(engine: Engine) -> int | None:
+    """The version recorded in the database, or None for a database without the table."""
+    with engine.connect() as conn:
+        if not inspect(conn).has_table("schema_version"):
+            return None
+        row = conn.execute(text("SELECT version FROM schema_version WHERE id = 1")).first()
+        return int(row[0]) if row else None
+
+
+def init_db(engine: Engine) -> int:
+    """Create or upgrade the schema to :data:`SCHEMA_VERSION`; return the version found before (0: new).
+
+    A fresh file gets every table at the current version. An older file is migrated step by step
+    (each in its own IMMEDIATE transaction), then any table added since is created.
+    """
+    found = schema_version(engine)
+    with engine.connect() as conn:
+        has_runs = inspect(conn).has_table("run")
+    if found is None:
+        found = 1 if has_runs else 0  # a file from before the version table was v1
+    if found > SCHEMA_VERSION:
+        raise RuntimeError(
+            f"database schema version {found} is newer than this server's {SCHEMA_VERSION}: "
+            "upgrade april-lab, or point APRIL_DATABASE_URL at another file"
+        )
+    if found == 0:
+        SQLModel.metadata.create_all(engine)
+    else:
+        for version in range(found + 1, SCHEMA_VERSION + 1):
+            with writer(engine).begin() as conn:
+                MIGRATIONS[version](conn)
+            log.info("migrated database schema %d → %d", version - 1, version)
+        SQLModel.metadata.create_all(engine)  # tables new since `found`; existing ones are kept
+    with writer(engine).begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO schema_version (id, version) VALUES (1, :v) "
+                "ON CONFLICT(id) DO UPDATE SET version=:v"
+            ),
+            {"v": SCHEMA_VERSION},
+        )
+    return found

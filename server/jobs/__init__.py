@@ -1,0 +1,1 @@
+"""The job queue: a dispatcher claims queued runs from the database and hands them to an executor."""

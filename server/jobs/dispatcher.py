@@ -1,0 +1,166 @@
+"""The dispatcher: claims queued runs from the database and hands them to the executor.
+
+One thread in the server process. Each tick it (1) reaps jobs that ended and settles their runs,
+(2) forwards cancel requests, (3) claims queued runs (``BEGIN IMMEDIATE``, so two dispatchers never
+claim the same run) while fewer than ``concurrency`` execute. At start, runs a dead server left
+``running`` become ``interrupted`` and are re-queued; their worker resumes from the checkpoint in
+the run folder. At stop, executing runs are stopped and left ``interrupted`` for the next start.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+from sqlalchemy import Engine
+from sqlmodel import col, select
+
+from server import crud
+from server.db import read_session, write_session
+from server.jobs.executor import Executor, JobExit
+from server.jobs.worker import Job, log_tail
+from server.models import Run, RunStatus
+from server.settings import Settings
+
+log = logging.getLogger(__name__)
+
+EVENTS_KEPT = 200_000  # newest events kept for SSE replay (Last-Event-ID)
+
+
+class Dispatcher:
+    """Moves runs through queued → running → (the worker or the dispatcher) a final state."""
+
+    def __init__(self, settings: Settings, engine: Engine, executor: Executor) -> None:
+        self.settings, self.engine, self.executor = settings, engine, executor
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._ticks = 0
+
+    def job(self, run_id: int) -> Job:
+        """The job description of a run under these settings."""
+        return Job(
+            run_id=run_id,
+            database_url=self.settings.database_url,
+            artifacts_dir=str(self.settings.artifacts_dir),
+            log_tail_lines=self.settings.log_tail_lines,
+            watch_parent=self.executor.name == "local",
+        )
+
+    def recover(self) -> list[int]:
+        """Re-queue the runs a dead server left running (or interrupted); return their ids."""
+        with write_session(self.engine) as session:
+            ids = crud.interrupt_orphans(session)
+        if ids:
+            log.warning("re-queued interrupted runs %s (they resume from their last checkpoint)", ids)
+        return ids
+
+    def start(self) -> None:
+        """Recover orphans, then tick in a background thread."""
+        self.recover()
+        self._thread = threading.Thread(target=self._loop, name="april-dispatcher", daemon=True)
+        self._thread.start()
+
+    def wake(self) -> None:
+        """Tick now (a run was queued or a cancel requested)."""
+        self._wake.set()
+
+    def stop(self) -> None:
+        """Stop ticking; stop executing runs and leave them ``interrupted``."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        ids = self.executor.shutdown(self.settings.cancel_grace_s)
+        with write_session(self.engine) as session:
+            for run_id in ids:
+                crud.set_status(
+                    session,
+                    run_id=run_id,
+                    status=RunStatus.interrupted,
+                    error="server stopped while the run executed; it resumes at the next start",
+                    only_from=[RunStatus.running],
+                )
+        for exit_ in self.executor.poll():
+            self._settle(exit_)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.tick()
+            except Exception:
+                log.exception("dispatcher tick failed")
+            self._wake.wait(self.settings.poll_s)
+            self._wake.clear()
+
+    def tick(self) -> None:
+        """One pass: reap, forward cancels, claim."""
+        for exit_ in self.executor.poll():
+            self._settle(exit_)
+        active = self.executor.active()
+        if active:
+            with read_session(self.engine) as session:
+                flagged = session.exec(
+                    select(Run.id).where(col(Run.id).in_(active), Run.cancel_requested == True)  # noqa: E712
+                ).all()
+            for run_id in flagged:
+                self.executor.cancel(int(run_id), self.settings.cancel_grace_s)
+        while not self._stop.is_set() and len(self.executor.active()) < self.settings.concurrency:
+            with write_session(self.engine) as session:
+                run = crud.claim_next_run(session, executor=self.executor.name)
+                run_id = run.id if run else None
+            if run_id is None:
+                break
+            try:
+                worker = self.executor.submit(self.job(run_id))
+            except Exception as e:
+                log.exception("run %d: could not start", run_id)
+                with write_session(self.engine) as session:
+                    crud.set_status(
+                        session,
+                        run_id=run_id,
+                        status=RunStatus.failed,
+                        error=f"could not start a worker: {e}",
+                    )
+                continue
+            with write_session(self.engine) as session:
+                crud.set_status(
+                    session,
+                    run_id=run_id,
+                    status=RunStatus.running,
+                    worker=worker,
+                    only_from=[RunStatus.running],
+                )
+        self._ticks += 1
+        if self._ticks % 400 == 0:
+            with write_session(self.engine) as session:
+                crud.prune_events(session, keep=EVENTS_KEPT)
+
+    def _settle(self, exit_: JobExit) -> None:
+        """Decide the state of a run whose job ended without writing its own outcome."""
+        with write_session(self.engine) as session:
+            run = crud.get_run(session, run_id=exit_.run_id)
+            if run is None or run.status != RunStatus.running:
+                return  # the worker wrote succeeded/failed itself, or the run was deleted
+            if run.cancel_requested:
+                crud.set_status(
+                    session, run_id=run.id or 0, status=RunStatus.cancelled, error="cancelled by request"
+                )
+                log.info("run %d cancelled", exit_.run_id)
+                return
+            if self._stop.is_set():
+                crud.set_status(
+                    session,
+                    run_id=run.id or 0,
+                    status=RunStatus.interrupted,
+                    error="server stopped while the run executed",
+                )
+                return
+            tail = log_tail(self.settings.run_dir(exit_.run_id) / "run.log", self.settings.log_tail_lines)
+            crud.set_status(
+                session,
+                run_id=run.id or 0,
+                status=RunStatus.failed,
+                error=f"{exit_.reason}\n--- log tail ---\n{tail}",
+            )
+            log.warning("run %d failed: %s", exit_.run_id, exit_.reason)

@@ -1,0 +1,199 @@
+"""The job itself, run in a worker process: load the run's config, call the core, report to SQLite.
+
+:func:`run_job` is what every executor runs (a spawned process for ``local``, a task for ``ray``):
+``april.pipeline.run(cfg, DBSink(...), run_dir, resume=True)``. It writes the run's own outcome
+(``succeeded`` with the final metrics, or ``failed`` with the exception and the log tail). Killed
+from outside (cancel, SIGKILL, a dying server) it writes nothing more; the dispatcher decides.
+
+Everything the process prints, C-level crashes included, goes to ``<run_dir>/run.log``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+EXIT_CANCELLED = 143  # 128 + SIGTERM, as a shell would report it
+
+
+@dataclass(frozen=True)
+class Job:
+    """What a worker needs to run one run: the run id and where the database and artifacts are."""
+
+    run_id: int
+    database_url: str
+    artifacts_dir: str
+    log_tail_lines: int = 40
+    watch_parent: bool = True  # exit when the server process that spawned us is gone
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.artifacts_dir) / str(self.run_id)
+
+    @property
+    def log_path(self) -> Path:
+        return self.run_dir / "run.log"
+
+
+class Stopped(BaseException):
+    """Raised in the worker's main thread by SIGTERM: stop now, flush what was reported."""
+
+
+def log_tail(path: Path, lines: int = 40) -> str:
+    """The last ``lines`` lines of a log file ('' if it does not exist)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(f.tell() - 256 * lines, 0))
+            text = f.read().decode("utf-8", errors="replace")
+    except OSError:
+        return ""
+    return "\n".join(text.splitlines()[-lines:])
+
+
+@contextmanager
+def _logs_to(path: Path) -> Iterator[None]:
+    """Send fds 1 and 2 (Python and C output alike) and the root logger to ``path``; restore after."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    old_level = root.level
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(old_level)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        os.close(saved[0])
+        os.close(saved[1])
+
+
+def _watch_parent(ppid: int) -> None:
+    """Exit at once when the spawning server dies, so a restarted server never sees two workers."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != ppid:
+            logging.getLogger(__name__).error("server process %d is gone; worker exits", ppid)
+            os._exit(EXIT_CANCELLED)
+
+
+def _on_sigterm(_signum: int, _frame: Any) -> None:
+    raise Stopped("stopped by SIGTERM (cancel or server shutdown)")
+
+
+def run_job(job: Job) -> int:
+    """Run one run to its end; return the process exit code (0 done, 1 failed, 143 stopped)."""
+    with _logs_to(job.log_path):
+        if job.watch_parent:
+            threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, _on_sigterm)
+        return _run(job)
+
+
+def _run(job: Job) -> int:
+    from april.config import RunConfig
+    from server import crud
+    from server.db import make_engine, read_session, write_session
+    from server.jobs.sink import DBSink
+    from server.models import RunStatus
+
+    engine = make_engine(job.database_url)
+    with read_session(engine) as session:
+        run = crud.get_run(session, run_id=job.run_id)
+        if run is None:
+            log.error("run %d does not exist", job.run_id)
+            return 1
+        cfg = RunConfig.model_validate_json(run.config)
+    log.info("run %d (%s) starting, attempt %d, pid %d", job.run_id, cfg.name, run.attempts, os.getpid())
+    if run.attempts > 1:
+        _forget_after_checkpoint(engine, job, cfg)
+    sink = DBSink(engine, job.run_id, job.run_dir)
+    try:
+        from april.pipeline import run as pipeline_run
+
+        final = pipeline_run(cfg, sink, job.run_dir, resume=True)
+        sink.close()
+        with write_session(engine) as session:
+            crud.set_status(
+                session,
+                run_id=job.run_id,
+                status=RunStatus.succeeded,
+                final={k: float(v) for k, v in (final or {}).items()},
+                only_from=[RunStatus.running],
+            )
+        log.info("run %d succeeded: %s", job.run_id, final)
+        return 0
+    except Stopped as e:
+        log.warning("run %d: %s", job.run_id, e)
+        sink.close()
+        return EXIT_CANCELLED
+    except BaseException as e:  # noqa: BLE001 - every failure is reported, then the process ends
+        log.error("run %d failed:\n%s", job.run_id, traceback.format_exc())
+        try:
+            sink.close()
+        except Exception:
+            log.exception("run %d: final flush failed", job.run_id)
+        for h in logging.getLogger().handlers:
+            h.flush()
+        error = f"{type(e).__name__}: {e}\n--- log tail ---\n{log_tail(job.log_path, job.log_tail_lines)}"
+        with write_session(engine) as session:
+            crud.set_status(
+                session,
+                run_id=job.run_id,
+                status=RunStatus.failed,
+                error=error,
+                only_from=[RunStatus.running],
+            )
+        return 1
+    finally:
+        engine.dispose()
+
+
+def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> None:
+    """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
+    iteration, the final test episodes), so the database mirrors the run folder's checkpoint."""
+    from sqlalchemy import text
+
+    from april.pipeline import load_checkpoint
+    from server.db import write_session
+
+    ckpt = load_checkpoint(job.run_dir, cfg)
+    after = int(ckpt["iteration"]) if ckpt else -1
+    with write_session(engine) as session:
+        conn = session.connection()
+        conn.execute(
+            text("DELETE FROM metric WHERE run_id = :r AND step > :s"), {"r": job.run_id, "s": after}
+        )
+        conn.execute(text("DELETE FROM episode WHERE run_id = :r"), {"r": job.run_id})
+    log.info("run %d resumes after iteration %d (later metrics and test episodes dropped)", job.run_id, after)
+
+
+def main(job: Job) -> None:
+    """Entry point of a spawned worker process."""
+    sys.exit(run_job(job))

@@ -1,0 +1,228 @@
+"""SQLModel tables and API shapes: runs, metrics, episodes, artifacts, events (DESIGN.md "Data").
+
+The family habit of the full-stack FastAPI template: ``RunBase`` (shared columns) →
+``Run(table=True)`` (the row) → ``RunPublic`` (what the API returns). A run's whole RunConfig is
+kept as JSON in ``run.config``; the fields the UI filters and groups by (env, input, n, m, ω, seed,
+group) are copied into their own indexed columns when the run is made.
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import UTC, datetime
+from enum import StrEnum
+from typing import Any
+
+from pydantic import BaseModel, field_validator
+from sqlalchemy import Column, Index, Text, UniqueConstraint
+from sqlmodel import Field, SQLModel
+
+from april.config import RunConfig
+
+
+def utcnow() -> datetime:
+    """Now, timezone-aware UTC."""
+    return datetime.now(UTC)
+
+
+class RunStatus(StrEnum):
+    """The job state machine: queued → running → succeeded | failed | cancelled (| interrupted)."""
+
+    queued = "queued"
+    running = "running"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+    interrupted = "interrupted"  # the server died under it; re-queued at the next start
+
+
+TERMINAL = frozenset({RunStatus.succeeded, RunStatus.failed, RunStatus.cancelled})
+
+
+class RunBase(SQLModel):
+    """Columns shared by the table and the API: identity and the denormalised config fields."""
+
+    name: str = Field(max_length=200)
+    group: str = Field(default="", max_length=200, index=True)
+    env: str = Field(index=True)
+    input: str = Field(index=True)
+    n: int | None = Field(default=None, index=True)
+    m: int | None = Field(default=None, index=True)
+    omega: float | None = Field(default=None, index=True)
+    seed: int = 0
+
+
+class Run(RunBase, table=True):
+    """One run: its config, where it stands in the queue, its progress and final metrics."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    config: str = Field(sa_column=Column(Text, nullable=False))  # RunConfig JSON
+    status: str = Field(default=RunStatus.queued, index=True)
+    created_at: datetime = Field(default_factory=utcnow, index=True)
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    error: str | None = Field(default=None, sa_column=Column(Text))
+    phase: str = ""
+    progress: float = 0.0
+    message: str = ""
+    executor: str = ""
+    worker: str = ""  # pid (local) or task id (ray)
+    attempts: int = 0
+    cancel_requested: bool = False
+    final: str | None = Field(default=None, sa_column=Column(Text))  # JSON dict of final metrics
+    heartbeat_at: datetime | None = None
+
+
+class RunPublic(RunBase):
+    """A run as the API returns it (config and final metrics parsed)."""
+
+    id: int
+    status: RunStatus
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    error: str | None
+    phase: str
+    progress: float
+    message: str
+    executor: str
+    attempts: int
+    cancel_requested: bool
+    final: dict[str, float] | None
+    config: dict[str, Any]
+
+    @field_validator("final", "config", mode="before")
+    @classmethod
+    def _parse_json(cls, v: Any) -> Any:
+        return json.loads(v) if isinstance(v, str) else v
+
+
+class RunsPublic(SQLModel):
+    """A page of runs and the total count matching the filter."""
+
+    data: list[RunPublic]
+    count: int
+
+
+class Metric(SQLModel, table=True):
+    """One metric point (key, step, value) of a run; keys are the names in april/metrics.py."""
+
+    __table_args__ = (Index("ix_metric_run_key_step", "run_id", "key", "step"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")
+    key: str
+    step: int
+    value: float
+    wall_time: float
+
+
+class MetricSeries(BaseModel):
+    """Columnar points of one key: ``steps[i]`` goes with ``values[i]`` and ``wall_time[i]``."""
+
+    steps: list[int]
+    values: list[float]
+    wall_time: list[float]
+
+
+class MetricsPublic(BaseModel):
+    """Metric series of a run by key, the last step seen and whether series were downsampled."""
+
+    run_id: int
+    series: dict[str, MetricSeries]
+    last_step: int | None
+    downsampled: bool
+
+
+class Episode(SQLModel, table=True):
+    """One reported episode: its summary columns plus the full trajectory as JSON."""
+
+    __table_args__ = (Index("ix_episode_run_phase_index", "run_id", "phase", "index"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")
+    phase: str
+    index: int
+    length: int
+    success: bool
+    data: str = Field(sa_column=Column(Text, nullable=False))  # EpisodeRecord.to_json()
+    frames_path: str | None = None  # .npz under the run's artifacts folder
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class EpisodePublic(BaseModel):
+    """An episode as the API returns it; ``trajectory`` is the EpisodeRecord JSON when asked for."""
+
+    id: int
+    run_id: int
+    phase: str
+    index: int
+    length: int
+    success: bool
+    frames_path: str | None
+    trajectory: dict[str, Any] | None = None
+
+
+class Artifact(SQLModel, table=True):
+    """A file a run produced (checkpoint, frames, evaluation): path, size and sha256."""
+
+    __table_args__ = (UniqueConstraint("run_id", "name", name="uq_artifact_run_name"),)
+
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int = Field(foreign_key="run.id", ondelete="CASCADE", index=True)
+    name: str
+    path: str
+    size: int
+    sha256: str
+    created_at: datetime = Field(default_factory=utcnow)
+
+
+class ArtifactPublic(BaseModel):
+    """An artifact's record (the bytes are at ``GET /api/runs/{id}/artifacts/{name}``)."""
+
+    name: str
+    size: int
+    sha256: str
+    created_at: datetime
+
+
+class Event(SQLModel, table=True):
+    """The event log behind SSE: status changes, progress, metric batches. ``id`` is the SSE id."""
+
+    id: int | None = Field(default=None, primary_key=True)
+    run_id: int | None = Field(default=None, index=True)
+    kind: str  # "status" | "progress" | "metrics" | "episode" | "artifact"
+    data: str = Field(sa_column=Column(Text, nullable=False))
+    created_at: float
+
+
+class SchemaVersion(SQLModel, table=True):
+    """One row: the schema version this database has been migrated to."""
+
+    __tablename__ = "schema_version"
+
+    id: int = Field(default=1, primary_key=True)
+    version: int
+
+
+class SweepCreate(BaseModel):
+    """A grid over dotted config fields, expanded (cartesian product) into runs sharing ``group``.
+
+    ``grid`` maps a dotted field to its values, e.g. ``{"perception.omega": [0, 0.5, 1],
+    "seed": [0, 1, 2]}``; ``base`` is the config every point starts from. ``preset`` instead expands
+    a paper table (``table2`` or ``table3``) over ``seeds``.
+    """
+
+    group: str = ""
+    base: RunConfig = RunConfig()
+    grid: dict[str, list[Any]] = {}
+    preset: str | None = None
+    seeds: list[int] = []
+
+
+class SweepPublic(BaseModel):
+    """The runs a sweep made."""
+
+    group: str
+    count: int
+    runs: list[RunPublic]

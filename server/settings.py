@@ -1,0 +1,76 @@
+"""Server settings: pydantic-settings read from ``APRIL_*`` environment variables (or a ``.env`` file).
+
+Every field has a default that works on a laptop: the database is ``experiments.db`` at the repo
+root, artifacts go to ``artifacts/`` beside it, the API binds 127.0.0.1:8000 and viser 8080.
+Binding anything but loopback requires ``APRIL_TOKEN`` (checked by :func:`Settings.check`).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+WEB_DIST = REPO_ROOT / "web" / "dist"
+
+
+class Settings(BaseSettings):
+    """Everything the server reads from its environment (prefix ``APRIL_``)."""
+
+    model_config = SettingsConfigDict(env_prefix="APRIL_", env_file=".env", extra="ignore")
+
+    database_url: str = Field(
+        f"sqlite:///{REPO_ROOT / 'experiments.db'}",
+        description="SQLAlchemy URL of the SQLite database (made at first start).",
+    )
+    artifacts_dir: Path = Field(
+        REPO_ROOT / "artifacts", description="Folder for run logs, checkpoints and episode frames."
+    )
+    host: str = Field("127.0.0.1", description="Bind address; anything but loopback needs a token.")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port of the API and the web UI.")
+    viser_port: int = Field(8080, ge=0, le=65535, description="Port of the viser 3-D viewer.")
+    viewer: bool = Field(True, description="Start the 3-D viewer (if server.viewer is installed).")
+    executor: Literal["local", "ray"] = Field("local", description="Where runs execute.")
+    ray_address: str | None = Field(None, description="Ray cluster address for the `ray` executor.")
+    concurrency: int = Field(1, ge=1, le=256, description="Runs executing at once (1 on 2 cores).")
+    dispatcher: bool = Field(True, description="Run the job dispatcher in this server process.")
+    poll_s: float = Field(0.25, gt=0.0, le=10.0, description="Dispatcher poll interval in seconds.")
+    cancel_grace_s: float = Field(3.0, ge=0.0, le=60.0, description="SIGTERM→SIGKILL grace on cancel.")
+    token: str | None = Field(None, description="API token; required for every route but /api/health.")
+    cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins (none: off).")
+    web_dist: Path = Field(WEB_DIST, description="Built web UI served at / when the folder exists.")
+    log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
+
+    @property
+    def db_path(self) -> Path | None:
+        """The SQLite file behind ``database_url`` (None for in-memory)."""
+        prefix = "sqlite:///"
+        if not self.database_url.startswith(prefix) or self.database_url.endswith(":memory:"):
+            return None
+        return Path(self.database_url.removeprefix(prefix))
+
+    @property
+    def loopback(self) -> bool:
+        """Whether ``host`` is a loopback address (or ``localhost``)."""
+        if self.host == "localhost":
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+    def check(self) -> None:
+        """Refuse settings that would expose the API: a non-loopback host without a token."""
+        if not self.loopback and not self.token:
+            raise ValueError(
+                f"APRIL_HOST={self.host} is not loopback: set APRIL_TOKEN to a secret so every "
+                "route but /api/health requires it, or bind 127.0.0.1"
+            )
+
+    def run_dir(self, run_id: int) -> Path:
+        """The artifacts folder of one run: ``<artifacts_dir>/<run_id>``."""
+        return Path(self.artifacts_dir) / str(run_id)
