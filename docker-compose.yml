@@ -1,0 +1,44 @@
+# The dashboard plus a Ray head and workers: `docker compose up --scale ray-worker=4`.
+# The dashboard binds 0.0.0.0 inside its container, so every route but /api/health needs
+# APRIL_TOKEN (set it in the environment or an .env file beside this file).
+services:
+  dashboard:
+    build: .
+    image: april-lab:latest
+    command: ["april", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    environment:
+      APRIL_DATABASE_URL: sqlite:////data/experiments.db
+      APRIL_ARTIFACTS_DIR: /data/artifacts
+      APRIL_EXECUTOR: ray
+      APRIL_RAY_ADDRESS: ray-head:6379
+      APRIL_TOKEN: ${APRIL_TOKEN:?set APRIL_TOKEN to protect the dashboard}
+    ports:
+      - "127.0.0.1:8000:8000"
+      - "127.0.0.1:8080:8080"
+    volumes:
+      - april-data:/data
+    depends_on:
+      - ray-head
+
+  ray-head:
+    image: april-lab:latest
+    command: ["ray", "start", "--head", "--port=6379", "--dashboard-host=0.0.0.0", "--num-cpus=0", "--block"]
+    shm_size: 2gb
+    volumes:
+      - april-data:/data
+
+  ray-worker:
+    image: april-lab:latest
+    command: ["ray", "start", "--address=ray-head:6379", "--block"]
+    shm_size: 2gb
+    environment:
+      MUJOCO_GL: egl
+    volumes:
+      - april-data:/data
+    depends_on:
+      - ray-head
+    deploy:
+      replicas: 2
+
+volumes:
+  april-data:
