@@ -1,0 +1,117 @@
+/**
+ * A uPlot line chart that fits its container and takes new data in place (no re-creation per
+ * update, so live series stay cheap). Optional std bands fill between an upper and a lower series.
+ */
+
+import uPlot from "uplot";
+import "uplot/dist/uPlot.min.css";
+
+export const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2", "#be185d", "#4d7c0f"];
+
+export interface LineSpec {
+  label: string;
+  color: string;
+  /** a band edge: drawn thin and dashed, hidden from the legend's values */
+  edge?: boolean;
+}
+
+export interface ChartOptions {
+  title: string;
+  xLabel: string;
+  lines: LineSpec[];
+  /** pairs of series indices (1-based, as uPlot counts) to fill between: [upper, lower] */
+  bands?: [number, number][];
+  height?: number;
+}
+
+function alpha(hex: string, a: number): string {
+  const n = parseInt(hex.slice(1), 16);
+  return `rgba(${(n >> 16) & 255},${(n >> 8) & 255},${n & 255},${a})`;
+}
+
+export class Chart {
+  readonly el: HTMLElement;
+  private plot: uPlot | null = null;
+  private observer: ResizeObserver;
+  private data: uPlot.AlignedData = [[]];
+
+  constructor(
+    parent: HTMLElement,
+    private opts: ChartOptions,
+  ) {
+    this.el = document.createElement("figure");
+    this.el.className = "chart";
+    this.el.setAttribute("aria-label", opts.title);
+    parent.append(this.el);
+    this.observer = new ResizeObserver(() => this.resize());
+    this.observer.observe(this.el);
+  }
+
+  private width(): number {
+    return Math.max(this.el.clientWidth, 200);
+  }
+
+  private build(): void {
+    const { opts } = this;
+    const series: uPlot.Series[] = [
+      { label: opts.xLabel },
+      ...opts.lines.map((l) => ({
+        label: l.label,
+        stroke: l.edge ? alpha(l.color, 0.35) : l.color,
+        width: l.edge ? 1 : 1.5,
+        dash: l.edge ? [4, 4] : undefined,
+        spanGaps: true,
+        points: { show: (u: uPlot) => (u.data[0]?.length ?? 0) < 40 },
+        value: l.edge ? () => "" : undefined,
+      })),
+    ];
+    const bands: uPlot.Band[] = (opts.bands ?? []).map(([hi, lo]) => ({
+      series: [hi, lo],
+      fill: alpha(opts.lines[hi - 1]?.color ?? "#888888", 0.15),
+    }));
+    this.plot = new uPlot(
+      {
+        title: opts.title,
+        width: this.width(),
+        height: opts.height ?? 200,
+        series,
+        bands,
+        scales: { x: { time: false } },
+        axes: [{ label: opts.xLabel, size: 40 }, { size: 56 }],
+        legend: { live: true },
+        cursor: { drag: { x: true, y: false } },
+      },
+      this.data,
+      this.el,
+    );
+  }
+
+  /** Replace the data (x first, then one array per line); created on first data. */
+  setData(data: uPlot.AlignedData): void {
+    this.data = data;
+    if (!this.plot) this.build();
+    else this.plot.setData(data);
+  }
+
+  /** Change the lines (e.g. the x label or the set of groups): rebuilds the plot. */
+  setLines(lines: LineSpec[], bands?: [number, number][], xLabel?: string): void {
+    this.opts = { ...this.opts, lines, bands, xLabel: xLabel ?? this.opts.xLabel };
+    this.plot?.destroy();
+    this.plot = null;
+  }
+
+  points(): number {
+    return this.data[0]?.length ?? 0;
+  }
+
+  private resize(): void {
+    if (this.plot && Math.abs(this.plot.width - this.width()) > 2)
+      this.plot.setSize({ width: this.width(), height: this.opts.height ?? 200 });
+  }
+
+  destroy(): void {
+    this.observer.disconnect();
+    this.plot?.destroy();
+    this.el.remove();
+  }
+}

@@ -1,0 +1,219 @@
+/**
+ * Launch page: a RunConfig form built from GET /api/config/schema, filled from a paper-row preset
+ * (GET /api/presets) if asked, sent as one run (POST /api/runs) or as a sweep over lists of ω, m, n
+ * and seeds (POST /api/sweeps); "Reproduce Table 2 / 3" queue a paper table's rows over seeds.
+ * The server's 422 messages appear under the field they name.
+ */
+
+import { ApiError, get, post } from "../api";
+import { esc } from "../dom";
+import { clearErrors, formHtml, readValues, resetValues, showErrors, writeValues } from "../form";
+import type { Route } from "../router";
+import { type Field, flattenConfig, parseList, schemaToSections, sparseConfig } from "../schema";
+import { configSchema, errorBox } from "../shared";
+import type { Run } from "../types";
+
+interface Preset {
+  id: string;
+  table: number;
+  label: string;
+  paper_avg_len: number;
+  config: Record<string, unknown>;
+}
+
+interface SweepResult {
+  group: string;
+  count: number;
+  runs: Run[];
+}
+
+/** Sweep axes: the dotted grid key, the label, whether values are integers. */
+const AXES: [string, string, boolean][] = [
+  ["perception.omega", "ω values", false],
+  ["perception.m", "m values", true],
+  ["perception.n", "n values", true],
+  ["seed", "seeds", true],
+];
+
+export function mountLaunch(root: HTMLElement, route: Route): () => void {
+  root.innerHTML = `
+    <section class="page launch-page">
+      <div class="page-head"><h1>Launch</h1></div>
+      <div class="load-error"></div>
+      <div class="launch-tools">
+        <label>Preset (paper row) <select class="preset"><option value="">— defaults —</option></select></label>
+        <fieldset class="reproduce"><legend>Reproduce a paper table</legend>
+          <label>seeds <input class="repro-seeds" value="0-2" size="8" aria-describedby="repro-help"></label>
+          <button type="button" data-table="table2">Reproduce Table 2</button>
+          <button type="button" data-table="table3">Reproduce Table 3</button>
+          <small id="repro-help" class="help">Queues every row of the table (default budget) for each seed, as group table2 / table3.</small>
+          <p class="field-error repro-error" role="alert"></p>
+        </fieldset>
+      </div>
+      <form class="launch" novalidate aria-label="Run configuration">
+        <fieldset class="mode"><legend>Mode</legend>
+          <label><input type="radio" name="__mode" value="single" checked> single run</label>
+          <label><input type="radio" name="__mode" value="sweep"> sweep (a group of runs)</label>
+        </fieldset>
+        <fieldset class="sweep" hidden><legend>Sweep axes (comma lists; seeds may be a range like 0-4)</legend>
+          <div class="grid">${AXES.map(
+            ([key, label, int]) =>
+              `<div class="field" data-path="grid.${key}"><label for="g-${key.replace(".", "-")}">${esc(label)}</label>` +
+              `<input id="g-${key.replace(".", "-")}" name="__grid.${key}" inputmode="${int ? "numeric" : "decimal"}" placeholder="not swept" aria-describedby="ge-${key.replace(".", "-")}">` +
+              `<p class="field-error" id="ge-${key.replace(".", "-")}" role="alert"></p></div>`,
+          ).join("")}</div>
+          <p class="sweep-count" aria-live="polite"></p>
+        </fieldset>
+        <div class="form-body"><p class="loading">loading the config schema…</p></div>
+        <div class="form-errors" role="alert"></div>
+        <div class="buttons">
+          <button type="submit" class="primary">Launch</button>
+          <button type="button" class="reset">Reset to defaults</button>
+        </div>
+        <p class="launch-result" role="status" aria-live="polite"></p>
+      </form>
+    </section>`;
+
+  const $ = <T extends Element>(sel: string) => root.querySelector(sel) as T;
+  const form = $<HTMLFormElement>("form.launch");
+  const presetSel = $<HTMLSelectElement>("select.preset");
+  let fields: Field[] = [];
+  let presets: Preset[] = [];
+  let busy = false;
+
+  const mode = () => (form.elements.namedItem("__mode") as RadioNodeList).value as "single" | "sweep";
+
+  function grid(): { grid: Record<string, number[]>; errors: Record<string, string> } {
+    const g: Record<string, number[]> = {};
+    const errors: Record<string, string> = {};
+    for (const [key, , int] of AXES) {
+      const text = (form.elements.namedItem(`__grid.${key}`) as HTMLInputElement).value.trim();
+      if (!text) continue;
+      const parsed = parseList(text, int);
+      if (Array.isArray(parsed)) g[key] = parsed;
+      else errors[key] = parsed.error;
+    }
+    return { grid: g, errors };
+  }
+
+  function updateSweepCount(): void {
+    const { grid: g } = grid();
+    const n = Object.values(g).reduce((a, v) => a * Math.max(v.length, 1), 1);
+    $(".sweep-count").textContent = Object.keys(g).length ? `${n} run${n === 1 ? "" : "s"} in the group` : "";
+  }
+
+  form.addEventListener("change", (e) => {
+    if ((e.target as HTMLInputElement).name === "__mode") ($("fieldset.sweep") as HTMLElement).hidden = mode() !== "sweep";
+  });
+  form.addEventListener("input", updateSweepCount);
+
+  Promise.all([configSchema(), get<Preset[]>("/api/presets").catch((e: ApiError) => e)])
+    .then(([schema, pr]) => {
+      fields = schemaToSections(schema).flatMap((s) => s.fields);
+      $(".form-body").innerHTML = formHtml(schemaToSections(schema));
+      if (pr instanceof ApiError) {
+        $(".load-error").innerHTML = errorBox(`presets: ${pr.message}`);
+      } else {
+        presets = pr;
+        presetSel.insertAdjacentHTML(
+          "beforeend",
+          presets.map((p) => `<option value="${esc(p.id)}">${esc(p.label)} — paper ${p.paper_avg_len}</option>`).join(""),
+        );
+      }
+      const want = route.query.get("preset");
+      if (want && presets.some((p) => p.id === want)) {
+        presetSel.value = want;
+        applyPreset();
+      }
+      root.dataset.ready = "1";
+    })
+    .catch((e: Error) => {
+      $(".form-body").innerHTML = errorBox(`Could not load the config schema: ${e.message}`);
+    });
+
+  function applyPreset(): void {
+    resetValues(form, fields);
+    const p = presets.find((x) => x.id === presetSel.value);
+    if (p) writeValues(form, fields, flattenConfig(fields, p.config));
+    clearErrors(form);
+  }
+  presetSel.addEventListener("change", applyPreset);
+  $(".reset").addEventListener("click", () => {
+    presetSel.value = "";
+    applyPreset();
+  });
+
+  function showFailure(e: unknown, offset = ""): void {
+    const box = $(".form-errors");
+    if (!(e instanceof ApiError)) {
+      box.innerHTML = errorBox(String(e));
+      return;
+    }
+    // sweep errors name the base config as `base.perception.m`; strip it to reach the field
+    const fieldsErr: Record<string, string[]> = {};
+    for (const [p, m] of Object.entries(e.fields)) fieldsErr[offset && p.startsWith(offset) ? p.slice(offset.length) : p] = m;
+    const unplaced = Object.keys(e.fields).length ? showErrors(form, fieldsErr) : { "": [e.message] };
+    const lines = Object.entries(unplaced).map(([p, m]) => `${p ? `${p}: ` : ""}${m.join("; ")}`);
+    const placed = Object.keys(fieldsErr).length - Object.keys(unplaced).length;
+    box.innerHTML =
+      (placed ? `<p>The server refused the config (HTTP ${e.status}); see the marked fields.</p>` : "") +
+      (lines.length ? errorBox(lines.join("\n")) : "");
+  }
+
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    if (busy || !fields.length) return;
+    clearErrors(form);
+    $(".form-errors").innerHTML = "";
+    const result = $(".launch-result");
+    result.textContent = "";
+    const body = sparseConfig(fields, readValues(form, fields));
+    busy = true;
+    try {
+      if (mode() === "single") {
+        const run = await post<Run>("/api/runs", body);
+        result.innerHTML = `Queued run <a href="#/runs/${run.id}">#${run.id} ${esc(run.name)}</a>.`;
+        location.hash = "#/runs";
+      } else {
+        const { grid: g, errors } = grid();
+        for (const [k, msg] of Object.entries(errors)) $(`#ge-${k.replace(".", "-")}`).textContent = msg;
+        if (Object.keys(errors).length) return;
+        if (!Object.keys(g).length) {
+          $(".form-errors").innerHTML = errorBox("sweep: give at least one list of values (ω, m, n or seeds)");
+          return;
+        }
+        const group = String((body as { group?: string }).group ?? "");
+        const res = await post<SweepResult>("/api/sweeps", { group, base: body, grid: g });
+        result.innerHTML = `Queued ${res.count} runs in group <b>${esc(res.group)}</b>.`;
+        location.hash = `#/runs?group=${encodeURIComponent(res.group)}`;
+      }
+    } catch (err) {
+      showFailure(err, mode() === "sweep" ? "base." : "");
+    } finally {
+      busy = false;
+    }
+  });
+
+  root.querySelector(".reproduce")?.addEventListener("click", async (e) => {
+    const btn = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-table]");
+    if (!btn) return;
+    const errEl = $(".repro-error");
+    errEl.textContent = "";
+    const seeds = parseList($<HTMLInputElement>(".repro-seeds").value, true);
+    if (!Array.isArray(seeds) || !seeds.length) {
+      errEl.textContent = Array.isArray(seeds) ? "give at least one seed" : seeds.error;
+      return;
+    }
+    btn.disabled = true;
+    try {
+      const res = await post<SweepResult>("/api/sweeps", { preset: btn.dataset.table, seeds });
+      location.hash = `#/runs?group=${encodeURIComponent(res.group)}`;
+    } catch (err) {
+      errEl.textContent = err instanceof Error ? err.message : String(err);
+    } finally {
+      btn.disabled = false;
+    }
+  });
+
+  return () => {};
+}

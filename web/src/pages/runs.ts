@@ -1,0 +1,359 @@
+/**
+ * Runs page: every run in a table, live through SSE (/api/events): filter by status, env, group and
+ * config fields (applied by the server), sort by any column, select several to compare, and cancel,
+ * retry or delete (with confirmation). A failed action's error shows in that run's row.
+ */
+
+import { ApiError, del, get, post, withQuery } from "../api";
+import { esc, rafBatch, throttle } from "../dom";
+import { fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
+import { type Route, setQuery } from "../router";
+import {
+  duration,
+  filterQuery,
+  finalLen,
+  finalSuccess,
+  matches,
+  mergeEvent,
+  parseRunsQuery,
+  type RunFilter,
+  runsQueryString,
+  type SortKey,
+  sortRuns,
+} from "../runs_model";
+import { configSchema, confirmDialog, enumOf, errorBox, progressBar, statusBadge } from "../shared";
+import { subscribe } from "../sse";
+import { ACTIVE, type Run, type RunsPage, STATUSES } from "../types";
+
+const PAGE = 500;
+
+const COLUMNS: [SortKey | null, string][] = [
+  [null, ""],
+  ["id", "#"],
+  ["name", "name / group"],
+  ["env", "env"],
+  ["input", "RL input"],
+  ["n", "n"],
+  ["m", "m"],
+  ["omega", "ω"],
+  ["seed", "seed"],
+  ["status", "status"],
+  ["progress", "progress"],
+  ["final_len", "avg ep. length"],
+  ["final_success", "success"],
+  ["started", "started"],
+  ["duration", "duration"],
+  [null, "actions"],
+];
+
+/** server sort field (crud.SORTABLE) for each column the API sorts by; the rest sort here only */
+const SERVER_SORT: Partial<Record<SortKey, string>> = {
+  id: "id",
+  name: "name",
+  n: "n",
+  m: "m",
+  omega: "omega",
+  seed: "seed",
+  status: "status",
+  started: "started_at",
+};
+
+function actionButtons(r: Run): string {
+  const b: string[] = [];
+  if (r.status === "queued" || r.status === "running")
+    b.push(`<button type="button" data-act="cancel" aria-label="cancel run ${r.id}">cancel</button>`);
+  if (r.status === "failed" || r.status === "cancelled" || r.status === "interrupted")
+    b.push(`<button type="button" data-act="retry" aria-label="retry run ${r.id}">retry</button>`);
+  b.push(`<button type="button" data-act="delete" class="danger" aria-label="delete run ${r.id}">delete</button>`);
+  return b.join("");
+}
+
+function rowHtml(r: Run, selected: boolean, actionError: string | undefined): string {
+  const err = actionError ?? (r.status === "failed" && r.error ? r.error.split("\n")[0] : "");
+  return (
+    `<tr data-id="${r.id}" data-status="${esc(r.status)}">` +
+    `<td><input type="checkbox" aria-label="select run ${r.id}" ${selected ? "checked" : ""}></td>` +
+    `<td class="num">${r.id}</td>` +
+    `<td><a href="#/runs/${r.id}">${esc(r.name)}</a>${r.group ? `<div class="sub">${esc(r.group)}</div>` : ""}</td>` +
+    `<td>${esc(r.env)}</td><td>${esc(r.input)}</td>` +
+    `<td class="num">${fmtNum(r.n)}</td><td class="num">${fmtNum(r.m)}</td><td class="num">${fmtNum(r.omega)}</td>` +
+    `<td class="num">${r.seed}</td>` +
+    `<td class="status">${statusBadge(r.status)}${err ? `<div class="run-error" role="alert" title="${esc(r.error ?? err)}">${esc(err)}</div>` : ""}</td>` +
+    `<td class="prog">${progressBar(r)}</td>` +
+    `<td class="num">${fmtNum(finalLen(r))}</td><td class="num">${fmtPct(finalSuccess(r))}</td>` +
+    `<td>${fmtTime(r.started_at)}</td><td class="num dur">${fmtDuration(duration(r))}</td>` +
+    `<td class="actions">${actionButtons(r)}</td></tr>`
+  );
+}
+
+export function mountRuns(root: HTMLElement, route: Route): () => void {
+  let { filter, sort } = parseRunsQuery(route.query);
+  let runs = new Map<number, Run>();
+  let order: number[] = [];
+  let total = 0;
+  const selected = new Set<number>();
+  const actionErrors = new Map<number, string>();
+  const dirty = new Set<number>();
+  let loadError = "";
+  let abort: AbortController | null = null;
+
+  root.innerHTML = `
+    <section class="page runs-page">
+      <div class="page-head">
+        <h1>Runs <span class="count" aria-live="polite"></span></h1>
+        <div class="head-actions">
+          <a class="button" href="#/launch">Launch…</a>
+          <button type="button" class="compare-btn" disabled>Compare selected</button>
+        </div>
+      </div>
+      <form class="filters" aria-label="Filter runs">
+        <label>status <select name="status"><option value="">any</option>${STATUSES.map((s) => `<option>${s}</option>`).join("")}</select></label>
+        <label>env <select name="env"><option value="">any</option></select></label>
+        <label>RL input <select name="input"><option value="">any</option></select></label>
+        <label>group <input name="group" list="groups" size="14" autocomplete="off"></label>
+        <label>n <input name="n" type="number" min="1" step="1" inputmode="numeric"></label>
+        <label>m <input name="m" type="number" min="0" step="1" inputmode="numeric"></label>
+        <label>ω <input name="omega" type="number" min="0" step="any" inputmode="decimal"></label>
+        <button type="reset">clear</button>
+        <datalist id="groups"></datalist>
+      </form>
+      <div class="load-error"></div>
+      <div class="table-wrap">
+        <table class="runs">
+          <thead><tr>${COLUMNS.map(([k, label]) =>
+            k ? `<th scope="col" data-sort="${k}"><button type="button">${esc(label)}</button></th>` : `<th scope="col">${esc(label)}</th>`,
+          ).join("")}</tr></thead>
+          <tbody></tbody>
+        </table>
+      </div>
+      <p class="more" hidden><button type="button" class="load-more">Load more</button></p>
+    </section>`;
+
+  const $ = <T extends Element>(sel: string) => root.querySelector(sel) as T;
+  const tbody = $<HTMLTableSectionElement>("tbody");
+  const form = $<HTMLFormElement>("form.filters");
+  const compareBtn = $<HTMLButtonElement>(".compare-btn");
+
+  for (const [k, v] of Object.entries(filter)) {
+    const el = form.elements.namedItem(k) as HTMLInputElement | null;
+    if (el) el.value = v;
+  }
+  configSchema()
+    .then((schema) => {
+      const fill = (name: string, values: string[]) => {
+        const sel = form.elements.namedItem(name) as HTMLSelectElement;
+        sel.insertAdjacentHTML("beforeend", values.map((v) => `<option>${esc(v)}</option>`).join(""));
+        sel.value = filter[name as keyof RunFilter] ?? "";
+      };
+      fill("env", enumOf(schema, "EnvName"));
+      fill("input", enumOf(schema, "RLInput"));
+    })
+    .catch((e: ApiError) => {
+      loadError = `config schema: ${e.message}`;
+      drawHead();
+    });
+
+  function drawHead(): void {
+    $(".count").textContent = `(${order.length}${total > order.length ? ` of ${total}` : ""})`;
+    $(".load-error").innerHTML = loadError ? errorBox(loadError) : "";
+    ($(".more") as HTMLElement).hidden = total <= order.length;
+    compareBtn.disabled = selected.size < 1;
+    compareBtn.textContent = `Compare selected${selected.size ? ` (${selected.size})` : ""}`;
+    for (const th of root.querySelectorAll<HTMLElement>("th[data-sort]")) {
+      const on = th.dataset.sort === sort.key;
+      th.setAttribute("aria-sort", on ? (sort.desc ? "descending" : "ascending") : "none");
+    }
+    const groups = new Set([...runs.values()].map((r) => r.group).filter(Boolean));
+    $("#groups").innerHTML = [...groups].map((g) => `<option value="${esc(g)}">`).join("");
+  }
+
+  function drawAll(): void {
+    order = sortRuns([...runs.values()], sort).map((r) => r.id);
+    tbody.innerHTML = order
+      .map((id) => rowHtml(runs.get(id) as Run, selected.has(id), actionErrors.get(id)))
+      .join("");
+    dirty.clear();
+    drawHead();
+  }
+
+  const drawDirty = rafBatch(() => {
+    for (const id of dirty) {
+      const tr = tbody.querySelector(`tr[data-id="${id}"]`);
+      const r = runs.get(id);
+      if (!tr || !r) continue;
+      tr.outerHTML = rowHtml(r, selected.has(id), actionErrors.get(id));
+    }
+    dirty.clear();
+  });
+
+  async function load(append = false): Promise<void> {
+    abort?.abort();
+    abort = new AbortController();
+    const serverSort = SERVER_SORT[sort.key];
+    const url = withQuery("/api/runs", {
+      ...filterQuery(filter),
+      sort: serverSort ?? "id",
+      order: serverSort && !sort.desc ? "asc" : "desc",
+      limit: PAGE,
+      offset: append ? runs.size : 0,
+    });
+    try {
+      const t0 = performance.now();
+      const page = await get<RunsPage>(url, abort.signal);
+      if (!append) runs = new Map();
+      for (const r of page.data) runs.set(r.id, r);
+      total = page.count;
+      loadError = "";
+      drawAll();
+      root.dataset.loadedMs = String(Math.round(performance.now() - t0));
+      root.dataset.ready = "1";
+    } catch (e) {
+      if ((e as Error).name === "AbortError") return;
+      loadError = `Could not load runs: ${(e as Error).message}`;
+      drawHead();
+    }
+  }
+
+  const reload = throttle(() => void load(), 1000);
+
+  function onFilter(): void {
+    const fd = new FormData(form);
+    filter = {};
+    for (const [k, v] of fd.entries()) if (String(v).trim()) filter[k as keyof RunFilter] = String(v).trim();
+    setQuery("runs", runsQueryString(filter, sort));
+    void load();
+  }
+  let debounce: ReturnType<typeof setTimeout> | undefined;
+  form.addEventListener("input", () => {
+    clearTimeout(debounce);
+    debounce = setTimeout(onFilter, 250);
+  });
+  form.addEventListener("reset", () => setTimeout(onFilter, 0));
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    onFilter();
+  });
+
+  $("thead").addEventListener("click", (e) => {
+    const th = (e.target as HTMLElement).closest<HTMLElement>("th[data-sort]");
+    if (!th) return;
+    const key = th.dataset.sort as SortKey;
+    sort = { key, desc: sort.key === key ? !sort.desc : key === "id" || key === "started" };
+    setQuery("runs", runsQueryString(filter, sort));
+    if (total > runs.size && SERVER_SORT[key]) void load();
+    else drawAll();
+  });
+
+  $(".load-more").addEventListener("click", () => void load(true));
+  compareBtn.addEventListener("click", () => {
+    location.hash = `#/compare?ids=${[...selected].sort((a, b) => a - b).join(",")}`;
+  });
+
+  async function act(id: number, action: string): Promise<void> {
+    const r = runs.get(id);
+    if (!r) return;
+    if (action === "delete" && !(await confirmDialog(`Delete run ${id} "${r.name}" with its metrics and artifacts?`, "Delete")))
+      return;
+    actionErrors.delete(id);
+    try {
+      if (action === "delete") {
+        await del(`/api/runs/${id}`);
+        runs.delete(id);
+        selected.delete(id);
+        total = Math.max(0, total - 1);
+        drawAll();
+        return;
+      }
+      const updated = await post<Run>(`/api/runs/${id}/${action}`);
+      if (updated && typeof updated === "object" && "id" in updated) {
+        if (updated.id === id) runs.set(id, updated);
+        else runs.set(updated.id, updated); // a retry may make a new run
+      }
+      drawAll();
+    } catch (e) {
+      actionErrors.set(id, `${action} failed: ${(e as Error).message}`);
+      dirty.add(id);
+      drawDirty();
+    }
+  }
+
+  tbody.addEventListener("click", (e) => {
+    const t = e.target as HTMLElement;
+    const tr = t.closest<HTMLElement>("tr[data-id]");
+    if (!tr) return;
+    const id = Number(tr.dataset.id);
+    if (t instanceof HTMLInputElement && t.type === "checkbox") {
+      if (t.checked) selected.add(id);
+      else selected.delete(id);
+      drawHead();
+      return;
+    }
+    const btn = t.closest<HTMLButtonElement>("button[data-act]");
+    if (btn) void act(id, btn.dataset.act as string);
+  });
+
+  const unsubscribe = subscribe("/api/events", (ev) => {
+    if (ev.kind === "ready") {
+      startLoad();
+      return;
+    }
+    const id = Number(ev.data.run_id ?? (ev.data.run as Run | undefined)?.id);
+    if (!Number.isFinite(id)) return;
+    if (ev.kind === "deleted") {
+      if (runs.delete(id)) drawAll();
+      return;
+    }
+    if (ev.kind !== "status" && ev.kind !== "progress" && ev.kind !== "created") return;
+    const r = runs.get(id);
+    if (!r) {
+      reload(); // a new run (or one outside what was loaded): let the server filter and sort it
+      return;
+    }
+    const next = mergeEvent(r, ev.data);
+    if (!next) return;
+    runs.set(id, next);
+    if (!matches(next, filter)) {
+      runs.delete(id);
+      drawAll();
+    } else if (ev.kind === "status") {
+      // a status change can end a run: fetch it whole (final metrics, error) and re-sort
+      get<Run>(`/api/runs/${id}`)
+        .then((full) => {
+          runs.set(id, full);
+          drawAll();
+        })
+        .catch(() => {
+          dirty.add(id);
+          drawDirty();
+        });
+    } else {
+      dirty.add(id);
+      drawDirty();
+    }
+  });
+
+  // running rows' durations tick once a second
+  const ticker = setInterval(() => {
+    for (const r of runs.values()) {
+      if (!ACTIVE.has(r.status) || !r.started_at) continue;
+      const cell = tbody.querySelector(`tr[data-id="${r.id}"] td.dur`);
+      if (cell) cell.textContent = fmtDuration(duration(r));
+    }
+  }, 1000);
+
+  // load once the stream is ready (so no change falls between the two); if it never opens, load anyway
+  let started = false;
+  function startLoad(): void {
+    if (started) return;
+    started = true;
+    void load();
+  }
+  const fallback = setTimeout(startLoad, 1500);
+
+  return () => {
+    clearTimeout(fallback);
+    unsubscribe();
+    clearInterval(ticker);
+    abort?.abort();
+  };
+}

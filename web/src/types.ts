@@ -1,0 +1,74 @@
+/** The API's shapes, as server/models.py defines them (RunPublic, RunsPublic, MetricsPublic, …). */
+
+export type RunStatus = "queued" | "running" | "succeeded" | "failed" | "cancelled" | "interrupted";
+
+export const STATUSES: RunStatus[] = ["queued", "running", "succeeded", "failed", "cancelled", "interrupted"];
+export const ACTIVE: ReadonlySet<string> = new Set(["queued", "running", "interrupted"]);
+
+export interface Run {
+  id: number;
+  name: string;
+  group: string;
+  env: string;
+  input: string;
+  n: number | null;
+  m: number | null;
+  omega: number | null;
+  seed: number;
+  status: RunStatus;
+  created_at: string;
+  started_at: string | null;
+  finished_at: string | null;
+  error: string | null;
+  phase: string;
+  progress: number;
+  message: string;
+  executor: string;
+  attempts: number;
+  cancel_requested: boolean;
+  final: Record<string, number> | null;
+  config: Record<string, unknown>;
+}
+
+export interface RunsPage {
+  data: Run[];
+  count: number;
+}
+
+export interface MetricSeriesWire {
+  steps: number[];
+  values: number[];
+  wall_time: number[];
+}
+
+export interface MetricsPage {
+  run_id: number;
+  series: Record<string, MetricSeriesWire>;
+  last_step: number | null;
+  downsampled: boolean;
+}
+
+export interface EpisodeSummary {
+  id: number;
+  run_id: number;
+  phase: string;
+  index: number;
+  length: number;
+  success: boolean;
+  frames_path: string | null;
+  trajectory?: Record<string, unknown> | null;
+}
+
+export interface ArtifactInfo {
+  name: string;
+  size: number;
+  sha256: string;
+  created_at: string;
+}
+
+/** One server-sent event, parsed: its SSE id, its kind (the SSE `event:`) and its JSON data. */
+export interface ServerEvent {
+  id: string;
+  kind: string;
+  data: Record<string, unknown>;
+}
