@@ -66,6 +66,7 @@ def write_session(engine: Engine) -> Iterator[Session]:
     """A short write transaction: ``BEGIN IMMEDIATE`` … ``COMMIT`` (rolled back on error)."""
     with Session(writer(engine), expire_on_commit=False) as session:
         with session.begin():
+            session.connection()  # emit BEGIN IMMEDIATE now: the write lock is held from here on
             yield session
 
 

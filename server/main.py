@@ -105,11 +105,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = make_engine(settings.database_url)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.include_router(api_router)
+    if settings.token:
+        app.add_middleware(TokenMiddleware, token=settings.token)
+    # CORS outermost (added last), so preflights are answered before the token check.
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"], allow_credentials=True)  # fmt: skip
-    if settings.token:
-        app.add_middleware(TokenMiddleware, token=settings.token)
     app.state.web = mount_web(app, settings.web_dist)
     return app
 

@@ -157,3 +157,33 @@ class ProcessServer:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait(timeout=10)
+
+
+@dataclass
+class SSE:
+    """One parsed server-sent event."""
+
+    event: str
+    data: Any
+    id: str | None
+
+
+def sse_events(response: httpx.Response) -> Iterator[SSE]:
+    """Parse a ``text/event-stream`` response into events as they arrive (keep-alive comments skipped)."""
+    event, data, eid = "message", [], None
+    for line in response.iter_lines():
+        if line == "":
+            if data:
+                yield SSE(event, json.loads("\n".join(data)), eid)
+            event, data, eid = "message", [], None
+        elif line.startswith(":"):
+            continue
+        else:
+            name, _, value = line.partition(":")
+            value = value.removeprefix(" ")
+            if name == "event":
+                event = value
+            elif name == "data":
+                data.append(value)
+            elif name == "id":
+                eid = value

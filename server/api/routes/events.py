@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import APIRouter, Header, HTTPException, Query
+from fastapi import APIRouter, Depends, Header, HTTPException, Query
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from server.api.deps import HubDep, RunDep
@@ -15,45 +15,45 @@ router = APIRouter(tags=["events"])
 KINDS = "status, progress, metrics, episode, artifact, deleted"
 
 
-def _last_id(header: str | None, query: int | None) -> int | None:
-    if header is None:
-        return query
+def resume_from(
+    last_event_id: Annotated[str | None, Header()] = None,
+    since: Annotated[int | None, Query(description="Replay after this event id (as Last-Event-ID).")] = None,
+) -> int | None:
+    """The event id to replay after: the ``Last-Event-ID`` header, else ``?since=``, else none."""
+    if last_event_id is None:
+        return since
     try:
-        return int(header)
+        return int(last_event_id)
     except ValueError:
-        raise HTTPException(400, detail=f"Last-Event-ID {header!r}: expected an integer event id") from None
+        raise HTTPException(
+            400, detail=f"Last-Event-ID {last_event_id!r}: expected an integer event id"
+        ) from None
 
 
-def _kinds(kinds: str | None) -> set[str] | None:
+def event_kinds(
+    kinds: Annotated[str | None, Query(description=f"Comma-separated subset of: {KINDS}.")] = None,
+) -> set[str] | None:
+    """The event kinds asked for (all when none)."""
     return {k.strip() for k in kinds.split(",") if k.strip()} if kinds else None
 
 
+ResumeDep = Annotated[int | None, Depends(resume_from)]
+KindsDep = Annotated[set[str] | None, Depends(event_kinds)]
+
+
 @router.get("/events", response_class=EventSourceResponse)
-async def all_events(
-    hub: HubDep,
-    last_event_id: Annotated[str | None, Header()] = None,
-    since: Annotated[int | None, Query(description="Replay after this event id (as Last-Event-ID).")] = None,
-    kinds: Annotated[str | None, Query(description=f"Comma-separated subset of: {KINDS}.")] = None,
-) -> AsyncIterator[ServerSentEvent]:
+async def all_events(hub: HubDep, resume: ResumeDep, kinds: KindsDep) -> AsyncIterator[ServerSentEvent]:
     """Every run's events."""
-    async for ev in hub.stream(
-        run_id=None, last_event_id=_last_id(last_event_id, since), kinds=_kinds(kinds)
-    ):
+    async for ev in hub.stream(run_id=None, last_event_id=resume, kinds=kinds):
         yield ev
 
 
 @router.get("/runs/{run_id}/events", response_class=EventSourceResponse)
 async def run_events(
-    run: RunDep,
-    hub: HubDep,
-    last_event_id: Annotated[str | None, Header()] = None,
-    since: Annotated[int | None, Query(description="Replay after this event id (as Last-Event-ID).")] = None,
-    kinds: Annotated[str | None, Query(description=f"Comma-separated subset of: {KINDS}.")] = None,
+    run: RunDep, hub: HubDep, resume: ResumeDep, kinds: KindsDep
 ) -> AsyncIterator[ServerSentEvent]:
     """One run's events, starting with a `status` event of where it stands now."""
     yield ServerSentEvent(event="status", data={"run_id": run.id, "status": run.status, "error": run.error,
                                                 "attempts": run.attempts, "snapshot": True})  # fmt: skip
-    async for ev in hub.stream(
-        run_id=run.id, last_event_id=_last_id(last_event_id, since), kinds=_kinds(kinds)
-    ):
+    async for ev in hub.stream(run_id=run.id, last_event_id=resume, kinds=kinds):
         yield ev

@@ -1,0 +1,97 @@
+"""Sweeps and presets expand into runs; the compare table aggregates over seeds beside the paper."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import statistics
+
+from april.config import RunConfig
+from april.metrics import FINAL_LEN, FINAL_SUCCESS
+from server import crud
+from server.db import make_engine, write_session
+from server.models import RunStatus
+from tests.server.conftest import Live
+
+
+def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None:
+    body = {"group": "omega-sweep", "base": {"input": "perceived", "perception": {"n": 6, "m": 6}},
+            "grid": {"perception.omega": [0.0, 0.5, 1.0], "seed": [0, 1, 2]}}  # fmt: skip
+    r = live.client.post("/api/sweeps", json=body)
+    assert r.status_code == 201, r.text
+    assert r.json()["count"] == 9 and r.json()["group"] == "omega-sweep"
+    runs = live.client.get("/api/runs", params={"group": "omega-sweep", "limit": 100}).json()["data"]
+    assert sorted((x["omega"], x["seed"]) for x in runs) == [
+        (w, s) for w in (0.0, 0.5, 1.0) for s in range(3)
+    ]
+    assert all(x["status"] == "queued" for x in runs)
+
+
+def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
+    body = {"base": {"input": "perceived"}, "grid": {"perception.m": [2, 7], "perception.n": [6]}}
+    r = live.client.post("/api/sweeps", json=body)
+    assert r.status_code == 422 and "perception.m" in r.json()["detail"], r.text
+    assert live.client.post("/api/sweeps", json={"grid": {}}).status_code == 422
+    assert live.client.post("/api/sweeps", json={"preset": "table9"}).status_code == 422
+    assert live.client.post("/api/sweeps", json={"grid": {"seed": list(range(1001))}}).status_code == 422
+    assert live.client.get("/api/runs").json()["count"] == 0
+
+
+def test_presets_cover_both_tables_and_launch_as_a_sweep(live: Live) -> None:
+    presets = live.client.get("/api/presets").json()
+    assert [p["table"] for p in presets] == [2] * 4 + [3] * 5
+    row = next(p for p in presets if p["table"] == 3 and p["config"]["perception"]["n"] == 8)
+    assert row["paper_avg_len"] == 20.83 and row["config"]["env"]["name"] == "reach_obstacle"
+    r = live.client.post("/api/sweeps", json={"preset": "table2", "seeds": [0, 1, 2]})
+    assert r.status_code == 201 and r.json()["count"] == 12 and r.json()["group"]
+    assert live.client.get("/api/runs", params={"input": "gt", "env": "reach"}).json()["count"] == 3
+
+
+def _finished(live: Live, cfg: RunConfig, final: dict[str, float]) -> int:
+    engine = make_engine(live.settings.database_url)
+    with write_session(engine) as s:
+        run = crud.create_run(s, cfg=cfg)
+        crud.set_status(s, run_id=run.id or 0, status=RunStatus.succeeded, final=final)
+        return int(run.id or 0)
+
+
+def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live: Live) -> None:
+    lens = {0: 3.0, 1: 4.0, 2: 8.0}
+    gt_ids = [
+        _finished(live, RunConfig(group="g", seed=s), {FINAL_LEN: v, FINAL_SUCCESS: 1.0})
+        for s, v in lens.items()
+    ]
+    perceived = RunConfig.model_validate(
+        {"group": "g", "input": "perceived", "perception": {"n": 6, "m": 6, "omega": 0.5}}
+    )
+    p_id = _finished(live, perceived, {FINAL_LEN: 20.0, FINAL_SUCCESS: 0.5})
+    odd = RunConfig.model_validate(
+        {"group": "g", "input": "perceived", "perception": {"n": 5, "m": 2, "omega": 2.0}}
+    )
+    _finished(live, odd, {FINAL_LEN: 40.0, FINAL_SUCCESS: 0.1})
+    live.client.post("/api/runs", json={"group": "g"})  # queued: not in the table
+    table = live.client.get("/api/compare", params={"group": "g"}).json()
+    assert table["metrics"][:2] == [FINAL_LEN, FINAL_SUCCESS]
+    gt, p, o = table["rows"]
+    assert (gt["env"], gt["input"], gt["n"], gt["paper_avg_len"], gt["paper_table"]) == (
+        "reach",
+        "gt",
+        None,
+        3.10,
+        2,
+    )
+    assert gt["runs"] == gt_ids and gt["seeds"] == [0, 1, 2]
+    stat = gt["metrics"][FINAL_LEN]
+    assert stat["count"] == 3 and abs(stat["mean"] - 5.0) < 1e-9
+    assert abs(stat["std"] - statistics.stdev(lens.values())) < 1e-9
+    assert (p["n"], p["m"], p["omega"], p["paper_avg_len"], p["runs"]) == (6, 6, 0.5, 17.06, [p_id])
+    assert p["metrics"][FINAL_LEN] == {"mean": 20.0, "std": 0.0, "count": 1}
+    assert o["paper_avg_len"] is None and o["paper_table"] is None
+    subset = live.client.get("/api/compare", params={"ids": f"{gt_ids[0]},{p_id}"}).json()
+    assert [r["runs"] for r in subset["rows"]] == [[gt_ids[0]], [p_id]]
+    r = live.client.get("/api/compare", params={"group": "g", "format": "csv"})
+    assert r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(r.text)))
+    assert len(rows) == 3 and float(rows[0][f"{FINAL_LEN}_mean"]) == 5.0 and rows[0]["paper_avg_len"] == "3.1"
+    assert json.loads(json.dumps(table))  # plain JSON
