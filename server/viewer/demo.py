@@ -1,0 +1,150 @@
+"""A small real dashboard database for the viewer's benchmark and browser tests.
+
+Two runs are written exactly as the server writes them (``server.jobs.sink.DBSink``): a
+ground-truth-input run without a decoder, and a perceived-input run with a trained
+``perception.pt`` and a fitted ``gp.pt``; each gets episodes of the scripted oracle (with action
+noise, so they take a few steps) driven in the real simulator, frames stored for the first.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from april.config import EnvConfig, GPConfig, PerceptionConfig, RLInput, RunConfig
+from april.envs import make
+from april.envs.policies import oracle_action
+from april.metrics import EpisodeRecord
+
+log = logging.getLogger(__name__)
+
+
+def oracle_record(
+    env_cfg: EnvConfig,
+    seed: int,
+    *,
+    noise: float = 0.5,
+    frames: bool = True,
+    phase: str = "eval",
+    perception: Any = None,
+) -> EpisodeRecord:
+    """One oracle episode at half speed plus Gaussian action noise, recorded as the core records it."""
+    env = make(env_cfg)
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    states, qpos, imgs = [obs["state"].tolist()], [info["qpos"].tolist()], [obs["image"]]
+    actions, rewards = [], []
+    done = False
+    while not done:
+        a = np.clip(0.5 * oracle_action(obs["state"]) + noise * rng.standard_normal(3), -1.0, 1.0)
+        obs, r, term, trunc, info = env.step(a)
+        states.append(obs["state"].tolist())
+        qpos.append(info["qpos"].tolist())
+        imgs.append(obs["image"])
+        actions.append(a.tolist())
+        rewards.append(float(r))
+        done = term or trunc
+    env.close()
+    stack = np.stack(imgs)
+    return EpisodeRecord(
+        phase=phase,
+        index=seed,
+        length=len(actions),
+        success=bool(info["is_success"]),
+        goal=[float(v) for v in env.goal],
+        states=states,
+        actions=actions,
+        rewards=rewards,
+        qpos=qpos,
+        obstacle=info.get("obstacle"),
+        perceived=None if perception is None else perception.encode(stack).tolist(),
+        frames=stack if frames else None,
+    )
+
+
+@dataclass
+class DemoDB:
+    """Where the demo database lives and what is in it."""
+
+    database_url: str
+    artifacts_dir: Path
+    gt_run: int
+    perceived_run: int
+    episodes: dict[int, list[int]]  # run id → episode ids
+
+
+def build_demo_db(
+    root: Path,
+    *,
+    env: str = "reach_obstacle",
+    episodes: int = 2,
+    max_steps: int = 50,
+    noise: float = 0.5,
+    perception_cfg: PerceptionConfig | None = None,
+    seed: int = 0,
+) -> DemoDB:
+    """Write the two runs of the module doc into ``root/experiments.db`` and ``root/artifacts``."""
+    from april.dynamics import GPDynamics
+    from april.envs.dataset import collect_random
+    from april.perception import train_perception
+    from server import crud
+    from server.db import init_db, make_engine, write_session
+    from server.jobs.sink import DBSink
+    from server.models import Episode
+
+    root = Path(root)
+    url = f"sqlite:///{root / 'experiments.db'}"
+    arts = root / "artifacts"
+    engine = make_engine(url)
+    init_db(engine)
+    env_cfg = EnvConfig(name=env, max_steps=max_steps)
+    pcfg = perception_cfg or PerceptionConfig(n=8, m=6, channels=(8, 16, 16), epochs=2, batch_size=32)
+    cfgs = {
+        "gt": RunConfig(name="gt-input", input=RLInput.gt, env=env_cfg, seed=seed),
+        "perceived": RunConfig(
+            name="perceived", input=RLInput.perceived, env=env_cfg, perception=pcfg, seed=seed
+        ),
+    }
+    ids: dict[str, int] = {}
+    with write_session(engine) as s:
+        for key, cfg in cfgs.items():
+            ids[key] = int(crud.create_run(s, cfg=cfg).id)
+    # the perceived run's decoder and GP, trained on random-policy data as the pipeline does
+    data = collect_random(
+        env_cfg.model_copy(update={"max_steps": 25}), episodes=2, seed=seed, goal_resamples=1
+    )
+    frames, states = data.perception_frames()
+    run_dir = arts / str(ids["perceived"])
+    run_dir.mkdir(parents=True, exist_ok=True)
+    perception, _ = train_perception(frames, states, pcfg, seed=seed, out_dir=run_dir)
+    p_path = run_dir / "perception.pt"
+    if not p_path.exists():
+        perception.save(p_path)
+    gp = GPDynamics(GPConfig(train_iters=40)).fit(data.states[:, :3], data.actions, data.next_states[:, :3])
+    g_path = gp.save(run_dir / "gp.pt")
+    out: dict[int, list[int]] = {}
+    for key, run_id in ids.items():
+        sink = DBSink(engine, run_id, arts / str(run_id), background=False)
+        for i in range(episodes):
+            rec = oracle_record(
+                env_cfg,
+                seed=100 + i,
+                noise=noise,
+                frames=i == 0,
+                perception=perception if key == "perceived" else None,
+            )
+            sink.episode(rec)
+        if key == "perceived":
+            sink.artifact("perception.pt", p_path)
+            sink.artifact("gp.pt", g_path)
+        sink.close()
+        from server.db import read_session
+
+        with read_session(engine) as s:
+            out[run_id] = [int(e.id) for e in crud.list_episodes(s, run_id=run_id) if isinstance(e, Episode)]
+    engine.dispose()
+    return DemoDB(url, arts, ids["gt"], ids["perceived"], out)

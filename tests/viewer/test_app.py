@@ -1,0 +1,110 @@
+"""The viewer over the wire: a real SQLite database written by the server's sink, a real viser
+server, and clients speaking viser's websocket protocol (the browser test is test_browser.py)."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+import pytest
+
+from server.settings import Settings
+from server.viewer.app import parse_query, start_viewer
+from server.viewer.demo import build_demo_db
+from server.viewer.source import DatabaseSource
+from server.viewer.wsclient import ViserWsClient
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    return build_demo_db(tmp_path_factory.mktemp("viewerdb"), episodes=2, max_steps=12)
+
+
+@pytest.fixture
+def viewer(demo):
+    settings = Settings(database_url=demo.database_url, artifacts_dir=demo.artifacts_dir, viser_port=0)
+    handle = start_viewer(settings)
+    yield handle
+    handle.stop()
+
+
+def test_parse_query() -> None:
+    assert parse_query("?run=3&episode=17") == (3, 17)
+    assert parse_query("?run=3") == (3, None)
+    assert parse_query("") == (None, None)
+    assert parse_query("?run=x&episode=") == (None, None)
+
+
+def test_database_source_reads_what_the_server_wrote(demo) -> None:
+    src = DatabaseSource(demo.database_url, demo.artifacts_dir)
+    runs = {r.id: r for r in src.runs()}
+    assert set(runs) == {demo.gt_run, demo.perceived_run}
+    eps = src.episodes(demo.perceived_run)
+    assert [e.id for e in eps] == demo.episodes[demo.perceived_run]
+    first = src.episode(eps[0].id)
+    assert first.frames is not None and first.frames.shape == (len(first.qpos), 64, 64, 3)
+    assert src.episode(eps[1].id).frames is None  # stored without frames
+    assert len(first.perceived[0]) == 8
+    assert src.artifact(demo.perceived_run, "perception.pt") is not None
+    assert src.artifact(demo.gt_run, "perception.pt") is None
+
+
+def test_start_viewer_reads_back_the_port_it_got(demo) -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        settings = Settings(database_url=demo.database_url, artifacts_dir=demo.artifacts_dir, viser_port=port)
+        handle = start_viewer(settings)
+        try:
+            assert handle.port != port and handle.port > 0
+            assert handle.url == f"http://127.0.0.1:{handle.port}"
+        finally:
+            handle.stop()
+
+
+def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
+    gt_ep = demo.episodes[demo.gt_run][1]
+    with (
+        ViserWsClient(viewer.url, search=f"?run={demo.gt_run}&episode={gt_ep}") as a,
+        ViserWsClient(viewer.url, search=f"?run={demo.perceived_run}") as b,
+    ):
+        sessions = viewer.app.wait_ready(2)
+        by_run = {s.run.id: s for s in sessions}
+        sa, sb = by_run[demo.gt_run], by_run[demo.perceived_run]
+        assert sa.playback.view is not None and sb.playback.view is not None
+        assert next(k for k, v in sa._eps.items() if v == gt_ep) == sa.episode_pick.value
+        assert sb.episode_pick.value.endswith(f"(id {demo.episodes[demo.perceived_run][0]})")
+        # the gt run has no decoder, and says so; the perceived one has n sliders
+        assert sa.sliders.sliders == [] and "ground-truth" in sa.sliders.note.content
+        assert len(sb.sliders.sliders) == 8
+        # frames missing from the gt run's second episode were rendered from its recorded state
+        assert sa.playback.view.frames is not None
+        # b's reconstruction comes from the run's decoder
+        assert sb.playback.view.recon is not None and sb.playback.view.imagined is not None
+
+        a.wait_for(lambda: any(g.label == "x (m)" for g in b.gui.values()), what="b's sliders")
+        assert not any(g.label == "x (m)" for g in a.gui.values())
+        image = b.find("decoded φ_dec(z)")
+        before = image.updates
+        decoded_before = sb.sliders.decoded().copy()
+        x = b.find("x (m)")
+        b.set_value("x (m)", float(x.props["max"]))
+        b.wait_for(lambda: image.updates > before, what="the decoded image")
+        assert np.abs(sb.sliders.decoded().astype(int) - decoded_before.astype(int)).sum() > 0
+        assert float(sb.sliders.sliders[0].value) == pytest.approx(float(x.props["max"]))
+        # a's playback runs to its end; b's stays where it was
+        a.set_value("fps", 60)
+        a.click("controls", "play / pause")
+        a.wait_for(
+            lambda: sa.playback.t == sa.playback.view.steps and not sa.playback.playing, what="a at its end"
+        )
+        assert sb.playback.t == 0
+        assert sb.run.id == demo.perceived_run and sa.run.id == demo.gt_run
+
+        # switching b to the other run rebuilds its panel: no sliders there
+        b.set_value("run", sa.run.label)
+        b.wait_for(
+            lambda: sb.run.id == demo.gt_run and sb.sliders is not None and sb.sliders.sliders == [],
+            what="switch",
+        )

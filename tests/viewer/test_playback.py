@@ -1,0 +1,142 @@
+"""Playback: step t shows the poses, images and numbers recorded at step t; play runs to the end."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from april.envs import make
+from server.viewer.frames import EpisodeRenderer
+from server.viewer.playback import Playback, imagine, no_atomic, prepare_episode, upscale
+from server.viewer.scene import build_scene
+from tests.viewer.conftest import drive_oracle
+
+
+@pytest.fixture(scope="module")
+def obstacle_episode():
+    return drive_oracle("reach_obstacle", seed=5, noise=0.6)
+
+
+def _setup(server, record, **kw):
+    env = make("reach_obstacle", render=False)
+    env.reset(seed=0)
+    scene = build_scene(server.scene, env.model, env.data, env.cfg.camera)
+    view = prepare_episode(record, env.model, env.data, **kw)
+    pb = Playback(scene, server.gui, no_atomic, np.zeros((64, 64, 3), np.uint8))
+    pb.load(view)
+    return env, scene, view, pb
+
+
+def test_step_t_sets_the_poses_recorded_at_step_t(viser_server, obstacle_episode) -> None:
+    record, xpos, xquat = obstacle_episode
+    assert record.length >= 4
+    env, scene, view, pb = _setup(viser_server, record)
+    try:
+        for t in [record.length, 0, 2, 1, record.length - 1]:
+            pb.show(t)
+            for name, frame in scene.bodies.items():
+                # MuJoCo's xpos after mj_step lags the integrated qpos by one substep (sub-µm here)
+                b = scene.body_ids[name]
+                np.testing.assert_allclose(frame.position, xpos[t][b], atol=1e-6, err_msg=f"{name} at t={t}")
+                np.testing.assert_allclose(abs(np.dot(frame.wxyz, xquat[t][b])), 1.0, atol=1e-6)
+            np.testing.assert_allclose(scene.bodies["obstacle0"].position, record.obstacle["pos"])
+            np.testing.assert_allclose(scene.gripper.position, record.states[t][:3])
+            np.testing.assert_allclose(scene.goal.position, record.goal)
+            assert len(pb.trail.points) == max(t, 1)
+            np.testing.assert_allclose(
+                pb.trail.points[-1][1], record.states[t][:3] if t else record.states[0][:3]
+            )
+            np.testing.assert_allclose(pb.goal_line.points[0], [record.states[t][:3], record.goal])
+            np.testing.assert_array_equal(pb.obs_image.image, upscale(record.frames[t]))
+            np.testing.assert_array_equal(scene.camera.image, record.frames[t])
+            assert int(pb.timestep.value) == t
+            if t < record.length:
+                assert f"reward r_t = {record.rewards[t]:g}" in pb.step_info.content
+        # the slider drives the same path as the buttons
+        pb.timestep.value = 3
+        assert pb.t == 3
+        np.testing.assert_allclose(scene.gripper.position, record.states[3][:3])
+    finally:
+        pb.close()
+
+
+def test_play_reaches_the_last_step_and_stops(viser_server, obstacle_episode) -> None:
+    record, _, _ = obstacle_episode
+    env, scene, view, pb = _setup(viser_server, record)
+    try:
+        pb.fps.value = 60
+        start = time.perf_counter()
+        pb.play()
+        while pb.playing and time.perf_counter() - start < 10:
+            time.sleep(0.01)
+        assert not pb.playing
+        assert pb.t == record.length
+        assert f"t = {record.length} / {record.length}" in pb.step_info.content
+        # a step back and forward through the buttons' handler
+        pb.show(pb.t - 1)
+        assert pb.t == record.length - 1
+    finally:
+        pb.close()
+
+
+def test_gp_imagination_starts_at_the_real_start_and_tracks_it(
+    viser_server, obstacle_episode, small_gp
+) -> None:
+    record, _, _ = obstacle_episode
+    gp, _ = small_gp
+    env, scene, view, pb = _setup(viser_server, record, gp=gp)
+    try:
+        real = np.asarray(record.states)[:, :3]
+        np.testing.assert_allclose(view.imagined[0], real[0])
+        assert view.imagined.shape == real.shape
+        assert np.all(np.diff(view.imagined_std, axis=0) >= 0)  # accumulated: never shrinks
+        assert view.imagined_std[-1].min() > 0
+        # the GP's own one-step means, chained by hand: the same trajectory
+        p = real[0].copy()
+        for t, a in enumerate(record.actions):
+            mean, _ = gp.predict(p[None], np.asarray(a)[None])
+            p = p + mean[0]
+            np.testing.assert_allclose(view.imagined[t + 1], p, atol=1e-9)
+        # a fitted GP follows the real gripper: far closer than the distance travelled
+        travelled = np.linalg.norm(real[-1] - real[0])
+        assert np.linalg.norm(view.imagined[-1] - real[-1]) < 0.5 * travelled
+        names = [h.name for h in pb.imagined]
+        assert names == ["/world/imagined/trail", "/world/imagined/sigma2"]
+        np.testing.assert_allclose(pb.imagined[1].batched_positions, view.imagined, atol=1e-6)
+        pb.show(2)
+        np.testing.assert_allclose(pb.imagined_now.position, view.imagined[2])
+        assert "GP imagined vs real" in pb.step_info.content
+    finally:
+        pb.close()
+
+
+def test_imagine_with_zero_actions_stays_near_start(small_gp) -> None:
+    gp, _ = small_gp
+    start = np.array([1.34, 0.75, 0.53])
+    path, std = imagine(gp, start, np.zeros((5, 3)))
+    assert np.linalg.norm(path[-1] - start) < 0.02
+
+
+def test_frames_are_rendered_from_the_recorded_state_when_not_stored(obstacle_episode) -> None:
+    record, _, _ = obstacle_episode
+    stored = record.frames
+    bare = type(record)(**{**record.__dict__, "frames": None})
+    renderer = EpisodeRenderer(make("reach_obstacle").cfg)
+    try:
+        env = make("reach_obstacle", render=False)
+        view = prepare_episode(bare, env.model, env.data, render=renderer.render)
+    finally:
+        renderer.close()
+    assert view.frames.shape == stored.shape
+    diff = np.abs(view.frames.astype(int) - stored.astype(int))
+    assert diff.mean() < 0.5, f"re-rendered frames differ from the observed ones by {diff.mean():.2f}"
+
+
+def test_an_episode_without_joint_positions_is_refused_with_the_fix(obstacle_episode) -> None:
+    record, _, _ = obstacle_episode
+    bare = type(record)(**{**record.__dict__, "qpos": []})
+    env = make("reach_obstacle", render=False)
+    with pytest.raises(ValueError, match="qpos must be"):
+        prepare_episode(bare, env.model, env.data)
