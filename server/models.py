@@ -86,6 +86,7 @@ class RunPublic(RunBase):
     progress: float
     message: str
     executor: str
+    worker: str
     attempts: int
     cancel_requested: bool
     final: dict[str, float] | None

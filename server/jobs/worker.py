@@ -152,6 +152,7 @@ def _run(job: Job) -> int:
     except Stopped as e:
         log.warning("run %d: %s", job.run_id, e)
         sink.close()
+        log.info("run %d: reports flushed; worker exits", job.run_id)
         return EXIT_CANCELLED
     except BaseException as e:  # noqa: BLE001 - every failure is reported, then the process ends
         log.error("run %d failed:\n%s", job.run_id, traceback.format_exc())
@@ -196,4 +197,7 @@ def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> None:
 
 def main(job: Job) -> None:
     """Entry point of a spawned worker process."""
-    sys.exit(run_job(job))
+    code = run_job(job)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -1,0 +1,161 @@
+"""The job queue with the local executor, on the real pipeline: end to end, cancel, kill -9, restart.
+
+Each test spawns real worker processes (≈5-10 s of imports each on this machine) running
+``april.pipeline.run`` on a tiny budget; the fault tests use a longer one so the run is still
+executing when the test acts.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from april.metrics import FINAL_LEN, RL_BUFFER_EPISODES
+from server.settings import Settings
+from tests.server.conftest import TINY, Live, ProcessServer, sse_events
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def long_run(iterations: int, **extra: Any) -> dict[str, Any]:
+    """A run that keeps iterating for a while (checkpoint every 2 iterations)."""
+    budget = {**TINY["budget"], "iterations": iterations, "checkpoint_every": 2, "eval_every": 0}
+    return {**TINY, "budget": budget, **extra}
+
+
+def metric_count(client: httpx.Client, run_id: int) -> int:
+    series = client.get(f"/api/runs/{run_id}/metrics").json()["series"]
+    return sum(len(s["steps"]) for s in series.values())
+
+
+def wait_for(cond: Callable[[], Any], timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def worker_pid(live: Live, run_id: int) -> int:
+    """The pid of a run's worker once it is running and recorded."""
+    live.wait_status(run_id, {"running"}, 60)
+    return int(wait_for(lambda: live.client.get(f"/api/runs/{run_id}").json()["worker"], 30, "a worker pid"))
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_tiny_run_end_to_end_through_sse(live_jobs: Live) -> None:
+    run = live_jobs.client.post("/api/runs", json={**TINY, "name": "tiny", "group": "e2e"}).json()
+    statuses, phases, metric_keys = [], set(), set()
+    with httpx.Client(base_url=live_jobs.url, timeout=httpx.Timeout(10, read=180)) as c:
+        with c.stream("GET", f"/api/runs/{run['id']}/events") as r:
+            for ev in sse_events(r):
+                if ev.event == "status":
+                    statuses.append(ev.data["status"])
+                    if ev.data["status"] in ("succeeded", "failed", "cancelled"):
+                        break
+                elif ev.event == "progress":
+                    phases.add(ev.data["phase"])
+                elif ev.event == "metrics":
+                    metric_keys.update(p[0] for p in ev.data["points"])
+    done = live_jobs.client.get(f"/api/runs/{run['id']}").json()
+    assert statuses[-1] == "succeeded", done["error"]
+    assert "running" in statuses and {"explore", "evaluate"} <= phases
+    assert FINAL_LEN in metric_keys and 1 <= done["final"][FINAL_LEN] <= 50
+    series = live_jobs.client.get(f"/api/runs/{run['id']}/metrics", params={"keys": FINAL_LEN}).json()[
+        "series"
+    ]
+    assert series[FINAL_LEN]["values"] == [done["final"][FINAL_LEN]]
+    episodes = live_jobs.client.get(f"/api/runs/{run['id']}/episodes", params={"trajectory": True}).json()
+    assert len(episodes) == TINY["budget"]["eval_episodes"]
+    assert all(len(e["trajectory"]["actions"]) == e["length"] for e in episodes)
+    arts = {a["name"] for a in live_jobs.client.get(f"/api/runs/{run['id']}/artifacts").json()}
+    assert "policy.pt" in arts
+    assert live_jobs.client.get(f"/api/runs/{run['id']}/artifacts/policy.pt").status_code == 200
+    rows = live_jobs.client.get("/api/compare", params={"group": "e2e"}).json()["rows"]
+    assert len(rows) == 1 and rows[0]["runs"] == [run["id"]] and rows[0]["paper_avg_len"] == 3.10
+    assert rows[0]["metrics"][FINAL_LEN]["mean"] == done["final"][FINAL_LEN]
+
+
+def test_cancel_running_and_queued(live_jobs: Live) -> None:
+    a = live_jobs.client.post("/api/runs", json=long_run(100_000)).json()
+    b = live_jobs.client.post("/api/runs", json=TINY).json()  # queued behind a (concurrency 1)
+    pid = worker_pid(live_jobs, a["id"])
+    wait_for(lambda: metric_count(live_jobs.client, a["id"]) > 0, 120, "the first metrics")
+    assert live_jobs.client.get(f"/api/runs/{b['id']}").json()["status"] == "queued"
+    assert live_jobs.client.post(f"/api/runs/{b['id']}/cancel").json()["status"] == "cancelled"
+    t0 = time.monotonic()
+    assert live_jobs.client.post(f"/api/runs/{a['id']}/cancel").json()["cancel_requested"] is True
+    done = live_jobs.wait_status(a["id"], {"cancelled", "failed", "succeeded"}, 30)
+    assert done["status"] == "cancelled" and time.monotonic() - t0 < 6.0
+    assert not pid_alive(pid)
+    assert live_jobs.client.get(f"/api/runs/{b['id']}").json()["status"] == "cancelled"  # never started
+    assert "reports flushed; worker exits" in live_jobs.client.get(f"/api/runs/{a['id']}/log").text
+
+
+def test_kill9_worker_fails_the_run_and_keeps_its_metrics(live_jobs: Live) -> None:
+    a = live_jobs.client.post("/api/runs", json=long_run(100_000)).json()
+    pid = worker_pid(live_jobs, a["id"])
+    before = wait_for(lambda: metric_count(live_jobs.client, a["id"]), 120, "the first metrics")
+    os.kill(pid, signal.SIGKILL)
+    done = live_jobs.wait_status(a["id"], {"failed", "cancelled", "succeeded"}, 30)
+    assert done["status"] == "failed"
+    assert f"worker process {pid} killed by signal 9 (SIGKILL)" in done["error"]
+    assert "--- log tail ---" in done["error"] and "starting, attempt 1" in done["error"]
+    assert metric_count(live_jobs.client, a["id"]) >= before
+    assert live_jobs.client.get("/api/health").status_code == 200
+    r = live_jobs.client.post(f"/api/runs/{a['id']}/retry")  # the server keeps serving and queueing
+    assert r.status_code == 200 and r.json()["status"] in ("queued", "running")
+    live_jobs.client.post(f"/api/runs/{a['id']}/cancel")
+
+
+def test_restart_resumes_the_running_run_and_runs_the_queued_one(
+    make_settings: Callable[..., Settings], tmp_path: Path
+) -> None:
+    server = ProcessServer(make_settings(), tmp_path / "server.log")
+    try:
+        client = server.start()
+        a = client.post("/api/runs", json=long_run(40, name="a")).json()
+        b = client.post("/api/runs", json={**TINY, "name": "b"}).json()
+
+        def a_progress() -> int:
+            s = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()[
+                "series"
+            ]
+            return (s.get(RL_BUFFER_EPISODES) or {"steps": [0]})["steps"][-1]
+
+        wait_for(lambda: a_progress() >= 5, 180, "run a to pass a checkpoint")
+        pid = int(client.get(f"/api/runs/{a['id']}").json()["worker"])
+        client.close()
+        server.kill()  # SIGKILL: no shutdown hook runs
+        wait_for(lambda: not pid_alive(pid), 10, "the orphaned worker to exit on its own")
+        client = server.start()
+        first = client.get(f"/api/runs/{a['id']}").json()
+        assert first["status"] in ("queued", "running") and first["attempts"] >= 1
+        live = Live(client.base_url, make_settings(), client)
+        done_a = live.wait_status(a["id"], {"succeeded", "failed"}, 240)
+        done_b = live.wait_status(b["id"], {"succeeded", "failed"}, 240)
+        assert done_a["status"] == "succeeded", done_a["error"]
+        assert done_b["status"] == "succeeded", done_b["error"]
+        assert done_a["attempts"] == 2 and done_b["attempts"] == 1
+        steps = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()
+        assert steps["series"][RL_BUFFER_EPISODES]["steps"] == list(range(1, 41))  # none lost, none twice
+        assert "resumes after iteration" in client.get(f"/api/runs/{a['id']}/log", params={"tail": 1000}).text
+        client.close()
+    finally:
+        server.stop()
