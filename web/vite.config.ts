@@ -8,5 +8,5 @@ export default defineConfig({
   base: "/",
   build: { outDir: "dist", emptyOutDir: true, target: "es2022", sourcemap: true },
   server: { proxy: { "/api": { target: api, changeOrigin: false } } },
-  test: { environment: "jsdom", include: ["test/**/*.test.ts"] },
+  test: { environment: "node", include: ["test/**/*.test.ts"] },
 });

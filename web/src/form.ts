@@ -76,7 +76,7 @@ export function formHtml(sections: Section[]): string {
       .map(
         (s) =>
           `<details class="section" data-section="${esc(s.name)}"${OPEN_SECTIONS.has(s.name) ? " open" : ""}>` +
-          `<summary>${esc(s.name || "run")} <span class="sub">${esc(s.description)}</span></summary>` +
+          `<summary>${esc(s.name || "run (more)")} <span class="sub">${esc(s.name ? s.description : "device, threads and switches")}</span></summary>` +
           `<p class="field-error section-error" id="${errId(s.name || "config")}" role="alert"></p>` +
           `<div class="grid">${s.fields.map(fieldHtml).join("")}</div></details>`,
       )
@@ -152,7 +152,8 @@ export function showErrors(form: HTMLFormElement, errors: Record<string, string[
       first ??= slot;
     }
   }
-  first?.scrollIntoView({ block: "center" });
+  // focusing the first bad input scrolls it into view and puts the keyboard there
   if (first instanceof HTMLInputElement || first instanceof HTMLSelectElement) first.focus();
+  else first?.scrollIntoView?.({ block: "center" });
   return unplaced;
 }

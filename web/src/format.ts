@@ -23,12 +23,13 @@ export function fmtDuration(seconds: number | null | undefined): string {
   return `${Math.floor(m / 60)} h ${String(m % 60).padStart(2, "0")} m`;
 }
 
-/** ISO time (or epoch seconds) → "12-12 09:55:06" in local time. */
-export function fmtTime(t: string | number | null | undefined): string {
+/** ISO time (or epoch seconds) → "09:55:06" today, else "12-11 09:55", in local time. */
+export function fmtTime(t: string | number | null | undefined, now: Date = new Date()): string {
   const d = toDate(t);
   if (!d) return "–";
   const p = (n: number) => String(n).padStart(2, "0");
-  return `${p(d.getMonth() + 1)}-${p(d.getDate())} ${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}`;
+  if (d.toDateString() === now.toDateString()) return `${p(d.getHours())}:${p(d.getMinutes())}:${p(d.getSeconds())}`;
+  return `${p(d.getMonth() + 1)}-${p(d.getDate())} ${p(d.getHours())}:${p(d.getMinutes())}`;
 }
 
 /** Parse an ISO string (naive strings are UTC, as the server writes them) or epoch seconds. */

@@ -59,3 +59,13 @@ export function confirmDialog(message: string, confirmLabel: string): Promise<bo
 export function errorBox(msg: string): string {
   return `<div class="error" role="alert">${esc(msg)}</div>`;
 }
+
+/** A run's error: the reason up front, the worker's log tail (after "--- log tail ---") folded. */
+export function runErrorBox(error: string): string {
+  const [reason, tail] = error.split(/\n-+ ?log tail ?-+\n/, 2);
+  return (
+    `<div class="error run-failure" role="alert"><strong>${esc(reason.trim())}</strong>` +
+    (tail ? `<details><summary>log tail</summary><pre>${esc(tail)}</pre></details>` : "") +
+    `</div>`
+  );
+}

@@ -11,7 +11,7 @@ import { fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
 import { chartData, MetricStore, sections } from "../metrics_model";
 import type { Route } from "../router";
 import { duration, mergeEvent } from "../runs_model";
-import { confirmDialog, errorBox, progressBar, statusBadge } from "../shared";
+import { confirmDialog, errorBox, progressBar, runErrorBox, statusBadge } from "../shared";
 import { subscribe } from "../sse";
 import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run } from "../types";
 
@@ -76,7 +76,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       `<div><dt>duration</dt><dd class="dur">${fmtDuration(duration(r))}</dd></div>` +
       `<div><dt>attempts</dt><dd>${r.attempts}</dd></div>` +
       `</dl><div class="run-progress">${progressBar(r)} <span class="message">${esc(r.message)}</span></div>` +
-      (r.error ? errorBox(r.error) : "");
+      (r.error ? runErrorBox(r.error) : "");
     const acts: string[] = [];
     if (r.status === "queued" || r.status === "running") acts.push(`<button type="button" data-act="cancel">Cancel</button>`);
     else acts.push(`<button type="button" data-act="retry">Retry</button>`);

@@ -26,6 +26,10 @@ import { subscribe } from "../sse";
 import { ACTIVE, type Run, type RunsPage, STATUSES } from "../types";
 
 const PAGE = 500;
+/** Rows drawn beyond the visible ones, above and below (the table is virtualised: only rows near
+ * the viewport are in the DOM, so layout costs the same for 50 or 5,000 runs). */
+const OVERSCAN = 12;
+const ROW_H = 44; // px; CSS fixes each row's height (table.runs tr.run), measured after the first draw
 
 const COLUMNS: [SortKey | null, string][] = [
   [null, ""],
@@ -68,13 +72,13 @@ function actionButtons(r: Run): string {
   return b.join("");
 }
 
-function rowHtml(r: Run, selected: boolean, actionError: string | undefined): string {
+function rowHtml(r: Run, index: number, selected: boolean, actionError: string | undefined): string {
   const err = actionError ?? (r.status === "failed" && r.error ? r.error.split("\n")[0] : "");
   return (
-    `<tr data-id="${r.id}" data-status="${esc(r.status)}">` +
+    `<tr class="run" data-id="${r.id}" data-status="${esc(r.status)}" aria-rowindex="${index + 2}">` +
     `<td><input type="checkbox" aria-label="select run ${r.id}" ${selected ? "checked" : ""}></td>` +
     `<td class="num">${r.id}</td>` +
-    `<td><a href="#/runs/${r.id}">${esc(r.name)}</a>${r.group ? `<div class="sub">${esc(r.group)}</div>` : ""}</td>` +
+    `<td class="name"><a href="#/runs/${r.id}">${esc(r.name)}</a><div class="sub">${esc(r.group)}</div></td>` +
     `<td>${esc(r.env)}</td><td>${esc(r.input)}</td>` +
     `<td class="num">${fmtNum(r.n)}</td><td class="num">${fmtNum(r.m)}</td><td class="num">${fmtNum(r.omega)}</td>` +
     `<td class="num">${r.seed}</td>` +
@@ -96,6 +100,9 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
   const dirty = new Set<number>();
   let loadError = "";
   let abort: AbortController | null = null;
+  let loadedOnce = false;
+  let readyOnce = false;
+  let staleWhileLoading = false;
 
   root.innerHTML = `
     <section class="page runs-page">
@@ -119,7 +126,7 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
       </form>
       <div class="load-error"></div>
       <div class="table-wrap">
-        <table class="runs">
+        <table class="runs" aria-rowcount="1">
           <thead><tr>${COLUMNS.map(([k, label]) =>
             k ? `<th scope="col" data-sort="${k}"><button type="button">${esc(label)}</button></th>` : `<th scope="col">${esc(label)}</th>`,
           ).join("")}</tr></thead>
@@ -138,7 +145,10 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     const el = form.elements.namedItem(k) as HTMLInputElement | null;
     if (el) el.value = v;
   }
-  configSchema()
+  // the filter's env / RL-input choices come from the config schema, read after the runs (the list
+  // is what the page waits for; the schema request must not compete with it)
+  const fillChoices = () =>
+    configSchema()
     .then((schema) => {
       const fill = (name: string, values: string[]) => {
         const sel = form.elements.namedItem(name) as HTMLSelectElement;
@@ -167,21 +177,54 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     $("#groups").innerHTML = [...groups].map((g) => `<option value="${esc(g)}">`).join("");
   }
 
+  const wrap = $<HTMLElement>(".table-wrap");
+  const table = $<HTMLTableElement>("table.runs");
+  let rowH = ROW_H;
+  let range: [number, number] = [-1, -1];
+
+  function visibleRange(): [number, number] {
+    const headH = table.tHead?.offsetHeight ?? 0;
+    const top = Math.max(0, wrap.scrollTop - headH);
+    const h = wrap.clientHeight || window.innerHeight;
+    const first = Math.max(0, Math.floor(top / rowH) - OVERSCAN);
+    return [first, Math.min(order.length, Math.ceil((top + h) / rowH) + OVERSCAN)];
+  }
+
+  /** Draw the rows near the viewport between two spacer rows that keep the scroll height. */
+  function drawRows(force = false): void {
+    const [a, b] = visibleRange();
+    if (!force && a === range[0] && b === range[1]) return;
+    range = [a, b];
+    const spacer = (n: number) => (n > 0 ? `<tr class="spacer" aria-hidden="true"><td colspan="${COLUMNS.length}" style="height:${n * rowH}px"></td></tr>` : "");
+    let html = spacer(a);
+    for (let i = a; i < b; i++) html += rowHtml(runs.get(order[i]) as Run, i, selected.has(order[i]), actionErrors.get(order[i]));
+    tbody.innerHTML = html + spacer(order.length - b);
+    dirty.clear();
+    const first = tbody.querySelector<HTMLElement>("tr.run");
+    const measured = first?.getBoundingClientRect().height ?? rowH;
+    if (measured > 0 && Math.abs(measured - rowH) > 0.5) {
+      rowH = measured; // the CSS row height differs at this zoom/font: redraw with the real one
+      drawRows(true);
+    }
+  }
+
   function drawAll(): void {
     order = sortRuns([...runs.values()], sort).map((r) => r.id);
-    tbody.innerHTML = order
-      .map((id) => rowHtml(runs.get(id) as Run, selected.has(id), actionErrors.get(id)))
-      .join("");
-    dirty.clear();
+    table.setAttribute("aria-rowcount", String(order.length + 1));
+    drawRows(true);
     drawHead();
   }
+
+  wrap.addEventListener("scroll", rafBatch(() => drawRows()), { passive: true });
+  const onResize = rafBatch(() => drawRows());
+  window.addEventListener("resize", onResize);
 
   const drawDirty = rafBatch(() => {
     for (const id of dirty) {
       const tr = tbody.querySelector(`tr[data-id="${id}"]`);
       const r = runs.get(id);
-      if (!tr || !r) continue;
-      tr.outerHTML = rowHtml(r, selected.has(id), actionErrors.get(id));
+      if (!tr || !r) continue; // off-screen rows are drawn from the data when scrolled to
+      tr.outerHTML = rowHtml(r, order.indexOf(id), selected.has(id), actionErrors.get(id));
     }
     dirty.clear();
   });
@@ -203,10 +246,19 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
       if (!append) runs = new Map();
       for (const r of page.data) runs.set(r.id, r);
       total = page.count;
+      if (!loadedOnce) void fillChoices();
+      loadedOnce = true;
+      if (staleWhileLoading) {
+        staleWhileLoading = false;
+        reload();
+      }
       loadError = "";
       drawAll();
       root.dataset.loadedMs = String(Math.round(performance.now() - t0));
       root.dataset.ready = "1";
+      // a mark once the drawn table has been laid out (the frame after the DOM change): the figure
+      // `april bench web` reads as the page's load time
+      requestAnimationFrame(() => setTimeout(() => performance.mark("april:runs-drawn", { detail: { rows: order.length } }), 0));
     } catch (e) {
       if ((e as Error).name === "AbortError") return;
       loadError = `Could not load runs: ${(e as Error).message}`;
@@ -292,9 +344,15 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     if (btn) void act(id, btn.dataset.act as string);
   });
 
-  const unsubscribe = subscribe("/api/events", (ev) => {
+  const unsubscribe = subscribe("/api/events?kinds=status,progress,deleted", (ev) => {
     if (ev.kind === "ready") {
-      startLoad();
+      // the stream is live from here; a list read before this moment may have missed a change
+      if (loadedOnce && !readyOnce) reload();
+      readyOnce = true;
+      return;
+    }
+    if (!loadedOnce) {
+      staleWhileLoading = true; // the list in flight may predate this event: read it again after
       return;
     }
     const id = Number(ev.data.run_id ?? (ev.data.run as Run | undefined)?.id);
@@ -341,17 +399,11 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     }
   }, 1000);
 
-  // load once the stream is ready (so no change falls between the two); if it never opens, load anyway
-  let started = false;
-  function startLoad(): void {
-    if (started) return;
-    started = true;
-    void load();
-  }
-  const fallback = setTimeout(startLoad, 1500);
+  // list and stream start together; a change seen before the list arrived triggers one re-read
+  void load();
 
   return () => {
-    clearTimeout(fallback);
+    window.removeEventListener("resize", onResize);
     unsubscribe();
     clearInterval(ticker);
     abort?.abort();

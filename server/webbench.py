@@ -1,0 +1,352 @@
+"""`april bench web`: the dashboard measured in headless Chromium against a real server.
+
+Two figures of issue 7 ("Quality"):
+
+- ``load_500_runs_ms``: a fresh page load (new browser context, cold cache) of the Runs page with
+  500 runs in the database, from navigation start to the frame after the table of all 500 rows was
+  laid out (the page's ``april:runs-drawn`` performance mark); the median over several loads.
+- Responsiveness while 2 runs stream: two runs write metrics and progress through the real ingest
+  path (:class:`server.jobs.sink.DBSink`, the worker's sink) while one Run page and one Runs page
+  are open; the Run page records its frame gaps (``requestAnimationFrame``), long tasks
+  (PerformanceObserver) and the delay of a click on a control, and how many streamed points reached
+  its charts.
+
+The server is a real ``uvicorn`` subprocess over a SQLite file in a temporary folder, with the job
+dispatcher off (the seeded runs are rows, not jobs). :class:`ServerProcess` and
+:func:`launch_chromium` are also what the browser tests (``tests/web``) use.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import random
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from april.config import RunConfig
+from april.results import REPO_ROOT, markdown_table, write_results
+
+log = logging.getLogger(__name__)
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+]
+WEB_DIST = REPO_ROOT / "web" / "dist"
+
+
+def free_port() -> int:
+    """A free TCP port on loopback."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class ServerProcess:
+    """``april serve`` as a subprocess on a temporary database; a context manager yielding itself.
+
+    ``env`` adds ``APRIL_*`` settings (e.g. ``{"APRIL_DISPATCHER": "false"}``). The server's output
+    goes to ``<folder>/server.log``, quoted in the error when it fails to start.
+    """
+
+    def __init__(self, folder: Path, env: dict[str, str] | None = None) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.db_url = f"sqlite:///{self.folder / 'experiments.db'}"
+        self.env = {
+            **os.environ,
+            "APRIL_DATABASE_URL": self.db_url,
+            "APRIL_ARTIFACTS_DIR": str(self.folder / "artifacts"),
+            "APRIL_PORT": str(self.port),
+            "APRIL_HOST": "127.0.0.1",
+            "APRIL_VIEWER": "false",
+            "APRIL_WEB_DIST": str(WEB_DIST),
+            **(env or {}),
+        }
+        self.log_path = self.folder / "server.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def __enter__(self) -> ServerProcess:
+        if not (WEB_DIST / "index.html").is_file():
+            raise RuntimeError(f"{WEB_DIST}/index.html is missing: build the web UI first (make web)")
+        self._log = self.log_path.open("wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", "from server.main import serve; serve()"],
+            env=self.env,
+            cwd=REPO_ROOT,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                break
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        self.__exit__(None, None, None)
+        raise RuntimeError(f"the server did not start; its log:\n{self.log_path.read_text()[-3000:]}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
+def launch_chromium(playwright: Any, webgl: bool = False) -> Any:
+    """Debian's Chromium through Playwright (never a downloaded browser)."""
+    if not Path(CHROMIUM).exists():
+        raise RuntimeError(f"{CHROMIUM} is missing: apt-get install -y chromium")
+    args = CHROMIUM_ARGS + (["--use-angle=swiftshader", "--enable-unsafe-swiftshader"] if webgl else [])
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=args, headless=True)
+
+
+# --- seeding ----------------------------------------------------------------------------------
+def seed_runs(db_url: str, count: int, seed: int = 0) -> list[int]:
+    """Store ``count`` runs of varied configs and states (most succeeded with final metrics)."""
+    from server import crud
+    from server.db import init_db, make_engine, write_session
+    from server.models import RunStatus
+
+    rng = random.Random(seed)
+    engine = make_engine(db_url)
+    init_db(engine)
+    ids: list[int] = []
+    settings = [
+        ("reach", "gt", 6, 6, 1.0), ("reach", "perceived", 6, 6, 1.0), ("reach", "perceived", 6, 6, 0.5),
+        ("reach", "perceived", 6, 0, 0.0), ("reach_obstacle", "gt+perceived", 6, 0, 0.0),
+        ("reach_obstacle", "perceived", 8, 6, 1.0),
+    ]  # fmt: skip
+    with write_session(engine) as session:
+        for i in range(count):
+            env, inp, n, m, w = settings[i % len(settings)]
+            cfg = RunConfig.model_validate(
+                {
+                    "name": f"bench-{i}",
+                    "group": f"sweep-{i // 50}",
+                    "seed": i % 5,
+                    "input": inp,
+                    "env": {"name": env},
+                    "perception": {"n": n, "m": m, "omega": w},
+                }
+            )
+            run = crud.create_run(session, cfg=cfg)
+            ids.append(int(run.id or 0))
+            roll = rng.random()
+            if roll < 0.8:
+                final = {
+                    "final/avg_len": rng.uniform(3, 40),
+                    "final/success": rng.random(),
+                    "final/std_len": 2.0,
+                }
+                crud.set_status(session, run_id=run.id or 0, status=RunStatus.succeeded, final=final)
+            elif roll < 0.9:
+                crud.set_status(session, run_id=run.id or 0, status=RunStatus.failed, error="RuntimeError: x")
+    engine.dispose()
+    return ids
+
+
+def start_running(db_url: str, run_ids: list[int]) -> None:
+    """Mark runs ``running`` (the dispatcher is off: the streams below play their workers)."""
+    from server import crud
+    from server.db import make_engine, write_session
+    from server.models import RunStatus
+
+    engine = make_engine(db_url)
+    with write_session(engine) as session:
+        for rid in run_ids:
+            crud.set_status(session, run_id=rid, status=RunStatus.running)
+    engine.dispose()
+
+
+def stream(db_url: str, folder: Path, run_id: int, seconds: float, steps_per_s: float, stop: threading.Event,
+           out: dict[str, int]) -> None:  # fmt: skip
+    """Write 12 metric keys and a progress report per step through the worker's DBSink."""
+    from server.db import make_engine
+    from server.jobs.sink import DBSink
+
+    engine = make_engine(db_url)
+    sink = DBSink(engine, run_id, folder / str(run_id))
+    keys = ["rl/loss", "rl/loss_value", "rl/loss_policy", "rl/entropy", "rl/grad_norm", "rl/log_std",
+            "rl/imagined_len", "rl/imagined_success", "gp/rmse_m", "perception/loss", "eval/avg_len",
+            "eval/success"]  # fmt: skip
+    step, t0 = 0, time.monotonic()
+    while not stop.is_set() and time.monotonic() - t0 < seconds:
+        for j, k in enumerate(keys):
+            sink.metric(k, 1.0 / (1 + step) + 0.01 * j, step)
+        sink.progress("update", min(step / (seconds * steps_per_s), 1.0), f"step {step}")
+        step += 1
+        time.sleep(max(0.0, t0 + step / steps_per_s - time.monotonic()))
+    sink.close()
+    out["points"] = out.get("points", 0) + step * len(keys)
+    engine.dispose()
+
+
+# --- browser measurements ---------------------------------------------------------------------
+def measure_load(browser: Any, url: str, rows: int, loads: int) -> list[float]:
+    """Milliseconds from navigation start to the `april:runs-drawn` mark, one fresh context each."""
+    out: list[float] = []
+    for _ in range(loads):
+        ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+        page = ctx.new_page()
+        page.goto(f"{url}/#/runs")
+        page.wait_for_function("performance.getEntriesByName('april:runs-drawn').length > 0", timeout=30_000)
+        mark = page.evaluate(
+            "(() => { const m = performance.getEntriesByName('april:runs-drawn')[0];"
+            " return {t: m.startTime, rows: document.querySelectorAll('table.runs tbody tr').length}; })()"
+        )
+        if mark["rows"] != rows:
+            raise RuntimeError(f"the Runs page drew {mark['rows']} rows, expected {rows}")
+        out.append(float(mark["t"]))
+        ctx.close()
+    return out
+
+
+PROBE = """
+(() => {
+  const w = window; w.__gaps = []; w.__long = []; let last = performance.now();
+  const tick = (t) => { w.__gaps.push(t - last); last = t; if (!w.__stop) requestAnimationFrame(tick); };
+  requestAnimationFrame(tick);
+  new PerformanceObserver((l) => { for (const e of l.getEntries()) w.__long.push(e.duration); })
+    .observe({ type: "longtask", buffered: false });
+})()
+"""
+
+
+def measure_streaming(browser: Any, srv: ServerProcess, ids: list[int], seconds: float) -> dict[str, Any]:
+    """Open a Run page and the Runs page, stream 2 runs, read the Run page's frame/long-task probe."""
+    ctx = browser.new_context(viewport={"width": 1280, "height": 800})
+    runs_page = ctx.new_page()
+    runs_page.goto(f"{srv.url}/#/runs")
+    runs_page.wait_for_function("performance.getEntriesByName('april:runs-drawn').length > 0")
+    page = ctx.new_page()
+    page.goto(f"{srv.url}/#/runs/{ids[0]}")
+    page.wait_for_selector("main .run-page .facts")
+    page.evaluate(PROBE)
+    stop, counts = threading.Event(), [dict[str, int](), dict[str, int]()]
+    threads = [
+        threading.Thread(
+            target=stream, args=(srv.db_url, srv.folder / "artifacts", rid, seconds, 20.0, stop, c)
+        )
+        for rid, c in zip(ids, counts, strict=True)
+    ]
+    for t in threads:
+        t.start()
+    delays: list[float] = []
+    t_end = time.monotonic() + seconds
+    while time.monotonic() < t_end:  # a user pokes a control: input → handler delay in the page
+        time.sleep(0.5)
+        d = page.evaluate(
+            "new Promise((res) => { const el = document.querySelector('.key-filter'); const t0 = performance.now();"
+            " el.addEventListener('focus', () => res(performance.now() - t0), {once: true});"
+            " setTimeout(() => el.focus(), 0); })"
+        )
+        delays.append(float(d) if d is not None else 0.0)
+        page.evaluate("document.activeElement && document.activeElement.blur()")
+    stop.set()
+    for t in threads:
+        t.join()
+    time.sleep(1.5)  # let the last events arrive and draw
+    probe = page.evaluate(
+        "(() => { window.__stop = true; const g = window.__gaps.slice(1).sort((a,b)=>a-b);"
+        " return {gaps: g, long: window.__long, points: Number(document.querySelector('.run-page')"
+        ".parentElement.dataset.points || 0), charts: document.querySelectorAll('figure.chart').length}; })()"
+    )
+    runs_row = runs_page.evaluate(
+        f"document.querySelector('tr[data-id=\"{ids[1]}\"] .progress')?.getAttribute('aria-valuenow')"
+    )
+    ctx.close()
+    gaps = probe["gaps"] or [0.0]
+    written = counts[0].get("points", 0)
+    return {
+        "streaming_runs": len(ids),
+        "streaming_seconds": seconds,
+        "streaming_points_written": sum(c.get("points", 0) for c in counts),
+        "streaming_points_written_shown_run": written,
+        "streaming_points_in_charts": probe["points"],
+        "streaming_charts": probe["charts"],
+        "streaming_frame_gap_p50_ms": statistics.median(gaps),
+        "streaming_frame_gap_p95_ms": gaps[int(0.95 * (len(gaps) - 1))],
+        "streaming_frame_gap_max_ms": gaps[-1],
+        "streaming_long_tasks": len(probe["long"]),
+        "streaming_long_task_max_ms": max(probe["long"], default=0.0),
+        "streaming_input_delay_max_ms": max(delays, default=0.0),
+        "streaming_runs_page_progress_pct": None if runs_row is None else int(runs_row),
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Seed 500 runs, measure the Runs page load, then responsiveness while 2 runs stream."""
+    from playwright.sync_api import sync_playwright
+
+    rows, loads, seconds = 500, (3 if quick else 10), (4.0 if quick else 10.0)
+    with tempfile.TemporaryDirectory(prefix="april-webbench-") as tmp:
+        folder = Path(tmp)
+        db_url = f"sqlite:///{folder / 'experiments.db'}"
+        ids = seed_runs(db_url, rows)
+        with ServerProcess(folder, {"APRIL_DISPATCHER": "false"}) as srv, sync_playwright() as p:
+            assert srv.db_url == db_url
+            browser = launch_chromium(p)
+            times = measure_load(browser, srv.url, rows, loads)
+            streaming_ids = [ids[-1], ids[-2]]
+            start_running(db_url, streaming_ids)
+            streaming = measure_streaming(browser, srv, streaming_ids, seconds)
+            browser.close()
+    times_sorted = sorted(times)
+    data: dict[str, Any] = {
+        "load_500_runs_ms": statistics.median(times),
+        "load_500_runs_ms_p95": times_sorted[int(0.95 * (len(times) - 1))],
+        "load_500_runs_ms_max": times_sorted[-1],
+        "load_500_runs_ms_all": [round(t, 1) for t in times],
+        "load_target_ms": 1000,
+        "loads": loads,
+        "browser": f"{CHROMIUM} (headless), 1280x800",
+        **streaming,
+    }
+    ok = "met" if data["load_500_runs_ms"] < 1000 else f"MISSED by {data['load_500_runs_ms'] - 1000:.0f} ms"
+    table = [
+        {"figure": "load_500_runs_ms (median)", "value": data["load_500_runs_ms"], "target": "< 1000", "status": ok},
+        {"figure": "load p95 / max (ms)", "value": f"{data['load_500_runs_ms_p95']:.0f} / {data['load_500_runs_ms_max']:.0f}"},
+        {"figure": "frame gap p50 / p95 / max while 2 runs stream (ms)",
+         "value": f"{data['streaming_frame_gap_p50_ms']:.0f} / {data['streaming_frame_gap_p95_ms']:.0f} / "
+                  f"{data['streaming_frame_gap_max_ms']:.0f}"},
+        {"figure": "long tasks (count, max ms)",
+         "value": f"{data['streaming_long_tasks']}, {data['streaming_long_task_max_ms']:.0f}"},
+        {"figure": "input delay max (ms)", "value": data["streaming_input_delay_max_ms"]},
+        {"figure": "points in the Run page's charts / written for that run",
+         "value": f"{data['streaming_points_in_charts']} / {data['streaming_points_written_shown_run']}"},
+    ]  # fmt: skip
+    body = (
+        f"{rows} runs in a real SQLite database behind a real `april serve` subprocess (dispatcher off); "
+        f"headless Debian Chromium, a fresh browser context (cold cache) per load, {loads} loads.\n"
+        f"Streaming: 2 runs write 12 metric keys and a progress report 20 times a second each through "
+        f"the worker's DBSink for {seconds:.0f} s while one Run page and the Runs page are open.\n\n"
+        + markdown_table(table)
+    )
+    write_results("web", data, body, title="Web dashboard (issue 7)")
+    log.info("web bench: %s", data)
+    print(body)  # noqa: T201 - the benchmark's table, printed as the CLI promises
+    return data

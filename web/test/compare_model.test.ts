@@ -1,0 +1,33 @@
+import { describe, expect, it } from "vitest";
+import { type CompareRow, mergeTables, ratio, rowId, sortRows } from "../src/compare_model";
+
+function row(over: Partial<CompareRow>): CompareRow {
+  return {
+    env: "reach", input: "perceived", n: 6, m: 6, omega: 1, runs: [1], seeds: [0], metrics: {},
+    paper_table: null, paper_avg_len: null, ...over,
+  };
+}
+
+describe("compare rows", () => {
+  const a = row({ omega: 1, metrics: { "final/avg_len": { mean: 24.84, std: 1, count: 3 } }, paper_avg_len: 12.42, paper_table: 2 });
+  const b = row({ omega: 0.5, metrics: { "final/avg_len": { mean: 10, std: 2, count: 3 } }, paper_avg_len: 17.06, paper_table: 2 });
+  const c = row({ omega: 0.25, metrics: { "final/avg_len": { mean: 40, std: 0, count: 1 } } });
+  it("gives ours/paper only where the paper has a figure", () => {
+    expect(ratio(a)).toBeCloseTo(2, 10);
+    expect(ratio(c)).toBeNull();
+  });
+  it("sorts by ratio with rows without a paper figure last, and by ω", () => {
+    expect(sortRows([a, b, c], "ratio", false).map((r) => r.omega)).toEqual([0.5, 1, 0.25]);
+    expect(sortRows([a, b, c], "omega", true).map((r) => r.omega)).toEqual([1, 0.5, 0.25]);
+    expect(sortRows([a, b, c], null, false)).toEqual([a, b, c]);
+  });
+  it("keeps the same setting from two groups as two rows", () => {
+    const t = mergeTables([
+      ["g1", { rows: [a], metrics: ["final/avg_len"] }],
+      ["g2", { rows: [a], metrics: ["final/avg_len", "final/success"] }],
+    ]);
+    expect(t.rows.map((r) => r.group)).toEqual(["g1", "g2"]);
+    expect(new Set(t.rows.map(rowId)).size).toBe(2);
+    expect(t.metrics).toEqual(["final/avg_len", "final/success"]);
+  });
+});
