@@ -281,6 +281,47 @@ def add_metrics(session: Session, *, run_id: int, points: Sequence[tuple[str, fl
     )
 
 
+def read_metrics_json(
+    engine: Engine,
+    *,
+    run_id: int,
+    keys: Sequence[str] = (),
+    since_step: int | None = None,
+    max_points: int | None = None,
+) -> tuple[str, int | None, bool]:
+    """A run's series as the JSON text of ``{key: {"steps", "values", "wall_time"}}``, the last step
+    and whether any series was downsampled.
+
+    SQLite builds each array itself (``json_group_array`` over the covering index
+    ``(run_id, key, step, value, wall_time)``, which hands rows over in key, step order), so 100k
+    points cost no Python object per point. Values are rendered with SQLite's 15 significant digits.
+    A series longer than ``max_points`` is strided down (every k-th point; the last is kept).
+    """
+    where = "run_id = ?"
+    args: list[Any] = [run_id]
+    if keys:
+        where += f" AND key IN ({','.join('?' * len(keys))})"
+        args += list(keys)
+    if since_step is not None:
+        where += " AND step > ?"
+        args.append(since_step)
+    agg = "json_group_array(step), json_group_array(value), json_group_array(wall_time), max(step), count(*)"
+    sql = f"SELECT key, {agg} FROM metric INDEXED BY ix_metric_cover WHERE {where} GROUP BY key"
+    with engine.connect() as conn:
+        rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
+    parts, downsampled = [], False
+    for key, steps, values, wall, _last, n in rows:
+        if max_points and n > max_points:  # only long series are parsed, strided and re-encoded
+            stride = -(-n // max_points)
+            cols = [json.loads(c) for c in (steps, values, wall)]
+            cut = [c[: n - 1 : stride] + c[-1:] for c in cols]
+            steps, values, wall = (json.dumps(c, separators=(",", ":")) for c in cut)
+            downsampled = True
+        parts.append(f'{json.dumps(key)}:{{"steps":{steps},"values":{values},"wall_time":{wall}}}')
+    last = max((r[4] for r in rows), default=None)
+    return "{" + ",".join(parts) + "}", last, downsampled
+
+
 def read_metrics(
     engine: Engine,
     *,
@@ -289,37 +330,11 @@ def read_metrics(
     since_step: int | None = None,
     max_points: int | None = None,
 ) -> tuple[dict[str, dict[str, list[float]]], bool]:
-    """Columnar series by key, ordered by step; each longer than ``max_points`` is strided down
-    (every k-th point, the last always kept). Raw driver SQL: 100k points in well under 300 ms."""
-    sql = "SELECT key, step, value, wall_time FROM metric WHERE run_id = ?"
-    args: list[Any] = [run_id]
-    if keys:
-        sql += f" AND key IN ({','.join('?' * len(keys))})"
-        args += list(keys)
-    if since_step is not None:
-        sql += " AND step > ?"
-        args.append(since_step)
-    sql += " ORDER BY key, step, id"
-    series: dict[str, dict[str, list[float]]] = {}
-    with engine.connect() as conn:
-        rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
-    for key, step, value, wall in rows:
-        s = series.get(key)
-        if s is None:
-            s = series[key] = {"steps": [], "values": [], "wall_time": []}
-        s["steps"].append(step)
-        s["values"].append(value)
-        s["wall_time"].append(wall)
-    downsampled = False
-    if max_points:
-        for key, s in series.items():
-            n = len(s["steps"])
-            if n > max_points:
-                stride = -(-n // max_points)
-                idx = list(range(0, n - 1, stride)) + [n - 1]
-                series[key] = {c: [v[i] for i in idx] for c, v in s.items()}
-                downsampled = True
-    return series, downsampled
+    """:func:`read_metrics_json`, parsed: ``({key: {"steps", "values", "wall_time"}}, downsampled)``."""
+    text_, _last, downsampled = read_metrics_json(
+        engine, run_id=run_id, keys=keys, since_step=since_step, max_points=max_points
+    )
+    return json.loads(text_), downsampled
 
 
 def metric_keys(session: Session, *, run_id: int) -> list[str]:

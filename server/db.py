@@ -27,7 +27,7 @@ from server import models  # noqa: F401  (registers the tables)
 log = logging.getLogger(__name__)
 
 BUSY_TIMEOUT_MS = 30_000
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 
 def make_engine(url: str) -> Engine:
@@ -88,8 +88,19 @@ def _v2_run_heartbeat_and_episode_frames(conn: Connection) -> None:
         conn.exec_driver_sql("ALTER TABLE episode ADD COLUMN frames_path VARCHAR")
 
 
+def _v3_covering_metric_index(conn: Connection) -> None:
+    """v3: the metric index also covers value and wall_time (series are read off the index alone)."""
+    conn.exec_driver_sql("DROP INDEX IF EXISTS ix_metric_run_key_step")
+    conn.exec_driver_sql(
+        "CREATE INDEX IF NOT EXISTS ix_metric_cover ON metric (run_id, key, step, value, wall_time)"
+    )
+
+
 # version → the step that brings a database from version-1 to version.
-MIGRATIONS: dict[int, Callable[[Connection], None]] = {2: _v2_run_heartbeat_and_episode_frames}
+MIGRATIONS: dict[int, Callable[[Connection], None]] = {
+    2: _v2_run_heartbeat_and_episode_frames,
+    3: _v3_covering_metric_index,
+}
 
 
 def schema_version(engine: Engine) -> int | None:

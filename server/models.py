@@ -108,7 +108,8 @@ class RunsPublic(SQLModel):
 class Metric(SQLModel, table=True):
     """One metric point (key, step, value) of a run; keys are the names in april/metrics.py."""
 
-    __table_args__ = (Index("ix_metric_run_key_step", "run_id", "key", "step"),)
+    # Covering: a run's series are read straight off the index, in key, step order.
+    __table_args__ = (Index("ix_metric_cover", "run_id", "key", "step", "value", "wall_time"),)
 
     id: int | None = Field(default=None, primary_key=True)
     run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")

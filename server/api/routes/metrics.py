@@ -29,13 +29,15 @@ def read_metrics(
 ) -> Response:
     """Metric series of a run by key, ordered by step."""
     wanted = [k for item in keys for k in item.split(",") if k]
-    series, downsampled = crud.read_metrics(
+    series, last, downsampled = crud.read_metrics_json(
         engine, run_id=run.id or 0, keys=wanted, since_step=since_step, max_points=max_points
     )
-    last = max((s["steps"][-1] for s in series.values() if s["steps"]), default=None)
-    body = {"run_id": run.id, "series": series, "last_step": last, "downsampled": downsampled}
-    # Built by hand: 100k points through response-model validation would cost more than the query.
-    return Response(json.dumps(body, separators=(",", ":")), media_type="application/json")
+    # Assembled as text: SQLite already wrote the arrays (see crud.read_metrics_json).
+    body = (
+        f'{{"run_id":{run.id},"series":{series},"last_step":{json.dumps(last)},'
+        f'"downsampled":{json.dumps(downsampled)}}}'
+    )
+    return Response(body, media_type="application/json")
 
 
 @router.get("/metric-keys")

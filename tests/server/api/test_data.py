@@ -51,6 +51,23 @@ def test_metrics_series_since_step_and_downsampling(live: Live) -> None:
     assert live.client.get(f"/api/runs/{run_id}/metric-keys").json() == sorted([RL_LOSS, EVAL_LEN])
 
 
+def test_series_come_back_in_step_order_whatever_the_write_order(live: Live) -> None:
+    run_id = live.client.post("/api/runs", json={}).json()["id"]
+    sink = _sink(live, run_id)
+    order = [5, 3, 9, 0, 7, 1]
+    for step in order:
+        sink.metric("b", float(step), step)
+        sink.metric("a", -float(step), step)
+        sink.flush()
+    sink.close()
+    for params in ({}, {"max_points": 100}, {"keys": "a,b", "since_step": 0}):
+        series = live.client.get(f"/api/runs/{run_id}/metrics", params=params).json()["series"]
+        want = sorted(s for s in order if s > params.get("since_step", -1))
+        assert list(series) == ["a", "b"]
+        assert series["b"]["steps"] == want and series["b"]["values"] == [float(s) for s in want]
+        assert series["a"]["values"] == [-float(s) for s in want]
+
+
 def test_episodes_with_frames_in_npz(live: Live) -> None:
     run_id = live.client.post("/api/runs", json={}).json()["id"]
     sink = _sink(live, run_id)

@@ -80,7 +80,7 @@ def test_tiny_run_end_to_end_through_sse(live_jobs: Live) -> None:
     series = live_jobs.client.get(f"/api/runs/{run['id']}/metrics", params={"keys": FINAL_LEN}).json()[
         "series"
     ]
-    assert series[FINAL_LEN]["values"] == [done["final"][FINAL_LEN]]
+    assert series[FINAL_LEN]["values"] == [pytest.approx(done["final"][FINAL_LEN], rel=1e-14)]
     episodes = live_jobs.client.get(f"/api/runs/{run['id']}/episodes", params={"trajectory": True}).json()
     assert len(episodes) == TINY["budget"]["eval_episodes"]
     assert all(len(e["trajectory"]["actions"]) == e["length"] for e in episodes)

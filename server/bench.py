@@ -1,0 +1,334 @@
+"""`april bench server`: the server's targets of issue 6, measured through real HTTP on a real SQLite file.
+
+- ``list_runs_p95_ms``: ``GET /api/runs`` with a filter (status, env) over 1,000 runs, returning all
+  that match (limit 1000); p95 over repeated requests. Target < 100 ms.
+- ``read_100k_metrics_ms``: ``GET /api/runs/{id}/metrics`` of a run holding 100,000 points (10 keys
+  × 10,000 steps); the median over repeated reads. Target < 300 ms.
+- ``ingest_points_per_s``: two spawned writer processes (the worker's own :class:`DBSink`) write
+  metrics as fast as they can while 20 reader threads poll the API every 0.2 s (10 read a writer's
+  new points with ``since_step``, 10 list runs); points in the database / wall time. Target ≥ 5,000.
+  ``lost_points`` = points written − points stored; ``locked_errors`` = "database is locked" seen by
+  writers (retried) plus reader responses that failed. Both targets 0.
+- ``sse_latency_ms``: a writer process reports one metric every 100 ms through its sink's
+  background flush; a client on ``/api/runs/{id}/events`` measures arrival − the ``sink.metric``
+  call (same clock); the p95 (also measured under the ingest load). Target < 1,000 ms.
+
+The server is ``python -m server`` in a subprocess (dispatcher and viewer off), so its event loop
+does not share a GIL with the load generators.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+import random
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from april.config import RunConfig
+from april.results import markdown_table, write_results
+from server.settings import REPO_ROOT
+
+log = logging.getLogger(__name__)
+
+TARGETS = {
+    "list_runs_p95_ms": ("<", 100.0),
+    "read_100k_metrics_ms": ("<", 300.0),
+    "ingest_points_per_s": (">=", 5000.0),
+    "lost_points": ("==", 0),
+    "locked_errors": ("==", 0),
+    "sse_latency_ms": ("<", 1000.0),
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _pct(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(int(round(q * (len(ordered) - 1))), len(ordered) - 1)]
+
+
+class _Server:
+    """``python -m server`` over a database file, dispatcher and viewer off."""
+
+    def __init__(self, folder: Path) -> None:
+        self.db_url = f"sqlite:///{folder / 'bench.db'}"
+        self.artifacts = folder / "artifacts"
+        self.port = _free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = folder / "server.log"
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def __enter__(self) -> _Server:
+        env = {**os.environ, "APRIL_DATABASE_URL": self.db_url, "APRIL_ARTIFACTS_DIR": str(self.artifacts),
+               "APRIL_PORT": str(self.port), "APRIL_DISPATCHER": "false", "APRIL_VIEWER": "false",
+               "APRIL_WEB_DIST": str(self.artifacts / "no-web")}  # fmt: skip
+        self.proc = subprocess.Popen([sys.executable, "-m", "server"], cwd=REPO_ROOT, env=env,
+                                     stdout=open(self.log, "wb"), stderr=subprocess.STDOUT)  # fmt: skip
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                time.sleep(0.2)
+        raise RuntimeError(f"bench server did not start: {self.log.read_text()[-2000:]}")
+
+    def __exit__(self, *exc: object) -> None:
+        assert self.proc is not None
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+
+
+def _seed_runs(db_url: str, count: int) -> None:
+    """``count`` finished and queued runs over both envs, several ω/m settings and seeds."""
+    from server import crud
+    from server.db import init_db, make_engine, write_session
+    from server.models import RunStatus
+
+    engine = make_engine(db_url)
+    init_db(engine)
+    rng = random.Random(0)
+    statuses = [RunStatus.succeeded, RunStatus.failed, RunStatus.queued, RunStatus.cancelled]
+    with write_session(engine) as s:
+        for i in range(count):
+            cfg = RunConfig.model_validate({
+                "name": f"bench-{i}", "group": f"g{i % 20}", "seed": i % 5,
+                "input": rng.choice(["gt", "perceived"]), "env": {"name": rng.choice(["reach", "reach_obstacle"])},
+                "perception": {"omega": rng.choice([0.0, 0.5, 1.0]), "m": rng.choice([0, 6])},
+            })  # fmt: skip
+            run = crud.create_run(s, cfg=cfg)
+            status = statuses[i % len(statuses)]
+            if status != RunStatus.queued:
+                crud.set_status(s, run_id=run.id or 0, status=status,
+                                final={"final/avg_len": rng.uniform(3, 50), "final/success": rng.random()})  # fmt: skip
+    engine.dispose()
+
+
+def _new_run(db_url: str, name: str) -> int:
+    from server import crud
+    from server.db import make_engine, write_session
+
+    engine = make_engine(db_url)
+    with write_session(engine) as s:
+        run_id = int(crud.create_run(s, cfg=RunConfig(name=name)).id or 0)
+    engine.dispose()
+    return run_id
+
+
+def _seed_metrics(db_url: str, run_id: int, keys: int, steps: int) -> None:
+    from server.db import make_engine
+    from server.jobs.sink import DBSink
+
+    engine = make_engine(db_url)
+    sink = DBSink(engine, run_id, Path(tempfile.gettempdir()), max_batch=20_000, background=False)
+    for step in range(steps):
+        for k in range(keys):
+            sink.metric(f"bench/key{k}", step * 0.001 + k, step)
+    sink.close()
+    engine.dispose()
+
+
+def _writer(db_url: str, run_id: int, points: int, out: Any) -> None:
+    """A worker-like process: ``points`` metric calls through the real DBSink, as fast as it can."""
+    from server.db import make_engine
+    from server.jobs.sink import DBSink
+
+    engine = make_engine(db_url)
+    sink = DBSink(engine, run_id, Path(tempfile.gettempdir()))
+    t0 = time.perf_counter()
+    for i in range(points):
+        sink.metric(f"ingest/key{i % 5}", float(i), i // 5)
+    sink.close()
+    out.put({"run_id": run_id, "points": points, "seconds": time.perf_counter() - t0,
+             "locked_errors": sink.locked_errors, "written": sink.points_written})  # fmt: skip
+
+
+def _ticker(db_url: str, run_id: int, count: int, period_s: float) -> None:
+    """Reports one metric every ``period_s`` through the sink's background flush (no explicit flush)."""
+    from server.db import make_engine
+    from server.jobs.sink import DBSink
+
+    engine = make_engine(db_url)
+    sink = DBSink(engine, run_id, Path(tempfile.gettempdir()))
+    for i in range(count):
+        sink.metric("probe/tick", float(i), i)
+        time.sleep(period_s)
+    time.sleep(0.5)
+    sink.close()
+
+
+def _sse_latencies(url: str, run_id: int, count: int, ready: threading.Event, out: list[float]) -> None:
+    with httpx.Client(base_url=url, timeout=httpx.Timeout(10, read=60)) as c:
+        with c.stream("GET", f"/api/runs/{run_id}/events", params={"kinds": "metrics"}) as r:
+            event = ""
+            for line in r.iter_lines():
+                if line.startswith("event:"):
+                    event = line[6:].strip()
+                    if event == "ready":
+                        ready.set()
+                elif line.startswith("data:") and event == "metrics":
+                    now = time.time()
+                    for _key, _step, _value, t in json.loads(line[5:])["points"]:
+                        out.append((now - t) * 1000)
+                    if len(out) >= count:
+                        return
+
+
+def _sse_probe(srv: _Server, count: int, ctx: Any) -> list[float]:
+    run_id = _new_run(srv.db_url, "sse-probe")
+    lat: list[float] = []
+    ready = threading.Event()
+    t = threading.Thread(target=_sse_latencies, args=(srv.url, run_id, count, ready, lat), daemon=True)
+    t.start()
+    ready.wait(30)
+    p = ctx.Process(target=_ticker, args=(srv.db_url, run_id, count, 0.1))
+    p.start()
+    t.join(timeout=count * 0.1 + 60)
+    p.join(timeout=60)
+    return lat
+
+
+def _reader(url: str, run_id: int | None, stop: threading.Event, stats: dict[str, Any]) -> None:
+    since = -1
+    with httpx.Client(base_url=url, timeout=30) as c:
+        while not stop.is_set():
+            t = time.perf_counter()
+            try:
+                if run_id is None:
+                    r = c.get("/api/runs", params={"status": "succeeded", "limit": 50})
+                else:
+                    r = c.get(f"/api/runs/{run_id}/metrics", params={"since_step": since})
+                    if r.status_code == 200 and r.json()["last_step"] is not None:
+                        since = r.json()["last_step"]
+                ok = r.status_code == 200
+                if not ok and "locked" in r.text:
+                    stats["locked"] += 1
+            except httpx.HTTPError:
+                ok = False
+            stats["latency_ms"].append((time.perf_counter() - t) * 1000)
+            stats["requests"] += 1
+            stats["errors"] += 0 if ok else 1
+            stop.wait(0.2)
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Measure every target; write results/server.json and results/server.md; return the figures."""
+    n_runs, metric_steps, ingest_points, sse_count, repeats = (
+        (200, 2_000, 10_000, 10, 10) if quick else (1_000, 10_000, 60_000, 50, 40)
+    )
+    ctx = mp.get_context("spawn")
+    data: dict[str, Any] = {"quick": quick}
+    with tempfile.TemporaryDirectory(prefix="april-bench-server-") as tmp, _Server(Path(tmp)) as srv:
+        _seed_runs(srv.db_url, n_runs)
+        client = httpx.Client(base_url=srv.url, timeout=30)
+
+        # 1. list runs with a filter
+        params = {"status": "succeeded", "env": "reach", "limit": 1000}
+        matched = client.get("/api/runs", params=params).json()["count"]
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            r = client.get("/api/runs", params=params)
+            times.append((time.perf_counter() - t) * 1000)
+            assert r.status_code == 200
+        page = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            client.get("/api/runs", params={"status": "succeeded", "omega": 0.5, "limit": 50})
+            page.append((time.perf_counter() - t) * 1000)
+        data.update(runs_in_db=n_runs, list_runs_matched=matched, list_runs_p95_ms=_pct(times, 0.95),
+                    list_runs_median_ms=statistics.median(times), list_page50_p95_ms=_pct(page, 0.95))  # fmt: skip
+
+        # 2. read 100k metric points of one run
+        big = _new_run(srv.db_url, "big")
+        _seed_metrics(srv.db_url, big, 10, metric_steps)
+        times = []
+        for _ in range(max(repeats // 4, 5)):
+            t = time.perf_counter()
+            body = client.get(f"/api/runs/{big}/metrics").content
+            times.append((time.perf_counter() - t) * 1000)
+        got = sum(len(s["steps"]) for s in json.loads(body)["series"].values())
+        data.update(read_points=got, read_100k_metrics_ms=statistics.median(times), read_100k_metrics_max_ms=max(times),
+                    read_bytes=len(body))  # fmt: skip
+
+        # 3. SSE latency, idle
+        lat = _sse_probe(srv, sse_count, ctx)
+        data.update(sse_latency_ms=_pct(lat, 0.95), sse_latency_median_ms=statistics.median(lat),
+                    sse_latency_max_ms=max(lat), sse_samples=len(lat))  # fmt: skip
+
+        # 4. ingest from 2 writers while 20 clients read (and the SSE probe listens)
+        writers = [_new_run(srv.db_url, f"writer-{i}") for i in range(2)]
+        stop = threading.Event()
+        stats: dict[str, Any] = {"latency_ms": [], "requests": 0, "errors": 0, "locked": 0}
+        readers = [threading.Thread(target=_reader, args=(srv.url, writers[i % 2] if i < 10 else None, stop, stats),
+                                    daemon=True) for i in range(20)]  # fmt: skip
+        for th in readers:
+            th.start()
+        time.sleep(1.0)
+        out = ctx.Queue()
+        procs = [ctx.Process(target=_writer, args=(srv.db_url, w, ingest_points // 2, out)) for w in writers]
+        load_lat: list[float] = []
+        probe = threading.Thread(target=lambda: load_lat.extend(_sse_probe(srv, sse_count, ctx)), daemon=True)
+        t0 = time.perf_counter()
+        for p in procs:
+            p.start()
+        probe.start()
+        reports = [out.get(timeout=600) for _ in procs]
+        wall = time.perf_counter() - t0 - max(0.0, 0.0)
+        for p in procs:
+            p.join(timeout=60)
+        probe.join(timeout=120)
+        stop.set()
+        for th in readers:
+            th.join(timeout=30)
+        # throughput over the writers' own time: the slower writer's span from its first call
+        span = max(r["seconds"] for r in reports)
+        stored = sum(
+            sum(len(s["steps"]) for s in client.get(f"/api/runs/{w}/metrics").json()["series"].values())
+            for w in writers
+        )
+        locked = sum(r["locked_errors"] for r in reports) + stats["locked"]
+        data.update(
+            ingest_points=ingest_points, ingest_points_stored=stored, ingest_points_per_s=stored / span,
+            ingest_wall_s=wall, lost_points=ingest_points - stored, locked_errors=locked,
+            reader_requests=stats["requests"], reader_errors=stats["errors"],
+            reader_p95_ms=_pct(stats["latency_ms"], 0.95) if stats["latency_ms"] else None,
+            sse_latency_under_load_ms=_pct(load_lat, 0.95) if load_lat else None,
+        )  # fmt: skip
+        client.close()
+
+    rows = []
+    for key, (op, target) in TARGETS.items():
+        value = data[key]
+        ok = {"<": value < target, ">=": value >= target, "==": value == target}[op]
+        data[f"{key}_ok"] = ok
+        rows.append(
+            {"figure": key, "value": value, "target": f"{op} {target:g}", "met": "yes" if ok else "NO"}
+        )
+    extra = [{"figure": k, "value": v} for k, v in data.items() if k not in TARGETS and not k.endswith("_ok")]
+    body = (
+        "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off.\n"
+        "See `server/bench.py` for what each figure measures.\n\n## Targets\n\n"
+        + markdown_table(rows, ["figure", "value", "target", "met"])
+        + "\n## Details\n\n"
+        + markdown_table(extra, ["figure", "value"])
+    )
+    write_results("server", data, body, title="Server benchmark (issue 6)")
+    log.warning("server bench:\n%s", markdown_table(rows, ["figure", "value", "target", "met"]))
+    return data
