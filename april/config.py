@@ -168,6 +168,7 @@ class PerceptionConfig(Section):
         "env.image_size must be divisible by 2**len(channels).",
     )
     kernel: int = Field(3, ge=1, le=7, description="Encoder conv kernel size (odd).")
+    group_norm: bool = Field(False, description="GroupNorm after every hidden conv layer.")
     hidden: int = Field(256, ge=4, le=4096, description="Width of the fully connected layer each side.")
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."

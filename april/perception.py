@@ -1,0 +1,450 @@
+"""The auto-perceptive network (paper §3.2): a conv auto-encoder whose first m latent dims are s̄.
+
+φ_enc: O → S ⊂ ℝⁿ and φ_dec: S → O, trained on L_VP = L_r + ω·L_c (eq. 11) with the pixel-wise
+L1 reconstruction loss L_r = |o_t − ô_t| (eq. 9) and the conditioning loss L_c = |s_t^{1:m} − s̄_t|
+(eq. 10). The three cases of §3.2: m = n, ω > 0 (fully semantic), m < n, ω > 0 (partially
+semantic, n − m auxiliary dims driven by L_r alone) and ω = 0 (unconditioned, as Lange & Riedmiller).
+
+Departures from the paper, each a config field (:class:`april.config.PerceptionConfig`):
+
+- Both losses are means (over pixels and channels, and over the m dims), not sums; the paper does
+  not say which reduction it uses.
+- The semantic targets are normalised per dim (training mean and std); the normaliser is saved
+  with the model, and :meth:`PerceptionModel.encode` / :meth:`PerceptionModel.decode` speak metres.
+  With m < 6, the first m components of s̄ condition the first m latent dims.
+- The encoder sees two coordinate channels (CoordConv) and, by default, ends in a spatial
+  soft-argmax (Finn et al., the paper's [13]) beside the flattened features: both make small
+  objects (the goal sphere covers a few pixels) easy to place.
+- The decoder also gets coordinate channels at every resolution.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from april.config import PerceptionConfig
+from april.metrics import (
+    PERC_ERR_PREFIX,
+    PERC_LOSS,
+    PERC_LOSS_COND,
+    PERC_LOSS_RECON,
+    PHASE_FIT_PERCEPTION,
+    SEMANTIC_NAMES,
+    NullSink,
+    Sink,
+)
+
+log = logging.getLogger(__name__)
+ARTIFACT_MODEL = "perception.pt"
+ARTIFACT_RECONSTRUCTIONS = "reconstructions.png"
+
+
+def _coords(batch: int, size: int, device: torch.device) -> torch.Tensor:
+    """(B, 2, S, S) x/y coordinate channels in [-1, 1] (CoordConv)."""
+    lin = torch.linspace(-1.0, 1.0, size, device=device)
+    yy, xx = torch.meshgrid(lin, lin, indexing="ij")
+    return torch.stack([xx, yy]).expand(batch, 2, size, size)
+
+
+class SpatialSoftArgmax(nn.Module):
+    """Per channel, the expected (x, y) under a softmax over the feature map (Finn et al. [13])."""
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.log_temperature = nn.Parameter(torch.zeros(channels))
+
+    def forward(self, feat: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = feat.shape
+        logits = feat.flatten(2) / self.log_temperature.exp()[None, :, None]
+        p = torch.softmax(logits, dim=-1)  # (B, C, H*W)
+        grid = _coords(1, h, feat.device)[0].flatten(1)  # (2, H*W); square maps
+        return torch.einsum("bcp,dp->bcd", p, grid).flatten(1)  # (B, 2C)
+
+
+def _norm(cfg: PerceptionConfig, channels: int) -> nn.Module:
+    return nn.GroupNorm(min(8, channels), channels) if cfg.group_norm else nn.Identity()
+
+
+class AutoEncoder(nn.Module):
+    """φ_enc and φ_dec; the latent's first m dims are in normalised s̄ units."""
+
+    def __init__(self, cfg: PerceptionConfig, image_size: int) -> None:
+        super().__init__()
+        n_down = len(cfg.channels)
+        if image_size % (2**n_down):
+            raise ValueError(
+                f"env.image_size ({image_size}) must be divisible by 2**len(perception.channels) "
+                f"({2**n_down}); change one of them"
+            )
+        self.cfg = cfg
+        self.image_size = image_size
+        self.bottom = image_size // 2**n_down
+        extra = 2 if cfg.coord_channels else 0
+        k, pad = cfg.kernel, cfg.kernel // 2
+        layers: list[nn.Module] = []
+        c_in = 3 + extra
+        for c in cfg.channels:
+            layers += [nn.Conv2d(c_in, c, k, stride=2, padding=pad), _norm(cfg, c), nn.SiLU()]
+            c_in = c
+        self.enc_conv = nn.Sequential(*layers)
+        # Soft-argmax on the map of the second-to-last layer: finer than the bottom, still cheap.
+        self.kp_level = max(n_down - 2, 0)
+        self.keypoints = SpatialSoftArgmax(cfg.channels[self.kp_level]) if cfg.spatial_softmax else None
+        flat = cfg.channels[-1] * self.bottom**2 + (
+            2 * cfg.channels[self.kp_level] if cfg.spatial_softmax else 0
+        )
+        self.enc_head = nn.Sequential(nn.Linear(flat, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, cfg.n))
+        rev = list(reversed(cfg.channels))
+        self.dec_fc = nn.Sequential(
+            nn.Linear(cfg.n, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, rev[0] * self.bottom**2)
+        )
+        # Decoder: mirror of the encoder; each level upsamples ×2 (transposed conv, kernel 4); the
+        # last level goes straight to RGB, so nothing but one cheap op runs at full resolution.
+        self.dec_up = nn.ModuleList()
+        for i, c in enumerate(rev):
+            last = i + 1 == len(rev)
+            c_out = 3 if last else rev[i + 1]
+            conv = nn.ConvTranspose2d(c + extra, c_out, 4, stride=2, padding=1)
+            self.dec_up.append(conv if last else nn.Sequential(conv, _norm(cfg, c_out), nn.SiLU()))
+
+    def _with_coords(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.cfg.coord_channels:
+            return x
+        return torch.cat([x, _coords(x.shape[0], x.shape[-1], x.device)], dim=1)
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        """φ_enc: (B, 3, H, W) in [0, 1] → (B, n)."""
+        h = self._with_coords(x)
+        kp = None
+        for i, layer in enumerate(self.enc_conv):
+            h = layer(h)
+            if self.keypoints is not None and i == 3 * self.kp_level + 2:
+                kp = self.keypoints(h)
+        feats = [h.flatten(1)] if kp is None else [h.flatten(1), kp]
+        return self.enc_head(torch.cat(feats, dim=1))
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """φ_dec: (B, n) → (B, 3, H, W) in [0, 1]."""
+        h = self.dec_fc(z).view(z.shape[0], -1, self.bottom, self.bottom)
+        for up in self.dec_up:
+            h = up(self._with_coords(h))
+        return torch.sigmoid(h)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.encode(x)
+        return z, self.decode(z)
+
+
+def vp_losses(
+    x: torch.Tensor, x_hat: torch.Tensor, z: torch.Tensor, s_norm: torch.Tensor, m: int, omega: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(L_VP, L_r, L_c): eq. (9) L_r = mean|o − ô|, eq. (10) L_c = mean|s^{1:m} − s̄|, eq. (11)."""
+    l_r = (x - x_hat).abs().mean()  # eq. (9)
+    l_c = (z[:, :m] - s_norm[:, :m]).abs().mean() if m > 0 else z.new_zeros(())  # eq. (10)
+    return l_r + omega * l_c, l_r, l_c  # eq. (11)
+
+
+def to_tensor(images: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor:
+    """(B, H, W, 3) uint8 → (B, 3, H, W) float in [0, 1]."""
+    return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float() / 255.0
+
+
+def to_images(x: torch.Tensor) -> np.ndarray:
+    """(B, 3, H, W) in [0, 1] → (B, H, W, 3) uint8."""
+    return (x.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+
+
+class PerceptionModel:
+    """A trained auto-encoder with its normaliser: encode images to latents in metres and back.
+
+    The first m latent dims are s̄'s first m components in metres; the others are in the network's
+    own units (see ``latent_mean`` / ``latent_std`` for their spread over the training frames).
+    """
+
+    def __init__(
+        self,
+        net: AutoEncoder,
+        s_mean: np.ndarray,
+        s_std: np.ndarray,
+        semantic_range: np.ndarray,
+        latent_mean: np.ndarray,
+        latent_std: np.ndarray,
+    ) -> None:
+        self.net = net.eval()
+        self.cfg: PerceptionConfig = net.cfg
+        self.n, self.m = self.cfg.n, self.cfg.m
+        self.image_size = net.image_size
+        self.s_mean = np.asarray(s_mean, dtype=np.float64)  # (m,)
+        self.s_std = np.asarray(s_std, dtype=np.float64)  # (m,)
+        self.semantic_range = np.asarray(semantic_range, dtype=np.float64).reshape(self.m, 2)
+        self.latent_mean = np.asarray(latent_mean, dtype=np.float64)
+        self.latent_std = np.asarray(latent_std, dtype=np.float64)
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.net.parameters()).device
+
+    def _to_metres(self, z: np.ndarray) -> np.ndarray:
+        out = z.astype(np.float64).copy()
+        out[:, : self.m] = out[:, : self.m] * self.s_std + self.s_mean
+        return out
+
+    def _from_metres(self, latents: np.ndarray) -> np.ndarray:
+        z = np.array(latents, dtype=np.float64, copy=True).reshape(-1, self.n)
+        z[:, : self.m] = (z[:, : self.m] - self.s_mean) / self.s_std
+        return z
+
+    @torch.no_grad()
+    def encode(self, images: np.ndarray, batch: int = 256) -> np.ndarray:
+        """φ_enc: (B, H, W, 3) uint8 → (B, n); first m dims in metres (s̄ units)."""
+        imgs = np.asarray(images)
+        if imgs.ndim == 3:
+            return self.encode(imgs[None], batch)[0]
+        if imgs.ndim != 4 or imgs.shape[1:] != (self.image_size, self.image_size, 3):
+            raise ValueError(
+                f"encode: images must be (B, {self.image_size}, {self.image_size}, 3) uint8, got {imgs.shape}"
+            )
+        self.net.eval()
+        out = [
+            self.net.encode(to_tensor(imgs[i : i + batch], self.device)).cpu().numpy()
+            for i in range(0, len(imgs), batch)
+        ]
+        return self._to_metres(np.concatenate(out) if out else np.zeros((0, self.n)))
+
+    @torch.no_grad()
+    def decode(self, latents: np.ndarray, batch: int = 256) -> np.ndarray:
+        """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, 3) uint8."""
+        lat = np.asarray(latents, dtype=np.float64)
+        if lat.ndim == 1:
+            return self.decode(lat[None], batch)[0]
+        if lat.ndim != 2 or lat.shape[1] != self.n:
+            raise ValueError(f"decode: latents must be (B, {self.n}), got {lat.shape}")
+        z = torch.as_tensor(self._from_metres(lat), dtype=torch.float32, device=self.device)
+        self.net.eval()
+        return np.concatenate([to_images(self.net.decode(z[i : i + batch])) for i in range(0, len(z), batch)])
+
+    def save(self, path: str | Path) -> Path:
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(
+            {
+                "config": self.cfg.model_dump_json(),
+                "image_size": self.image_size,
+                "state_dict": {k: v.cpu() for k, v in self.net.state_dict().items()},
+                "s_mean": self.s_mean.tolist(),
+                "s_std": self.s_std.tolist(),
+                "semantic_range": self.semantic_range.tolist(),
+                "latent_mean": self.latent_mean.tolist(),
+                "latent_std": self.latent_std.tolist(),
+            },
+            p,
+        )
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "cpu") -> PerceptionModel:
+        blob = torch.load(Path(path), map_location=device, weights_only=True)
+        cfg = PerceptionConfig.model_validate_json(blob["config"])
+        net = AutoEncoder(cfg, int(blob["image_size"]))
+        net.load_state_dict(blob["state_dict"])
+        net.to(device)
+        return cls(
+            net,
+            blob["s_mean"],
+            blob["s_std"],
+            blob["semantic_range"],
+            blob["latent_mean"],
+            blob["latent_std"],
+        )
+
+
+@dataclass
+class _Split:
+    train: np.ndarray
+    val: np.ndarray
+
+
+def _split(count: int, fraction: float, rng: np.random.Generator, groups: np.ndarray | None) -> _Split:
+    """Held-out frames: whole groups (episodes) when given, else random frames."""
+    if groups is None:
+        perm = rng.permutation(count)
+        k = max(1, int(round(fraction * count))) if fraction > 0 and count > 1 else 0
+        return _Split(train=np.sort(perm[k:]), val=np.sort(perm[:k]))
+    uniq = rng.permutation(np.unique(groups))
+    k = max(1, int(round(fraction * len(uniq)))) if fraction > 0 and len(uniq) > 1 else 0
+    val_mask = np.isin(groups, uniq[:k])
+    return _Split(train=np.flatnonzero(~val_mask), val=np.flatnonzero(val_mask))
+
+
+def reconstruction_grid(images: np.ndarray, recon: np.ndarray, path: str | Path, scale: int = 3) -> Path:
+    """A PNG of rows (input | reconstruction), as the paper's Fig. 3 and Fig. 5."""
+    from PIL import Image
+
+    rows = [
+        np.concatenate([a, np.full((a.shape[0], 2, 3), 255, np.uint8), b], axis=1)
+        for a, b in zip(images, recon, strict=True)
+    ]
+    sep = np.full((2, rows[0].shape[1], 3), 255, np.uint8)
+    grid = np.concatenate([x for r in rows for x in (r, sep)][:-1], axis=0)
+    img = Image.fromarray(grid)
+    img = img.resize((img.width * scale, img.height * scale), Image.NEAREST)
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    p.write_bytes(buf.getvalue())
+    return p
+
+
+def evaluate_perception(model: PerceptionModel, frames: np.ndarray, states: np.ndarray) -> dict[str, float]:
+    """Mean absolute error (m) of each perceived semantic dim on these frames: {"x": .., ...}."""
+    if model.m == 0 or len(frames) == 0:
+        return {}
+    z = model.encode(frames)
+    err = np.abs(z[:, : model.m] - np.asarray(states)[:, : model.m]).mean(axis=0)
+    return {SEMANTIC_NAMES[i]: float(err[i]) for i in range(model.m)}
+
+
+def train_perception(
+    frames: np.ndarray,
+    states: np.ndarray,
+    cfg: PerceptionConfig,
+    sink: Sink | None = None,
+    seed: int = 0,
+    *,
+    groups: np.ndarray | None = None,
+    out_dir: str | Path | None = None,
+    init: PerceptionModel | None = None,
+    epochs: int | None = None,
+    step_offset: int = 0,
+    device: str = "cpu",
+    progress: Callable[[float], None] | None = None,
+) -> tuple[PerceptionModel, dict[str, Any]]:
+    """Fit φ_enc, φ_dec on L_VP (eq. 11); report losses and held-out per-axis error in metres.
+
+    ``frames`` (N, H, W, 3) uint8 and ``states`` (N, 6) s̄ (e.g. ``Dataset.perception_frames()``);
+    ``groups`` (N,) keeps whole episodes out for validation. ``init`` fine-tunes a trained model
+    (its normaliser is kept). Writes ``perception.pt`` and ``reconstructions.png`` to ``out_dir``
+    and tells the sink about them. Returns the model and a report dict.
+    """
+    sink = sink or NullSink()
+    frames = np.asarray(frames)
+    states = np.asarray(states, dtype=np.float64)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.shape[1] != frames.shape[2]:
+        raise ValueError(f"frames must be (N, S, S, 3) uint8, got {frames.shape}")
+    if len(states) != len(frames) or states.ndim != 2 or states.shape[1] < cfg.m:
+        raise ValueError(f"states must be (N={len(frames)}, ≥{cfg.m}), got {states.shape}")
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(seed)
+    split = _split(len(frames), cfg.val_fraction, rng, groups)
+    tr = split.train if len(split.train) else np.arange(len(frames))
+    m = cfg.m
+    if init is not None:
+        if init.cfg.n != cfg.n or init.cfg.m != cfg.m:
+            raise ValueError(
+                f"fine-tuning needs the same n, m (model {init.n}, {init.m}; config {cfg.n}, {cfg.m})"
+            )
+        net, s_mean, s_std = init.net, init.s_mean, init.s_std
+    else:
+        net = AutoEncoder(cfg, frames.shape[1])
+        s_mean = states[tr, :m].mean(axis=0)
+        s_std = np.maximum(states[tr, :m].std(axis=0), 1e-3)
+    net.to(device)
+    s_norm_all = (states[:, :m] - s_mean) / s_std
+    x_all = to_tensor(frames)  # float32 copy of the frames; 3000 64² frames ≈ 150 MB
+    s_all = torch.as_tensor(s_norm_all, dtype=torch.float32)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    n_epochs = cfg.epochs if epochs is None else epochs
+    steps_per_epoch = max(1, math.ceil(len(tr) / cfg.batch_size))
+    total = max(1, n_epochs * steps_per_epoch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=total, pct_start=0.15)
+    step = 0
+    l_r_ep = l_c_ep = loss_ep = float("nan")
+    net.train()
+    for epoch in range(n_epochs):
+        perm = rng.permutation(tr)
+        sums = np.zeros(3)
+        for i in range(0, len(perm), cfg.batch_size):
+            idx = torch.as_tensor(perm[i : i + cfg.batch_size])
+            x, s = x_all[idx].to(device), s_all[idx].to(device)
+            z, x_hat = net(x)
+            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            sums += (loss.item() * len(idx), l_r.item() * len(idx), l_c.item() * len(idx))
+        loss_ep, l_r_ep, l_c_ep = (sums / len(perm)).tolist()
+        sink.metric(PERC_LOSS, loss_ep, step_offset + epoch)
+        sink.metric(PERC_LOSS_RECON, l_r_ep, step_offset + epoch)
+        sink.metric(PERC_LOSS_COND, l_c_ep, step_offset + epoch)
+        frac = (epoch + 1) / n_epochs
+        sink.progress(
+            PHASE_FIT_PERCEPTION, frac, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}"
+        )
+        if progress is not None:
+            progress(frac)
+    net.eval()
+    model = _finish(net, frames[tr], states[tr], s_mean, s_std)
+    report: dict[str, Any] = {
+        "loss": loss_ep,
+        "loss_recon": l_r_ep,
+        "loss_cond": l_c_ep,
+        "epochs": n_epochs,
+        "train_frames": int(len(tr)),
+        "val_frames": int(len(split.val)),
+        "fit_s": time.perf_counter() - t0,
+    }
+    if groups is not None:
+        report["val_groups"] = sorted(np.unique(np.asarray(groups)[split.val]).tolist())
+    if len(split.val):
+        xv = x_all[torch.as_tensor(split.val)]
+        with torch.no_grad():
+            zs, recons = [], []
+            for i in range(0, len(xv), 256):
+                z, xh = net(xv[i : i + 256].to(device))
+                zs.append(z.cpu())
+                recons.append(xh.cpu())
+            z, xh = torch.cat(zs), torch.cat(recons)
+            _, vr, vc = vp_losses(xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega)
+        report["val_loss_recon"], report["val_loss_cond"] = float(vr), float(vc)
+        err = evaluate_perception(model, frames[split.val], states[split.val])
+        report["err_m"] = err
+        for name, e in err.items():
+            sink.metric(PERC_ERR_PREFIX + name, e, step_offset + n_epochs)
+        show = split.val[np.linspace(0, len(split.val) - 1, min(8, len(split.val))).astype(int)]
+    else:
+        show = tr[:8]
+    if out_dir is not None:
+        out = Path(out_dir)
+        path = model.save(out / ARTIFACT_MODEL)
+        sink.artifact(ARTIFACT_MODEL, path)
+        recon = model.decode(model.encode(frames[show]))
+        grid = reconstruction_grid(frames[show], recon, out / ARTIFACT_RECONSTRUCTIONS)
+        sink.artifact(ARTIFACT_RECONSTRUCTIONS, grid)
+    log.info("perception fit in %.1fs: %s", report["fit_s"], report)
+    return model, report
+
+
+def _finish(
+    net: AutoEncoder, frames: np.ndarray, states: np.ndarray, s_mean: np.ndarray, s_std: np.ndarray
+) -> PerceptionModel:
+    m = net.cfg.m
+    model = PerceptionModel(net, s_mean, s_std, np.zeros((m, 2)), np.zeros(net.cfg.n), np.ones(net.cfg.n))
+    lat = model.encode(frames)
+    model.latent_mean, model.latent_std = lat.mean(axis=0), lat.std(axis=0)
+    model.semantic_range = np.stack([states[:, :m].min(axis=0), states[:, :m].max(axis=0)], axis=1)
+    return model

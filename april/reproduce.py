@@ -1,0 +1,458 @@
+"""`april reproduce`: the paper's Tables 2 and 3 (average episode length), our figures beside theirs.
+
+Rows are the table in ``shared/DESIGN.md``. Per env and seed:
+
+- **The s̄ policy is trained once and shared** by the ``gt`` row and every ``perceived`` row with
+  m = n, ω > 0: in the paper's procedure (§3.3, first case) that policy never sees an image, so
+  its training does not depend on ω. One :func:`april.pipeline.run` with ``input=perceived``
+  trains it (GP + HER on s̄) and the first such row's auto-encoder; the ``gt`` row re-evaluates
+  the same policy on s̄, and each further ω fits its own auto-encoder on the same exploration
+  frames and evaluates render → encode → act. A row's ``wall_s`` is the shared training (the
+  base run less its own perception fit and test) plus that row's own fit and test.
+- **Latent-input rows** (m < n, ω = 0, gt+perceived) each train their own policy on φ_enc of
+  simulator frames (:func:`april.variants.run_latent`), with the budget in :data:`LATENT`.
+
+Figures are the mean ± std over seeds of each seed's average over the fixed test episodes.
+Writes ``results/table{2,3}.csv``, ``.json`` and ``.md``, with the command line and the machine
+(``--quick`` writes ``table{2,3}_quick.*`` instead, so a smoke run never overwrites a result).
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+import shutil
+import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from april.config import RunConfig
+from april.metrics import (
+    FINAL_LEN,
+    FINAL_SIM_EPISODES,
+    FINAL_SUCCESS,
+    FINAL_WALL_S,
+    PHASE_EVALUATE,
+    PHASE_FIT_PERCEPTION,
+    NullSink,
+)
+from april.results import RESULTS_DIR, markdown_table, write_results
+
+log = logging.getLogger(__name__)
+
+COLUMNS = [
+    "env",
+    "input",
+    "n",
+    "m",
+    "omega",
+    "seeds",
+    "mean_len",
+    "std_len",
+    "success",
+    "sim_episodes",
+    "renders",
+    "wall_s",
+    "paper",
+    "ratio",
+    "oracle_len",
+    "per_seed",
+]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the paper's tables."""
+
+    table: int
+    env: str
+    input: str
+    n: int | None
+    m: int | None
+    omega: float | None
+    paper: float
+
+    @property
+    def semantic(self) -> bool:
+        """Trained on s̄ (gt, or perceived with m = n and ω > 0)."""
+        return self.input == "gt" or (
+            self.input == "perceived" and self.m == self.n and (self.omega or 0) > 0
+        )
+
+    @property
+    def label(self) -> str:
+        return self.input if self.n is None else f"{self.input} n={self.n} m={self.m} ω={self.omega}"
+
+
+ROWS: tuple[Row, ...] = (
+    Row(2, "reach", "gt", None, None, None, 3.10),
+    Row(2, "reach", "perceived", 6, 6, 1.0, 12.42),
+    Row(2, "reach", "perceived", 6, 6, 0.5, 17.06),
+    Row(2, "reach", "perceived", 6, 0, 0.0, 30.94),
+    Row(3, "reach_obstacle", "gt", None, None, None, 8.45),
+    Row(3, "reach_obstacle", "gt+perceived", 6, 0, 0.0, 5.44),
+    Row(3, "reach_obstacle", "perceived", 16, 0, 0.0, 37.04),
+    Row(3, "reach_obstacle", "perceived", 6, 6, 1.0, 28.55),
+    Row(3, "reach_obstacle", "perceived", 8, 6, 1.0, 20.83),
+)
+
+# Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows learn from
+# simulator episodes only (the GP cannot help them, see april.variants), so they get more of them.
+LATENT: dict[str, Any] = {
+    "budget.iterations": 40,
+    "budget.sim_per_iter": 8,
+    "budget.max_sim_episodes": 15 + 8 * 40,
+    "budget.updates_per_iter": 20,
+}
+QUICK: dict[str, Any] = {
+    "explore.episodes": 4,
+    "explore.goal_resamples": 1,
+    "perception.epochs": 2,
+    "perception.channels": [8, 16, 16, 32],
+    "perception.hidden": 64,
+    "budget.iterations": 3,
+    "budget.imagined_per_iter": 32,
+    "budget.updates_per_iter": 5,
+    "budget.eval_episodes": 5,
+    "budget.eval_every": 0,
+}
+QUICK_LATENT: dict[str, Any] = {"budget.sim_per_iter": 2, "budget.max_sim_episodes": 10}
+
+
+def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = None) -> RunConfig:
+    """The RunConfig of one row and seed (for a semantic row: the shared base run)."""
+    from april.config import load_config
+
+    ov: dict[str, Any] = {
+        "env.name": row.env,
+        "seed": seed,
+        "name": f"t{row.table}-{row.input}",
+        "threads": 2,
+    }
+    if row.semantic:
+        ov.update(
+            {
+                "input": "perceived",
+                "perception.n": 6,
+                "perception.m": 6,
+                "perception.omega": row.omega if row.omega else 1.0,
+            }
+        )
+    else:
+        ov.update(
+            {"input": row.input, "perception.n": row.n, "perception.m": row.m, "perception.omega": row.omega}
+        )
+        ov.update(LATENT)
+    if quick:
+        ov.update(QUICK)
+        if not row.semantic:
+            ov.update(QUICK_LATENT)
+    ov.update(extra or {})
+    return load_config(overrides=ov)
+
+
+class _PhaseTimer(NullSink):
+    """Seconds spent per phase (from the progress calls), and a tqdm postfix."""
+
+    def __init__(self, bar: Any, label: str) -> None:
+        self.bar, self.label = bar, label
+        self.seconds: dict[str, float] = {}
+        self._phase, self._since = "", time.perf_counter()
+
+    def progress(self, phase: str, fraction: float, message: str = "") -> None:
+        now = time.perf_counter()
+        if self._phase:
+            self.seconds[self._phase] = self.seconds.get(self._phase, 0.0) + now - self._since
+        self._phase, self._since = phase, now
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{self.label} · {phase} {fraction:.0%}", refresh=True)
+
+
+def _evaluate_semantic(
+    row: Row, cfg: RunConfig, base_dir: Path, timer: _PhaseTimer
+) -> tuple[dict[str, float], float]:
+    """A gt or further-ω row from the shared base run: its own (fit +) test; returns final, own secs."""
+    from april.envs import make
+    from april.envs.dataset import Dataset
+    from april.evaluate import evaluate, observe_gt
+    from april.pipeline import EXPLORE_DATA, load_policy
+    from april.variants import fit_perception_phase
+
+    t = time.perf_counter()
+    agent = load_policy(base_dir / "policy.pt")
+    policy = agent.policy(deterministic=cfg.budget.eval_deterministic)
+    if row.input == "gt":
+        env, observe = make(cfg.env, render=False), observe_gt
+    else:
+        rcfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"omega": row.omega})})
+        own = base_dir / f"omega{row.omega}"
+        ds = Dataset.load(base_dir / EXPLORE_DATA)
+        _, observe = fit_perception_phase(rcfg, ds, NullSink(), own)
+        env = make(cfg.env, render=True)
+    try:
+        res = evaluate(env, policy, cfg.budget.eval_episodes, cfg.budget.eval_seed, observe)
+    finally:
+        env.close()
+    return {FINAL_LEN: res.avg_len, FINAL_SUCCESS: res.success_rate}, time.perf_counter() - t
+
+
+@contextmanager
+def _workdir(path: Path | None) -> Iterator[Path]:
+    if path is not None:
+        path.mkdir(parents=True, exist_ok=True)
+        yield path
+        return
+    tmp = Path(tempfile.mkdtemp(prefix="april-reproduce-"))
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def run_table(
+    table: int,
+    seeds: int,
+    quick: bool,
+    *,
+    extra: dict[str, Any] | None = None,
+    work_dir: Path | None = None,
+    bar: Any = None,
+) -> list[dict[str, Any]]:
+    """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS)."""
+    from april.pipeline import run
+
+    rows = [r for r in ROWS if r.table == table]
+    per: dict[Row, list[dict[str, float]]] = {r: [] for r in rows}
+    with _workdir(work_dir) as work:
+        for seed in range(seeds):
+            base_row = next((r for r in rows if r.semantic and r.input == "perceived"), None)
+            for row in rows:
+                if row.semantic and row is not base_row:
+                    continue
+                cfg = row_config(row, seed, quick, extra)
+                run_dir = work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}"
+                timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
+                final = run(cfg, timer, run_dir, resume=False)
+                timer.progress("done", 1.0)
+                final["renders"] = _renders(run_dir)
+                per[row].append(final)
+                if bar is not None:
+                    bar.update(1)
+                if row is not base_row:
+                    continue
+                shared = (
+                    final[FINAL_WALL_S]
+                    - timer.seconds.get(PHASE_FIT_PERCEPTION, 0.0)
+                    - timer.seconds.get(PHASE_EVALUATE, 0.0)
+                )
+                for other in rows:
+                    if other.semantic and other is not base_row:
+                        res, own = _evaluate_semantic(other, cfg, run_dir, timer)
+                        res[FINAL_WALL_S] = shared + own
+                        res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
+                        res["renders"] = final["renders"] if other.input != "gt" else 0
+                        per[other].append(res)
+                        if bar is not None:
+                            bar.update(1)
+    return [_summarise(r, per[r]) for r in rows]
+
+
+def _renders(run_dir: Path) -> int:
+    import json
+
+    p = run_dir / "final.json"
+    return int(json.loads(p.read_text()).get("counts", {}).get("renders", 0)) if p.exists() else 0
+
+
+def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
+    lens = np.array([f[FINAL_LEN] for f in finals])
+    mean = float(lens.mean())
+    return {
+        "env": row.env,
+        "input": row.input,
+        "n": row.n,
+        "m": row.m,
+        "omega": row.omega,
+        "seeds": len(finals),
+        "mean_len": mean,
+        "std_len": float(lens.std()),
+        "success": float(np.mean([f[FINAL_SUCCESS] for f in finals])),
+        "sim_episodes": float(np.mean([f[FINAL_SIM_EPISODES] for f in finals])),
+        "renders": float(np.mean([f.get("renders", 0) for f in finals])),
+        "wall_s": float(np.mean([f[FINAL_WALL_S] for f in finals])),
+        "paper": row.paper,
+        "ratio": mean / row.paper,
+        "oracle_len": float(np.mean([f.get("final/oracle_len", math.nan) for f in finals])),
+        "per_seed": " ".join(f"{v:.2f}" for v in lens),
+    }
+
+
+def _find(
+    rows: list[dict[str, Any]], inp: str, n: int | None, m: int | None, omega: float | None
+) -> dict[str, Any]:
+    return next(r for r in rows if (r["input"], r["n"], r["m"], r["omega"]) == (inp, n, m, omega))
+
+
+def targets(table: int, rows: list[dict[str, Any]], total_s: float, seeds: int) -> list[str]:
+    """The issue's targets, each as a `- [x]`/`- [ ]` line with its gap."""
+
+    def line(ok: bool, text: str) -> str:
+        return f"- [{'x' if ok else ' '}] {text}"
+
+    out: list[str] = []
+    if table == 2:
+        w1, w05, w0 = (
+            _find(rows, "perceived", 6, 6, 1.0),
+            _find(rows, "perceived", 6, 6, 0.5),
+            _find(rows, "perceived", 6, 0, 0.0),
+        )
+        for r in (w1, w05):
+            out.append(
+                line(
+                    r["mean_len"] <= r["paper"],
+                    f"perceived ω={r['omega']}: {r['mean_len']:.2f} ≤ paper "
+                    f"{r['paper']:.2f} (gap {r['mean_len'] - r['paper']:+.2f})",
+                )
+            )
+        out.append(
+            line(
+                w1["mean_len"] <= 6.0,
+                f"perceived ω=1.0: {w1['mean_len']:.2f} ≤ our goal 6 (gap {w1['mean_len'] - 6.0:+.2f})",
+            )
+        )
+        out.append(
+            line(
+                w1["mean_len"] < w05["mean_len"] < w0["mean_len"],
+                f"ordering ω=1.0 < ω=0.5 < ω=0.0: {w1['mean_len']:.2f}, {w05['mean_len']:.2f}, "
+                f"{w0['mean_len']:.2f}",
+            )
+        )
+        minutes = total_s / 60
+        note = "" if seeds == 3 else f" (measured with --seeds {seeds}; the target is for --seeds 3)"
+        out.append(line(seeds == 3 and minutes <= 60, f"wall time {minutes:.1f} min ≤ 60 min{note}"))
+    else:
+        a, b, c = (
+            _find(rows, "perceived", 8, 6, 1.0),
+            _find(rows, "perceived", 6, 6, 1.0),
+            _find(rows, "perceived", 16, 0, 0.0),
+        )
+        out.append(
+            line(
+                a["mean_len"] < b["mean_len"] < c["mean_len"],
+                f"ordering (8,6) < (6,6) < (16,0): {a['mean_len']:.2f}, {b['mean_len']:.2f}, "
+                f"{c['mean_len']:.2f}",
+            )
+        )
+        gain = 1.0 - a["mean_len"] / b["mean_len"] if b["mean_len"] else math.nan
+        out.append(
+            line(gain >= 0.2, f"(8,6) at least 20% better than (6,6): {100 * gain:.0f}% (paper ≈ 27%)")
+        )
+        out.append(f"- wall time {total_s / 60:.1f} min for {seeds} seed(s)")
+    return out
+
+
+def write_table(
+    table: int,
+    rows: list[dict[str, Any]],
+    total_s: float,
+    seeds: int,
+    quick: bool,
+    results_dir: Path | None = None,
+    command: str | None = None,
+) -> tuple[Path, Path, Path]:
+    """results/table{N}.csv, .json and .md."""
+    out = Path(results_dir or RESULTS_DIR)
+    out.mkdir(parents=True, exist_ok=True)
+    name = f"table{table}_quick" if quick else f"table{table}"  # a smoke run never overwrites a result
+    csv_path = out / f"{name}.csv"
+    with csv_path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
+    env = "reach" if table == 2 else "reach_obstacle"
+    body = [
+        f"Average episode length on `{env}` (actions to success, 50 on failure; lower is better), "
+        f"mean ± std over {seeds} seed(s){' — QUICK smoke budget, not a result' if quick else ''}.",
+        "",
+        markdown_table(
+            [{**r, "mean ± std": f"{r['mean_len']:.2f} ± {r['std_len']:.2f}"} for r in rows],
+            [
+                "env",
+                "input",
+                "n",
+                "m",
+                "omega",
+                "mean ± std",
+                "success",
+                "paper",
+                "ratio",
+                "sim_episodes",
+                "renders",
+                "wall_s",
+                "oracle_len",
+                "per_seed",
+            ],
+        ),
+        "## Targets",
+        "",
+        *targets(table, rows, total_s, seeds),
+        "",
+        "## How the rows were made",
+        "",
+        (__doc__ or "")
+        .split("Rows are the table in ``shared/DESIGN.md``. ")[-1]
+        .split("Figures are")[0]
+        .strip(),
+        "",
+        f"Total wall time: {total_s:.0f} s. `sim_episodes` counts training episodes in the simulator "
+        "(exploration included, evaluation not); `renders` counts every rendered frame (goal re-renders "
+        "for perception data included).",
+    ]
+    jpath, mpath = write_results(
+        name,
+        {"rows": rows, "total_s": total_s, "seeds": seeds, "quick": quick},
+        "\n".join(body),
+        title=f"Table {table}: {env}",
+        command=command,
+        results_dir=out,
+    )
+    return csv_path, jpath, mpath
+
+
+def main(
+    tables: list[int],
+    seeds: int = 3,
+    quick: bool = False,
+    *,
+    extra: dict[str, Any] | None = None,
+    results_dir: Path | None = None,
+    work_dir: Path | None = None,
+    command: str | None = None,
+) -> dict[int, list[dict[str, Any]]]:
+    """Run the rows of ``tables`` for ``seeds`` seeds and write the results files (module doc)."""
+    from tqdm.auto import tqdm
+
+    for t in tables:
+        if t not in (2, 3):
+            raise ValueError(f"--table: must be 2 or 3, got {t}")
+    if seeds < 1:
+        raise ValueError(f"--seeds: must be ≥ 1, got {seeds}")
+    total = sum(1 for r in ROWS if r.table in tables) * seeds
+    out: dict[int, list[dict[str, Any]]] = {}
+    with tqdm(total=total, desc="reproduce", unit="row-seed", dynamic_ncols=True) as bar:
+        for t in tables:
+            t0 = time.perf_counter()
+            rows = run_table(
+                t, seeds, quick, extra=extra, work_dir=work_dir / f"table{t}" if work_dir else None, bar=bar
+            )
+            write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
+            out[t] = rows
+    return out

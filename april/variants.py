@@ -1,0 +1,356 @@
+"""The RL input variants of the paper's Tables 2 and 3 (§3.3, §4.1, §4.2), beside the gt pipeline.
+
+What the policy sees, and what it is trained on:
+
+- ``gt``: s̄, trained on GP + simulator episodes with HER (:mod:`april.pipeline`).
+- ``perceived`` with m = n, ω > 0 (fully semantic, §3.3 first case): the policy is trained exactly
+  as ``gt`` (on s̄, with GP and HER; it never sees an image), the auto-encoder is fitted on the
+  exploration frames, and at test time the policy acts on φ_enc(o_t) (:func:`fit_perception_phase`
+  gives the pipeline its test-time ``observe``).
+- *latent inputs* (:func:`run_latent`), where the policy is trained on φ_enc of simulator frames:
+  ``perceived`` with m < n (partially semantic), ``perceived`` with ω = 0 (unconditioned, as
+  Lange & Riedmiller [11]) and ``gt+perceived`` (s̄ concatenated with an unconditioned latent, as
+  Finn et al. [13]). The auto-encoder is fitted on the exploration frames and then frozen (so the
+  inputs stored in the replay buffer keep their meaning). Every training episode runs in the
+  simulator: render → encode → act.
+
+  **HER** relabels the goal coordinates of the input: for ``perceived`` with m = 6 and ω > 0 the
+  latent dims 3:6 (the perceived goal, metres) take the perceived gripper position (dims 0:3) of a
+  later step, and the rewards are recomputed with the env's ``compute_reward`` on those perceived
+  coordinates; for ``gt+perceived`` dims 3:6 are s̄'s goal. With ω = 0 or m < 6 no input dims
+  are known to be the goal, so HER is off (the paper: "no HER possible").
+
+  **The GP does not contribute** to latent-input training (a named choice): it models the gripper
+  only, so an imagined episode has no images and hence no auxiliary latent dims, and it knows
+  nothing of the obstacle, whose encoding is what the auxiliary dims are for; imagined episodes
+  with those dims frozen would teach the policy that the obstacle does not matter.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from april.config import RLInput, RunConfig
+from april.envs.dataset import Dataset
+from april.episodes import EpisodeBatch
+from april.evaluate import Observe, Policy, evaluate, oracle_policy
+from april.metrics import (
+    EVAL_LEN,
+    EVAL_ORACLE_LEN,
+    EVAL_SUCCESS,
+    FINAL_LEN,
+    FINAL_LEN_STD,
+    FINAL_ORACLE_LEN,
+    FINAL_SIM_EPISODES,
+    FINAL_SUCCESS,
+    FINAL_WALL_S,
+    PHASE_EVALUATE,
+    PHASE_EXPLORE,
+    PHASE_FIT_PERCEPTION,
+    PHASE_IMAGINE,
+    PHASE_RELABEL,
+    PHASE_UPDATE,
+    RL_BUFFER_EPISODES,
+    RL_SIM_LEN,
+    SIM_EPISODES,
+    SIM_RENDERS,
+    SIM_STEPS,
+    Sink,
+)
+from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
+
+log = logging.getLogger(__name__)
+
+
+def uses_latent_policy(cfg: RunConfig) -> bool:
+    """True when the policy is trained on encoder outputs (see the module doc)."""
+    p = cfg.perception
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and (p.m < p.n or p.omega == 0.0)
+
+
+def latent_her(cfg: RunConfig) -> bool:
+    """Whether HER can relabel the input's goal dims 3:6 (see the module doc)."""
+    if not cfg.her.enabled or cfg.her.k == 0:
+        return False
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and cfg.perception.m >= 6 and cfg.perception.omega > 0.0
+
+
+def input_dim(cfg: RunConfig) -> int:
+    if cfg.input == RLInput.gt:
+        return 6
+    return cfg.perception.n + (6 if cfg.input == RLInput.gt_perceived else 0)
+
+
+def perception_groups(ds: Dataset) -> np.ndarray:
+    """Episode id of every frame of ``ds.perception_frames()`` (main frames, then goal re-renders)."""
+    per_step = len(ds.extra_images) // max(len(ds), 1)
+    return np.concatenate([ds.episode, np.repeat(ds.episode, per_step)])
+
+
+def fit_perception(
+    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path | None, device: str = "cpu"
+) -> tuple[PerceptionModel, dict[str, Any]]:
+    """Phase ``fit_perception``: the auto-encoder on the exploration frames (eq. 9-11)."""
+    frames, states = ds.perception_frames()
+    return train_perception(
+        frames,
+        states,
+        cfg.perception,
+        sink,
+        seed=cfg.seed,
+        groups=perception_groups(ds),
+        out_dir=run_dir,
+        device=device,
+    )
+
+
+class PerceivedObserver:
+    """``observe`` for the perceived variants: φ_enc(o_t), or [s̄, φ_enc(o_t)] for gt+perceived."""
+
+    def __init__(self, model: PerceptionModel, with_gt: bool) -> None:
+        self.model, self.with_gt = model, with_gt
+
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        if "image" not in obs:
+            raise ValueError("a perceived input needs an env that renders (env.render=true)")
+        z = self.model.encode(obs["image"][None])[0]
+        return np.concatenate([obs["state"], z]) if self.with_gt else z
+
+
+def fit_perception_phase(
+    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path, device: str = "cpu", reuse: bool = False
+) -> tuple[PerceptionModel, Observe]:
+    """The pipeline's ``fit_perception`` seam for ``perceived`` with m = n: the model and test observe.
+
+    With ``reuse`` (a resumed run) the run folder's ``perception.pt`` is loaded instead of refitted.
+    """
+    path = Path(run_dir) / ARTIFACT_MODEL
+    if reuse and path.exists():
+        model = PerceptionModel.load(path, device=device)
+        sink.artifact(ARTIFACT_MODEL, path)
+    else:
+        model, _ = fit_perception(cfg, ds, sink, run_dir, device)
+    return model, PerceivedObserver(model, with_gt=cfg.input == RLInput.gt_perceived)
+
+
+def rollout_inputs(env: Any, policy: Policy, seeds: np.ndarray, observe: Observe) -> tuple[EpisodeBatch, int]:
+    """Simulator episodes whose ``states`` are the policy inputs (B, T+1, D); returns them and renders."""
+    horizon = env.cfg.max_steps
+    rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]] = []
+    before = env.renders
+    for seed in seeds:
+        obs, _ = env.reset(seed=int(seed))
+        xs, acts, rews, ok = [observe(obs)], [], [], False
+        for _ in range(horizon):
+            a = np.clip(np.asarray(policy(xs[-1][None]), dtype=np.float64).reshape(3), -1.0, 1.0)
+            obs, r, term, trunc, _ = env.step(a)
+            xs.append(observe(obs))
+            acts.append(a)
+            rews.append(r)
+            if term or trunc:
+                ok = bool(term)
+                break
+        rows.append((xs, acts, rews, ok))
+    d = len(rows[0][0][0])
+    b = len(rows)
+    states = np.zeros((b, horizon + 1, d))
+    actions = np.zeros((b, horizon, 3))
+    rewards = np.zeros((b, horizon))
+    lengths = np.zeros(b, dtype=np.int64)
+    success = np.zeros(b, dtype=bool)
+    for i, (xs, acts, rews, ok) in enumerate(rows):
+        j = len(acts)
+        states[i, : j + 1] = xs
+        states[i, j + 1 :] = xs[-1]
+        actions[i, :j], rewards[i, :j], lengths[i], success[i] = acts, rews, j, ok
+    return EpisodeBatch(states, actions, rewards, lengths, success, "sim"), env.renders - before
+
+
+def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> EpisodeBatch:
+    """The exploration episodes with their inputs encoded from their own frames (start frames only).
+
+    The dataset keeps o_t for every transition but not the frame after an episode's last action;
+    that final input is never a training input (only s_0..s_{j-1} enter Ω), so it repeats the last.
+    """
+    ids = np.unique(ds.episode)
+    inputs = observe_batch(ds.images, ds.states)  # (N, D)
+    d = inputs.shape[1]
+    n = len(ids)
+    states = np.zeros((n, horizon + 1, d))
+    actions = np.zeros((n, horizon, 3))
+    rewards = np.zeros((n, horizon))
+    lengths = np.zeros(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    for b, e in enumerate(ids):
+        rows = np.flatnonzero(ds.episode == e)
+        j = len(rows)
+        states[b, :j] = inputs[rows]
+        states[b, j:] = inputs[rows[-1]]
+        actions[b, :j] = ds.actions[rows]
+        rewards[b, :j] = ds.rewards[rows]
+        lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])
+    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
+
+
+def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
+    """Train and evaluate a latent-input variant (module doc); return the FINAL_* metrics.
+
+    Not resumable (a named limit): a rerun in the same folder starts afresh.
+    """
+    from april.a2c import A2C
+    from april.envs import make
+    from april.envs.dataset import collect_random
+    from april.pipeline import (
+        _UPDATE_LOG,
+        CHECKPOINT,
+        EXPLORE_DATA,
+        EXPLORE_SEED_BASE,
+        FINAL,
+        _write_json,
+        add_with_her,
+        buffer_inputs,
+        resolve_device,
+        save_checkpoint,
+    )
+    from april.replay import ReplayBuffer
+
+    if not uses_latent_policy(cfg):
+        raise ValueError(
+            f"input {cfg.input.value!r} with m = n and ω > 0 trains on s̄: use april.pipeline.run"
+        )
+    if cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0:
+        raise ValueError(
+            "budget.sim_per_iter: latent-input variants learn from simulator episodes only (the GP does "
+            "not contribute); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
+        )
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    torch.set_num_threads(cfg.threads)
+    device = resolve_device(cfg.device)
+    rng = np.random.default_rng(cfg.seed)
+    env = make(cfg.env, render=True)
+    with_gt = cfg.input == RLInput.gt_perceived
+    her_on = latent_her(cfg)
+    if not her_on and cfg.her.enabled:
+        log.info(
+            "HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
+            cfg.input.value,
+            cfg.perception.m,
+            cfg.perception.omega,
+        )
+    run_cfg = cfg if her_on else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
+
+    # --- explore: random episodes, rendered, with goal-diverse extra frames -----------------------
+    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore.episodes} random episodes (rendered)")
+    ds = collect_random(
+        cfg.env.model_copy(update={"render": True}),
+        cfg.explore.episodes,
+        seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
+        goal_resamples=cfg.explore.goal_resamples,
+        progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
+    )
+    ds.save(run_dir / EXPLORE_DATA)
+    counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
+
+    # --- fit_perception, then freeze --------------------------------------------------------------
+    sink.progress(PHASE_FIT_PERCEPTION, 0.05, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}")
+    model, _ = fit_perception(cfg, ds, sink, run_dir, device)
+    observe = PerceivedObserver(model, with_gt)
+
+    def observe_batch(images: np.ndarray, states: np.ndarray) -> np.ndarray:
+        z = model.encode(images)
+        return np.concatenate([states, z], axis=1) if with_gt else z
+
+    dim = input_dim(cfg)
+    buffer = ReplayBuffer(
+        cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
+    )
+    add_with_her(buffer, encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps), run_cfg, env, rng)
+    agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
+    agent.net.set_normalizer(buffer_inputs(buffer, rng))
+
+    # --- the loop: simulator episodes (render → encode → act) → relabel → update ----------------
+    at, share = 0.3, 0.6
+    iters = cfg.budget.iterations
+    for it in range(iters):
+        step = it + 1
+        frac = at + share * it / max(iters, 1)
+        n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
+        if n_sim > 0:
+            sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}: {n_sim} simulator episodes")
+            seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
+            sim, renders = rollout_inputs(env, agent.policy(deterministic=False), seeds, observe)
+            counts["sim_episodes"] += sim.size
+            counts["sim_steps"] += int(sim.lengths.sum())
+            counts["renders"] += renders
+            sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
+            sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
+            add_with_her(buffer, sim, run_cfg, env, rng)
+        sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
+        stats: dict[str, float] = {}
+        for _ in range(cfg.budget.updates_per_iter):
+            stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
+        for name, value in stats.items():
+            sink.metric(_UPDATE_LOG[name], value, step)
+        sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
+        sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
+        sink.metric(SIM_STEPS, counts["sim_steps"], step)
+        if step % cfg.budget.checkpoint_every == 0:
+            save_checkpoint(run_dir, cfg, agent, rng, step, counts, time.perf_counter() - t0)
+
+    # --- evaluate: render → encode → act on the fixed test set -----------------------------------
+    sink.progress(PHASE_EVALUATE, at + share, f"{cfg.budget.eval_episodes} test episodes")
+    test_env = make(cfg.env, render=True)
+    result = evaluate(
+        test_env,
+        agent.policy(deterministic=cfg.budget.eval_deterministic),
+        cfg.budget.eval_episodes,
+        cfg.budget.eval_seed,
+        observe,
+        record=True,
+        record_frames=cfg.budget.record_frames,
+    )
+    oracle = evaluate(
+        make(cfg.env, render=False), oracle_policy, cfg.budget.eval_episodes, cfg.budget.eval_seed
+    )
+    for record in result.records:
+        sink.episode(record)
+    test_env.close()
+    env.close()
+    wall = time.perf_counter() - t0
+    final = {
+        FINAL_LEN: result.avg_len,
+        FINAL_LEN_STD: result.std_len,
+        FINAL_SUCCESS: result.success_rate,
+        FINAL_SIM_EPISODES: float(counts["sim_episodes"]),
+        FINAL_WALL_S: wall,
+        FINAL_ORACLE_LEN: oracle.avg_len,
+    }
+    step = max(iters, 1)
+    sink.metric(EVAL_LEN, result.avg_len, step)
+    sink.metric(EVAL_SUCCESS, result.success_rate, step)
+    sink.metric(EVAL_ORACLE_LEN, oracle.avg_len, step)
+    sink.metric(SIM_RENDERS, counts["renders"], step)
+    for key, value in final.items():
+        sink.metric(key, value, step)
+    save_checkpoint(run_dir, cfg, agent, rng, iters, counts, wall)
+    sink.artifact(CHECKPOINT, run_dir / CHECKPOINT)
+    sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
+    _write_json(
+        run_dir / FINAL,
+        {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), "her": her_on},
+    )
+    sink.artifact(FINAL, run_dir / FINAL)
+    sink.progress(PHASE_EVALUATE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
+    return final

@@ -1,0 +1,200 @@
+"""The auto-perceptive network (eq. 9-11): shapes and losses, config refusals, conditioning, decoder.
+
+The learning tests share one small seeded dataset of real renders (64×64, goal re-placed per frame)
+and two short trainings (ω = 1 and ω = 0) of a small network, module-scoped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from april.config import ConfigError, EnvConfig, PerceptionConfig, load_config
+from april.envs import make
+from april.envs.dataset import collect_random
+from april.metrics import PERC_ERR_PREFIX, PERC_LOSS_COND, PERC_LOSS_RECON, MemorySink
+from april.perception import (
+    ARTIFACT_MODEL,
+    ARTIFACT_RECONSTRUCTIONS,
+    AutoEncoder,
+    PerceptionModel,
+    train_perception,
+    vp_losses,
+)
+
+SMALL = {"channels": (8, 16, 16, 32), "hidden": 64}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread() -> None:
+    torch.set_num_threads(1)
+
+
+CASES = [(6, 6, 1.0), (6, 6, 0.5), (8, 6, 1.0), (6, 0, 0.0), (16, 0, 0.0), (4, 3, 2.0), (6, 6, 0.0)]
+
+
+@pytest.mark.parametrize(("n", "m", "omega"), CASES)
+def test_shapes_and_losses(n: int, m: int, omega: float) -> None:
+    cfg = PerceptionConfig(n=n, m=m, omega=omega, **SMALL)
+    net = AutoEncoder(cfg, 32)
+    x = torch.rand(5, 3, 32, 32)
+    s = torch.randn(5, 6)
+    z, x_hat = net(x)
+    assert z.shape == (5, n) and x_hat.shape == (5, 3, 32, 32)
+    assert float(x_hat.detach().min()) >= 0.0 and float(x_hat.detach().max()) <= 1.0
+    loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, omega)
+    # eq. (9)-(11) against a plain reference
+    ref_r = np.abs(x.numpy() - x_hat.detach().numpy()).mean()
+    ref_c = np.abs(z.detach().numpy()[:, :m] - s.numpy()[:, :m]).mean() if m else 0.0
+    assert float(l_r) == pytest.approx(ref_r, rel=1e-5)
+    assert float(l_c) == pytest.approx(ref_c, rel=1e-5, abs=1e-7)
+    assert float(loss) == pytest.approx(ref_r + omega * ref_c, rel=1e-5)
+    loss.backward()
+    assert all(p.grad is not None for p in net.parameters())
+
+
+@pytest.mark.parametrize(
+    "flags", [{"coord_channels": False}, {"spatial_softmax": False}, {"group_norm": True}]
+)
+def test_architecture_options(flags: dict) -> None:
+    net = AutoEncoder(PerceptionConfig(**SMALL, **flags), 32)
+    z, x_hat = net(torch.rand(2, 3, 32, 32))
+    assert z.shape == (2, 6) and x_hat.shape == (2, 3, 32, 32)
+
+
+def test_bad_config_refused_with_field_messages() -> None:
+    with pytest.raises(ConfigError, match=r"perception\.m: m \(5\) must not exceed n \(4\)"):
+        load_config(overrides={"perception.n": 4, "perception.m": 5})
+    with pytest.raises(ConfigError, match=r"perception\.m: .*less than or equal to 6"):  # s̄ has 6 dims
+        load_config(overrides={"perception.n": 16, "perception.m": 8})
+    with pytest.raises(ConfigError, match=r"perception\.omega: .*greater than or equal to 0"):
+        load_config(overrides={"perception.omega": -0.5})
+    with pytest.raises(ValueError, match=r"env\.image_size \(40\) must be divisible"):
+        AutoEncoder(PerceptionConfig(**SMALL), 40)
+
+
+# --- learning tests on real renders ---------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def data() -> dict:
+    torch.set_num_threads(1)
+    ds = collect_random(EnvConfig(max_steps=40), episodes=6, seed=3, goal_resamples=1)
+    frames, states = ds.perception_frames()
+    groups = np.concatenate([ds.episode, ds.episode])  # one resample per step, in step order
+    return {"frames": frames, "states": states, "groups": groups}
+
+
+@pytest.fixture(scope="module")
+def trained(data: dict, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    torch.set_num_threads(1)
+    out = {}
+    for omega in (1.0, 0.0):
+        cfg = PerceptionConfig(
+            n=6, m=6 if omega else 0, omega=omega, epochs=12, lr=3e-3, val_fraction=0.34, **SMALL
+        )
+        sink = MemorySink()
+        model, report = train_perception(
+            data["frames"],
+            data["states"],
+            cfg,
+            sink,
+            seed=0,
+            groups=data["groups"],
+            out_dir=tmp_path_factory.mktemp(f"omega{omega}"),
+        )
+        out[omega] = (model, report, sink)
+    return out
+
+
+def _val(data: dict, report: dict) -> tuple[np.ndarray, np.ndarray]:
+    mask = np.isin(data["groups"], report["val_groups"])
+    return data["frames"][mask], data["states"][mask]
+
+
+def test_conditioning_correlates_with_state(data: dict, trained: dict) -> None:
+    """ω > 0: perceived dims track s̄ on held-out episodes; ω = 0: the same dims do not."""
+    corr = {}
+    for omega, (model, report, _) in trained.items():
+        frames, states = _val(data, report)
+        assert len(frames) > 50
+        z = model.encode(frames)
+        corr[omega] = np.array([abs(np.corrcoef(z[:, i], states[:, i])[0, 1]) for i in range(6)])
+    assert corr[1.0][:3].min() > 0.8, corr  # gripper
+    assert corr[1.0].mean() > 0.7, corr
+    assert corr[1.0].mean() > corr[0.0].mean() + 0.3, corr
+
+
+def test_reports_losses_errors_and_artifacts(trained: dict) -> None:
+    model, report, sink = trained[1.0]
+    assert (
+        sink.last(PERC_LOSS_RECON) < sink.metrics[[k for k, _, _ in sink.metrics].index(PERC_LOSS_RECON)][1]
+    )
+    assert sink.last(PERC_LOSS_COND) == pytest.approx(report["loss_cond"])
+    for name in ("x", "y", "z", "gx", "gy", "gz"):
+        assert 0.0 < sink.last(PERC_ERR_PREFIX + name) == report["err_m"][name]
+    assert max(report["err_m"][k] for k in ("x", "y", "z")) < 0.05  # gripper within 5 cm
+    assert set(sink.artifacts) == {ARTIFACT_MODEL, ARTIFACT_RECONSTRUCTIONS}
+    png = sink.artifacts[ARTIFACT_RECONSTRUCTIONS].read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    _, report0, _ = trained[0.0]
+    assert "err_m" not in report0 or report0["err_m"] == {}
+
+
+def test_model_api_round_trip(data: dict, trained: dict) -> None:
+    model, _, sink = trained[1.0]
+    frames = data["frames"][:7]
+    z = model.encode(frames)
+    assert z.shape == (7, 6)
+    # metres: the perceived gripper lies near the true one
+    assert np.abs(z[:, :3] - data["states"][:7, :3]).mean() < 0.05
+    imgs = model.decode(z)
+    assert imgs.shape == (7, 64, 64, 3) and imgs.dtype == np.uint8
+    assert model.semantic_range.shape == (6, 2) and np.all(
+        model.semantic_range[:, 0] < model.semantic_range[:, 1]
+    )
+    assert model.latent_mean.shape == (6,) and np.all(model.latent_std > 0)
+    loaded = PerceptionModel.load(sink.artifacts[ARTIFACT_MODEL])
+    np.testing.assert_allclose(loaded.encode(frames), z, atol=1e-5)
+    np.testing.assert_array_equal(loaded.decode(z), imgs)
+    with pytest.raises(ValueError, match=r"decode: latents must be \(B, 6\)"):
+        model.decode(np.zeros((2, 5)))
+    with pytest.raises(ValueError, match=r"encode: images must be"):
+        model.encode(np.zeros((2, 32, 32, 3), np.uint8))
+
+
+def _blue_centroid(img: np.ndarray) -> np.ndarray:
+    """(row, col) centroid of the arm's blue links (the only blue in the `reach` scene)."""
+    f = img.astype(np.float64)
+    w = np.clip(f[..., 2] - 0.5 * (f[..., 0] + f[..., 1]), 0, None) ** 2
+    rows, cols = np.mgrid[: img.shape[0], : img.shape[1]]
+    return np.array([(w * rows).sum(), (w * cols).sum()]) / max(w.sum(), 1e-9)
+
+
+def test_decoder_moves_the_arm_in_the_expected_direction(trained: dict) -> None:
+    """Driving the semantic z (then x) dim moves the decoded arm as the real arm moves in renders."""
+    model, _, _ = trained[1.0]
+    env = make("reach")
+    try:
+        obs, _ = env.reset(seed=11)
+        goal = env.goal
+        renders, grips = {}, {}
+        for axis in (2, 0):
+            for sign in (-1, 1):
+                env.reset(seed=11)
+                for _ in range(3):  # ~ 8-12 cm along the axis
+                    a = np.zeros(3)
+                    a[axis] = 0.7 * sign
+                    obs, *_ = env.step(a)
+                renders[axis, sign], grips[axis, sign] = obs["image"], obs["state"][:3]
+    finally:
+        env.close()
+    for axis in (2, 0):
+        real = _blue_centroid(renders[axis, 1]) - _blue_centroid(renders[axis, -1])
+        lat = {s: np.concatenate([grips[axis, s], goal]) for s in (-1, 1)}
+        dec = _blue_centroid(model.decode(lat[1])) - _blue_centroid(model.decode(lat[-1]))
+        assert np.linalg.norm(real) > 1.0, (axis, real)  # the real arm moves visibly
+        cos = float(real @ dec / (np.linalg.norm(real) * np.linalg.norm(dec) + 1e-9))
+        assert cos > 0.7, (axis, real, dec)
+        assert np.linalg.norm(dec) > 0.4 * np.linalg.norm(real), (axis, real, dec)
