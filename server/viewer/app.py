@@ -116,8 +116,14 @@ class _Models:
                     f"`{run.status}`): the sliders appear once its decoder is trained. Reselect the run then."
                 )
             return None, why
+        import torch
+
         from april.perception import PerceptionModel
 
+        # One intra-op thread: a 64² decode takes ~2 ms on one core, while torch's default pool
+        # (one thread per core) spins against everything else on a busy machine (×50 slower here).
+        # Runs train in their own worker processes, so this process's setting is the viewer's.
+        torch.set_num_threads(1)
         model = PerceptionModel.load(path)
         with self._lock:
             self._decoders[run.id] = (model, "")
@@ -283,8 +289,9 @@ class ViewerApp:
         self.server = viser.ViserServer(host=host, port=port, label="APRiL viewer", verbose=False)
         self.host = host
         self.server.scene.set_up_direction("+z")
-        self.server.initial_camera.position = (2.3, 0.2, 1.25)
-        self.server.initial_camera.look_at = (1.3, 0.75, 0.55)
+        # front-left of the table, above it: arm, goal, obstacle and the camera frustum all in view
+        self.server.initial_camera.position = (2.35, 1.75, 1.35)
+        self.server.initial_camera.look_at = (1.2, 0.75, 0.5)
         self.sessions: dict[int, Session] = {}
         self._ready = threading.Condition()
         self.server.on_client_connect(self._connect)

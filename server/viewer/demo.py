@@ -31,8 +31,10 @@ def oracle_record(
     frames: bool = True,
     phase: str = "eval",
     perception: Any = None,
+    oracle_scale: float = 0.5,
 ) -> EpisodeRecord:
-    """One oracle episode at half speed plus Gaussian action noise, recorded as the core records it."""
+    """One episode of ``oracle_scale`` × the oracle plus Gaussian action noise (0 × the oracle: a
+    random walk that runs all T steps), recorded as the core records it."""
     env = make(env_cfg)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
@@ -40,7 +42,7 @@ def oracle_record(
     actions, rewards = [], []
     done = False
     while not done:
-        a = np.clip(0.5 * oracle_action(obs["state"]) + noise * rng.standard_normal(3), -1.0, 1.0)
+        a = np.clip(oracle_scale * oracle_action(obs["state"]) + noise * rng.standard_normal(3), -1.0, 1.0)
         obs, r, term, trunc, info = env.step(a)
         states.append(obs["state"].tolist())
         qpos.append(info["qpos"].tolist())
@@ -86,6 +88,7 @@ def build_demo_db(
     noise: float = 0.5,
     perception_cfg: PerceptionConfig | None = None,
     seed: int = 0,
+    oracle_scale: float = 0.5,
 ) -> DemoDB:
     """Write the two runs of the module doc into ``root/experiments.db`` and ``root/artifacts``."""
     from april.dynamics import GPDynamics
@@ -136,6 +139,7 @@ def build_demo_db(
                 noise=noise,
                 frames=i == 0,
                 perception=perception if key == "perceived" else None,
+                oracle_scale=oracle_scale,
             )
             sink.episode(rec)
         if key == "perceived":

@@ -17,6 +17,7 @@ this treats step errors as independent and ignores how uncertainty in p̂_t prop
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 import threading
 import time
@@ -28,6 +29,7 @@ import mujoco
 import numpy as np
 import trimesh
 import viser
+from PIL import Image
 
 from april.metrics import EpisodeRecord
 from server.viewer.scene import ROOT, MujocoScene, kinematics
@@ -155,6 +157,35 @@ def upscale(image: np.ndarray, k: int = UPSCALE) -> np.ndarray:
     return np.ascontiguousarray(np.repeat(np.repeat(image, k, axis=0), k, axis=1))
 
 
+@dataclass(frozen=True)
+class Encoded:
+    """An image and its PNG bytes, encoded once so that showing it is an assignment."""
+
+    image: np.ndarray
+    data: bytes
+
+
+def encode_png(image: np.ndarray) -> Encoded:
+    """PNG at zlib level 1: nearest-upscaled frames compress well and encode fast."""
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image)).save(buf, format="PNG", compress_level=1)
+    return Encoded(image, buf.getvalue())
+
+
+def show_gui_image(handle: Any, enc: Encoded) -> None:
+    """Assign pre-encoded bytes to a GUI image (what ``handle.image = ...`` does after encoding)."""
+    handle._image = enc.image
+    handle._format = "png"
+    handle._data = enc.data
+
+
+def show_frustum_image(handle: Any, enc: Encoded) -> None:
+    """Assign pre-encoded bytes to a camera frustum's image."""
+    handle._image = enc.image
+    handle._format = "png"
+    handle._image_data = enc.data
+
+
 def _segments(points: np.ndarray) -> np.ndarray:
     """(N, 3) polyline → (max(N-1, 1), 2, 3) line segments (one degenerate segment for N = 1)."""
     if len(points) < 2:
@@ -192,7 +223,11 @@ class Playback:
         self.recon_image = gui.add_image(
             self._blank, label="decoder reconstruction φ_dec(φ_enc(o_t))", format="png"
         )
-        self.timestep.on_update(lambda _: self.show(int(self.timestep.value)))
+        self._obs: list[Encoded] | None = None
+        self._recon: list[Encoded] | None = None
+        self._cam: list[Encoded] | None = None
+        self._moving: set[str] | None = None
+        self.timestep.on_update(self._on_timestep)
         self.buttons.on_click(self._on_button)
         self.trail = self.api.add_line_segments(
             f"{ROOT}/trail", _segments(np.zeros((1, 3))), TRAIL_RGB, thickness=0.004, visible=False
@@ -241,6 +276,18 @@ class Playback:
                         receive_shadow=False,
                     )
                 )
+            self._obs = self._recon = self._cam = None
+            if view.frames is not None:
+                self._obs = [encode_png(upscale(f)) for f in view.frames]
+                self._cam = [encode_png(f) for f in view.frames]
+            if view.recon is not None:
+                self._recon = [encode_png(upscale(f)) for f in view.recon]
+            # static bodies (world, table, obstacle) are posed once here, not every step
+            moving = np.any(np.abs(view.xpos - view.xpos[:1]).max(-1) > 0, axis=0) | np.any(
+                np.abs(view.xquat - view.xquat[:1]).max(-1) > 0, axis=0
+            )
+            self.scene.set_poses(view.xpos[0], view.xquat[0])
+            self._moving = {n for n, b in self.scene.body_ids.items() if moving[b]}
             T = view.steps
             if T >= int(self.timestep.max):
                 self.timestep.max = max(T, 1)
@@ -263,7 +310,7 @@ class Playback:
             t = int(np.clip(t, 0, view.steps))
             self.t = t
             with self.atomic():
-                self.scene.set_poses(view.xpos[t], view.xquat[t])
+                self.scene.set_poses(view.xpos[t], view.xquat[t], only=self._moving)
                 grip = view.gripper[t]
                 perceived = None
                 if view.perceived is not None:
@@ -273,11 +320,11 @@ class Playback:
                 self.goal_line.points = np.stack([grip, view.goal])[None]
                 if view.imagined is not None:
                     self.imagined_now.position = view.imagined[t]
-                if view.frames is not None:
-                    self.scene.set_camera_image(view.frames[t])
-                    self.obs_image.image = upscale(view.frames[t])
-                if view.recon is not None:
-                    self.recon_image.image = upscale(view.recon[t])
+                if self._obs is not None and self._cam is not None:
+                    show_frustum_image(self.scene.camera, self._cam[t])
+                    show_gui_image(self.obs_image, self._obs[t])
+                if self._recon is not None:
+                    show_gui_image(self.recon_image, self._recon[t])
                 self.step_info.content = self._step_text(view, t)
                 if int(self.timestep.value) != t:
                     self.timestep.value = t
@@ -302,6 +349,10 @@ class Playback:
         return "  \n".join(lines)
 
     # --- controls ----------------------------------------------------------------------------
+    def _on_timestep(self, event: Any) -> None:
+        if event.client is not None:  # a drag in the page; our own assignments come back with None
+            self.show(int(self.timestep.value))
+
     def _on_button(self, event: Any) -> None:
         which = self.buttons.value
         if which == "play / pause":

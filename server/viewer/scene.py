@@ -193,9 +193,12 @@ class MujocoScene:
     root: Any = None  # the "/world" frame: removing it removes the whole scene
     obstacle_body: str | None = None
 
-    def set_poses(self, xpos: np.ndarray, xquat: np.ndarray) -> None:
-        """Assign every body frame its world pose (``data.xpos``/``data.xquat`` rows)."""
+    def set_poses(self, xpos: np.ndarray, xquat: np.ndarray, only: set[str] | None = None) -> None:
+        """Assign every body frame (or those named in ``only``) its world pose (``data.xpos``/``data.xquat``
+        rows)."""
         for name, handle in self.bodies.items():
+            if only is not None and name not in only:
+                continue
             b = self.body_ids[name]
             handle.position = xpos[b]
             handle.wxyz = xquat[b]
@@ -233,7 +236,7 @@ def build_scene(
     camera: CameraConfig,
     *,
     image: np.ndarray | None = None,
-    frustum_scale: float = 0.15,
+    frustum_scale: float = 0.12,
 ) -> MujocoScene:
     """Add every visual geom of ``model`` under per-body frames posed from ``data``; see module doc."""
     scene = MujocoScene(api=api, model=model)
@@ -279,6 +282,7 @@ def build_scene(
         wxyz=wxyz,
         position=position,
         color=(40, 40, 40),
+        thickness=0.003,
     )
     log.debug("viewer scene: %d geoms under %d bodies", len(scene.geoms), len(scene.bodies))
     return scene

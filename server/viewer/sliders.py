@@ -23,7 +23,7 @@ import numpy as np
 import viser
 
 from april.metrics import SEMANTIC_NAMES
-from server.viewer.playback import upscale
+from server.viewer.playback import encode_png, show_gui_image, upscale
 from server.viewer.scene import MujocoScene
 
 log = logging.getLogger(__name__)
@@ -174,7 +174,7 @@ class LatentSliders:
     def _decode_and_show(self, z: np.ndarray) -> None:
         assert self.decoder is not None and self.image is not None
         img = np.asarray(self.decoder.decode(z[None]))[0]
-        self.image.image = upscale(img)
+        show_gui_image(self.image, encode_png(upscale(img)))  # zlib level 1: 4× faster than viser's default
         self.decodes += 1
         if self.decoder.m >= 3:
             self.scene.set_perceived(z[: min(self.decoder.m, 6)])

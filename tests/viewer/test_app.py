@@ -93,13 +93,17 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
         b.wait_for(lambda: image.updates > before, what="the decoded image")
         assert np.abs(sb.sliders.decoded().astype(int) - decoded_before.astype(int)).sum() > 0
         assert float(sb.sliders.sliders[0].value) == pytest.approx(float(x.props["max"]))
+        # dragging b's timestep slider moves b's arm to that step
+        b.set_value("timestep", 2)
+        b.wait_for(lambda: sb.playback.t == 2, what="b at step 2")
+        np.testing.assert_allclose(sb.scene.gripper.position, sb.playback.view.gripper[2])
         # a's playback runs to its end; b's stays where it was
         a.set_value("fps", 60)
         a.click("controls", "play / pause")
         a.wait_for(
             lambda: sa.playback.t == sa.playback.view.steps and not sa.playback.playing, what="a at its end"
         )
-        assert sb.playback.t == 0
+        assert sb.playback.t == 2
         assert sb.run.id == demo.perceived_run and sa.run.id == demo.gt_run
 
         # switching b to the other run rebuilds its panel: no sliders there

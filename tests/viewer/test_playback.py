@@ -54,10 +54,9 @@ def test_step_t_sets_the_poses_recorded_at_step_t(viser_server, obstacle_episode
             assert int(pb.timestep.value) == t
             if t < record.length:
                 assert f"reward r_t = {record.rewards[t]:g}" in pb.step_info.content
-        # the slider drives the same path as the buttons
-        pb.timestep.value = 3
-        assert pb.t == 3
-        np.testing.assert_allclose(scene.gripper.position, record.states[3][:3])
+        # static bodies are posed once per episode, the arm's every step
+        assert "table0" not in pb._moving and "obstacle0" not in pb._moving
+        assert "robot0:shoulder_pan_link" in pb._moving
     finally:
         pb.close()
 
