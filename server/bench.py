@@ -230,7 +230,7 @@ def _reader(url: str, run_id: int | None, stop: threading.Event, stats: dict[str
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure every target; write results/server.json and results/server.md; return the figures."""
     n_runs, metric_steps, ingest_points, sse_count, repeats = (
-        (200, 2_000, 10_000, 10, 10) if quick else (1_000, 10_000, 60_000, 50, 40)
+        (200, 2_000, 10_000, 10, 10) if quick else (1_000, 10_000, 60_000, 50, 100)
     )
     ctx = mp.get_context("spawn")
     data: dict[str, Any] = {"quick": quick}

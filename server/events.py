@@ -11,11 +11,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from typing import Any
 
 import anyio
 from fastapi.sse import ServerSentEvent
@@ -29,15 +27,15 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Item:
-    """One event as streamed: id, run, kind, JSON payload."""
+    """One event as streamed: id, run, kind and its JSON payload as stored (never re-encoded)."""
 
     id: int
     run_id: int | None
     kind: str
-    data: dict[str, Any]
+    raw: str
 
     def sse(self) -> ServerSentEvent:
-        return ServerSentEvent(id=str(self.id), event=self.kind, data=self.data)
+        return ServerSentEvent(id=str(self.id), event=self.kind, raw_data=self.raw)
 
 
 class EventHub:
@@ -56,7 +54,7 @@ class EventHub:
     def _fetch(self, after: int, run_id: int | None = None, limit: int = 2000) -> list[Item]:
         with read_session(self.engine) as session:
             rows = crud.events_after(session, after_id=after, run_id=run_id, limit=limit)
-        return [Item(int(r.id or 0), r.run_id, r.kind, json.loads(r.data)) for r in rows]
+        return [Item(int(r.id or 0), r.run_id, r.kind, r.data) for r in rows]
 
     def _newest(self) -> int:
         with read_session(self.engine) as session:

@@ -45,6 +45,7 @@ class Dispatcher:
             artifacts_dir=str(self.settings.artifacts_dir),
             log_tail_lines=self.settings.log_tail_lines,
             watch_parent=self.executor.name == "local",
+            handle_sigterm=self.executor.name == "local",
         )
 
     def recover(self) -> list[int]:

@@ -37,6 +37,7 @@ class Job:
     artifacts_dir: str
     log_tail_lines: int = 40
     watch_parent: bool = True  # exit when the server process that spawned us is gone
+    handle_sigterm: bool = True  # SIGTERM stops the run cleanly (off inside a Ray worker)
 
     @property
     def run_dir(self) -> Path:
@@ -111,7 +112,7 @@ def run_job(job: Job) -> int:
     with _logs_to(job.log_path):
         if job.watch_parent:
             threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
-        if threading.current_thread() is threading.main_thread():
+        if job.handle_sigterm and threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, _on_sigterm)
         return _run(job)
 
@@ -149,8 +150,8 @@ def _run(job: Job) -> int:
             )
         log.info("run %d succeeded: %s", job.run_id, final)
         return 0
-    except Stopped as e:
-        log.warning("run %d: %s", job.run_id, e)
+    except (Stopped, KeyboardInterrupt) as e:  # SIGTERM here, ray.cancel in a Ray worker
+        log.warning("run %d: %s", job.run_id, e or type(e).__name__)
         sink.close()
         log.info("run %d: reports flushed; worker exits", job.run_id)
         return EXIT_CANCELLED

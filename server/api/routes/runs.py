@@ -6,7 +6,7 @@ import json
 import shutil
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, HTTPException, Query, Request, Response
 
 from april.config import RunConfig
 from server import crud
@@ -27,7 +27,7 @@ def create_run(cfg: RunConfig, engine: EngineDep, request: Request) -> RunPublic
     return public
 
 
-@router.get("")
+@router.get("", response_model=RunsPublic)
 def list_runs(
     session: SessionDep,
     status: Annotated[list[RunStatus], Query(description="Any of these states.")] = [],  # noqa: B006
@@ -45,7 +45,7 @@ def list_runs(
     order: Literal["asc", "desc"] = "desc",
     offset: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-) -> RunsPublic:
+) -> Response:
     """A filtered, sorted page of runs and the total matching."""
     params = {}
     for item in param:
@@ -61,7 +61,8 @@ def list_runs(
         omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
         offset=offset, limit=limit,
     )  # fmt: skip
-    return RunsPublic(data=[crud.to_public(r) for r in runs], count=count)
+    page = RunsPublic(data=[crud.to_public(r) for r in runs], count=count)
+    return Response(page.model_dump_json(), media_type="application/json")  # validated once, above
 
 
 @router.get("/{run_id}")
