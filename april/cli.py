@@ -31,6 +31,7 @@ BENCHES: dict[str, str] = {
     "agent": "april.bench.agent:run",
     "server": "server.bench:run",
     "viewer": "server.viewer.bench:run",
+    "web": "server.webbench:run",
 }
 
 

@@ -73,7 +73,7 @@ export class Chart {
       {
         title: opts.title,
         width: this.width(),
-        height: opts.height ?? 200,
+        height: opts.height ?? 170,
         series,
         bands,
         scales: { x: { time: false } },
@@ -106,7 +106,7 @@ export class Chart {
 
   private resize(): void {
     if (this.plot && Math.abs(this.plot.width - this.width()) > 2)
-      this.plot.setSize({ width: this.width(), height: this.opts.height ?? 200 });
+      this.plot.setSize({ width: this.width(), height: this.opts.height ?? 170 });
   }
 
   destroy(): void {

@@ -4,7 +4,7 @@
  * The launch form is built from the server's schema, never a hand-copied list: each leaf property
  * becomes a {@link Field} with its dotted path, widget kind, default, bounds and description;
  * nested models become sections. Values typed into the form are parsed back into JSON values
- * ({@link parseValue}) and only those that differ from the defaults are sent ({@link sparseConfig}).
+ * ({@link parseValue}) and sent whole ({@link nestConfig}).
  */
 
 export type JsonSchema = {
@@ -227,15 +227,20 @@ function same(a: unknown, b: unknown): boolean {
   return JSON.stringify(a) === JSON.stringify(b);
 }
 
-/** Only the values that differ from the schema's defaults, as a nested RunConfig body. */
-export function sparseConfig(fields: Field[], values: Record<string, unknown>): Record<string, unknown> {
+/**
+ * Every value the form shows, as a nested RunConfig body. All of them are sent, defaults included,
+ * so the server validates exactly what the user sees (a cross-field check such as m ≤ n must not
+ * depend on which side was left at its default).
+ */
+export function nestConfig(fields: Field[], values: Record<string, unknown>): Record<string, unknown> {
   const out: Record<string, unknown> = {};
-  for (const f of fields) {
-    if (!(f.path in values)) continue;
-    const v = values[f.path];
-    if (!same(v, f.default)) setPath(out, f.path, v);
-  }
+  for (const f of fields) if (f.path in values) setPath(out, f.path, values[f.path]);
   return out;
+}
+
+/** The dotted paths whose value differs from the schema's default (marked in the form). */
+export function changedPaths(fields: Field[], values: Record<string, unknown>): string[] {
+  return fields.filter((f) => f.path in values && !same(values[f.path], f.default)).map((f) => f.path);
 }
 
 /** A nested config (a preset, a run's config) → dotted values for the known fields. */

@@ -2,7 +2,7 @@
 import { readFileSync } from "node:fs";
 import { describe, expect, it } from "vitest";
 import { clearErrors, formHtml, readValues, showErrors, writeValues } from "../src/form";
-import { type JsonSchema, parseList, parseValue, schemaToSections, sparseConfig } from "../src/schema";
+import { changedPaths, type JsonSchema, nestConfig, parseList, parseValue, schemaToSections } from "../src/schema";
 
 // the shapes pydantic v2 emits: $ref with default, enums in $defs, Optional as anyOf, tuples
 const SCHEMA: JsonSchema = {
@@ -70,9 +70,12 @@ describe("schemaToSections", () => {
     expect(parseList("0, 0.5, 1", false)).toEqual([0, 0.5, 1]);
     expect(parseList("a", false)).toHaveProperty("error");
   });
-  it("sends only what differs from the defaults, nested", () => {
+  it("nests every value (defaults too) and knows which differ from the defaults", () => {
     const vals = { name: "run", seed: 3, "env.name": "reach", "perception.omega": 0.5, "env.camera.lookat": [1.3, 0.75, 0.55] };
-    expect(sparseConfig(fields, vals)).toEqual({ seed: 3, perception: { omega: 0.5 } });
+    expect(nestConfig(fields, vals)).toEqual({
+      name: "run", seed: 3, env: { name: "reach", camera: { lookat: [1.3, 0.75, 0.55] } }, perception: { omega: 0.5 },
+    });
+    expect(changedPaths(fields, vals)).toEqual(["seed", "perception.omega"]);
   });
 });
 
@@ -135,6 +138,6 @@ describe.skipIf(!real)("the real RunConfig schema", () => {
     expect(fields.length).toBeGreaterThan(40);
     const form = document.createElement("form");
     form.innerHTML = formHtml(schemaToSections(schema));
-    expect(sparseConfig(fields, readValues(form, fields))).toEqual({}); // untouched form = defaults
+    expect(changedPaths(fields, readValues(form, fields))).toEqual([]); // untouched form = defaults
   });
 });

@@ -9,7 +9,7 @@ import { ApiError, get, post } from "../api";
 import { esc } from "../dom";
 import { clearErrors, formHtml, readValues, resetValues, showErrors, writeValues } from "../form";
 import type { Route } from "../router";
-import { type Field, flattenConfig, parseList, schemaToSections, sparseConfig } from "../schema";
+import { changedPaths, type Field, flattenConfig, nestConfig, parseList, schemaToSections } from "../schema";
 import { configSchema, errorBox } from "../shared";
 import type { Run } from "../types";
 
@@ -105,7 +105,16 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
   form.addEventListener("change", (e) => {
     if ((e.target as HTMLInputElement).name === "__mode") ($("fieldset.sweep") as HTMLElement).hidden = mode() !== "sweep";
   });
-  form.addEventListener("input", updateSweepCount);
+  /** Mark the fields whose value differs from the default (a dot beside the label). */
+  function markChanged(): void {
+    const changed = new Set(changedPaths(fields, readValues(form, fields)));
+    for (const el of form.querySelectorAll<HTMLElement>(".field[data-path]"))
+      el.classList.toggle("changed", changed.has(el.dataset.path ?? ""));
+  }
+  form.addEventListener("input", () => {
+    updateSweepCount();
+    markChanged();
+  });
 
   Promise.all([configSchema(), get<Preset[]>("/api/presets").catch((e: ApiError) => e)])
     .then(([schema, pr]) => {
@@ -136,6 +145,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     const p = presets.find((x) => x.id === presetSel.value);
     if (p) writeValues(form, fields, flattenConfig(fields, p.config));
     clearErrors(form);
+    markChanged();
   }
   presetSel.addEventListener("change", applyPreset);
   $(".reset").addEventListener("click", () => {
@@ -167,7 +177,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     $(".form-errors").innerHTML = "";
     const result = $(".launch-result");
     result.textContent = "";
-    const body = sparseConfig(fields, readValues(form, fields));
+    const body = nestConfig(fields, readValues(form, fields));
     busy = true;
     try {
       if (mode() === "single") {

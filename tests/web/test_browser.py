@@ -1,0 +1,229 @@
+"""The dashboard in headless Chromium against a real server, database and pipeline (issue 7's list).
+
+Launch a tiny run from the form and watch it reach ``succeeded`` on the Runs page without a reload;
+open it and see charts with points; compare two groups, sort, and download the server's CSV; submit
+an invalid form and see the server's message under the field; cancel and delete from the table.
+Screenshots of every page go to ``test-artifacts/web/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from typing import Any
+
+import pytest
+
+from tests.web.conftest import TINY, shot
+
+pytestmark = [pytest.mark.browser, pytest.mark.timeout(420)]
+
+RUN_TIMEOUT_MS = 240_000
+
+
+def post_run(live: Any, **over: Any) -> dict[str, Any]:
+    body = {**TINY, **over}
+    r = live.client.post("/api/runs", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def wait_status(live: Any, run_id: int, statuses: set[str], timeout: float = 240) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    run: dict[str, Any] = {}
+    while time.monotonic() < deadline:
+        run = live.client.get(f"/api/runs/{run_id}").json()
+        if run["status"] in statuses:
+            return run
+        time.sleep(0.3)
+    raise AssertionError(f"run {run_id} never reached {statuses}: {str(run)[:1500]}")
+
+
+def open_section(page: Any, name: str) -> None:
+    details = page.locator(f'details[data-section="{name}"]')
+    if details.get_attribute("open") is None:
+        details.locator("summary").click()
+
+
+def test_invalid_form_shows_the_servers_field_errors(live: Any, page: Any) -> None:
+    before = live.client.get("/api/runs?limit=1").json()["count"]
+    page.goto(f"{live.url}/#/launch")
+    page.fill('[name="perception.n"]', "4")
+    page.fill('[name="perception.m"]', "6")
+    open_section(page, "a2c")
+    page.fill('[name="a2c.gamma"]', "1.5")
+    page.click('button[type="submit"]')
+    m_err = page.locator('[data-path="perception.m"] .field-error')
+    m_err.wait_for(state="visible")
+    assert "m (6) must not exceed n (4)" in m_err.inner_text()
+    gamma_err = page.locator('[data-path="a2c.gamma"] .field-error')
+    assert "less than or equal to 1" in gamma_err.inner_text()
+    assert page.get_attribute("#f-perception-m", "aria-invalid") == "true"
+    # the keyboard lands on the first field the server refused, so it can be fixed at once
+    focused = page.evaluate("document.activeElement && document.activeElement.name")
+    assert focused in {"perception.m", "a2c.gamma"}
+    shot(page, "launch-invalid")
+    assert live.client.get("/api/runs?limit=1").json()["count"] == before, "an invalid config was stored"
+    # fixing the fields clears the errors on the next submit
+    page.fill('[name="perception.m"]', "4")
+    page.fill('[name="a2c.gamma"]', "0.95")
+    page.fill('[name="name"]', "")  # now only the name is wrong (min_length 1)
+    page.click('button[type="submit"]')
+    page.locator('[data-path="name"] .field-error').wait_for(state="visible")
+    assert m_err.inner_text() == "" and gamma_err.inner_text() == ""
+
+
+def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) -> None:
+    page.goto(f"{live.url}/#/launch")
+    page.wait_for_selector('[name="budget.iterations"]')
+    shot(page, "launch")
+    page.evaluate("window.__sameDocument = 42")
+    page.fill('[name="name"]', "tiny-form")
+    page.fill('[name="group"]', "form-group")
+    for path, value in (
+        ("budget.iterations", "2"),
+        ("budget.imagined_per_iter", "16"),
+        ("budget.updates_per_iter", "2"),
+        ("budget.eval_episodes", "3"),
+    ):
+        page.fill(f'[name="{path}"]', value)
+    open_section(page, "explore")
+    page.fill('[name="explore.episodes"]', "2")
+    open_section(page, "")
+    page.fill('[name="threads"]', "1")
+    page.click('button[type="submit"]')
+
+    page.wait_for_url("**/#/runs*")
+    row = page.locator("table.runs tr.run", has_text="tiny-form")
+    row.wait_for()
+    run_id = int(row.get_attribute("data-id"))
+    run = live.client.get(f"/api/runs/{run_id}").json()
+    assert run["config"]["budget"]["iterations"] == 2 and run["config"]["explore"]["episodes"] == 2
+    assert run["group"] == "form-group" and run["config"]["threads"] == 1
+
+    # live: the row moves through running to succeeded with no reload of the page
+    page.wait_for_selector(f'tr[data-id="{run_id}"][data-status="running"]', timeout=RUN_TIMEOUT_MS)
+    shot(page, "runs-running")
+    page.wait_for_selector(f'tr[data-id="{run_id}"][data-status="succeeded"]', timeout=RUN_TIMEOUT_MS)
+    assert page.evaluate("window.__sameDocument") == 42, "the page was reloaded"
+    row = page.locator(f'tr[data-id="{run_id}"]')
+    cells = row.locator("td")
+    final_len = cells.nth(11).inner_text()
+    assert final_len not in ("", "–"), f"no final average episode length in the row: {row.inner_text()}"
+    assert 1 <= float(final_len) <= 50
+    assert cells.nth(12).inner_text().endswith("%")
+    shot(page, "runs")
+
+    # open it: charts with points, the final figures, episodes and the config
+    row.locator("td.name a").click()
+    page.wait_for_url(f"**/#/runs/{run_id}")
+    page.wait_for_selector("figure.chart canvas")
+    page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
+    keys = live.client.get(f"/api/runs/{run_id}/metric-keys").json()
+    charted = page.eval_on_selector_all("figure.chart[data-key]", "els => els.map(e => e.dataset.key)")
+    assert set(charted) == {k for k in keys if not k.startswith("final/")}, (charted, keys)
+    assert page.locator(".finals table").inner_text().count("final/") >= 2
+    assert page.locator(".run-title .badge").inner_text() == "succeeded"
+    assert '"iterations": 2' in page.locator("pre.config").text_content()
+    page.locator(".episodes table tbody tr").first.wait_for()
+    # smoothing and the wall-time axis redraw every chart
+    page.select_option("select.xaxis", "wall")
+    page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
+    assert page.locator("figure.chart").count() == len(charted)
+    shot(page, "run")
+
+
+def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> None:
+    a = post_run(live, name="cmp-a", group="cmp-a", seed=1)
+    b = post_run(live, name="cmp-b", group="cmp-b", seed=2, input="perceived",
+                 perception={"n": 6, "m": 6, "omega": 0.5})  # fmt: skip
+    for r in (a, b):
+        done = wait_status(live, r["id"], {"succeeded", "failed", "cancelled"})
+        assert done["status"] == "succeeded", done.get("error")
+
+    # Runs page: filter one group, then select both runs to compare
+    page.goto(f"{live.url}/#/runs?group=cmp-a")
+    page.wait_for_selector(f'tr[data-id="{a["id"]}"]')
+    assert page.locator("table.runs tr.run").count() == 1
+    page.goto(f"{live.url}/#/runs")
+    for r in (a, b):
+        page.check(f'tr[data-id="{r["id"]}"] input[type="checkbox"]')
+    page.click("button.compare-btn")
+    page.wait_for_url("**/#/compare?ids=*")
+    page.wait_for_selector("table.compare tbody tr[data-row]")
+    assert page.locator("table.compare tbody tr[data-row]").count() == 2
+
+    # Compare page over the two groups
+    page.goto(f"{live.url}/#/compare?group=cmp-a,cmp-b")
+    rows = page.locator("table.compare tbody tr[data-row]")
+    rows.first.wait_for()
+    assert rows.count() == 2
+    text = page.locator("table.compare").inner_text()
+    assert "cmp-a" in text and "cmp-b" in text
+    assert "17.06" in text  # the paper's figure beside reach / perceived n=6 m=6 ω=0.5
+    # sort by the ratio column, both ways
+    header = page.locator('th[data-sort="ratio"] button')
+    header.click()
+    assert page.get_attribute('th[data-sort="ratio"]', "aria-sort") == "ascending"
+    header.click()
+    assert page.get_attribute('th[data-sort="ratio"]', "aria-sort") == "descending"
+    # overlaid learning curves of both rows (mean ± std band)
+    page.wait_for_selector(".curve-chart figure.chart canvas")
+    page.wait_for_function("Number(document.getElementById('app').dataset.curvePoints || 0) > 0")
+    shot(page, "compare")
+
+    # the server's CSV for each group
+    for group, run in (("cmp-a", a), ("cmp-b", b)):
+        with page.expect_download() as dl:
+            page.click(f'a.csv:has-text("{group}")')
+        content = open(dl.value.path(), encoding="utf-8").read()
+        table = list(csv.DictReader(io.StringIO(content)))
+        assert len(table) == 1, content
+        assert table[0]["runs"] == str(run["id"]) and table[0]["env"] == "reach"
+        assert 1 <= float(table[0]["final/avg_len_mean"]) <= 50
+
+
+def test_cancel_and_delete_from_the_table(live: Any, page: Any) -> None:
+    big = post_run(live, name="to-cancel", budget={"iterations": 500})
+    page.goto(f"{live.url}/#/runs")
+    row = page.locator(f'tr[data-id="{big["id"]}"]')
+    row.wait_for()
+    row.locator('button[data-act="cancel"]').click()
+    page.wait_for_selector(f'tr[data-id="{big["id"]}"][data-status="cancelled"]', timeout=60_000)
+    # a refused action shows its error in that run's row: deleting is fine, retrying a cancelled
+    # run too; so ask to delete, decline, then confirm
+    page.locator(f'tr[data-id="{big["id"]}"] button[data-act="delete"]').click()
+    page.locator("dialog.confirm button[value=cancel]").click()
+    assert page.locator(f'tr[data-id="{big["id"]}"]').count() == 1
+    page.locator(f'tr[data-id="{big["id"]}"] button[data-act="delete"]').click()
+    shot(page, "runs-confirm-delete")
+    page.locator("dialog.confirm button[value=ok]").click()
+    page.wait_for_selector(f'tr[data-id="{big["id"]}"]', state="detached")
+    assert live.client.get(f"/api/runs/{big['id']}").status_code == 404
+
+
+def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
+    ctx = browser.new_context(viewport={"width": 420, "height": 800})
+    page = ctx.new_page()
+    page.goto(f"{live.url}/#/launch")
+    page.wait_for_selector('[name="perception.omega"]')
+    # nothing wider than the window but the tables' own scroll boxes
+    overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+    assert overflow <= 1, f"the launch page is {overflow}px wider than a 420px window"
+    # every form control has a label the browser associates with it
+    unlabelled = page.evaluate(
+        "[...document.querySelectorAll('form.launch input, form.launch select')]"
+        ".filter(e => e.type !== 'radio' && !(e.labels && e.labels.length)).map(e => e.name)"
+    )
+    assert unlabelled == []
+    # the form is usable from the keyboard: Tab reaches the ω field, typing sets it
+    page.focus('[name="perception.m"]')
+    page.keyboard.press("Tab")
+    assert page.evaluate("document.activeElement.name") == "perception.omega"
+    page.keyboard.type("0.5")
+    shot(page, "launch-narrow")
+    page.goto(f"{live.url}/#/runs")
+    page.wait_for_selector("table.runs")
+    shot(page, "runs-narrow")
+    ctx.close()
