@@ -159,3 +159,26 @@ def test_restart_resumes_the_running_run_and_runs_the_queued_one(
         client.close()
     finally:
         server.stop()
+
+
+def test_graceful_stop_leaves_the_run_interrupted_and_the_next_start_resumes_it(
+    make_settings: Callable[..., Settings],
+) -> None:
+    from tests.server.conftest import ThreadServer
+
+    with ThreadServer(make_settings()) as lv:
+        a = lv.client.post("/api/runs", json=long_run(100_000)).json()
+        pid = worker_pid(lv, a["id"])
+        wait_for(lambda: metric_count(lv.client, a["id"]) > 0, 120, "the first metrics")
+    assert not pid_alive(pid)  # the server stopped its worker on the way down
+    with ThreadServer(make_settings(dispatcher=False)) as lv:
+        run = lv.client.get(f"/api/runs/{a['id']}").json()
+        assert run["status"] == "interrupted" and "server stopped" in run["error"]
+    with ThreadServer(make_settings()) as lv:
+        run = lv.wait_status(a["id"], {"running"}, 30)
+        assert run["attempts"] == 2
+        wait_for(
+            lambda: "resumes after iteration" in lv.client.get(f"/api/runs/{a['id']}/log").text, 60, "resume"
+        )
+        lv.client.post(f"/api/runs/{a['id']}/cancel")
+        assert lv.wait_status(a["id"], {"cancelled"}, 30)["status"] == "cancelled"
