@@ -5,7 +5,8 @@ export function fmtNum(v: number | null | undefined, digits = 3): string {
   if (Number.isInteger(v) && Math.abs(v) < 1e6) return String(v);
   const a = Math.abs(v);
   if (a !== 0 && (a < 1e-3 || a >= 1e6)) return v.toExponential(2);
-  return v.toPrecision(digits).replace(/\.?0+$/, (m) => (m.includes(".") ? "" : m));
+  const s = v.toPrecision(digits);
+  return s.includes(".") && !s.includes("e") ? s.replace(/0+$/, "").replace(/\.$/, "") : s;
 }
 
 export function fmtPct(v: number | null | undefined): string {

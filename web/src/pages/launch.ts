@@ -216,7 +216,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     }
     btn.disabled = true;
     try {
-      const res = await post<SweepResult>("/api/sweeps", { preset: btn.dataset.table, seeds });
+      const res = await post<SweepResult>("/api/sweeps", { preset: btn.dataset.table, group: btn.dataset.table, seeds });
       location.hash = `#/runs?group=${encodeURIComponent(res.group)}`;
     } catch (err) {
       errEl.textContent = err instanceof Error ? err.message : String(err);
