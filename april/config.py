@@ -158,7 +158,7 @@ class PerceptionConfig(Section):
     """Auto-perceptive network (eq. 9-11): n latent dims, first m conditioned on s̄ with weight ω."""
 
     n: int = Field(6, ge=1, le=256, description="Latent size n.")
-    m: int = Field(6, ge=0, le=6, description="Semantic dims m ≤ n conditioned on s̄ (≤ 6).")
+    m: int = Field(6, ge=0, le=6, validate_default=True, description="Semantic dims m ≤ n conditioned on s̄ (≤ 6).")
     omega: float = Field(1.0, ge=0.0, le=1000.0, description="Conditioning weight ω (0: none).")
     channels: tuple[int, ...] = Field(
         (32, 64, 64, 128),

@@ -57,3 +57,9 @@ def test_overrides_and_files(tmp_path):
 def test_config_reference_is_current():
     committed = (ROOT / "docs" / "config.md").read_text()
     assert committed.strip() == config_markdown().strip(), "docs/config.md is stale: run `april config --markdown > docs/config.md`"
+
+
+def test_m_default_checked_against_a_smaller_n():
+    """n=4 with m left at its default (6) is refused too, not stored."""
+    with pytest.raises(ConfigError, match=r"perception.m: m \(6\) must not exceed n \(4\)"):
+        load_config(overrides=["perception.n=4"])
