@@ -54,6 +54,7 @@ from server.viewer.source import (
 log = logging.getLogger(__name__)
 
 QUERY_TIMEOUT_S = 3.0
+FRAME_CACHE = 32  # re-rendered episodes kept (64² × 51 frames ≈ 0.6 MB each)
 BLANK_GREY = 40
 
 
@@ -80,6 +81,7 @@ class _Models:
         self._renderers: dict[str, EpisodeRenderer] = {}
         self._decoders: dict[int, tuple[Any, str]] = {}
         self._gps: dict[int, Any] = {}
+        self._frames: dict[int, np.ndarray] = {}  # episode id → re-rendered frames (a few, newest kept)
 
     def env(self, cfg: EnvConfig) -> tuple[mujoco.MjModel, np.ndarray]:
         """The compiled model of this env and its reset qpos."""
@@ -98,6 +100,19 @@ class _Models:
                 self._renderers[key] = EpisodeRenderer(cfg)
             return self._renderers[key]
 
+    def frames(self, cfg: EnvConfig, episode_id: int, record: Any) -> np.ndarray:
+        """The frames of an episode stored without them, rendered once and kept for the next viewer."""
+        with self._lock:
+            hit = self._frames.get(episode_id)
+        if hit is not None:
+            return hit
+        frames = self.renderer(cfg).render(record)
+        with self._lock:
+            self._frames[episode_id] = frames
+            while len(self._frames) > FRAME_CACHE:
+                self._frames.pop(next(iter(self._frames)))
+        return frames
+
     def decoder(self, run: RunInfo) -> tuple[Any, str]:
         """(PerceptionModel or None, why there is none)."""
         with self._lock:
@@ -113,7 +128,7 @@ class _Models:
             else:
                 why = (
                     f"No `{PERCEPTION_ARTIFACT}` artifact for run #{run.id} yet (status "
-                    f"`{run.status}`): the sliders appear once its decoder is trained. Reselect the run then."
+                    f"`{run.status}`): the sliders appear once its decoder is trained (press **Refresh lists** then)."
                 )
             return None, why
         import torch
@@ -158,6 +173,8 @@ class Session:
         self.run: RunInfo | None = None
         self.episodes: list[EpisodeInfo] = []
         self.scene: MujocoScene | None = None
+        self.decoder: Any = None
+        self.gp: Any = None
         self.playback: Playback | None = None
         self.sliders: LatentSliders | None = None
         self._folders: list[Any] = []
@@ -165,12 +182,15 @@ class Session:
         self._runs: dict[str, int] = {}
         self._eps: dict[str, int] = {}
         with self.gui.add_folder("Run"):
+            self.empty_note = self.gui.add_markdown(
+                "No runs yet: launch one from the dashboard, then press **Refresh lists**.", visible=False
+            )
             self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
             self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
             self.refresh_button = self.gui.add_button("Refresh lists")
         self.run_pick.on_update(lambda _: self._picked_run())
         self.episode_pick.on_update(lambda _: self._picked_episode())
-        self.refresh_button.on_click(lambda _: self.refresh_runs())
+        self.refresh_button.on_click(lambda _: self._refresh_clicked())
 
     # --- selection ----------------------------------------------------------------------------
     def refresh_runs(self) -> list[RunInfo]:
@@ -183,6 +203,12 @@ class Session:
             self.run_pick.options = list(self._runs)
             self.run_pick.value = current
         return runs
+
+    def _refresh_clicked(self) -> None:
+        if self.run is None:
+            self.select(None)
+        else:
+            self.select(self.run.id, self._eps.get(str(self.episode_pick.value)))
 
     def _picked_run(self) -> None:
         run_id = self._runs.get(str(self.run_pick.value))
@@ -198,13 +224,17 @@ class Session:
         """Show run ``run_id`` (newest when None) at episode ``episode_id`` (its first when None)."""
         with self._lock:
             runs = self.refresh_runs()
+            self.empty_note.visible = not runs
             if not runs:
                 return
             run = self.app.source.run(run_id) if run_id is not None else runs[0]
             if run is None:
                 log.warning("viewer: no run %s; showing the newest", run_id)
                 run = runs[0]
-            if self.run is None or self.run.id != run.id or self.scene is None:
+            stale = self.run is None or self.run.id != run.id or self.scene is None
+            if not stale and self.decoder is None:  # a decoder (or GP) may have been trained since
+                stale = self.app.models.decoder(run)[0] is not None
+            if stale:
                 self._build(run)
             self.run_pick.value = run.label
             self.episodes = self.app.source.episodes(run.id)
@@ -240,7 +270,13 @@ class Session:
         self._folders.append(folder)
         with folder:
             self.sliders = LatentSliders(
-                self.gui, self.scene, decoder, blank=blank, current_frame=self._current_frame, reason=why
+                self.gui,
+                self.scene,
+                decoder,
+                blank=blank,
+                current_frame=self._current_frame,
+                reason=why,
+                flush=self.client.flush,
             )
 
     def _current_frame(self) -> np.ndarray | None:
@@ -255,7 +291,9 @@ class Session:
                 return
             record = self.app.source.episode(episode_id)
             cfg = self.run.config
-            render = None if record.frames is not None else self.app.models.renderer(cfg.env).render
+            render = None
+            if record.frames is None:
+                render = lambda rec: self.app.models.frames(cfg.env, episode_id, rec)  # noqa: E731
             m = cfg.perception.m if cfg.input != RLInput.gt else 0
             view = prepare_episode(
                 record, self.scene.model, self.data, perception=self.decoder, gp=self.gp, render=render, m=m
@@ -327,10 +365,13 @@ class ViewerApp:
     def wait_ready(self, count: int = 1, timeout: float = 30.0) -> list[Session]:
         """Block until ``count`` sessions have finished their first selection (tests, bench)."""
         with self._ready:
-            self._ready.wait_for(
+            ok = self._ready.wait_for(
                 lambda: sum(getattr(s, "ready", False) for s in self.sessions.values()) >= count, timeout
             )
-        return [s for s in self.sessions.values() if getattr(s, "ready", False)]
+        ready = [s for s in self.sessions.values() if getattr(s, "ready", False)]
+        if not ok:
+            raise TimeoutError(f"viewer: {len(ready)} of {count} clients ready after {timeout:.0f}s")
+        return ready
 
     def stop(self) -> None:
         for s in list(self.sessions.values()):

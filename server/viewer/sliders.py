@@ -76,8 +76,10 @@ class LatentSliders:
         blank: np.ndarray,
         current_frame: Callable[[], np.ndarray | None] = lambda: None,
         reason: str = "",
+        flush: Callable[[], None] = lambda: None,
     ) -> None:
         self.gui, self.scene, self.decoder = gui, scene, decoder
+        self.flush = flush  # send now instead of at the end of viser's 1/60 s message window
         self.current_frame = current_frame
         self.sliders: list[Any] = []
         self.latencies_ms: list[float] = []
@@ -178,6 +180,7 @@ class LatentSliders:
         self.decodes += 1
         if self.decoder.m >= 3:
             self.scene.set_perceived(z[: min(self.decoder.m, 6)])
+        self.flush()
 
     def decoded(self) -> np.ndarray:
         """The image last shown (H·4, W·4, 3)."""

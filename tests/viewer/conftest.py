@@ -92,3 +92,11 @@ def small_gp(tmp_path_factory):
     gp = GPDynamics(GPConfig(train_iters=40)).fit(ds.states[:, :3], ds.actions, ds.next_states[:, :3])
     path = gp.save(tmp_path_factory.mktemp("gp") / "gp.pt")
     return GPDynamics.load(path), path
+
+
+@pytest.fixture(scope="session")
+def demo(tmp_path_factory):
+    """A real dashboard database written by the server's own sink (see server.viewer.demo)."""
+    from server.viewer.demo import build_demo_db
+
+    return build_demo_db(tmp_path_factory.mktemp("viewerdb"), episodes=2, max_steps=12)

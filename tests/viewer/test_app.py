@@ -10,14 +10,8 @@ import pytest
 
 from server.settings import Settings
 from server.viewer.app import parse_query, start_viewer
-from server.viewer.demo import build_demo_db
 from server.viewer.source import DatabaseSource
 from server.viewer.wsclient import ViserWsClient
-
-
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    return build_demo_db(tmp_path_factory.mktemp("viewerdb"), episodes=2, max_steps=12)
 
 
 @pytest.fixture

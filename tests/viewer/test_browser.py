@@ -11,7 +11,6 @@ import pytest
 
 from server.settings import Settings
 from server.viewer.app import start_viewer
-from server.viewer.demo import build_demo_db
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = [
@@ -26,11 +25,6 @@ ARGS = [
 pytestmark = pytest.mark.skipif(
     not CHROMIUM.exists(), reason="Debian chromium is not installed (apt-get install chromium)"
 )
-
-
-@pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    return build_demo_db(tmp_path_factory.mktemp("browserdb"), episodes=1, max_steps=12)
 
 
 @pytest.fixture(scope="module")
