@@ -295,9 +295,20 @@ class Session:
             if record.frames is None:
                 render = lambda rec: self.app.models.frames(cfg.env, episode_id, rec)  # noqa: E731
             m = cfg.perception.m if cfg.input != RLInput.gt else 0
-            view = prepare_episode(
-                record, self.scene.model, self.data, perception=self.decoder, gp=self.gp, render=render, m=m
-            )
+            try:
+                view = prepare_episode(
+                    record,
+                    self.scene.model,
+                    self.data,
+                    perception=self.decoder,
+                    gp=self.gp,
+                    render=render,
+                    m=m,
+                )
+            except ValueError as e:  # e.g. a GP-imagined episode: no joint positions to pose the arm
+                log.info("viewer: episode %d cannot be played: %s", episode_id, e)
+                self.playback.info.content = f"**This episode cannot be played:** {e}"
+                return
             self.playback.load(view)
             label = next((k for k, v in self._eps.items() if v == episode_id), None)
             if label is not None and self.episode_pick.value != label:
