@@ -22,9 +22,15 @@ ARGS = [
     "--enable-unsafe-swiftshader",
 ]
 
-pytestmark = pytest.mark.skipif(
-    not CHROMIUM.exists(), reason="Debian chromium is not installed (apt-get install chromium)"
-)
+SHOTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "viewer"
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.timeout(300),
+    pytest.mark.skipif(
+        not CHROMIUM.exists(), reason="Debian chromium is not installed (apt-get install chromium)"
+    ),
+]
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +74,7 @@ def test_embedded_viewer_renders_drives_the_decoder_and_plays_to_the_end(browser
 
     # the session picked the run and episode named in the iframe's URL
     (session,) = viewer.app.wait_ready(1, timeout=60)
+    assert session.run is not None, "the session did not select a run"
     assert session.run.id == run and session.playback.view is not None
     frame.get_by_text("Latent sliders").first.wait_for(timeout=30_000)
     slider = _row(frame, "gx (m)", "//*[@role='slider']")
@@ -75,6 +82,8 @@ def test_embedded_viewer_renders_drives_the_decoder_and_plays_to_the_end(browser
     image = _row(frame, "decoded φ_dec(z)", "//img")
     image.wait_for(state="visible", timeout=30_000)
     time.sleep(0.5)
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(SHOTS / "viewer-loaded.png"))
     before = image.screenshot()
     value_before = float(session.sliders.sliders[3].value)
 
@@ -95,5 +104,6 @@ def test_embedded_viewer_renders_drives_the_decoder_and_plays_to_the_end(browser
     frame.get_by_role("button", name="play / pause").click()
     frame.get_by_text(f"t = {steps} / {steps}").first.wait_for(timeout=30_000)
     assert session.playback.t == steps
+    page.screenshot(path=str(SHOTS / "viewer-played.png"))
     assert not errors, errors
     page.close()
