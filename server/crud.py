@@ -7,6 +7,7 @@ also appends an :class:`~server.models.Event` in the same transaction, which is 
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -266,18 +267,18 @@ def update_progress(session: Session, *, run_id: int, phase: str, fraction: floa
 
 # --- metrics ----------------------------------------------------------------------------------
 def add_metrics(session: Session, *, run_id: int, points: Sequence[tuple[str, float, int, float]]) -> None:
-    """Insert (key, value, step, wall_time) points in one statement and announce them as one event."""
+    """Insert (key, value, step, wall_time) points in one statement and announce them as one event.
+
+    A non-finite value (a diverged loss) is stored and streamed as null: JSON has no NaN or inf."""
     if not points:
         return
+    rows = [(k, int(s), float(v) if math.isfinite(v) else None, float(t)) for k, v, s, t in points]
     session.connection().exec_driver_sql(
         "INSERT INTO metric (run_id, key, step, value, wall_time) VALUES (?, ?, ?, ?, ?)",
-        [(run_id, k, int(s), float(v), float(t)) for k, v, s, t in points],
+        [(run_id, k, s, v, t) for k, s, v, t in rows],
     )
     add_event(
-        session,
-        run_id=run_id,
-        kind="metrics",
-        data={"run_id": run_id, "points": [[k, s, v, t] for k, v, s, t in points]},
+        session, run_id=run_id, kind="metrics", data={"run_id": run_id, "points": [list(r) for r in rows]}
     )
 
 

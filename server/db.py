@@ -88,18 +88,28 @@ def _v2_run_heartbeat_and_episode_frames(conn: Connection) -> None:
         conn.exec_driver_sql("ALTER TABLE episode ADD COLUMN frames_path VARCHAR")
 
 
-def _v3_covering_metric_index(conn: Connection) -> None:
-    """v3: the metric index also covers value and wall_time (series are read off the index alone)."""
-    conn.exec_driver_sql("DROP INDEX IF EXISTS ix_metric_run_key_step")
+def _v3_nullable_value_covering_index(conn: Connection) -> None:
+    """v3: ``metric.value`` may be NULL (a NaN or inf the core reported) and the metric index also
+    covers value and wall_time, so a run's series are read off the index alone. SQLite cannot relax
+    NOT NULL in place, so the table is rebuilt (rows and ids kept)."""
     conn.exec_driver_sql(
-        "CREATE INDEX IF NOT EXISTS ix_metric_cover ON metric (run_id, key, step, value, wall_time)"
+        "CREATE TABLE metric_v3 (id INTEGER NOT NULL PRIMARY KEY, run_id INTEGER NOT NULL "
+        "REFERENCES run (id) ON DELETE CASCADE, key VARCHAR NOT NULL, step INTEGER NOT NULL, value FLOAT, "
+        "wall_time FLOAT NOT NULL)"
     )
+    conn.exec_driver_sql(
+        "INSERT INTO metric_v3 (id, run_id, key, step, value, wall_time) "
+        "SELECT id, run_id, key, step, value, wall_time FROM metric"
+    )
+    conn.exec_driver_sql("DROP TABLE metric")
+    conn.exec_driver_sql("ALTER TABLE metric_v3 RENAME TO metric")
+    conn.exec_driver_sql("CREATE INDEX ix_metric_cover ON metric (run_id, key, step, value, wall_time)")
 
 
 # version → the step that brings a database from version-1 to version.
 MIGRATIONS: dict[int, Callable[[Connection], None]] = {
     2: _v2_run_heartbeat_and_episode_frames,
-    3: _v3_covering_metric_index,
+    3: _v3_nullable_value_covering_index,
 }
 
 

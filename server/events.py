@@ -98,7 +98,9 @@ class EventHub:
         q: asyncio.Queue[Item | None] = asyncio.Queue(self.queue_size + 1)
         self._subs.add(q)
         try:
-            seen = self._last if last_event_id is None else last_event_id
+            # Without Last-Event-ID the stream starts at the newest event in the table (not the
+            # hub's last poll), so nothing older than the client's own snapshot is sent as new.
+            seen = await anyio.to_thread.run_sync(self._newest) if last_event_id is None else last_event_id
             if last_event_id is not None:
                 while True:  # replay from the table, in pages
                     backlog = await anyio.to_thread.run_sync(self._fetch, seen, run_id)

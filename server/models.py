@@ -115,7 +115,7 @@ class Metric(SQLModel, table=True):
     run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")
     key: str
     step: int
-    value: float
+    value: float | None  # None: the core reported NaN or inf
     wall_time: float
 
 

@@ -1,17 +1,19 @@
-"""The paper's table rows (DESIGN.md): one RunConfig preset per row, and its published number.
+"""The paper's table rows as launchable presets, and the published number per row.
 
-Table 2 is `reach`, Table 3 `reach_obstacle`; the figure is the average episode length on the test
-episodes (lower is better). A row's key is (env, RL input, n, m, ω) with n, m, ω None for
-ground-truth input, the same key :mod:`server.compare` groups runs by.
+The rows and their budgets come from :mod:`april.reproduce` (``ROWS``, ``row_config``), the one
+place they are written down, so a preset launched from the dashboard trains exactly what
+``april reproduce`` trains for that row. Departure: ``april reproduce`` trains the s̄ policy once
+and re-evaluates it for the ``gt`` row; a dashboard preset is one independent run per row, so the
+``gt`` row is a plain ``input=gt`` run. A row's key is (env, RL input, n, m, ω) with n, m, ω None
+for ground-truth input, the key :mod:`server.compare` groups runs by.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 from pydantic import BaseModel
 
 from april.config import RunConfig
+from april.reproduce import ROWS, Row, row_config
 
 RowKey = tuple[str, str, int | None, int | None, float | None]
 
@@ -26,20 +28,6 @@ class Preset(BaseModel):
     config: RunConfig
 
 
-# (table, env, input, n, m, ω, paper average episode length, label)
-PAPER_ROWS: list[tuple[int, str, str, int | None, int | None, float | None, float, str]] = [
-    (2, "reach", "gt", None, None, None, 3.10, "ground truth s̄"),
-    (2, "reach", "perceived", 6, 6, 1.0, 12.42, "perceived, n=6 m=6 ω=1"),
-    (2, "reach", "perceived", 6, 6, 0.5, 17.06, "perceived, n=6 m=6 ω=0.5"),
-    (2, "reach", "perceived", 6, 0, 0.0, 30.94, "perceived (unconditioned), n=6"),
-    (3, "reach_obstacle", "gt", None, None, None, 8.45, "ground truth s̄"),
-    (3, "reach_obstacle", "gt+perceived", 6, 0, 0.0, 5.44, "ground truth s̄ + perceived, n=6"),
-    (3, "reach_obstacle", "perceived", 16, 0, 0.0, 37.04, "perceived (unconditioned), n=16"),
-    (3, "reach_obstacle", "perceived", 6, 6, 1.0, 28.55, "perceived, n=6 m=6 ω=1"),
-    (3, "reach_obstacle", "perceived", 8, 6, 1.0, 20.83, "perceived, n=8 m=6 ω=1"),
-]
-
-
 def row_key(env: str, input: str, n: int | None, m: int | None, omega: float | None) -> RowKey:
     """The comparison key; perception fields are dropped for ground-truth input."""
     if input == "gt":
@@ -48,32 +36,29 @@ def row_key(env: str, input: str, n: int | None, m: int | None, omega: float | N
 
 
 PAPER: dict[RowKey, tuple[int, float]] = {
-    row_key(env, inp, n, m, w): (table, value) for table, env, inp, n, m, w, value, _ in PAPER_ROWS
+    row_key(r.env, r.input, r.n, r.m, r.omega): (r.table, r.paper) for r in ROWS
 }
 
 
+def preset_config(row: Row, seed: int = 0) -> RunConfig:
+    """The RunConfig of one row as its own dashboard run (group ``table<N>``)."""
+    tree = row_config(row, seed, quick=False).model_dump(mode="json")
+    tree.update(name=f"t{row.table} {row.env} {row.label}", group=f"table{row.table}", input=row.input)
+    return RunConfig.model_validate(tree)
+
+
 def presets() -> list[Preset]:
-    """Every paper row as a RunConfig with the default budget (group ``table<N>``)."""
-    out: list[Preset] = []
-    for i, (table, env, inp, n, m, w, value, label) in enumerate(PAPER_ROWS):
-        tree: dict[str, Any] = {
-            "name": f"t{table}-{env}-{inp}" + ("" if n is None else f"-n{n}m{m}w{w}"),
-            "group": f"table{table}",
-            "input": inp,
-            "env": {"name": env},
-        }
-        if n is not None:
-            tree["perception"] = {"n": n, "m": m, "omega": w}
-        out.append(
-            Preset(
-                id=f"table{table}-row{i + 1}",
-                table=table,
-                label=f"Table {table}: {env}, {label}",
-                paper_avg_len=value,
-                config=RunConfig.model_validate(tree),
-            )
-        )
-    return out
+    """Every row of Tables 2 and 3."""
+    return [
+        Preset(
+            id=f"table{r.table}-row{i + 1}",
+            table=r.table,
+            label=f"Table {r.table}: {r.env}, {r.label}",
+            paper_avg_len=r.paper,
+            config=preset_config(r),
+        )  # fmt: skip
+        for i, r in enumerate(ROWS)
+    ]
 
 
 def table_presets(name: str) -> list[Preset]:

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from sqlalchemy import text
+from sqlalchemy import inspect, text
 
 from server.db import SCHEMA_VERSION, init_db, make_engine, read_session, schema_version, write_session
 
@@ -85,7 +85,13 @@ def test_older_database_is_migrated_without_losing_rows(tmp_path: Path) -> None:
     with engine.connect() as conn:
         run = conn.execute(text("SELECT name, status, final, heartbeat_at FROM run WHERE id = 1")).one()
         assert tuple(run) == ("old", "succeeded", '{"final/avg_len": 4.0}', None)
-        assert conn.execute(text("SELECT value FROM metric")).scalar() == 4.0
+        assert conn.execute(text("SELECT id, value FROM metric")).one() == (1, 4.0)
+        assert "ix_metric_cover" in {i["name"] for i in inspect(conn).get_indexes("metric")}
+    with write_session(engine) as s:  # v3: a NaN the core reported is stored as NULL
+        s.connection().exec_driver_sql(
+            "INSERT INTO metric (run_id, key, step, value, wall_time) VALUES (1, 'x', 0, NULL, 0)"
+        )
+    with engine.connect() as conn:
         assert conn.execute(text("SELECT frames_path FROM episode")).one() == (None,)
         assert conn.execute(text("SELECT count(*) FROM artifact")).scalar() == 0  # new tables made
     assert init_db(engine) == SCHEMA_VERSION  # idempotent

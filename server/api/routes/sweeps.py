@@ -33,7 +33,7 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
         for row in rows:
             for seed in sweep.seeds or [0]:
                 tree = row.config.model_dump(mode="json")
-                tree.update(seed=seed, name=f"{tree['name']}-s{seed}")
+                tree.update(seed=seed, name=f"{tree['name']} s{seed}")
                 trees.append(tree)
     else:
         if not sweep.grid:

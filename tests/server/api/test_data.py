@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from april.metrics import EVAL_LEN, RL_LOSS, EpisodeRecord
-from server.db import make_engine
+from server import crud
+from server.db import make_engine, read_session
 from server.jobs.sink import DBSink
 from tests.server.conftest import Live
 
@@ -66,6 +68,29 @@ def test_series_come_back_in_step_order_whatever_the_write_order(live: Live) -> 
         assert list(series) == ["a", "b"]
         assert series["b"]["steps"] == want and series["b"]["values"] == [float(s) for s in want]
         assert series["a"]["values"] == [-float(s) for s in want]
+
+
+def test_non_finite_values_are_stored_and_served_as_null(live: Live) -> None:
+    run_id = live.client.post("/api/runs", json={}).json()["id"]
+    sink = _sink(live, run_id)
+    for step, v in enumerate([1.0, float("nan"), float("inf"), -float("inf"), 2.0]):
+        sink.metric(RL_LOSS, v, step)
+    sink.close()
+    series = live.client.get(f"/api/runs/{run_id}/metrics").json()["series"][RL_LOSS]
+    assert series["steps"] == [0, 1, 2, 3, 4] and series["values"] == [1.0, None, None, None, 2.0]
+    with read_session(make_engine(live.settings.database_url)) as session:  # what SSE streams
+        (event,) = [e for e in crud.events_after(session, after_id=0, run_id=run_id) if e.kind == "metrics"]
+
+    def strict(token: str) -> None:
+        raise AssertionError(f"{token} is not JSON")
+
+    assert [p[2] for p in json.loads(event.data, parse_constant=strict)["points"]] == [
+        1.0,
+        None,
+        None,
+        None,
+        2.0,
+    ]
 
 
 def test_episodes_with_frames_in_npz(live: Live) -> None:
