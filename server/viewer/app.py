@@ -310,6 +310,8 @@ class Session:
                 self.playback.info.content = f"**This episode cannot be played:** {e}"
                 return
             self.playback.load(view)
+            if self.sliders is not None and self.sliders.decoder is not None and view.frames is not None:
+                self.sliders.encode_current()  # the sliders start at φ_enc of the episode's first frame
             label = next((k for k, v in self._eps.items() if v == episode_id), None)
             if label is not None and self.episode_pick.value != label:
                 self.episode_pick.value = label

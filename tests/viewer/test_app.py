@@ -83,10 +83,20 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
         before = image.updates
         decoded_before = sb.sliders.decoded().copy()
         x = b.find("x (m)")
-        b.set_value("x (m)", float(x.props["max"]))
+        assert sb.sliders._anchor is not None  # the sliders started at φ_enc of the first frame
+        np.testing.assert_allclose(
+            sb.sliders.latent(),
+            np.clip(
+                sb.decoder.encode(sb.playback.view.frames[:1])[0],
+                *np.array([(s.min, s.max) for s in sb.sliders.sliders]).T,
+            ),
+        )
+        lo, hi, now = float(x.props["min"]), float(x.props["max"]), float(sb.sliders.sliders[0].value)
+        far = hi if hi - now > now - lo else lo
+        b.set_value("x (m)", far)
         b.wait_for(lambda: image.updates > before, what="the decoded image")
         assert np.abs(sb.sliders.decoded().astype(int) - decoded_before.astype(int)).sum() > 0
-        assert float(sb.sliders.sliders[0].value) == pytest.approx(float(x.props["max"]))
+        assert float(sb.sliders.sliders[0].value) == pytest.approx(far)
         # dragging b's timestep slider moves b's arm to that step
         b.set_value("timestep", 2)
         b.wait_for(lambda: sb.playback.t == 2, what="b at step 2")

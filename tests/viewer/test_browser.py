@@ -87,8 +87,11 @@ def test_embedded_viewer_renders_drives_the_decoder_and_plays_to_the_end(browser
     before = image.screenshot()
     value_before = float(session.sliders.sliders[3].value)
 
+    gx = session.sliders.sliders[3]
+    to_max = gx.max - value_before > value_before - gx.min
+    target = gx.max if to_max else gx.min
     slider.focus()
-    slider.press("End")  # the semantic slider gx to the top of its range
+    slider.press("End" if to_max else "Home")  # the semantic slider gx to the far end of its range
     deadline = time.time() + 20
     after = before
     while time.time() < deadline:
@@ -96,8 +99,8 @@ def test_embedded_viewer_renders_drives_the_decoder_and_plays_to_the_end(browser
         if after != before:
             break
         time.sleep(0.2)
-    assert float(session.sliders.sliders[3].value) == pytest.approx(session.sliders.sliders[3].max)
-    assert float(session.sliders.sliders[3].value) != pytest.approx(value_before)
+    assert float(gx.value) == pytest.approx(target)
+    assert float(gx.value) != pytest.approx(value_before)
     assert after != before, "the decoded image in the page did not change after moving the gx slider"
 
     steps = session.playback.view.steps
