@@ -108,6 +108,14 @@ class GPConfig(Section):
     lr: float = Field(0.05, gt=0.0, le=1.0, description="Adam learning rate for the hyper-parameters.")
     max_points: int = Field(2000, ge=2, le=20_000, description="Cap on training transitions (exact GP).")
     sample: bool = Field(True, description="Sample s_{t+1} = s_t + μ + σ·ε; False uses the mean.")
+    var_tol: float = Field(
+        0.01,
+        gt=0.0,
+        le=1.0,
+        description="Prediction cache: keep the leading eigenpairs of K + σ²I until the dropped share of "
+        "the variance reduction, averaged over training points, is below this fraction of the noise "
+        "variance (0.01: ~1% variance error, only ever an over-estimate; smaller is exact but slower).",
+    )
     max_std: float | None = Field(
         0.02,
         gt=0.0,

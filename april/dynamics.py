@@ -1,0 +1,519 @@
+"""GP dynamics model D̂ (paper §3.1.2, eq. 6-8) and batched imagined episodes (:class:`ModelEnv`).
+
+The model is eq. (6), s_{t+1} = s_t + D(s_t, a_t) + w, for the gripper position only: input
+x_t = (x, y, z, Δx, Δy, Δz) (position in metres and the action in [-1, 1]³), target the change
+s_{t+1} − s_t of (x, y, z). Each of the three outputs is an independent exact GP (eq. 7) — one
+gpytorch ``ExactGP`` with ``batch_shape=[3]`` — with an ARD kernel (RBF or Matérn 5/2,
+``GPConfig.kernel``), a prior mean (``GPConfig.mean``), and hyper-parameters fitted by maximising
+the exact marginal likelihood with Adam. Inputs and targets are z-scored per dimension.
+
+Predictions (eq. 8) use a cache built once after fitting, so that a batch of 1,024 queries costs
+about a millisecond: α = (K + σ²I)⁻¹(y − m(X)) for the mean (exact, Cholesky) and an
+eigen-decomposition of K + σ²I for the variance, truncated to the leading eigenpairs whose
+dropped share of k*ᵀ(K + σ²I)⁻¹k* at the training points is below ``GPConfig.var_tol`` of the
+noise variance. Truncation can only over-estimate the variance (the dropped terms are ≥ 0); the tests
+check it against gpytorch's exact predictive distribution.
+
+Departures from the paper, named:
+- The GP models the gripper position only (the goal never moves), as the paper's §4.1 does.
+- Sampling draws s_{t+1} = s_t + μ + σ·ε with independent ε per query and axis (the marginal of
+  eq. 8 at each query), never a joint sample over many points (cubic in their number).
+- The returned variance is that of an observation, σ²_D̂(x_*) + σ²_w: eq. (6) adds the system
+  noise w to every transition.
+- ``GPConfig.max_std`` (default 0.02 m) truncates an imagined episode after a step whose
+  predictive std (max over axes) exceeds it; the paper has no such stop.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import gpytorch
+import numpy as np
+import torch
+
+from april.config import GPConfig
+from april.episodes import EpisodeBatch
+
+if TYPE_CHECKING:
+    from april.envs.dataset import Dataset
+    from april.envs.reach import ReachEnv
+
+log = logging.getLogger(__name__)
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def check_transitions(pos: Any, actions: Any, next_pos: Any) -> tuple[np.ndarray, ...]:
+    """Validate (N,3) position, action and next-position arrays; return them as float64."""
+    arrays = []
+    for name, a in (("pos", pos), ("actions", actions), ("next_pos", next_pos)):
+        arr = np.asarray(a, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ValueError(f"GP fit: {name} must have shape (N, 3), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            bad = int(np.sum(~np.isfinite(arr).all(axis=1)))
+            raise ValueError(f"GP fit: {name} has {bad} rows with NaN or inf; drop them before fitting")
+        arrays.append(arr)
+    n = {a.shape[0] for a in arrays}
+    if len(n) != 1:
+        shapes = ", ".join(
+            f"{k} {a.shape}" for k, a in zip(("pos", "actions", "next_pos"), arrays, strict=True)
+        )
+        raise ValueError(f"GP fit: pos, actions and next_pos must have the same N, got {shapes}")
+    if arrays[0].shape[0] < 2:
+        raise ValueError(f"GP fit: needs at least 2 transitions, got {arrays[0].shape[0]}; collect more data")
+    return tuple(arrays)
+
+
+def _check_query(pos: Any, actions: Any) -> tuple[np.ndarray, np.ndarray]:
+    p, a = np.asarray(pos, dtype=np.float64), np.asarray(actions, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or a.shape != p.shape:
+        raise ValueError(
+            f"GP predict: pos and actions must both have shape (B, 3), got {p.shape} and {a.shape}"
+        )
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(a))):
+        raise ValueError("GP predict: pos and actions must be finite")
+    return p, a
+
+
+class _IndependentGP(gpytorch.models.ExactGP):
+    """Three independent exact GPs in one batch (eq. 7): ``batch_shape=[3]``, ARD kernel."""
+
+    def __init__(self, x: torch.Tensor, y: torch.Tensor, lik: gpytorch.likelihoods.Likelihood, cfg: GPConfig):
+        super().__init__(x, y, lik)
+        batch, d = torch.Size([y.shape[0]]), x.shape[-1]
+        if cfg.mean == "linear":
+            self.mean_module = gpytorch.means.LinearMean(d, batch_shape=batch)
+        else:
+            self.mean_module = gpytorch.means.ZeroMean(batch_shape=batch)
+        if cfg.kernel == "rbf":
+            base = gpytorch.kernels.RBFKernel(ard_num_dims=d, batch_shape=batch)
+        else:
+            base = gpytorch.kernels.MaternKernel(nu=2.5, ard_num_dims=d, batch_shape=batch)
+        self.covar_module = gpytorch.kernels.ScaleKernel(base, batch_shape=batch)
+
+    def forward(self, x: torch.Tensor) -> gpytorch.distributions.MultivariateNormal:
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+@dataclass
+class _Cache:
+    """Everything a prediction needs, as plain tensors (batch dim 0 = output axis)."""
+
+    z_t: torch.Tensor  # (3, 6, N) training inputs divided by the lengthscales, transposed
+    z_sq: torch.Tensor  # (3, 1, N) their squared norms
+    weights: torch.Tensor  # (3, N, 1 + r) [α | root]: α = (K + σ²I)⁻¹(y − m(X)), root = U_r Λ_r^{-1/2}
+    inv_ls: torch.Tensor  # (3, 1, 6) 1 / lengthscale
+    outputscale: torch.Tensor  # (3, 1, 1)
+    noise: torch.Tensor  # (3, 1)
+    mean_w: torch.Tensor  # (3, 6) linear prior mean weights (zeros for a zero mean)
+    mean_b: torch.Tensor  # (3, 1)
+
+
+class GPDynamics:
+    """D̂(x_t): an exact GP on (x, y, z, Δx, Δy, Δz) → Δ(x, y, z) with batched prediction and sampling."""
+
+    def __init__(self, cfg: GPConfig | None = None, device: str = "cpu") -> None:
+        self.cfg = cfg or GPConfig()
+        self.device = torch.device(device)
+        self.model: _IndependentGP | None = None
+        self.likelihood: gpytorch.likelihoods.GaussianLikelihood | None = None
+        self._cache: _Cache | None = None
+        self.x_mean = self.x_std = self.y_mean = self.y_std = np.zeros(0)
+        self.train_loss: list[float] = []
+        self.rank = 0
+
+    # --- fitting ------------------------------------------------------------------------------
+    @property
+    def fitted(self) -> bool:
+        return self._cache is not None
+
+    @property
+    def n_train(self) -> int:
+        return 0 if self.model is None else int(self.model.train_inputs[0].shape[-2])
+
+    def fit(self, pos: np.ndarray, actions: np.ndarray, next_pos: np.ndarray) -> GPDynamics:
+        """Fit on N transitions (metres, actions in [-1,1]) by maximising the marginal likelihood."""
+        p, a, p2 = check_transitions(pos, actions, next_pos)
+        x, y = np.concatenate([p, a], axis=1), p2 - p
+        if len(x) > self.cfg.max_points:  # exact GP: keep a seeded subset (cost is cubic in N)
+            keep = np.sort(np.random.default_rng(0).choice(len(x), self.cfg.max_points, replace=False))
+            log.info("GP fit: %d transitions, keeping %d (gp.max_points)", len(x), len(keep))
+            x, y = x[keep], y[keep]
+        self.x_mean, self.x_std = x.mean(0), _safe_std(x)
+        self.y_mean, self.y_std = y.mean(0), _safe_std(y)
+        tx = torch.as_tensor((x - self.x_mean) / self.x_std, dtype=torch.float64, device=self.device)
+        ty = torch.as_tensor(
+            ((y - self.y_mean) / self.y_std).T.copy(), dtype=torch.float64, device=self.device
+        )
+        self._build(tx, ty)
+        assert self.model is not None and self.likelihood is not None
+        self.model.train()
+        self.likelihood.train()
+        opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)  # includes the likelihood's noise
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(self.likelihood, self.model)
+        self.train_loss = []
+        with gpytorch.settings.max_cholesky_size(self.cfg.max_points):
+            for _ in range(self.cfg.train_iters):
+                opt.zero_grad()
+                loss = -mll(self.model(tx), ty).sum()  # sum over the 3 independent outputs
+                loss.backward()
+                opt.step()
+                self.train_loss.append(float(loss.detach()))
+        self._make_cache()
+        return self
+
+    @classmethod
+    def from_dataset(cls, ds: Dataset, cfg: GPConfig | None = None, device: str = "cpu") -> GPDynamics:
+        """Fit on the gripper positions (first three state columns) of an exploration dataset."""
+        return cls(cfg, device).fit(ds.states[:, :3], ds.actions, ds.next_states[:, :3])
+
+    def _build(self, tx: torch.Tensor, ty: torch.Tensor) -> None:
+        self.likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            batch_shape=torch.Size([3]), noise_constraint=gpytorch.constraints.GreaterThan(1e-6)
+        ).to(self.device, torch.float64)
+        self.model = _IndependentGP(tx, ty, self.likelihood, self.cfg).to(self.device, torch.float64)
+
+    @torch.no_grad()
+    def _make_cache(self) -> None:
+        """Precompute α and the truncated eigen-root of (K + σ²I)⁻¹ (see the module doc)."""
+        assert self.model is not None and self.likelihood is not None
+        self.model.eval()
+        self.likelihood.eval()
+        x, y = self.model.train_inputs[0], self.model.train_targets  # (N, 6), (3, N)
+        ls = self.model.covar_module.base_kernel.lengthscale  # (3, 1, 6)
+        osc = self.model.covar_module.outputscale.reshape(3, 1)
+        noise = self.likelihood.noise.reshape(3, 1)
+        z = x.unsqueeze(0) / ls
+        k = osc.unsqueeze(-1) * self._kernel(_sqdist(z, z))
+        lam, u = torch.linalg.eigh(k)  # K = U diag(λ) Uᵀ, ascending
+        lam = lam.clamp_min(0.0)
+        n = x.shape[0]
+        # mean share of the quadratic form at training points carried by eigenpair i: λ²/(λ+σ²)/N
+        share = lam**2 / (lam + noise) / n
+        dropped = torch.cumsum(share, dim=-1) <= self.cfg.var_tol * noise  # ascending: the small ones first
+        r = int(n - dropped.sum(-1).min())
+        self.rank = r
+        root = u[..., n - r :] / torch.sqrt(lam[..., n - r :] + noise).unsqueeze(-2)
+        if isinstance(self.model.mean_module, gpytorch.means.LinearMean):
+            w = self.model.mean_module.weights.squeeze(-1)  # (3, 6)
+            b = self.model.mean_module.bias.reshape(3, 1)
+        else:
+            w, b = torch.zeros(3, x.shape[1], dtype=x.dtype), torch.zeros(3, 1, dtype=x.dtype)
+        kn = k + noise.unsqueeze(-1) * torch.eye(n, dtype=x.dtype, device=x.device)
+        resid = (y - (w @ x.T + b)).unsqueeze(-1)
+        alpha = torch.cholesky_solve(resid, torch.linalg.cholesky(kn))
+        z_sq = (z**2).sum(-1).unsqueeze(-2)
+        self._cache = _Cache(
+            z_t=z.transpose(-1, -2).contiguous(),
+            z_sq=z_sq,
+            weights=torch.cat([alpha, root], dim=-1).contiguous(),
+            inv_ls=1.0 / ls,
+            outputscale=osc.unsqueeze(-1),
+            noise=noise,
+            mean_w=w,
+            mean_b=b,
+        )
+        log.info("GP cache: N=%d, variance rank %d, noise std %s", n, r, noise.sqrt().flatten().tolist())
+
+    def _kernel(self, d2: torch.Tensor) -> torch.Tensor:
+        """Unit-scale ARD kernel of squared scaled distances (gpytorch's RBF or Matérn ν=5/2)."""
+        if self.cfg.kernel == "rbf":
+            return torch.exp(-0.5 * d2)
+        d = torch.sqrt(d2)
+        return (1.0 + math.sqrt(5.0) * d + (5.0 / 3.0) * d2) * torch.exp(-math.sqrt(5.0) * d)
+
+    # --- prediction (eq. 8) -------------------------------------------------------------------
+    @torch.no_grad()
+    def predict_normalised(self, xn: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean (3, B) and observation variance (3, B) for normalised inputs xn (B, 6)."""
+        c = self._cache
+        if c is None:
+            raise RuntimeError("GPDynamics: call fit() (or load()) before predicting")
+        zq = xn.unsqueeze(0) * c.inv_ls  # (3, B, 6)
+        zq_sq = (zq**2).sum(-1, keepdim=True)
+        if self.cfg.kernel == "rbf":  # k = s·exp(zq·z − |zq|²/2 − |z|²/2), fused into one baddbmm
+            expo = torch.baddbmm(torch.log(c.outputscale) - 0.5 * (zq_sq + c.z_sq), zq, c.z_t)
+            ks = expo.exp_()
+        else:
+            d2 = torch.baddbmm(zq_sq + c.z_sq, zq, c.z_t, alpha=-2.0).clamp_min_(0.0)
+            ks = c.outputscale * self._kernel(d2)
+        out = torch.bmm(ks, c.weights)  # (3, B, 1 + r)
+        mean = out[..., 0] + c.mean_w @ xn.T + c.mean_b
+        q = (out[..., 1:] ** 2).sum(-1)
+        var = (c.outputscale.squeeze(-1) - q).clamp_min_(0.0) + c.noise
+        return mean, var
+
+    def predict(self, pos: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predictive mean of Δpos (B,3) in metres and its observation variance (B,3) in m² (eq. 8)."""
+        if not self.fitted:
+            raise RuntimeError("GPDynamics: call fit() (or load()) before predicting")
+        p, a = _check_query(pos, actions)
+        xn = (np.concatenate([p, a], axis=1) - self.x_mean) / self.x_std
+        mean, var = self.predict_normalised(torch.as_tensor(xn, dtype=torch.float64, device=self.device))
+        mean_np, var_np = mean.T.cpu().numpy(), var.T.cpu().numpy()
+        return mean_np * self.y_std + self.y_mean, var_np * self.y_std**2
+
+    def sample_next(
+        self, pos: np.ndarray, actions: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """s_{t+1} = s_t + μ + σ·ε per query (eq. 6, 8); returns next positions and σ (B,3) m.
+
+        With ``GPConfig.sample`` False the mean is returned (ε = 0). ε comes from ``rng``, so
+        a seeded generator reproduces the samples.
+        """
+        mean, var = self.predict(pos, actions)
+        std = np.sqrt(var)
+        nxt = np.asarray(pos, dtype=np.float64) + mean
+        if self.cfg.sample:
+            nxt = nxt + std * rng.standard_normal(mean.shape)
+        return nxt, std
+
+    def exact_predict(self, pos: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """gpytorch's own exact predictive distribution (no cache): the reference for tests."""
+        p, a = _check_query(pos, actions)
+        if self.model is None or self.likelihood is None:
+            raise RuntimeError("GPDynamics: call fit() (or load()) before predicting")
+        xn = (np.concatenate([p, a], axis=1) - self.x_mean) / self.x_std
+        tx = torch.as_tensor(xn, dtype=torch.float64, device=self.device)
+        with torch.no_grad():
+            out = self.likelihood(self.model(tx))
+        return (
+            out.mean.T.cpu().numpy() * self.y_std + self.y_mean,
+            out.variance.T.cpu().numpy() * self.y_std**2,
+        )
+
+    def replace(self, **updates: Any) -> GPDynamics:
+        """The same fitted model with prediction-time settings changed (``sample``, ``max_std``)."""
+        bad = set(updates) - {"sample", "max_std"}
+        if bad:
+            raise ValueError(
+                f"GPDynamics.replace: only sample and max_std can change after fit, got {sorted(bad)}"
+            )
+        other = copy.copy(self)
+        other.cfg = self.cfg.model_copy(update=updates)
+        return other
+
+    # --- persistence --------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write state dict, training data, normalisers and config to one torch file (a run artifact)."""
+        if self.model is None or self.likelihood is None:
+            raise RuntimeError("GPDynamics.save: nothing to save; call fit() first")
+        p = Path(path)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        blob = {
+            "model": self.model.state_dict(),
+            "likelihood": self.likelihood.state_dict(),
+            "train_x": self.model.train_inputs[0].cpu(),
+            "train_y": self.model.train_targets.cpu(),
+            "norm": {k: torch.as_tensor(getattr(self, k)) for k in ("x_mean", "x_std", "y_mean", "y_std")},
+            "cfg": self.cfg.model_dump_json(),
+        }
+        torch.save(blob, p)
+        return p
+
+    @classmethod
+    def load(cls, path: str | Path, device: str = "cpu") -> GPDynamics:
+        """Rebuild a fitted model written by :meth:`save`."""
+        p = Path(path)
+        if not p.exists():
+            raise FileNotFoundError(f"GPDynamics.load: no such file {p}")
+        blob = torch.load(p, map_location=device, weights_only=True)
+        gp = cls(GPConfig.model_validate(json.loads(blob["cfg"])), device)
+        for k, v in blob["norm"].items():
+            setattr(gp, k, v.numpy())
+        gp._build(blob["train_x"].to(gp.device), blob["train_y"].to(gp.device))
+        assert gp.model is not None and gp.likelihood is not None
+        gp.model.load_state_dict(blob["model"])
+        gp.likelihood.load_state_dict(blob["likelihood"])
+        gp._make_cache()
+        return gp
+
+
+class LinearDynamics:
+    """The baseline: Δpos = W·(x, y, z, Δx, Δy, Δz, 1) by least squares, homoscedastic Gaussian noise."""
+
+    def __init__(self) -> None:
+        self.w = np.zeros((7, 3))
+        self.var = np.ones(3)
+
+    def fit(self, pos: np.ndarray, actions: np.ndarray, next_pos: np.ndarray) -> LinearDynamics:
+        p, a, p2 = check_transitions(pos, actions, next_pos)
+        x = np.concatenate([p, a, np.ones((len(p), 1))], axis=1)
+        self.w, *_ = np.linalg.lstsq(x, p2 - p, rcond=None)
+        self.var = np.maximum(np.mean((x @ self.w - (p2 - p)) ** 2, axis=0), 1e-12)
+        return self
+
+    def predict(self, pos: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p, a = _check_query(pos, actions)
+        x = np.concatenate([p, a, np.ones((len(p), 1))], axis=1)
+        return x @ self.w, np.broadcast_to(self.var, (len(p), 3)).copy()
+
+
+def gaussian_nlpd(
+    model: GPDynamics | LinearDynamics, pos: np.ndarray, actions: np.ndarray, next_pos: np.ndarray
+) -> float:
+    """Negative log predictive density of the observed Δpos, nats per transition (summed over axes)."""
+    p, a, p2 = check_transitions(pos, actions, next_pos)
+    mean, var = model.predict(p, a)
+    return float(np.mean(np.sum(0.5 * (_LOG_2PI + np.log(var)) + 0.5 * (p2 - p - mean) ** 2 / var, axis=1)))
+
+
+def rmse(
+    model: GPDynamics | LinearDynamics, pos: np.ndarray, actions: np.ndarray, next_pos: np.ndarray
+) -> float:
+    """Root mean squared error of the predicted Δpos in metres, over all axes and transitions."""
+    p, a, p2 = check_transitions(pos, actions, next_pos)
+    return float(np.sqrt(np.mean((model.predict(p, a)[0] - (p2 - p)) ** 2)))
+
+
+def _safe_std(a: np.ndarray) -> np.ndarray:
+    s = a.std(0)
+    return np.where(s > 1e-12, s, 1.0)
+
+
+def _sqdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    d2 = (a**2).sum(-1, keepdim=True) + (b**2).sum(-1).unsqueeze(-2) - 2.0 * a @ b.transpose(-1, -2)
+    return d2.clamp_min(0.0)
+
+
+class ModelEnv:
+    """Imagined rollouts of B episodes at once through a GP, with the simulator's interface.
+
+    Start states and goals are drawn as the real env draws them (the arm's fixed initial gripper
+    position, goals from ``env.sample_goal``); rewards are the env's own ``compute_reward``; an
+    episode terminates on success (distance < ``env.cfg.distance_threshold``) and is truncated
+    after T = ``env.cfg.max_steps`` actions, or after a step whose predictive std (max over the
+    axes) exceeds ``GPConfig.max_std``. Rows that have finished are frozen: later :meth:`step`
+    calls leave them unchanged and report them done again.
+    """
+
+    def __init__(self, gp: GPDynamics, env: ReachEnv) -> None:
+        if not gp.fitted:
+            raise ValueError("ModelEnv: the GP is not fitted; call GPDynamics.fit() first")
+        self.gp, self.env = gp, env
+        self.max_steps = int(env.cfg.max_steps)
+        self.distance_threshold = float(env.cfg.distance_threshold)
+        self.states = np.zeros((0, 6))
+        self.terminated = np.zeros(0, dtype=bool)
+        self.truncated = np.zeros(0, dtype=bool)
+        self.t = 0
+        self._rng: np.random.Generator = np.random.default_rng(0)
+
+    def reset(
+        self,
+        n: int,
+        rng: np.random.Generator,
+        starts: np.ndarray | None = None,
+        goals: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Start n episodes; return their states s̄_0 (n, 6). ``starts``/``goals`` (n, 3) override."""
+        if n < 1:
+            raise ValueError(f"ModelEnv.reset: n must be ≥ 1, got {n}")
+        start = np.broadcast_to(self.env.initial_gripper_pos, (n, 3)) if starts is None else starts
+        goal = np.stack([self.env.sample_goal(rng) for _ in range(n)]) if goals is None else goals
+        start, goal = np.asarray(start, dtype=np.float64), np.asarray(goal, dtype=np.float64)
+        if start.shape != (n, 3) or goal.shape != (n, 3):
+            raise ValueError(
+                f"ModelEnv.reset: starts and goals must be ({n}, 3), got {start.shape}, {goal.shape}"
+            )
+        self.states = np.concatenate([start, goal], axis=1)
+        self.terminated = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+        self.t = 0
+        self._rng = rng
+        return self.states.copy()
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Advance every running episode by one sampled GP step (eq. 6, 8).
+
+        ``actions`` (n, 3) are clipped to [-1, 1] as the simulator clips them. Returns
+        (states (n,6), rewards (n,), terminated (n,), truncated (n,), info) with info holding
+        ``active`` (rows this call advanced), ``std`` (n,3), ``is_success``, ``distance`` and
+        ``uncertain`` (truncated by ``GPConfig.max_std``).
+        """
+        n = len(self.states)
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (n, 3):
+            raise ValueError(f"ModelEnv.step: actions must have shape ({n}, 3), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("ModelEnv.step: actions must be finite")
+        a = np.clip(a, -1.0, 1.0)
+        active = ~self.done
+        std = np.zeros((n, 3))
+        uncertain = np.zeros(n, dtype=bool)
+        if active.any():
+            self.t += 1
+            idx = np.flatnonzero(active)
+            nxt, s = self.gp.sample_next(self.states[idx, :3], a[idx], self._rng)
+            self.states[idx, :3] = nxt
+            std[idx] = s
+            success = np.asarray(self.env.is_success(nxt, self.states[idx, 3:]), dtype=bool)
+            if self.gp.cfg.max_std is not None:
+                uncertain[idx] = ~success & (s.max(axis=1) > self.gp.cfg.max_std)
+            self.terminated[idx] = success
+            self.truncated[idx] = ~success & (uncertain[idx] | (self.t >= self.max_steps))
+        rewards = np.asarray(
+            self.env.compute_reward(self.states[:, :3], self.states[:, 3:]), dtype=np.float64
+        )
+        dist = np.linalg.norm(self.states[:, :3] - self.states[:, 3:], axis=1)
+        info = {
+            "active": active,
+            "std": std,
+            "is_success": dist < self.distance_threshold,
+            "distance": dist,
+            "uncertain": uncertain,
+        }
+        return self.states.copy(), rewards, self.terminated.copy(), self.truncated.copy(), info
+
+    @property
+    def done(self) -> np.ndarray:
+        """(n,) bool: rows that terminated or were truncated."""
+        return self.terminated | self.truncated
+
+    def rollout(
+        self,
+        policy: Callable[[np.ndarray], np.ndarray],
+        n: int,
+        rng: np.random.Generator,
+        starts: np.ndarray | None = None,
+        goals: np.ndarray | None = None,
+    ) -> EpisodeBatch:
+        """n imagined episodes under ``policy`` (states (B,6) → actions (B,3)), as an EpisodeBatch."""
+        T = self.max_steps
+        states = np.zeros((n, T + 1, 6))
+        actions = np.zeros((n, T, 3))
+        rewards = np.zeros((n, T))
+        lengths = np.zeros(n, dtype=np.int64)
+        s = self.reset(n, rng, starts, goals)
+        states[:, 0] = s
+        for t in range(T):
+            active = ~self.done
+            if not active.any():
+                break
+            a = np.zeros((n, 3))
+            pa = np.asarray(policy(s[active]), dtype=np.float64)
+            if pa.shape != (int(active.sum()), 3):
+                raise ValueError(
+                    f"ModelEnv.rollout: policy returned shape {pa.shape}, expected ({active.sum()}, 3)"
+                )
+            a[active] = np.clip(pa, -1.0, 1.0)
+            s, r, _, _, _ = self.step(a)
+            actions[active, t] = a[active]
+            rewards[active, t] = r[active]
+            lengths[active] += 1
+            states[:, t + 1] = s
+        # EpisodeBatch padding: after its last action a row repeats its last state
+        last = np.minimum(np.arange(T + 1)[None, :], lengths[:, None])
+        states = states[np.arange(n)[:, None], last]
+        return EpisodeBatch(states, actions, rewards, lengths, self.terminated.copy(), source="gp")
