@@ -60,11 +60,12 @@ def web_dist() -> Path:
 
 @pytest.fixture(scope="module")
 def live(web_dist: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    """A real server (dispatcher on, one worker) over a fresh SQLite file."""
+    """A real server (dispatcher on, two workers: the compare test's runs go side by side) over a
+    fresh SQLite file."""
     from server.webbench import ServerProcess
 
     folder = tmp_path_factory.mktemp("web-server")
-    with ServerProcess(folder, {"APRIL_CONCURRENCY": "1", "APRIL_POLL_S": "0.1"}) as srv:
+    with ServerProcess(folder, {"APRIL_CONCURRENCY": "2", "APRIL_POLL_S": "0.1"}) as srv:
         srv.client = httpx.Client(base_url=srv.url, timeout=30)
         yield srv
         srv.client.close()

@@ -227,3 +227,56 @@ def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     page.wait_for_selector("table.runs")
     shot(page, "runs-narrow")
     ctx.close()
+
+
+def cancel_all(live: Any, group: str) -> None:
+    runs = live.client.get("/api/runs", params={"group": group, "limit": 1000}).json()["data"]
+    for r in runs:
+        if r["status"] in ("queued", "running"):
+            live.client.post(f"/api/runs/{r['id']}/cancel")
+    for r in runs:
+        wait_status(live, r["id"], {"cancelled", "failed", "succeeded"}, timeout=60)
+
+
+def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
+    page.goto(f"{live.url}/#/launch")
+    page.wait_for_selector("select.preset option[value='table3-row9']", state="attached")
+    # a paper row fills the form from the server's preset
+    page.select_option("select.preset", "table3-row9")
+    assert page.input_value('[name="env.name"]') == "reach_obstacle"
+    assert page.input_value('[name="perception.n"]') == "8"
+    assert page.input_value('[name="perception.m"]') == "6"
+    assert page.input_value('[name="input"]') == "perceived"
+    assert page.locator('.field.changed[data-path="perception.n"]').count() == 1
+    page.click("button.reset")
+    assert page.input_value('[name="perception.n"]') == "6"
+
+    # sweep mode: ω × seeds → one group of runs
+    page.check('input[name="__mode"][value="sweep"]')
+    page.fill('[name="group"]', "ui-sweep")
+    page.select_option('[name="input"]', "perceived")
+    page.fill('[name="__grid.perception.omega"]', "0, 0.5")
+    page.fill('[name="__grid.seed"]', "0-1")
+    assert page.locator(".sweep-count").inner_text() == "4 runs in the group"
+    page.fill('[name="budget.iterations"]', "1")
+    page.click('button[type="submit"]')
+    page.wait_for_url("**/#/runs?group=ui-sweep*")
+    page.wait_for_function("document.querySelectorAll('table.runs tr.run').length === 4")
+    runs = live.client.get("/api/runs", params={"group": "ui-sweep"}).json()["data"]
+    assert sorted((r["omega"], r["seed"]) for r in runs) == [(0, 0), (0, 1), (0.5, 0), (0.5, 1)]
+    cancel_all(live, "ui-sweep")
+
+    # a sweep axis that does not parse is refused in place, before anything is sent
+    page.goto(f"{live.url}/#/launch")
+    page.check('input[name="__mode"][value="sweep"]')
+    page.fill('[name="__grid.perception.m"]', "2, x")
+    page.click('button[type="submit"]')
+    assert "'x' is not a whole number" in page.locator("#ge-perception-m").inner_text()
+
+    # "Reproduce Table 2" queues each of its rows for each seed as group table2
+    page.fill(".repro-seeds", "0")
+    page.click('button[data-table="table2"]')
+    page.wait_for_url("**/#/runs?group=table2*")
+    page.wait_for_function("document.querySelectorAll('table.runs tr.run').length === 4")
+    shot(page, "runs-table2")
+    cancel_all(live, "table2")

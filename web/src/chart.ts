@@ -84,6 +84,11 @@ export class Chart {
       this.data,
       this.el,
     );
+    // band edges stay out of the legend (their values are the band; the mean's entry names the line)
+    const items = this.plot.root.querySelectorAll<HTMLElement>(".u-legend .u-series");
+    opts.lines.forEach((l, i) => {
+      if (l.edge && opts.bands?.length) items[i + 1]?.style.setProperty("display", "none");
+    });
   }
 
   /** Replace the data (x first, then one array per line); created on first data. */

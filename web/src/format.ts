@@ -42,7 +42,7 @@ export function toDate(t: string | number | null | undefined): Date | null {
   return Number.isNaN(d.getTime()) ? null : d;
 }
 
-export function fmtMeanStd(mean: number | null | undefined, std: number | null | undefined): string {
+export function fmtMeanStd(mean: number | null | undefined, std: number | null | undefined, digits = 3): string {
   if (mean === null || mean === undefined) return "–";
-  return std === null || std === undefined ? fmtNum(mean) : `${fmtNum(mean)} ± ${fmtNum(std, 2)}`;
+  return std === null || std === undefined ? fmtNum(mean, digits) : `${fmtNum(mean, digits)} ± ${fmtNum(std, 2)}`;
 }

@@ -99,9 +99,9 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
               `<td>${esc(r.env)}</td><td>${esc(r.input)}</td><td class="num">${fmtNum(r.n)}</td><td class="num">${fmtNum(r.m)}</td>` +
               `<td class="num">${fmtNum(r.omega)}</td>` +
               `<td class="num" title="seeds ${esc(r.seeds.join(", "))}">${r.runs.length}</td>` +
-              `<td class="num">${len ? fmtMeanStd(len.mean, len.std) : "–"}</td>` +
+              `<td class="num">${len ? fmtMeanStd(len.mean, len.std, 4) : "–"}</td>` +
               `<td class="num">${suc ? `${Math.round(suc.mean * 100)}% ± ${Math.round(suc.std * 100)}` : "–"}</td>` +
-              `<td class="num">${r.paper_avg_len === null ? "–" : `${fmtNum(r.paper_avg_len)} <span class="sub">T${r.paper_table}</span>`}</td>` +
+              `<td class="num">${r.paper_avg_len === null ? "–" : `${fmtNum(r.paper_avg_len, 4)} <span class="sub">T${r.paper_table}</span>`}</td>` +
               `<td class="num ${q === null ? "" : q <= 1 ? "good" : "bad"}">${q === null ? "–" : fmtNum(q, 3)}</td></tr>`
             );
           })
