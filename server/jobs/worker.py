@@ -94,13 +94,22 @@ def _logs_to(path: Path) -> Iterator[None]:
         os.close(saved[1])
 
 
+_ACTIVE_SINK: list[Any] = []  # the running job's sink, flushed by the watchdog before it exits
+
+
 def _watch_parent(ppid: int) -> None:
-    """Exit at once when the spawning server dies, so a restarted server never sees two workers."""
+    """Exit when the spawning server dies (so a restarted server never sees two workers), after
+    writing what the sink still holds: the run resumes from its checkpoint, and every metric
+    reported before that checkpoint must already be in the database."""
     while True:
         time.sleep(1.0)
         if os.getppid() != ppid:
-            logging.getLogger(__name__).error("server process %d is gone; worker exits", ppid)
-            os._exit(EXIT_CANCELLED)
+            logging.getLogger(__name__).error("server process %d is gone; flushing and exiting", ppid)
+            try:
+                for sink in _ACTIVE_SINK:
+                    sink.close()
+            finally:
+                os._exit(EXIT_CANCELLED)
 
 
 def _on_sigterm(_signum: int, _frame: Any) -> None:
@@ -135,6 +144,7 @@ def _run(job: Job) -> int:
     if run.attempts > 1:
         _forget_after_checkpoint(engine, job, cfg)
     sink = DBSink(engine, job.run_id, job.run_dir)
+    _ACTIVE_SINK.append(sink)
     try:
         from april.pipeline import run as pipeline_run
 
@@ -174,6 +184,7 @@ def _run(job: Job) -> int:
             )
         return 1
     finally:
+        _ACTIVE_SINK.clear()
         engine.dispose()
 
 
