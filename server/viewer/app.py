@@ -188,8 +188,9 @@ class Session:
             self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
             self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
             self.refresh_button = self.gui.add_button("Refresh lists")
-        self.run_pick.on_update(lambda _: self._picked_run())
-        self.episode_pick.on_update(lambda _: self._picked_episode())
+        # only a pick in the page selects; our own assignments (event.client None) must not recurse
+        self.run_pick.on_update(lambda e: e.client is not None and self._picked_run())
+        self.episode_pick.on_update(lambda e: e.client is not None and self._picked_episode())
         self.refresh_button.on_click(lambda _: self._refresh_clicked())
 
     # --- selection ----------------------------------------------------------------------------

@@ -110,6 +110,12 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
         assert sb.playback.t == 2
         assert sb.run.id == demo.perceived_run and sa.run.id == demo.gt_run
 
+        # picking b's second episode in the page loads it (from step 0)
+        second = demo.episodes[demo.perceived_run][1]
+        label = next(k for k, v in sb._eps.items() if v == second)
+        b.set_value("episode", label)
+        b.wait_for(lambda: sb.playback.view.record.index == 101 and sb.playback.t == 0, what="episode 2")
+        assert sb.playback.view.frames is not None  # stored without frames: rendered for the viewer
         # switching b to the other run rebuilds its panel: no sliders there
         b.set_value("run", sa.run.label)
         b.wait_for(
