@@ -122,3 +122,26 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
             lambda: sb.run.id == demo.gt_run and sb.sliders is not None and sb.sliders.sliders == [],
             what="switch",
         )
+
+
+def test_a_viewer_over_records_held_in_memory() -> None:
+    from april.config import RunConfig
+    from server.viewer.app import ViewerApp
+    from server.viewer.source import MemorySource
+    from tests.viewer.conftest import drive_oracle
+
+    src = MemorySource()
+    old = src.add_run(RunConfig(name="older"))
+    new = src.add_run(RunConfig(name="newer"))
+    rec, _, _ = drive_oracle("reach", seed=7)
+    ep = src.add_episode(new, rec)
+    assert src.episodes(old) == [] and [e.id for e in src.episodes(new)] == [ep]
+    app = ViewerApp(src, port=0)
+    try:
+        with ViserWsClient(app.url) as c:  # no query: the newest run, its first episode
+            (s,) = app.wait_ready(1)
+            assert s.run.id == new and s.playback.view.record is rec
+            c.wait_for(lambda: any(g.label == "timestep" for g in c.gui.values()), what="the panel")
+            assert "ground-truth" in s.sliders.note.content
+    finally:
+        app.stop()
