@@ -3,8 +3,9 @@
 Two figures of issue 7 ("Quality"):
 
 - ``load_500_runs_ms``: a fresh page load (new browser context, cold cache) of the Runs page with
-  500 runs in the database, from navigation start to the frame after the table of all 500 rows was
-  laid out (the page's ``april:runs-drawn`` performance mark); the median over several loads.
+  500 runs in the database, from navigation start to the frame after the table was laid out with
+  all 500 runs loaded and sorted (the page's ``april:runs-drawn`` performance mark); the median
+  over several loads. The table is virtualised: the rows near the viewport are in the DOM.
 - Responsiveness while 2 runs stream: two runs write metrics and progress through the real ingest
   path (:class:`server.jobs.sink.DBSink`, the worker's sink) while one Run page and one Runs page
   are open; the Run page records its frame gaps (``requestAnimationFrame``), long tasks
@@ -206,20 +207,29 @@ def stream(db_url: str, folder: Path, run_id: int, seconds: float, steps_per_s: 
 
 
 # --- browser measurements ---------------------------------------------------------------------
-def measure_load(browser: Any, url: str, rows: int, loads: int) -> list[float]:
-    """Milliseconds from navigation start to the `april:runs-drawn` mark, one fresh context each."""
+def measure_load(browser: Any, url: str, ids: list[int], loads: int) -> list[float]:
+    """Milliseconds from navigation start to the `april:runs-drawn` mark, one fresh context each.
+
+    The table is virtualised (only rows near the viewport are in the DOM), so the mark says how many
+    runs the page holds; the first load also scrolls to the bottom and checks the oldest run is drawn.
+    """
     out: list[float] = []
-    for _ in range(loads):
+    for i in range(loads):
         ctx = browser.new_context(viewport={"width": 1280, "height": 800})
         page = ctx.new_page()
         page.goto(f"{url}/#/runs")
         page.wait_for_function("performance.getEntriesByName('april:runs-drawn').length > 0", timeout=30_000)
         mark = page.evaluate(
             "(() => { const m = performance.getEntriesByName('april:runs-drawn')[0];"
-            " return {t: m.startTime, rows: document.querySelectorAll('table.runs tbody tr').length}; })()"
+            " return {t: m.startTime, held: m.detail.rows,"
+            " drawn: document.querySelectorAll('table.runs tbody tr.run').length}; })()"
         )
-        if mark["rows"] != rows:
-            raise RuntimeError(f"the Runs page drew {mark['rows']} rows, expected {rows}")
+        if mark["held"] != len(ids) or mark["drawn"] < 10:
+            raise RuntimeError(f"the Runs page holds {mark['held']} runs and drew {mark['drawn']} rows; "
+                               f"expected {len(ids)} held and a screenful drawn")  # fmt: skip
+        if i == 0:
+            page.eval_on_selector(".runs-page .table-wrap", "w => { w.scrollTop = w.scrollHeight; }")
+            page.wait_for_selector(f'tr.run[data-id="{min(ids)}"]', timeout=10_000)
         out.append(float(mark["t"]))
         ctx.close()
     return out
@@ -310,7 +320,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         with ServerProcess(folder, {"APRIL_DISPATCHER": "false"}) as srv, sync_playwright() as p:
             assert srv.db_url == db_url
             browser = launch_chromium(p)
-            times = measure_load(browser, srv.url, rows, loads)
+            times = measure_load(browser, srv.url, ids, loads)
             streaming_ids = [ids[-1], ids[-2]]
             start_running(db_url, streaming_ids)
             streaming = measure_streaming(browser, srv, streaming_ids, seconds)

@@ -137,7 +137,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
 def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> None:
     a = post_run(live, name="cmp-a", group="cmp-a", seed=1)
     b = post_run(live, name="cmp-b", group="cmp-b", seed=2, input="perceived",
-                 perception={"n": 6, "m": 6, "omega": 0.5})  # fmt: skip
+                 perception={"n": 6, "m": 6, "omega": 0.5, "epochs": 2})  # fmt: skip
     for r in (a, b):
         done = wait_status(live, r["id"], {"succeeded", "failed", "cancelled"})
         assert done["status"] == "succeeded", done.get("error")
@@ -182,6 +182,15 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
         assert len(table) == 1, content
         assert table[0]["runs"] == str(run["id"]) and table[0]["env"] == "reach"
         assert 1 <= float(table[0]["final/avg_len_mean"]) <= 50
+
+    # the perceived run's page shows its reconstructions grid (input | reconstruction)
+    page.goto(f"{live.url}/#/runs/{b['id']}")
+    img = page.locator('.recon img[alt="reconstructions.png"]')
+    img.wait_for()
+    page.wait_for_function(
+        "(() => { const i = document.querySelector('.recon img'); return i && i.complete && i.naturalWidth > 0; })()"
+    )
+    shot(page, "run-perceived")
 
 
 def test_cancel_and_delete_from_the_table(live: Any, page: Any) -> None:

@@ -77,18 +77,33 @@ function headers(json: boolean): HeadersInit {
 
 /** One request; JSON in and out. Throws ApiError on a non-2xx answer or a network failure. */
 export async function request<T>(method: string, path: string, body?: unknown, signal?: AbortSignal): Promise<T> {
+  const pre = method === "GET" ? takePrefetch(path) : null;
   let res: Response;
   try {
-    res = await fetch(path, {
-      method,
-      headers: headers(body !== undefined),
-      body: body === undefined ? undefined : JSON.stringify(body),
-      signal,
-    });
+    res = await (pre ??
+      fetch(path, {
+        method,
+        headers: headers(body !== undefined),
+        body: body === undefined ? undefined : JSON.stringify(body),
+        signal,
+      }));
   } catch (e) {
     if ((e as Error).name === "AbortError") throw e;
     throw new ApiError(0, `${method} ${path}: the server did not answer (${(e as Error).message})`);
   }
+  return readResponse<T>(method, path, res);
+}
+
+/** A GET that index.html started before the app loaded, taken once if its URL matches. */
+function takePrefetch(path: string): Promise<Response> | null {
+  const w = window as unknown as { __aprilPrefetch?: { url: string; response: Promise<Response> } };
+  const pre = typeof window === "undefined" ? undefined : w.__aprilPrefetch;
+  if (!pre || pre.url !== path) return null;
+  delete w.__aprilPrefetch;
+  return pre.response;
+}
+
+async function readResponse<T>(method: string, path: string, res: Response): Promise<T> {
   const text = await res.text();
   let data: unknown = text;
   if (text && (res.headers.get("content-type") ?? "").includes("json")) {

@@ -79,7 +79,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       (r.error ? runErrorBox(r.error) : "");
     const acts: string[] = [];
     if (r.status === "queued" || r.status === "running") acts.push(`<button type="button" data-act="cancel">Cancel</button>`);
-    else acts.push(`<button type="button" data-act="retry">Retry</button>`);
+    else if (r.status !== "succeeded") acts.push(`<button type="button" data-act="retry">Retry</button>`);
     acts.push(`<button type="button" data-act="delete" class="danger">Delete</button>`);
     if (r.group) acts.push(`<a class="button" href="#/compare?group=${encodeURIComponent(r.group)}">Compare group</a>`);
     $(".run-actions").innerHTML = acts.join("");
