@@ -196,6 +196,14 @@ def set_status(
     return run
 
 
+def set_worker(session: Session, *, run_id: int, worker: str) -> None:
+    """Record which process or task executes a run (a pid, ``ray:<task id>``)."""
+    session.exec(update(Run).where(col(Run.id) == run_id).values(worker=worker))  # type: ignore[call-overload]
+    add_event(
+        session, run_id=run_id, kind="status", data={"run_id": run_id, "status": "running", "worker": worker}
+    )
+
+
 def request_cancel(session: Session, *, run: Run) -> Run:
     """Cancel a queued run now; flag a running one for the dispatcher to stop."""
     if run.status in (RunStatus.queued, RunStatus.interrupted):

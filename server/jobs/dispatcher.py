@@ -125,13 +125,7 @@ class Dispatcher:
                     )
                 continue
             with write_session(self.engine) as session:
-                crud.set_status(
-                    session,
-                    run_id=run_id,
-                    status=RunStatus.running,
-                    worker=worker,
-                    only_from=[RunStatus.running],
-                )
+                crud.set_worker(session, run_id=run_id, worker=worker)
         self._ticks += 1
         if self._ticks % 400 == 0:
             with write_session(self.engine) as session:
