@@ -125,21 +125,50 @@ class GPConfig(Section):
 
 
 class A2CConfig(Section):
-    """Gaussian actor-critic (eq. 2-5)."""
+    """Gaussian actor-critic (eq. 2-5); see ``april/a2c.py`` for the departures from the paper.
 
-    hidden: int = Field(128, ge=4, le=4096, description="Width of the two hidden layers.")
-    gamma: float = Field(0.95, ge=0.0, le=1.0, description="Discount γ (eq. 1).")
-    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate.")
+    Defaults were tuned on `reach` with ground-truth input (``april bench agent``).
+    """
+
+    hidden: int = Field(
+        128, ge=4, le=4096, description="Width of the two tanh hidden layers (actor and critic)."
+    )
+    gamma: float = Field(
+        0.95, ge=0.0, le=1.0, description="Discount γ (eq. 1); −1/(1−γ) = −20 is a lost episode."
+    )
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate (actor, critic and log σ).")
     alpha: float = Field(0.5, ge=0.0, description="Value-loss weight α (eq. 5) after warm-up.")
     beta: float = Field(1.0, ge=0.0, description="Policy-loss weight β (eq. 5) after warm-up.")
-    entropy: float = Field(1e-3, ge=0.0, description="Entropy weight ε (eq. 5) after warm-up.")
-    warmup_iters: int = Field(
-        200, ge=0, le=1_000_000, description="First updates with α=1, β=0, ε=0 (value warm-up)."
+    entropy: float = Field(
+        1e-3, ge=0.0, description="Entropy weight ε (eq. 5) after warm-up (the bonus raises σ)."
     )
-    grad_clip: float = Field(1.0, gt=0.0, description="Global gradient-norm clip.")
-    batch_size: int = Field(512, ge=1, le=1_000_000, description="Steps per gradient update.")
-    log_std_init: float = Field(-0.5, ge=-5.0, le=2.0, description="Initial log σ of the policy.")
+    warmup_iters: int = Field(
+        100,
+        ge=0,
+        le=1_000_000,
+        description="First gradient updates with α=1, β=0, ε=0 (the paper's value warm-up); 100 updates "
+        "fit V to the exploration returns before the policy moves.",
+    )
+    grad_clip: float = Field(
+        1.0, gt=0.0, description="Global gradient-norm clip (actor and critic together)."
+    )
+    batch_size: int = Field(512, ge=1, le=1_000_000, description="Steps per gradient update, uniform over Ω.")
+    log_std_init: float = Field(
+        -0.5, ge=-5.0, le=2.0, description="Initial log σ (σ ≈ 0.61: near the uniform exploration spread)."
+    )
     log_std_min: float = Field(-3.0, ge=-10.0, le=2.0, description="Lower clamp of log σ.")
+    bound_mean: bool = Field(
+        False,
+        description="μ = tanh(·) ∈ [−1, 1]. Default False: μ is the raw layer and samples and the test "
+        "action are clipped to the box (the best actions lie on its edge).",
+    )
+    positive_advantage: bool = Field(
+        True,
+        description="Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with "
+        "replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay "
+        "data pushes μ away from every worse-than-expected old action, without bound, and the policy "
+        "collapses after it first succeeds (results/gt_agent.md, ablation `signed_advantage`).",
+    )
 
 
 class ReplayConfig(Section):
@@ -166,7 +195,9 @@ class PerceptionConfig(Section):
     """Auto-perceptive network (eq. 9-11): n latent dims, first m conditioned on s̄ with weight ω."""
 
     n: int = Field(6, ge=1, le=256, description="Latent size n.")
-    m: int = Field(6, ge=0, le=6, validate_default=True, description="Semantic dims m ≤ n conditioned on s̄ (≤ 6).")
+    m: int = Field(
+        6, ge=0, le=6, validate_default=True, description="Semantic dims m ≤ n conditioned on s̄ (≤ 6)."
+    )
     omega: float = Field(1.0, ge=0.0, le=1000.0, description="Conditioning weight ω (0: none).")
     channels: tuple[int, ...] = Field(
         (32, 64, 64, 128),
@@ -206,13 +237,15 @@ class PerceptionConfig(Section):
 class BudgetConfig(Section):
     """How much of everything a run may use."""
 
-    iterations: int = Field(60, ge=0, le=100_000, description="Outer RL iterations.")
+    iterations: int = Field(
+        40, ge=0, le=100_000, description="Outer RL iterations (imagine → relabel → update)."
+    )
     imagined_per_iter: int = Field(256, ge=0, le=65_536, description="GP episodes imagined per iteration.")
     sim_per_iter: int = Field(0, ge=0, le=1000, description="Simulator episodes per iteration.")
     max_sim_episodes: int = Field(
         15, ge=0, le=100_000, description="Cap on simulator training episodes (exploration included)."
     )
-    updates_per_iter: int = Field(20, ge=0, le=100_000, description="Gradient updates per iteration.")
+    updates_per_iter: int = Field(40, ge=0, le=100_000, description="Gradient updates per iteration.")
     eval_episodes: int = Field(100, ge=1, le=10_000, description="Fixed, seeded test episodes.")
     eval_seed: int = Field(10_000, ge=0, description="Seed of the first test episode.")
     eval_deterministic: bool = Field(True, description="Test with the policy mean (not samples).")

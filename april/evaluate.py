@@ -1,0 +1,152 @@
+"""Simulator episodes for a policy, and the paper's metric: average episode length (§4).
+
+The metric: the number of actions until success, T (= 50) when the episode fails, averaged over a
+fixed, seeded set of test episodes (reset seeds ``eval_seed, eval_seed+1, ...``; default 100),
+with the success rate beside it. The policy acts **deterministically** by default (clip(μ),
+``BudgetConfig.eval_deterministic``); that is the figure reported. The scripted oracle
+(``april.envs.policies.oracle_action``) runs on the same test set and is reported beside it.
+
+What the policy sees is a seam: ``observe(obs) -> input`` maps the env's observation dict to the
+policy input. Ground truth is ``obs["state"]`` (:func:`observe_gt`); the perceived variants pass
+an encoder of ``obs["image"]`` (and need an env that renders).
+
+:func:`rollout_sim` returns the same :class:`~april.episodes.EpisodeBatch` that GP rollouts
+return, so simulator training episodes and imagined ones enter the buffer alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from april.envs.policies import oracle_action
+from april.envs.reach import ReachEnv
+from april.episodes import EpisodeBatch
+from april.metrics import EpisodeRecord
+
+Policy = Callable[[np.ndarray], np.ndarray]  # inputs (B, D) → actions (B, 3) in [-1, 1]
+Observe = Callable[[dict[str, np.ndarray]], np.ndarray]
+
+
+def observe_gt(obs: dict[str, np.ndarray]) -> np.ndarray:
+    """The ground-truth policy input: s̄ = (x, y, z, gx, gy, gz)."""
+    return obs["state"]
+
+
+def oracle_policy(states: np.ndarray) -> np.ndarray:
+    """The scripted straight-line controller as a batched policy of s̄."""
+    return oracle_action(states)
+
+
+@dataclass
+class EvalResult:
+    """Per-episode lengths (the metric: T on failure) and success, with their summary."""
+
+    lengths: np.ndarray
+    success: np.ndarray
+    records: list[EpisodeRecord] = field(default_factory=list)
+
+    @property
+    def avg_len(self) -> float:
+        return float(np.mean(self.lengths))
+
+    @property
+    def std_len(self) -> float:
+        return float(np.std(self.lengths))
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success))
+
+
+def rollout_sim(
+    env: ReachEnv,
+    policy: Policy,
+    seeds: list[int] | np.ndarray,
+    observe: Observe = observe_gt,
+    record: bool = False,
+    record_frames: int = 0,
+    phase: str = "sim",
+) -> tuple[EpisodeBatch, list[EpisodeRecord]]:
+    """One simulator episode per reset seed; stops on success or after T actions.
+
+    Returns the episodes as an EpisodeBatch (source "sim") and, with ``record``, one
+    EpisodeRecord each (s̄, actions, rewards, joint positions, goal, obstacle pose; frames for the
+    first ``record_frames`` episodes, rendered even when the env does not render observations).
+    """
+    horizon = env.cfg.max_steps
+    n = len(seeds)
+    states = np.zeros((n, horizon + 1, 6))
+    actions = np.zeros((n, horizon, 3))
+    rewards = np.zeros((n, horizon))
+    lengths = np.zeros(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    records: list[EpisodeRecord] = []
+    for b, seed in enumerate(seeds):
+        obs, info = env.reset(seed=int(seed))
+        states[b, 0] = obs["state"]
+        qpos, frames, obstacle = [info["qpos"].tolist()], [], _obstacle(info)
+        keep_frames = record and b < record_frames
+        if keep_frames:
+            frames.append(obs["image"] if "image" in obs else env.render())
+        t = 0
+        while t < horizon:
+            a = np.asarray(policy(observe(obs)[None]), dtype=np.float64).reshape(3)
+            obs, r, term, trunc, info = env.step(a)
+            actions[b, t], rewards[b, t] = np.clip(a, -1.0, 1.0), r
+            t += 1
+            states[b, t] = obs["state"]
+            if record:
+                qpos.append(info["qpos"].tolist())
+                if keep_frames:
+                    frames.append(obs["image"] if "image" in obs else env.render())
+            if term or trunc:
+                success[b] = bool(term)
+                break
+        lengths[b] = t
+        states[b, t + 1 :] = states[b, t]
+        if record:
+            records.append(
+                EpisodeRecord(
+                    phase=phase,
+                    index=b,
+                    length=int(t if success[b] else horizon),
+                    success=bool(success[b]),
+                    goal=env.goal.tolist(),
+                    states=states[b, : t + 1].tolist(),
+                    actions=actions[b, :t].tolist(),
+                    rewards=rewards[b, :t].tolist(),
+                    qpos=qpos,
+                    obstacle=obstacle,
+                    frames=np.stack(frames).astype(np.uint8) if keep_frames else None,
+                )
+            )
+    return EpisodeBatch(states, actions, rewards, lengths, success, "sim"), records
+
+
+def _obstacle(info: dict[str, Any]) -> dict[str, list[float]] | None:
+    ob = info.get("obstacle")
+    if ob is None:
+        return None
+    return {"pos": list(ob["pos"]), "half_size": list(ob["half_size"])}
+
+
+def evaluate(
+    env: ReachEnv,
+    policy: Policy,
+    episodes: int = 100,
+    seed: int = 10_000,
+    observe: Observe = observe_gt,
+    record: bool = False,
+    record_frames: int = 0,
+) -> EvalResult:
+    """Average episode length and success rate over the test episodes with seeds seed..seed+episodes-1."""
+    if episodes < 1:
+        raise ValueError(f"budget.eval_episodes: must be ≥ 1, got {episodes}")
+    batch, records = rollout_sim(
+        env, policy, np.arange(seed, seed + episodes), observe, record, record_frames, phase="eval"
+    )
+    return EvalResult(batch.episode_lengths(), batch.success.copy(), records)

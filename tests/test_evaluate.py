@@ -1,0 +1,83 @@
+"""The paper's metric on the fixed test set: average episode length and success, with records."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from april.envs import make
+from april.envs.policies import random_action
+from april.evaluate import evaluate, oracle_policy, rollout_sim
+
+
+@pytest.fixture(scope="module")
+def reach():
+    env = make("reach", render=False)
+    yield env
+    env.close()
+
+
+def test_oracle_is_near_the_physical_floor_and_random_is_far(reach) -> None:
+    oracle = evaluate(reach, oracle_policy, episodes=20, seed=10_000)
+    assert oracle.success_rate == 1.0
+    assert 2.0 <= oracle.avg_len <= 3.5
+    rng = np.random.default_rng(0)
+    rand = evaluate(reach, lambda s: random_action(rng, len(s)), episodes=10, seed=10_000)
+    assert rand.avg_len > 20.0  # failures count T = 50
+    assert np.all(rand.lengths[~rand.success] == 50)
+
+
+def test_the_test_set_is_fixed_by_its_seed(reach) -> None:
+    a = evaluate(reach, oracle_policy, episodes=8, seed=123, record=True)
+    b = evaluate(reach, oracle_policy, episodes=8, seed=123, record=True)
+    np.testing.assert_array_equal(a.lengths, b.lengths)
+    assert [r.goal for r in a.records] == [r.goal for r in b.records]
+    c = evaluate(reach, oracle_policy, episodes=8, seed=999, record=True)
+    assert [r.goal for r in a.records] != [r.goal for r in c.records]
+
+
+def test_records_carry_what_the_viewer_replays(reach) -> None:
+    res = evaluate(reach, oracle_policy, episodes=3, seed=10_000, record=True, record_frames=1)
+    assert len(res.records) == 3
+    for i, rec in enumerate(res.records):
+        t = rec.length
+        assert rec.phase == "eval" and rec.success
+        assert len(rec.states) == t + 1 and len(rec.qpos) == t + 1
+        assert len(rec.actions) == t and len(rec.rewards) == t
+        assert rec.rewards[-1] == 0.0 and all(r == -1.0 for r in rec.rewards[:-1])
+        np.testing.assert_allclose(rec.states[0][3:], rec.goal)
+        assert rec.obstacle is None
+        if i == 0:
+            assert rec.frames is not None and rec.frames.shape[0] == t + 1 and rec.frames.dtype == np.uint8
+        else:
+            assert rec.frames is None
+        assert "frames" not in rec.to_json()
+
+
+def test_sim_rollouts_share_the_episode_batch_shape(reach) -> None:
+    batch, records = rollout_sim(reach, oracle_policy, [1, 2, 3])
+    assert batch.states.shape == (3, 51, 6) and batch.actions.shape == (3, 50, 3)
+    assert batch.success.all() and records == []
+    j = int(batch.lengths[0])
+    np.testing.assert_array_equal(batch.states[0, j:], np.broadcast_to(batch.states[0, j], (51 - j, 6)))
+    np.testing.assert_allclose(
+        batch.rewards[0, :j],
+        reach.compute_reward(batch.states[0, 1 : j + 1, :3], batch.states[0, 1 : j + 1, 3:]),
+    )
+
+
+def test_obstacle_pose_is_recorded() -> None:
+    env = make("reach_obstacle", render=False)
+    try:
+        res = evaluate(env, oracle_policy, episodes=2, seed=10_000, record=True)
+    finally:
+        env.close()
+    for rec in res.records:
+        assert (
+            rec.obstacle is not None and len(rec.obstacle["pos"]) == 3 and len(rec.obstacle["half_size"]) == 3
+        )
+
+
+def test_zero_episodes_is_refused(reach) -> None:
+    with pytest.raises(ValueError, match="budget.eval_episodes"):
+        evaluate(reach, oracle_policy, episodes=0)

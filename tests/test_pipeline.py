@@ -1,0 +1,136 @@
+"""The APRiL loop end to end: phases, metrics, episodes, artifacts, resume, and that it learns."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from april import metrics as M
+from april.config import load_config
+from april.metrics import MemorySink
+from april.pipeline import CHECKPOINT, EXPLORE_DATA, load_policy, resolve_device, run
+
+torch.set_num_threads(1)
+
+TINY = {
+    "threads": 1,
+    "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3},
+    "explore": {"episodes": 2},
+    "gp": {"train_iters": 20},
+}
+
+
+def test_tiny_run_reports_every_phase_metric_episode_and_artifact(tmp_path: Path) -> None:
+    cfg = load_config(None, {**TINY, "budget": {**TINY["budget"], "record_frames": 1}})
+    sink = MemorySink()
+    final = run(cfg, sink, tmp_path)
+    assert set(final) == {
+        M.FINAL_LEN,
+        M.FINAL_LEN_STD,
+        M.FINAL_SUCCESS,
+        M.FINAL_SIM_EPISODES,
+        M.FINAL_WALL_S,
+        M.FINAL_ORACLE_LEN,
+    }
+    assert final[M.FINAL_SIM_EPISODES] == 2.0
+    assert 1.0 <= final[M.FINAL_LEN] <= 50.0 and 0.0 <= final[M.FINAL_SUCCESS] <= 1.0
+    assert final[M.FINAL_ORACLE_LEN] < 5.0
+    phases = [p for p, _, _ in sink.phases]
+    for phase in M.PHASES:
+        assert phase in phases, f"phase {phase} never reported"
+    fractions = [f for _, f, _ in sink.phases]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    for key in (
+        M.RL_LOSS_VALUE,
+        M.RL_IMAGINED_LEN,
+        M.SIM_EPISODES,
+        M.IMAGINED_STEPS,
+        M.GP_FIT_S,
+        M.FINAL_LEN,
+    ):
+        sink.last(key)
+    assert [s for k, _, s in sink.metrics if k == M.RL_LOSS] == [1, 2]
+    assert len(sink.episodes) == 3 and all(e.phase == "eval" for e in sink.episodes)
+    ep = sink.episodes[0]
+    assert len(ep.qpos) == len(ep.states) == len(ep.actions) + 1 and len(ep.goal) == 3
+    assert ep.frames is not None and sink.episodes[1].frames is None
+    assert set(sink.artifacts) == {"policy.pt", "gp.pt", "final.json"}
+    for path in sink.artifacts.values():
+        assert path.exists() and path.parent == tmp_path
+    saved = json.loads((tmp_path / "final.json").read_text())
+    assert saved["final"][M.FINAL_LEN] == final[M.FINAL_LEN]
+    agent = load_policy(tmp_path / CHECKPOINT)
+    assert agent.policy(True)(np.zeros((2, 6))).shape == (2, 3)
+
+
+class Interrupt(Exception):
+    pass
+
+
+class DiesAtIteration(MemorySink):
+    """A sink that raises when the loop starts iteration ``n`` (a server dying mid-run)."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+    def progress(self, phase: str, fraction: float, message: str = "") -> None:
+        super().progress(phase, fraction, message)
+        if phase == M.PHASE_IMAGINE and message.startswith(f"iteration {self.n}/"):
+            raise Interrupt
+
+
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path: Path) -> None:
+    cfg = load_config(None, {**TINY, "budget": {**TINY["budget"], "iterations": 5, "checkpoint_every": 2}})
+    with pytest.raises(Interrupt):
+        run(cfg, DiesAtIteration(4), tmp_path)
+    ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=True)
+    assert ckpt["iteration"] == 2 and ckpt["a2c"]["updates"] == 4
+    explore_mtime = (tmp_path / EXPLORE_DATA).stat().st_mtime_ns
+    sink = MemorySink()
+    final = run(cfg, sink, tmp_path, resume=True)
+    iterations = [m for p, _, m in sink.phases if p == M.PHASE_IMAGINE]
+    assert iterations == ["iteration 3/5", "iteration 4/5", "iteration 5/5"]
+    assert (tmp_path / EXPLORE_DATA).stat().st_mtime_ns == explore_mtime  # not re-collected
+    assert final[M.FINAL_SIM_EPISODES] == 2.0  # exploration counted once
+    assert torch.load(tmp_path / CHECKPOINT, weights_only=True)["a2c"]["updates"] == 10
+    # another config in the same folder starts afresh instead of resuming the wrong run
+    other = load_config(None, {**TINY, "seed": 1})
+    sink2 = MemorySink()
+    run(other, sink2, tmp_path, resume=True)
+    assert [m for p, _, m in sink2.phases if p == M.PHASE_IMAGINE][0] == "iteration 1/2"
+
+
+def test_device_is_resolved() -> None:
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device"):
+            resolve_device("cuda")
+
+
+def test_short_training_run_beats_the_random_policy(tmp_path: Path) -> None:
+    """A seeded run of a few dozen seconds on `reach`: the random policy needs ~45 steps."""
+    cfg = load_config(
+        None,
+        {
+            "threads": 1,
+            "seed": 0,
+            "budget": {
+                "iterations": 14,
+                "imagined_per_iter": 128,
+                "updates_per_iter": 30,
+                "eval_episodes": 30,
+                "eval_every": 0,
+            },
+            "a2c": {"warmup_iters": 60},
+            "gp": {"train_iters": 60},
+        },
+    )
+    final = run(cfg, MemorySink(), tmp_path)
+    assert final[M.FINAL_LEN] < 15.0, final
+    assert final[M.FINAL_SUCCESS] > 0.8, final
