@@ -79,7 +79,8 @@ def compare(session: Session, *, group: str | None = None, ids: Sequence[int] = 
         finals = [json.loads(r.final) if r.final else {} for r in runs]
         metric_names = sorted({k for f in finals for k in f})
         names.update(metric_names)
-        stats = {k: _stat([float(f[k]) for f in finals if k in f and f[k] is not None]) for k in metric_names}
+        values = {k: [float(f[k]) for f in finals if f.get(k) is not None] for k in metric_names}
+        stats = {k: _stat(v) for k, v in values.items() if v}  # null (non-finite) finals are skipped
         table, paper = PAPER.get(key, (None, None))
         env, inp, n, m, w = key
         rows.append(

@@ -10,6 +10,7 @@ import json
 import math
 import time
 from collections.abc import Iterable, Sequence
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Engine, func, text, update
@@ -104,8 +105,7 @@ def to_public(run: Run) -> RunPublic:
     return RunPublic.model_validate(run, from_attributes=True)
 
 
-def list_runs(
-    session: Session,
+def _run_conditions(
     *,
     status: Sequence[str] = (),
     env: str | None = None,
@@ -116,36 +116,79 @@ def list_runs(
     omega: float | None = None,
     name: str | None = None,
     params: dict[str, Any] | None = None,
+) -> list[Any]:
+    conds: list[Any] = []
+    if status:
+        conds.append(col(Run.status).in_(list(status)))
+    for column, value in ((Run.env, env), (Run.input, input), (Run.group, group), (Run.n, n), (Run.m, m)):
+        if value is not None:
+            conds.append(column == value)
+    if omega is not None:
+        conds.append(func.abs(col(Run.omega) - omega) < 1e-9)
+    if name:
+        conds.append(col(Run.name).contains(name))
+    for i, (path, value) in enumerate((params or {}).items()):
+        sql = text(f"json_extract(run.config, :p{i}) = :v{i}")
+        conds.append(sql.bindparams(**{f"p{i}": f"$.{path}", f"v{i}": value}))
+    return conds
+
+
+def _page(q: Any, sort: str, descending: bool, offset: int, limit: int) -> Any:
+    order = col(getattr(Run, sort))
+    q = q.order_by(
+        order.desc() if descending else order.asc(), col(Run.id).desc() if descending else col(Run.id)
+    )
+    return q.offset(offset).limit(limit)
+
+
+def list_runs(
+    session: Session,
+    *,
     sort: str = "id",
     descending: bool = True,
     offset: int = 0,
     limit: int = 50,
+    **filters: Any,
 ) -> tuple[list[Run], int]:
-    """A filtered, sorted page of runs and the total count. ``params`` filters on any config field
-    by dotted path (``{"a2c.lr": 0.001}``) through SQLite's ``json_extract``."""
-    q = select(Run)
-    if status:
-        q = q.where(col(Run.status).in_(list(status)))
-    for column, value in ((Run.env, env), (Run.input, input), (Run.group, group), (Run.n, n), (Run.m, m)):
-        if value is not None:
-            q = q.where(column == value)
-    if omega is not None:
-        q = q.where(func.abs(col(Run.omega) - omega) < 1e-9)
-    if name:
-        q = q.where(col(Run.name).contains(name))
-    for i, (path, value) in enumerate((params or {}).items()):
-        q = q.where(
-            text(f"json_extract(run.config, :p{i}) = :v{i}").bindparams(
-                **{f"p{i}": f"$.{path}", f"v{i}": value}
-            )
-        )
-    count = session.exec(select(func.count()).select_from(q.subquery())).one()
-    order = getattr(Run, sort)
-    q = q.order_by(
-        col(order).desc() if descending else col(order).asc(),
-        col(Run.id).desc() if descending else col(Run.id),
-    )
-    return list(session.exec(q.offset(offset).limit(limit))), int(count)
+    """A filtered, sorted page of runs and the total count. Filters: ``status`` (a list), ``env``,
+    ``input``, ``group``, ``n``, ``m``, ``omega``, ``name`` (substring) and ``params``, any config
+    field by dotted path (``{"a2c.lr": 0.001}``) through SQLite's ``json_extract``."""
+    conds = _run_conditions(**filters)
+    count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
+    return list(session.exec(_page(select(Run).where(*conds), sort, descending, offset, limit))), int(count)
+
+
+_PUBLIC_COLUMNS = [c for c in RunPublic.model_fields if c not in ("config", "final")]
+
+
+def _json_value(v: Any) -> Any:
+    if isinstance(v, datetime):
+        return v.astimezone(UTC).isoformat().replace("+00:00", "Z")
+    return v
+
+
+def list_runs_json(
+    session: Session,
+    *,
+    sort: str = "id",
+    descending: bool = True,
+    offset: int = 0,
+    limit: int = 50,
+    **filters: Any,
+) -> str:
+    """:func:`list_runs` as the JSON text of a :class:`~server.models.RunsPublic`, built without
+    ORM objects: the stored config and final JSON are spliced in as they are."""
+    conds = _run_conditions(**filters)
+    count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
+    table = Run.__table__  # type: ignore[attr-defined]
+    cols = [table.c[c] for c in _PUBLIC_COLUMNS] + [table.c.final, table.c.config]
+    rows = session.connection().execute(_page(select(*cols).where(*conds), sort, descending, offset, limit))
+    items = []
+    for row in rows:
+        *values, final, config = row
+        head = json.dumps({k: _json_value(v) for k, v in zip(_PUBLIC_COLUMNS, values, strict=True)})
+        items.append(f'{head[:-1]},"final":{final or "null"},"config":{config}}}')
+    return f'{{"data":[{",".join(items)}],"count":{int(count)}}}'
 
 
 def claim_next_run(session: Session, *, executor: str) -> Run | None:
@@ -183,8 +226,10 @@ def set_status(
     run.status = status
     if error is not None:
         run.error = error
-    if final is not None:
-        run.final = json.dumps(final)
+    if final is not None:  # JSON has no NaN or inf: non-finite finals are stored as null
+        run.final = json.dumps(
+            {k: None if v is None or not math.isfinite(v) else v for k, v in final.items()}
+        )
     if worker is not None:
         run.worker = worker
     if status in TERMINAL:

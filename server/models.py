@@ -89,7 +89,7 @@ class RunPublic(RunBase):
     worker: str
     attempts: int
     cancel_requested: bool
-    final: dict[str, float] | None
+    final: dict[str, float | None] | None
     config: dict[str, Any]
 
     @field_validator("final", "config", mode="before")

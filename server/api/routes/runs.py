@@ -56,13 +56,12 @@ def list_runs(
             params[path.strip()] = json.loads(raw)
         except json.JSONDecodeError:
             params[path.strip()] = raw
-    runs, count = crud.list_runs(
+    body = crud.list_runs_json(
         session, status=[str(s) for s in status], env=env, input=input, group=group, n=n, m=m,
         omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
         offset=offset, limit=limit,
     )  # fmt: skip
-    page = RunsPublic(data=[crud.to_public(r) for r in runs], count=count)
-    return Response(page.model_dump_json(), media_type="application/json")  # validated once, above
+    return Response(body, media_type="application/json")  # RunsPublic, built as text in crud
 
 
 @router.get("/{run_id}")

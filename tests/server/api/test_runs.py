@@ -64,6 +64,23 @@ def test_create_read_list_filter_sort_page(live: Live) -> None:
     assert live.client.get("/api/runs", params={"sort": "nope"}).status_code == 422
 
 
+def test_listed_runs_equal_their_detail(live: Live) -> None:
+    from server import crud
+    from server.db import make_engine, write_session
+    from server.models import RunStatus
+
+    a = live.client.post("/api/runs", json={"name": "plain"}).json()
+    b = live.client.post("/api/runs", json={"name": "done", "input": "perceived"}).json()
+    with write_session(make_engine(live.settings.database_url)) as s:
+        crud.set_status(s, run_id=b["id"], status=RunStatus.succeeded,
+                        final={"final/avg_len": 4.5, "final/success": float("nan")})  # fmt: skip
+    listed = {r["id"]: r for r in live.client.get("/api/runs").json()["data"]}
+    for run in (a, b):
+        assert listed[run["id"]] == live.client.get(f"/api/runs/{run['id']}").json()
+    assert listed[b["id"]]["final"] == {"final/avg_len": 4.5, "final/success": None}
+    assert listed[b["id"]]["finished_at"].endswith("Z") and listed[a["id"]]["finished_at"] is None
+
+
 def test_unknown_ids_are_404(live: Live) -> None:
     for method, path in [("get", "/api/runs/42"), ("post", "/api/runs/42/cancel"), ("post", "/api/runs/42/retry"),
                          ("delete", "/api/runs/42"), ("get", "/api/runs/42/metrics"),
