@@ -228,7 +228,7 @@ def _reader(url: str, run_id: int | None, stop: threading.Event, stats: dict[str
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    """Measure every target; write results/server.json and results/server.md; return the figures."""
+    """Measure every target; write results/server.json and .md (``server_quick`` with ``quick``)."""
     n_runs, metric_steps, ingest_points, sse_count, repeats = (
         (200, 2_000, 10_000, 10, 10) if quick else (1_000, 10_000, 60_000, 50, 100)
     )
@@ -329,6 +329,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         + "\n## Details\n\n"
         + markdown_table(extra, ["figure", "value"])
     )
-    write_results("server", data, body, title="Server benchmark (issue 6)")
+    # --quick (a smoke run of the benchmark itself) never overwrites the real figures.
+    write_results("server_quick" if quick else "server", data, body, title="Server benchmark (issue 6)")
     log.warning("server bench:\n%s", markdown_table(rows, ["figure", "value", "target", "met"]))
     return data

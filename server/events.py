@@ -41,7 +41,7 @@ class Item:
 class EventHub:
     """Polls the event table and broadcasts to subscriber queues."""
 
-    def __init__(self, engine: Engine, poll_s: float = 0.1, queue_size: int = 10_000) -> None:
+    def __init__(self, engine: Engine, poll_s: float = 0.05, queue_size: int = 10_000) -> None:
         self.engine, self.poll_s, self.queue_size = engine, poll_s, queue_size
         self._subs: set[asyncio.Queue[Item | None]] = set()
         self._last = 0

@@ -48,7 +48,7 @@ class DBSink:
         run_id: int,
         run_dir: Path,
         *,
-        flush_s: float = 0.2,
+        flush_s: float = 0.1,
         max_batch: int = 2000,
         background: bool = True,
     ) -> None:
