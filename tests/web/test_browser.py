@@ -289,3 +289,7 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.wait_for_function("document.querySelectorAll('table.runs tr.run').length === 4")
     shot(page, "runs-table2")
     cancel_all(live, "table2")
+    # every run of this module, as the README's screenshot shows them
+    page.goto(f"{live.url}/#/runs")
+    page.wait_for_selector("table.runs tr.run")
+    shot(page, "runs-all")

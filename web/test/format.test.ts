@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { fmtDuration, fmtMeanStd, fmtNum, fmtPct, fmtTime, toDate } from "../src/format";
+import { fmtBytes, fmtDuration, fmtMeanStd, fmtNum, fmtPct, fmtTime, toDate } from "../src/format";
 
 describe("format", () => {
   it("prints numbers without trailing zeros", () => {
@@ -19,6 +19,10 @@ describe("format", () => {
     expect(fmtDuration(7440)).toBe("2 h 04 m");
     expect(fmtDuration(null)).toBe("–");
     expect(fmtMeanStd(12.42, 1.234)).toBe("12.4 ± 1.2");
+    expect(fmtMeanStd(12.42, 1.234, 4)).toBe("12.42 ± 1.2");
+    expect(fmtBytes(812)).toBe("812 B");
+    expect(fmtBytes(14438)).toBe("14.1 KiB");
+    expect(fmtBytes(5.69e6)).toBe("5.4 MiB");
   });
   it("reads the server's naive UTC times as UTC", () => {
     expect(toDate("2026-12-12T10:00:00")?.toISOString()).toBe("2026-12-12T10:00:00.000Z");

@@ -7,7 +7,7 @@
 import { type ApiError, del, get, post, withQuery } from "../api";
 import { Chart, PALETTE } from "../chart";
 import { esc, throttle } from "../dom";
-import { fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
+import { fmtBytes, fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
 import { chartData, MetricStore, sections } from "../metrics_model";
 import type { Route } from "../router";
 import { duration, mergeEvent } from "../runs_model";
@@ -227,7 +227,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       const arts = await get<ArtifactInfo[]>(`/api/runs/${id}/artifacts`);
       const href = (a: ArtifactInfo) => `/api/runs/${id}/artifacts/${encodeURIComponent(a.name)}`;
       $(".artifacts").innerHTML = arts.length
-        ? `<ul class="files">${arts.map((a) => `<li><a href="${href(a)}" download>${esc(a.name)}</a> <span class="sub">${fmtNum(a.size / 1024, 3)} KiB</span></li>`).join("")}</ul>`
+        ? `<ul class="files">${arts.map((a) => `<li><a href="${href(a)}" download>${esc(a.name)}</a> <span class="sub">${fmtBytes(a.size)}</span></li>`).join("")}</ul>`
         : `<p class="empty">none yet</p>`;
       const images = arts.filter((a) => IMAGE.test(a.name) && /recon/i.test(a.name));
       $(".recon").innerHTML = images.length
