@@ -104,9 +104,21 @@ class GPConfig(Section):
     mean: Literal["zero", "linear"] = Field(
         "linear", description="Prior mean: `linear` extrapolates the action→displacement map."
     )
-    train_iters: int = Field(150, ge=1, le=10_000, description="Adam steps on the negative marginal LL.")
-    lr: float = Field(0.05, gt=0.0, le=1.0, description="Adam learning rate for the hyper-parameters.")
+    train_iters: int = Field(
+        60,
+        ge=1,
+        le=10_000,
+        description="Adam steps on the negative marginal LL (from a least-squares start).",
+    )
+    lr: float = Field(0.1, gt=0.0, le=1.0, description="Adam learning rate for the hyper-parameters.")
     max_points: int = Field(2000, ge=2, le=20_000, description="Cap on training transitions (exact GP).")
+    fit_points: int = Field(
+        400,
+        ge=2,
+        le=20_000,
+        description="Hyper-parameters maximise the marginal likelihood of a seeded subset of at most this "
+        "many transitions (cost cubic in it); the posterior conditions on all of them (≤ max_points).",
+    )
     sample: bool = Field(True, description="Sample s_{t+1} = s_t + μ + σ·ε; False uses the mean.")
     var_tol: float = Field(
         0.01,
@@ -117,10 +129,12 @@ class GPConfig(Section):
         "variance (0.01: ~1% variance error, only ever an over-estimate; smaller is exact but slower).",
     )
     max_std: float | None = Field(
-        0.02,
+        None,
         gt=0.0,
-        description="Stop an imagined episode when a step's predictive std (m, max over axes) exceeds "
-        "this; null never stops.",
+        description="Truncate an imagined episode after a step whose predictive std (m, max over axes) "
+        "exceeds this. Default null (never): with the linear prior mean, far from the data the GP falls "
+        "back to the linear map with std √(s²+σ²) ≈ 4 mm on `reach` (≈ 1.8 mm near the data; "
+        "results/gp.md), so a useful bound lies between the two, e.g. 0.003.",
     )
 
 

@@ -11,8 +11,9 @@ Predictions (eq. 8) use a cache built once after fitting, so that a batch of 1,0
 about a millisecond: α = (K + σ²I)⁻¹(y − m(X)) for the mean (exact, Cholesky) and an
 eigen-decomposition of K + σ²I for the variance, truncated to the leading eigenpairs whose
 dropped share of k*ᵀ(K + σ²I)⁻¹k* at the training points is below ``GPConfig.var_tol`` of the
-noise variance. Truncation can only over-estimate the variance (the dropped terms are ≥ 0); the tests
-check it against gpytorch's exact predictive distribution.
+noise variance. Truncation can only over-estimate the variance (the dropped terms are ≥ 0). Training
+runs in float64, predictions in float32 (the mean stays within ~1 µm of float64); the tests check
+both against gpytorch's exact predictive distribution.
 
 Departures from the paper, named:
 - The GP models the gripper position only (the goal never moves), as the paper's §4.1 does.
@@ -20,8 +21,11 @@ Departures from the paper, named:
   eq. 8 at each query), never a joint sample over many points (cubic in their number).
 - The returned variance is that of an observation, σ²_D̂(x_*) + σ²_w: eq. (6) adds the system
   noise w to every transition.
-- ``GPConfig.max_std`` (default 0.02 m) truncates an imagined episode after a step whose
+- ``GPConfig.max_std`` (default none) truncates an imagined episode after a step whose
   predictive std (max over axes) exceeds it; the paper has no such stop.
+- Hyper-parameters start from the least-squares line and maximise the marginal likelihood of a
+  seeded subset of at most ``GPConfig.fit_points`` (400) transitions; the posterior conditions on
+  all of them (up to ``max_points``). Far fewer Adam steps, the same held-out NLPD.
 """
 
 from __future__ import annotations
@@ -106,16 +110,25 @@ class _IndependentGP(gpytorch.models.ExactGP):
 
 @dataclass
 class _Cache:
-    """Everything a prediction needs, as plain tensors (batch dim 0 = output axis)."""
+    """Everything a prediction needs, as float32 tensors (batch dim 0 = output axis).
 
-    z_t: torch.Tensor  # (3, 6, N) training inputs divided by the lengthscales, transposed
-    z_sq: torch.Tensor  # (3, 1, N) their squared norms
+    The kernel's exponent (RBF) or squared distance (Matérn) of queries zq = x/ℓ against training
+    points z is one batched product: [zq, c·|zq|²] @ a + c0, with a = [z; 1] (or [−2z; 1]).
+    """
+
+    a: torch.Tensor  # (3, 7, N)
+    c0: torch.Tensor  # (3, 1, N)
+    zq_sq_coef: float  # −½ (RBF exponent) or 1 (Matérn squared distance)
     weights: torch.Tensor  # (3, N, 1 + r) [α | root]: α = (K + σ²I)⁻¹(y − m(X)), root = U_r Λ_r^{-1/2}
     inv_ls: torch.Tensor  # (3, 1, 6) 1 / lengthscale
     outputscale: torch.Tensor  # (3, 1, 1)
     noise: torch.Tensor  # (3, 1)
     mean_w: torch.Tensor  # (3, 6) linear prior mean weights (zeros for a zero mean)
     mean_b: torch.Tensor  # (3, 1)
+
+
+_PRED_DTYPE = torch.float32  # predictions: mean within ~1 µm of float64 (tested), twice as fast
+_MIN_EXPONENT = -60.0  # exp(−60) ≈ 1e-26: no float32 denormals (slow) in the kernel matrix
 
 
 class GPDynamics:
@@ -127,6 +140,7 @@ class GPDynamics:
         self.model: _IndependentGP | None = None
         self.likelihood: gpytorch.likelihoods.GaussianLikelihood | None = None
         self._cache: _Cache | None = None
+        self._buf_k = self._buf_o = torch.zeros(0)
         self.x_mean = self.x_std = self.y_mean = self.y_std = np.zeros(0)
         self.train_loss: list[float] = []
         self.rank = 0
@@ -154,8 +168,14 @@ class GPDynamics:
         ty = torch.as_tensor(
             ((y - self.y_mean) / self.y_std).T.copy(), dtype=torch.float64, device=self.device
         )
-        self._build(tx, ty)
+        # Hyper-parameters: maximise the exact marginal likelihood of (up to) fit_points transitions
+        # (cost cubic in their number); the posterior then conditions on all of them (exact).
+        sub = np.arange(len(x))
+        if len(x) > self.cfg.fit_points:
+            sub = np.sort(np.random.default_rng(1).choice(len(x), self.cfg.fit_points, replace=False))
+        self._build(tx[sub], ty[:, sub])
         assert self.model is not None and self.likelihood is not None
+        self._init_hypers(tx[sub], ty[:, sub])
         self.model.train()
         self.likelihood.train()
         opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)  # includes the likelihood's noise
@@ -164,12 +184,31 @@ class GPDynamics:
         with gpytorch.settings.max_cholesky_size(self.cfg.max_points):
             for _ in range(self.cfg.train_iters):
                 opt.zero_grad()
-                loss = -mll(self.model(tx), ty).sum()  # sum over the 3 independent outputs
+                loss = -mll(self.model(tx[sub]), ty[:, sub]).sum()  # sum over the 3 independent outputs
                 loss.backward()
                 opt.step()
                 self.train_loss.append(float(loss.detach()))
+        self.model.set_train_data(tx, ty, strict=False)
         self._make_cache()
         return self
+
+    @torch.no_grad()
+    def _init_hypers(self, tx: torch.Tensor, ty: torch.Tensor) -> None:
+        """Start from the least-squares line (linear mean) and its residual variance: fewer Adam steps."""
+        assert self.model is not None and self.likelihood is not None
+        ones = torch.ones(tx.shape[0], 1, dtype=tx.dtype, device=tx.device)
+        design = torch.cat([tx, ones], dim=1)
+        coef = torch.linalg.lstsq(design, ty.T).solution  # (7, 3)
+        resid = ty if self.cfg.mean == "zero" else ty - (design @ coef).T
+        rv = resid.var(dim=1).clamp_min(1e-4)  # (3,)
+        if isinstance(self.model.mean_module, gpytorch.means.LinearMean):
+            self.model.mean_module.weights.copy_(coef[:-1].T.unsqueeze(-1))
+            self.model.mean_module.bias.copy_(coef[-1].reshape(self.model.mean_module.bias.shape))
+        self.model.covar_module.base_kernel.lengthscale = torch.full_like(
+            self.model.covar_module.base_kernel.lengthscale, 2.0
+        )
+        self.model.covar_module.outputscale = rv
+        self.likelihood.noise = (0.5 * rv).reshape(self.likelihood.noise.shape)
 
     @classmethod
     def from_dataset(cls, ds: Dataset, cfg: GPConfig | None = None, device: str = "cpu") -> GPDynamics:
@@ -211,17 +250,33 @@ class GPDynamics:
         kn = k + noise.unsqueeze(-1) * torch.eye(n, dtype=x.dtype, device=x.device)
         resid = (y - (w @ x.T + b)).unsqueeze(-1)
         alpha = torch.cholesky_solve(resid, torch.linalg.cholesky(kn))
-        z_sq = (z**2).sum(-1).unsqueeze(-2)
+        z_sq = (z**2).sum(-1).unsqueeze(-2)  # (3, 1, N)
+        ones = torch.ones_like(z_sq)
+        if self.cfg.kernel == "rbf":  # exponent zq·z − |zq|²/2 − |z|²/2 + log s
+            a, c0, coef = (
+                torch.cat([z.transpose(-1, -2), ones], 1),
+                torch.log(osc).unsqueeze(-1) - 0.5 * z_sq,
+                -0.5,
+            )
+        else:  # squared distance |zq|² − 2 zq·z + |z|²
+            a, c0, coef = torch.cat([-2.0 * z.transpose(-1, -2), ones], 1), z_sq, 1.0
+
+        def f32(t: torch.Tensor) -> torch.Tensor:
+            return t.to(_PRED_DTYPE).contiguous()
+
         self._cache = _Cache(
-            z_t=z.transpose(-1, -2).contiguous(),
-            z_sq=z_sq,
-            weights=torch.cat([alpha, root], dim=-1).contiguous(),
-            inv_ls=1.0 / ls,
-            outputscale=osc.unsqueeze(-1),
-            noise=noise,
-            mean_w=w,
-            mean_b=b,
+            a=f32(a),
+            c0=f32(c0),
+            zq_sq_coef=coef,
+            weights=f32(torch.cat([alpha, root], dim=-1)),
+            inv_ls=f32(1.0 / ls),
+            outputscale=f32(osc.unsqueeze(-1)),
+            noise=f32(noise),
+            mean_w=f32(w),
+            mean_b=f32(b),
         )
+        self._buf_k = torch.zeros(0, dtype=_PRED_DTYPE, device=self.device)
+        self._buf_o = torch.zeros(0, dtype=_PRED_DTYPE, device=self.device)
         log.info("GP cache: N=%d, variance rank %d, noise std %s", n, r, noise.sqrt().flatten().tolist())
 
     def _kernel(self, d2: torch.Tensor) -> torch.Tensor:
@@ -238,19 +293,30 @@ class GPDynamics:
         c = self._cache
         if c is None:
             raise RuntimeError("GPDynamics: call fit() (or load()) before predicting")
+        xn = xn.to(_PRED_DTYPE)
+        nb, n, w = xn.shape[0], c.a.shape[-1], c.weights.shape[-1]
+        ks, out = self._buffer("_buf_k", (3, nb, n)), self._buffer("_buf_o", (3, nb, w))
         zq = xn.unsqueeze(0) * c.inv_ls  # (3, B, 6)
-        zq_sq = (zq**2).sum(-1, keepdim=True)
-        if self.cfg.kernel == "rbf":  # k = s·exp(zq·z − |zq|²/2 − |z|²/2), fused into one baddbmm
-            expo = torch.baddbmm(torch.log(c.outputscale) - 0.5 * (zq_sq + c.z_sq), zq, c.z_t)
-            ks = expo.exp_()
+        zq_aug = torch.cat([zq, c.zq_sq_coef * (zq**2).sum(-1, keepdim=True)], dim=-1)
+        torch.baddbmm(c.c0, zq_aug, c.a, out=ks)
+        if self.cfg.kernel == "rbf":
+            ks.clamp_min_(_MIN_EXPONENT).exp_()
         else:
-            d2 = torch.baddbmm(zq_sq + c.z_sq, zq, c.z_t, alpha=-2.0).clamp_min_(0.0)
-            ks = c.outputscale * self._kernel(d2)
-        out = torch.bmm(ks, c.weights)  # (3, B, 1 + r)
+            ks.copy_(c.outputscale * self._kernel(ks.clamp_min_(0.0)))
+        torch.bmm(ks, c.weights, out=out)  # (3, B, 1 + r): k*ᵀα and k*ᵀ root
         mean = out[..., 0] + c.mean_w @ xn.T + c.mean_b
-        q = (out[..., 1:] ** 2).sum(-1)
+        q = torch.linalg.vector_norm(out[..., 1:], dim=-1) ** 2  # k*ᵀ (K + σ²I)⁻¹ k*
         var = (c.outputscale.squeeze(-1) - q).clamp_min_(0.0) + c.noise
-        return mean, var
+        return mean.double(), var.double()
+
+    def _buffer(self, name: str, shape: tuple[int, int, int]) -> torch.Tensor:
+        """A contiguous (3, B, ·) view of a reused flat buffer (no large allocation per step)."""
+        size = shape[0] * shape[1] * shape[2]
+        buf = getattr(self, name)
+        if buf.numel() < size:
+            buf = torch.empty(max(size, 2 * buf.numel()), dtype=_PRED_DTYPE, device=self.device)
+            setattr(self, name, buf)
+        return buf[:size].view(shape)
 
     def predict(self, pos: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predictive mean of Δpos (B,3) in metres and its observation variance (B,3) in m² (eq. 8)."""
@@ -300,6 +366,7 @@ class GPDynamics:
             )
         other = copy.copy(self)
         other.cfg = self.cfg.model_copy(update=updates)
+        other._buf_k, other._buf_o = torch.zeros(0), torch.zeros(0)  # its own prediction buffers
         return other
 
     # --- persistence --------------------------------------------------------------------------

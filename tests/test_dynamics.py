@@ -69,7 +69,7 @@ def test_cache_matches_gpytorch_exact(synth_gp: GPDynamics) -> None:
     a = np.concatenate([a, a])
     mean, var = synth_gp.predict(p, a)
     mean_ex, var_ex = synth_gp.exact_predict(p, a)
-    np.testing.assert_allclose(mean, mean_ex, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(mean, mean_ex, rtol=0, atol=1e-6)  # float32 predictions: within 1 µm
     rel = np.abs(var - var_ex) / var_ex  # gp.var_tol = 0.01: ~1% on average, a few % at worst
     assert rel.mean() < 0.02 and rel.max() < 0.1, f"variance error mean {rel.mean():.3%}, max {rel.max():.3%}"
     assert np.all(var >= var_ex * (1 - 1e-6))  # truncation only over-estimates the variance
@@ -89,7 +89,7 @@ def test_sampling_shapes_reproducible_and_unbiased(synth_gp: GPDynamics) -> None
     mean, var = synth_gp.predict(p[:1], a[:1])
     np.testing.assert_allclose(draws.mean(0), p[0] + mean[0], atol=5 * np.sqrt(var[0] / n).max())
     np.testing.assert_allclose(draws.std(0), np.sqrt(var[0]), rtol=0.05)
-    np.testing.assert_allclose(s[0], np.sqrt(var[0]))
+    np.testing.assert_allclose(s[0], np.sqrt(var[0]), rtol=1e-4)  # float32: batch-size rounding
 
 
 def test_sample_false_gives_the_mean(synth_gp: GPDynamics) -> None:
