@@ -122,18 +122,41 @@ class DBSink:
                 progress, self._progress = self._progress, None
             if not (metrics or episodes or artifacts or progress):
                 return
-            arts = [(name, path, path.stat().st_size, sha256_file(path)) for name, path in artifacts]
-            for attempt in range(1000):
-                try:
-                    self._write(metrics, episodes, arts, progress)
-                    break
-                except OperationalError as e:
-                    if "locked" not in str(e) and "busy" not in str(e):
-                        raise
-                    self.locked_errors += 1
-                    log.warning("run %d: database locked (attempt %d), retrying", self.run_id, attempt + 1)
-                    time.sleep(min(0.05 * (attempt + 1), 1.0))
+            arts = []
+            for name, path in artifacts:
+                if path.is_file():
+                    arts.append((name, path, path.stat().st_size, sha256_file(path)))
+                else:
+                    log.error("run %d: artifact %r: no file at %s; not recorded", self.run_id, name, path)
+            try:
+                self._write_retrying(metrics, episodes, arts, progress)
+            except BaseException:  # put the batch back: a later flush (or close) retries it
+                with self._lock:
+                    self._metrics[:0] = metrics
+                    self._episodes[:0] = episodes
+                    self._artifacts[:0] = artifacts
+                    self._progress = self._progress or progress
+                raise
             self.points_written += len(metrics)
+
+    def _write_retrying(
+        self,
+        metrics: list[tuple[str, float, int, float]],
+        episodes: list[dict[str, Any]],
+        arts: list[tuple[str, Path, int, str]],
+        progress: tuple[str, float, str] | None,
+    ) -> None:
+        for attempt in range(1000):
+            try:
+                self._write(metrics, episodes, arts, progress)
+                return
+            except OperationalError as e:
+                if "locked" not in str(e) and "busy" not in str(e):
+                    raise
+                self.locked_errors += 1
+                log.warning("run %d: database locked (attempt %d), retrying", self.run_id, attempt + 1)
+                time.sleep(min(0.05 * (attempt + 1), 1.0))
+        raise RuntimeError(f"run {self.run_id}: database stayed locked through 1000 attempts")
 
     def _write(
         self,
