@@ -146,6 +146,14 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     page.goto(f"{live.url}/#/runs?group=cmp-a")
     page.wait_for_selector(f'tr[data-id="{a["id"]}"]')
     assert page.locator("table.runs tr.run").count() == 1
+    # any config field, by dotted path (the server's `param` filter), typed into the filter bar
+    page.goto(f"{live.url}/#/runs")
+    page.fill('input[name="param"]', "perception.omega=0.5")
+    page.wait_for_function(
+        f"(() => {{ const r = document.querySelectorAll('table.runs tr.run');"
+        f" return r.length >= 1 && [...r].every(x => x.dataset.id !== '{a['id']}'); }})()"
+    )
+    assert page.locator(f'tr[data-id="{b["id"]}"]').count() == 1
     page.goto(f"{live.url}/#/runs")
     for r in (a, b):
         page.check(f'tr[data-id="{r["id"]}"] input[type="checkbox"]')
@@ -196,9 +204,10 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
 def test_cancel_and_delete_from_the_table(live: Any, page: Any) -> None:
     big = post_run(live, name="to-cancel", budget={"iterations": 500})
     page.goto(f"{live.url}/#/runs")
-    row = page.locator(f'tr[data-id="{big["id"]}"]')
-    row.wait_for()
+    row = page.locator(f'tr[data-id="{big["id"]}"][data-status="running"]')
+    row.wait_for(timeout=60_000)
     row.locator('button[data-act="cancel"]').click()
+    page.locator("dialog.confirm button[value=ok]").click()  # stopping a running run asks first
     page.wait_for_selector(f'tr[data-id="{big["id"]}"][data-status="cancelled"]', timeout=60_000)
     # a refused action shows its error in that run's row: deleting is fine, retrying a cancelled
     # run too; so ask to delete, decline, then confirm

@@ -5,6 +5,7 @@
  */
 
 import { toDate } from "./format";
+import { getPath } from "./schema";
 import type { Run } from "./types";
 
 export const FINAL_LEN = "final/avg_len";
@@ -18,9 +19,25 @@ export interface RunFilter {
   n?: string;
   m?: string;
   omega?: string;
+  /** any config field by dotted path, `a2c.lr=0.001` (the server's `param`; value read as JSON) */
+  param?: string;
 }
 
-export const FILTER_KEYS: (keyof RunFilter)[] = ["status", "env", "group", "input", "n", "m", "omega"];
+export const FILTER_KEYS: (keyof RunFilter)[] = ["status", "env", "group", "input", "n", "m", "omega", "param"];
+
+/** `a2c.lr=0.001` → ["a2c.lr", 0.001]; null when it is not `path=value`. */
+export function parseParam(text: string): [string, unknown] | null {
+  const i = text.indexOf("=");
+  if (i <= 0) return null;
+  const raw = text.slice(i + 1).trim();
+  let value: unknown = raw;
+  try {
+    value = JSON.parse(raw);
+  } catch {
+    /* a bare string */
+  }
+  return [text.slice(0, i).trim(), value];
+}
 
 export type SortKey =
   | "id"
@@ -104,6 +121,10 @@ export function matches(r: Run, f: RunFilter): boolean {
   if (f.n && r.n !== Number(f.n)) return false;
   if (f.m && r.m !== Number(f.m)) return false;
   if (f.omega && (r.omega === null || Math.abs(r.omega - Number(f.omega)) > 1e-9)) return false;
+  if (f.param) {
+    const p = parseParam(f.param);
+    if (p && JSON.stringify(getPath(r.config, p[0])) !== JSON.stringify(p[1])) return false;
+  }
   return true;
 }
 

@@ -37,6 +37,10 @@ describe("matches", () => {
     expect(matches(r, { omega: "1" })).toBe(false);
     expect(matches(r, { n: "6" })).toBe(false);
     expect(matches(run(2, { omega: null }), { omega: "0" })).toBe(false);
+    const lr = run(3, { config: { a2c: { lr: 0.001 }, env: { name: "reach" } } });
+    expect(matches(lr, { param: "a2c.lr=0.001" })).toBe(true);
+    expect(matches(lr, { param: "a2c.lr=0.01" })).toBe(false);
+    expect(matches(lr, { param: "env.name=reach" })).toBe(true);
   });
 });
 

@@ -121,6 +121,7 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
         <label>n <input name="n" type="number" min="1" step="1" inputmode="numeric"></label>
         <label>m <input name="m" type="number" min="0" step="1" inputmode="numeric"></label>
         <label>ω <input name="omega" type="number" min="0" step="any" inputmode="decimal"></label>
+        <label>config field <input name="param" placeholder="a2c.lr=0.001" size="14" spellcheck="false" autocomplete="off"></label>
         <button type="reset">clear</button>
         <datalist id="groups"></datalist>
       </form>
@@ -305,6 +306,8 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     const r = runs.get(id);
     if (!r) return;
     if (action === "delete" && !(await confirmDialog(`Delete run ${id} "${r.name}" with its metrics and artifacts?`, "Delete")))
+      return;
+    if (action === "cancel" && r.status === "running" && !(await confirmDialog(`Stop run ${id} "${r.name}" now? It can be retried later from its last checkpoint.`, "Stop run")))
       return;
     actionErrors.delete(id);
     try {
