@@ -313,6 +313,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     from playwright.sync_api import sync_playwright
 
     rows, loads, seconds = 500, (3 if quick else 10), (4.0 if quick else 10.0)
+    load_avg = os.getloadavg()[0]  # the machine is shared: say how busy it was
     with tempfile.TemporaryDirectory(prefix="april-webbench-") as tmp:
         folder = Path(tmp)
         db_url = f"sqlite:///{folder / 'experiments.db'}"
@@ -334,6 +335,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "load_target_ms": 1000,
         "loads": loads,
         "browser": f"{CHROMIUM} (headless), 1280x800",
+        "machine_load_avg_1m": round(load_avg, 2),
         **streaming,
     }
     ok = "met" if data["load_500_runs_ms"] < 1000 else f"MISSED by {data['load_500_runs_ms'] - 1000:.0f} ms"
@@ -353,7 +355,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         f"{rows} runs in a real SQLite database behind a real `april serve` subprocess (dispatcher off); "
         f"headless Debian Chromium, a fresh browser context (cold cache) per load, {loads} loads.\n"
         f"Streaming: 2 runs write 12 metric keys and a progress report 20 times a second each through "
-        f"the worker's DBSink for {seconds:.0f} s while one Run page and the Runs page are open.\n\n"
+        f"the worker's DBSink for {seconds:.0f} s while one Run page and the Runs page are open.\n"
+        f"Machine load average (1 min) at the start: {load_avg:.1f} on {os.cpu_count()} cores.\n\n"
         + markdown_table(table)
     )
     write_results("web", data, body, title="Web dashboard (issue 7)")

@@ -16,6 +16,9 @@ import pytest
 from april.config import RunConfig
 from tests.web.conftest import WEB, npm_ready
 
+# with the browser tests: both need the web toolchain that `make web` installs (`make test-fast` skips them)
+pytestmark = pytest.mark.browser
+
 
 def test_vitest_suite(tmp_path: Path) -> None:
     why = npm_ready()
