@@ -9,24 +9,37 @@ Loss (eq. 5), minimised with Adam and a global gradient-norm clip:
     L_RL = α·L_v + β·L_p + ε·H
     L_v  = mean (R_t − V(s_t))²                         eq. (2), squared
     A_t  = R_t − V(s_t)  (V detached)                   eq. (3), the paper's approximation
-    L_p  = −mean log π(a_t|s_t)·A_t                     eq. (4), sign: descent makes A > 0 likelier
+    L_p  = −mean log π(a_t|s_t)·max(A_t, 0)             eq. (4), sign: descent makes A > 0 likelier
     H    = −mean entropy(π(·|s_t))                      sign: descent *raises* the entropy
 
 For the first ``warmup_iters`` gradient updates α = 1, β = 0, ε = 0 (the paper's value warm-up);
 afterwards α, β, ε are ``A2CConfig.alpha/beta/entropy``. log π and V are recomputed under the
 current networks for every batch (nothing stale is read from the buffer).
 
-Action bounds: **clipped**, not squashed. The env clips to [−1, 1]³, and the scripted oracle
-saturates its largest component, so the best actions lie *on* the box edge, where a tanh squash
-needs unbounded pre-activations. A sample is clipped before it is executed and stored, and
-log π of a stored action is the *censored* Gaussian likelihood of the clipped sample (Fujita &
-Maeda 2018, "Clipped Action Policy Gradient"): the density inside the box, and the tail mass
-P(x ≥ 1) = Φ((μ−1)/σ) (resp. P(x ≤ −1)) on the edge. That is exact for what was executed, so a
-good edge action pushes μ further out instead of pulling it back onto the edge. The test action
-is clip(μ). H is the entropy of the unclipped Gaussian (a named departure: it only moves log σ).
+**Positive advantages** (``A2CConfig.positive_advantage``, default on; a departure). The buffer
+holds episodes of many older policies (and HER copies, whose actions were drawn for another
+goal), and eq. (4) is applied to them without importance weights, as the paper does. For such
+off-policy data the gradient of L_p with respect to μ is Cov(a, A)/σ², which does not depend on
+μ: with the signed A, μ is pushed away from every worse-than-expected old action without bound.
+We measured it: μ grows past the action box (or saturates a tanh), all three axes go bang-bang,
+and the policy collapses soon after it first succeeds (``april bench agent``, ablation
+``signed_advantage``). With max(A, 0), as self-imitation learning (Oh et al. 2018) trains A2C on
+replayed Monte-Carlo returns, the step pulls μ toward the better-than-expected actions only: a
+bounded, advantage-weighted regression that converges. ``positive_advantage=false`` restores the
+signed eq. (4).
 
-Departures from the paper, named: the squared L_v; the signs above; the censored likelihood; the
-fixed input normaliser; the clamp on log σ; the gradient clip.
+Action bounds: **clipped**, not squashed (``A2CConfig.bound_mean`` false by default). The env
+clips to [−1, 1]³, and the scripted oracle saturates its largest component, so the best actions
+lie *on* the box edge, where a tanh squash needs unbounded pre-activations. A sample is clipped
+before it is executed and stored, and log π of a stored action is the *censored* Gaussian
+likelihood of the clipped sample (Fujita & Maeda 2018, "Clipped Action Policy Gradient"): the
+density inside the box, and the tail mass P(x ≥ 1) = Φ((μ−1)/σ) (resp. P(x ≤ −1)) on the edge.
+That is exact for what was executed, and its gradient fades once the edge is nearly certain, so
+μ settles just past the edge. The test action is clip(μ). H is the entropy of the unclipped
+Gaussian (a named departure: it only moves log σ).
+
+Departures from the paper, named: max(A, 0); the squared L_v; the signs above; the censored
+likelihood; the fixed input normaliser; the clamp on log σ; the gradient clip.
 """
 
 from __future__ import annotations
@@ -178,7 +191,7 @@ class A2C:
             "loss_policy": float(out.policy.detach()),
             "entropy": float(out.entropy.detach()),
             "grad_norm": float(grad_norm),
-            "log_std": float(self.net.clamped_log_std().mean()),
+            "log_std": float(self.net.clamped_log_std().detach().mean()),
         }
 
     def policy(self, deterministic: bool = False) -> PolicyFn:

@@ -132,5 +132,5 @@ def test_short_training_run_beats_the_random_policy(tmp_path: Path) -> None:
         },
     )
     final = run(cfg, MemorySink(), tmp_path)
-    assert final[M.FINAL_LEN] < 15.0, final
-    assert final[M.FINAL_SUCCESS] > 0.8, final
+    assert final[M.FINAL_LEN] < 8.0, final  # seed 0 reaches ~3.4; the oracle ~2.6
+    assert final[M.FINAL_SUCCESS] > 0.9, final

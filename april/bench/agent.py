@@ -1,0 +1,214 @@
+"""`april bench agent`: the ground-truth-state agent (issue 4) on `reach` and `reach_obstacle`, with ablations.
+
+Each row is the full pipeline (``april.pipeline.run``) with the default ``RunConfig`` except
+where named, for seeds 0, 1, 2; the figure is the mean over seeds of the average episode length
+over the 100 fixed test episodes (deterministic actions, failures count 50), ``std_len`` its
+standard deviation over seeds. Runs execute two at a time in separate processes with
+``threads=1`` each (this machine has 2 cores, shared); ``wall_s_per_seed`` is one run's wall time
+from exploration to the end of the final evaluation, on that shared machine (the 1-minute load
+average at the start is recorded beside it).
+
+Writes results/gt_agent.json and results/gt_agent.md. Keys (a contract): per env (``reach``,
+``reach_obstacle``) ``mean_len``, ``std_len``, ``success``, ``sim_episodes``,
+``wall_s_per_seed``, ``oracle_len``, ``seeds``, ``per_seed``; and ``ablations`` (on `reach`:
+``no_gp``, ``no_her``, ``no_warmup``, ``signed_advantage``, each with ``mean_len`` and
+``success``).
+
+Ablations: ``no_gp`` trains on the same 15 simulator episodes (their HER copies included) and no
+imagined ones; ``no_her`` sets ``her.enabled=false``; ``no_warmup`` sets ``a2c.warmup_iters=0``;
+``signed_advantage`` uses the signed A of eq. (4) (``a2c.positive_advantage=false``).
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from april.results import markdown_table, write_results
+
+log = logging.getLogger(__name__)
+
+TARGETS = {"reach": 2.8, "reach_obstacle": 8.45}  # issue 4 (ours on reach; the paper's on the obstacle)
+PAPER = {"reach": 3.10, "reach_obstacle": 8.45}
+TARGET_SUCCESS = 0.99
+TARGET_SIM_EPISODES = 15
+TARGET_WALL_S = 300.0
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "no_gp": {"use_gp": False},
+    "no_her": {"her": {"enabled": False}},
+    "no_warmup": {"a2c": {"warmup_iters": 0}},
+    "signed_advantage": {"a2c": {"positive_advantage": False}},
+}
+QUICK: dict[str, Any] = {
+    "budget": {"iterations": 4, "imagined_per_iter": 64, "updates_per_iter": 20, "eval_episodes": 20},
+    "gp": {"train_iters": 30},
+    "a2c": {"warmup_iters": 20},
+}
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _one(job: tuple[str, dict[str, Any]]) -> tuple[str, dict[str, float]]:
+    """Run one pipeline (in a worker process) and return its FINAL_* metrics."""
+    import torch
+
+    from april.config import RunConfig
+    from april.metrics import NullSink
+    from april.pipeline import run
+
+    label, overrides = job
+    torch.set_num_threads(1)
+    cfg = RunConfig.model_validate(overrides)
+    with tempfile.TemporaryDirectory(prefix="april-bench-") as tmp:
+        final = run(cfg, NullSink(), Path(tmp), resume=False)
+    return label, final
+
+
+def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]:
+    from april import metrics as M
+
+    lens = np.array([f[M.FINAL_LEN] for f in finals])
+    return {
+        "mean_len": float(lens.mean()),
+        "std_len": float(lens.std()),
+        "success": float(np.mean([f[M.FINAL_SUCCESS] for f in finals])),
+        "sim_episodes": float(max(f[M.FINAL_SIM_EPISODES] for f in finals)),
+        "wall_s_per_seed": float(np.mean([f[M.FINAL_WALL_S] for f in finals])),
+        "oracle_len": float(np.mean([f[M.FINAL_ORACLE_LEN] for f in finals])),
+        "seeds": seeds,
+        "per_seed": [
+            {"seed": s, "avg_len": f[M.FINAL_LEN], "success": f[M.FINAL_SUCCESS], "wall_s": f[M.FINAL_WALL_S]}
+            for s, f in zip(seeds, finals, strict=True)
+        ],
+    }
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Run every row (3 seeds each; 1 seed and a tiny budget with ``quick``), write the results."""
+    seeds = [0] if quick else [0, 1, 2]
+    base: dict[str, Any] = {"threads": 1, **(QUICK if quick else {})}
+    rows: dict[str, dict[str, Any]] = {
+        "reach": _merge(base, {"env": {"name": "reach"}}),
+        "reach_obstacle": _merge(base, {"env": {"name": "reach_obstacle"}}),
+    }
+    for name, extra in ABLATIONS.items():
+        rows[f"ablation:{name}"] = _merge(rows["reach"], extra)
+    jobs = [
+        (f"{row}#{s}", _merge(cfg, {"seed": s, "name": row.replace(":", "-")}))
+        for row, cfg in rows.items()
+        for s in seeds
+    ]
+    load = os.getloadavg()[0]
+    log.info("bench agent: %d runs, 2 at a time (load average %.1f)", len(jobs), load)
+    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
+        results = dict(pool.map(_one, jobs))
+    per_row = {row: [results[f"{row}#{s}"] for s in seeds] for row in rows}
+    episodes = QUICK["budget"]["eval_episodes"] if quick else 100
+    out: dict[str, Any] = {"quick": quick, "eval_episodes": episodes, "load_average_1min_at_start": load}
+    for env in ("reach", "reach_obstacle"):
+        out[env] = _summary(per_row[env], seeds)
+    out["ablations"] = {
+        name: {k: v for k, v in _summary(per_row[f"ablation:{name}"], seeds).items() if k != "oracle_len"}
+        for name in ABLATIONS
+    }
+    out["targets"] = _targets(out)
+    body = _markdown(out)
+    write_results("gt_agent", out, body, title="Ground-truth-state agent (A2C + GP + HER)")
+    typer.echo(body)
+    return out
+
+
+def _targets(out: dict[str, Any]) -> dict[str, Any]:
+    """Each target with the measured figure, whether it is met and by how much it is missed."""
+    r, o = out["reach"], out["reach_obstacle"]
+    checks = {
+        "reach.mean_len<=2.8": (r["mean_len"], TARGETS["reach"], r["mean_len"] <= TARGETS["reach"]),
+        "reach.success>=0.99": (r["success"], TARGET_SUCCESS, r["success"] >= TARGET_SUCCESS),
+        "reach.sim_episodes<=15": (
+            r["sim_episodes"],
+            TARGET_SIM_EPISODES,
+            r["sim_episodes"] <= TARGET_SIM_EPISODES,
+        ),
+        "reach.wall_s_per_seed<=300": (
+            r["wall_s_per_seed"],
+            TARGET_WALL_S,
+            r["wall_s_per_seed"] <= TARGET_WALL_S,
+        ),
+        "reach_obstacle.mean_len<=8.45": (
+            o["mean_len"],
+            TARGETS["reach_obstacle"],
+            o["mean_len"] <= TARGETS["reach_obstacle"],
+        ),
+    }
+    return {
+        k: {"value": v, "target": t, "met": bool(ok), "gap": 0.0 if ok else abs(v - t)}
+        for k, (v, t, ok) in checks.items()
+    }
+
+
+def _markdown(out: dict[str, Any]) -> str:
+    rows = []
+    for env in ("reach", "reach_obstacle"):
+        s = out[env]
+        rows.append(
+            {
+                "env": env,
+                "avg length (mean ± std over seeds)": f"{s['mean_len']:.3f} ± {s['std_len']:.3f}",
+                "success": f"{s['success']:.1%}",
+                "oracle": f"{s['oracle_len']:.3f}",
+                "paper": PAPER[env],
+                "sim episodes": int(s["sim_episodes"]),
+                "wall s / seed": f"{s['wall_s_per_seed']:.0f}",
+            }
+        )
+    abl = [
+        {
+            "ablation (reach)": name,
+            "avg length": f"{a['mean_len']:.3f} ± {a['std_len']:.3f}",
+            "success": f"{a['success']:.1%}",
+        }
+        for name, a in out["ablations"].items()
+    ]
+    abl.insert(
+        0,
+        {
+            "ablation (reach)": "full (default)",
+            "avg length": rows[0]["avg length (mean ± std over seeds)"],
+            "success": rows[0]["success"],
+        },
+    )
+    tgt = [
+        {
+            "target": k,
+            "value": f"{v['value']:.3f}",
+            "target value": v["target"],
+            "met": "yes" if v["met"] else "no",
+            "gap": f"{v['gap']:.3f}",
+        }
+        for k, v in out["targets"].items()
+    ]
+    seeds = ", ".join(str(s) for s in out["reach"]["seeds"])
+    return (
+        f"Seeds {seeds}; {out['eval_episodes']} fixed test episodes per seed (reset seeds from 10000), "
+        "deterministic actions; "
+        f"failures count 50. Runs two at a time, threads=1 each, on a shared 2-core machine "
+        f"(1-min load average at start: {out['load_average_1min_at_start']:.1f}).\n\n"
+        + markdown_table(rows)
+        + "\n"
+        + markdown_table(abl)
+        + "\n"
+        + markdown_table(tgt)
+    )
