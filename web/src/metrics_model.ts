@@ -41,6 +41,17 @@ export class MetricStore {
     this.dirty.add(key);
   }
 
+  /** The smallest last step over the keys: reading `since_step` from it misses no key's points
+   * (keys report on their own steps; repeats are merged by step). */
+  sinceStep(): number | null {
+    let m: number | null = null;
+    for (const s of this.series.values()) {
+      const last = s.step[s.step.length - 1];
+      if (last !== undefined && (m === null || last < m)) m = last;
+    }
+    return m;
+  }
+
   takeDirty(): string[] {
     const d = [...this.dirty];
     this.dirty.clear();

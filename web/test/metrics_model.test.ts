@@ -12,6 +12,9 @@ describe("MetricStore", () => {
     expect(s.takeDirty().sort()).toEqual(["eval/avg_len", "rl/loss"]);
     expect(s.takeDirty()).toEqual([]);
     expect(s.t0()).toBe(100);
+    s.addPoints([["gp/fit_s", 0, 3.5, 100]]);
+    expect(s.sinceStep()).toBe(0); // gp/fit_s is behind: asking since step 0 misses nothing
+    s.takeDirty();
     const [x, y] = chartData(s.series.get("rl/loss")!, "wall", s.t0(), 0);
     expect(x).toEqual([0, 1, 2]);
     expect(y).toEqual([1, 0.4, 0.25]);

@@ -196,7 +196,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   async function loadMetrics(): Promise<void> {
     try {
       const page = await get<MetricsPage>(
-        withQuery(`/api/runs/${id}/metrics`, { since_step: store.lastStep ?? undefined, max_points: 2000 }),
+        withQuery(`/api/runs/${id}/metrics`, { since_step: store.sinceStep() ?? undefined, max_points: 2000 }),
       );
       store.loadPage(page);
       $(".metrics-error").innerHTML = "";

@@ -383,9 +383,10 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
           runs.set(id, full);
           drawAll();
         })
-        .catch(() => {
-          dirty.add(id);
-          drawDirty();
+        .catch((e: ApiError) => {
+          if (e.status === 404) runs.delete(id); // deleted meanwhile
+          else actionErrors.set(id, `could not refresh: ${e.message}`);
+          drawAll();
         });
     } else {
       dirty.add(id);
