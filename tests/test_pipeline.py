@@ -134,3 +134,15 @@ def test_short_training_run_beats_the_random_policy(tmp_path: Path) -> None:
     final = run(cfg, MemorySink(), tmp_path)
     assert final[M.FINAL_LEN] < 8.0, final  # seed 0 reaches ~3.4; the oracle ~2.6
     assert final[M.FINAL_SUCCESS] > 0.9, final
+
+
+def test_simulator_episodes_respect_the_cap_and_no_gp_skips_the_model(tmp_path: Path) -> None:
+    budget = {**TINY["budget"], "iterations": 3, "sim_per_iter": 2, "max_sim_episodes": 5}
+    cfg = load_config(None, {**TINY, "budget": budget, "use_gp": False})
+    sink = MemorySink()
+    final = run(cfg, sink, tmp_path)
+    assert final[M.FINAL_SIM_EPISODES] == 5.0  # 2 exploration + 2 + 1 (capped), none beyond
+    assert [v for k, v, _ in sink.metrics if k == M.SIM_EPISODES] == [4.0, 5.0, 5.0]
+    assert "gp.pt" not in sink.artifacts and not (tmp_path / "gp.pt").exists()
+    assert not [k for k, _, _ in sink.metrics if k == M.RL_IMAGINED_LEN]
+    assert len([k for k, _, _ in sink.metrics if k == M.RL_SIM_LEN]) == 2
