@@ -46,6 +46,7 @@ class EventHub:
         self._subs: set[asyncio.Queue[Item | None]] = set()
         self._last = 0
         self._task: asyncio.Task[None] | None = None
+        self.closing = False
 
     @property
     def last_id(self) -> int:
@@ -64,13 +65,18 @@ class EventHub:
         self._last = await anyio.to_thread.run_sync(self._newest)
         self._task = asyncio.create_task(self._poll(), name="april-event-hub")
 
+    def close_streams(self) -> None:
+        """End every open stream (the server is shutting down; clients reconnect with Last-Event-ID)."""
+        self.closing = True
+        for q in list(self._subs):
+            q.put_nowait(None)
+
     async def stop(self) -> None:
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
-        for q in list(self._subs):
-            q.put_nowait(None)
+        self.close_streams()
 
     async def _poll(self) -> None:
         while True:
@@ -95,6 +101,8 @@ class EventHub:
         self, *, run_id: int | None, last_event_id: int | None, kinds: set[str] | None = None
     ) -> AsyncIterator[ServerSentEvent]:
         """Events for one run (or all): the missed ones after ``last_event_id``, then live ones."""
+        if self.closing:
+            return
         q: asyncio.Queue[Item | None] = asyncio.Queue(self.queue_size + 1)
         self._subs.add(q)
         try:

@@ -15,6 +15,7 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 import anyio
+import uvicorn
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
@@ -115,39 +116,44 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
+class AprilServer(uvicorn.Server):
+    """uvicorn that logs the dashboard's URLs once bound and ends SSE streams when shutting down
+    (uvicorn waits for open connections to close, and an event stream never closes by itself)."""
+
+    async def startup(self, sockets: Any = None) -> None:
+        await super().startup(sockets)
+        app: FastAPI = self.config.app  # type: ignore[assignment]
+        settings: Settings = app.state.settings
+        bound = [sock.getsockname()[1] for s in self.servers for sock in s.sockets]
+        base = f"http://{settings.host}:{bound[0] if bound else settings.port}"
+        log.info("APRiL Lab dashboard: %s/", base)
+        log.info("API docs:            %s/api/docs", base)
+        log.info("database:            %s", settings.database_url)
+        viewer = getattr(app.state, "viewer", None)
+        log.info("3-D viewer:          %s", f"http://{settings.host}:{viewer.port}" if viewer else
+                 f"unavailable ({getattr(app.state, 'viewer_reason', 'not started')})")  # fmt: skip
+        if not app.state.web:
+            log.info("web UI not built (no %s/index.html): run `make web`", settings.web_dist)
+
+    async def shutdown(self, sockets: Any = None) -> None:
+        hub = getattr(self.config.app.state, "hub", None)  # type: ignore[attr-defined]
+        if hub is not None:
+            hub.close_streams()
+        await super().shutdown(sockets)
+
+
 def serve(host: str | None = None, port: int | None = None, **overrides: Any) -> None:
     """``april serve``: uvicorn with the API, the dispatcher and the viewer; logs the URLs."""
-    import uvicorn
-
     settings = Settings(
         **{k: v for k, v in {"host": host, "port": port, **overrides}.items() if v is not None}
     )
     settings.check()
+    if not logging.getLogger().handlers:  # `python -m server`: no CLI set logging up
+        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("server").setLevel(logging.INFO)
     app = create_app(settings)
-
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info", lifespan="on")
-    server = uvicorn.Server(config)
-    original_startup = server.startup
-
-    async def startup(sockets: Any = None) -> None:
-        await original_startup(sockets)
-        bound = settings.port
-        for s in server.servers:
-            for sock in s.sockets:
-                bound = sock.getsockname()[1]
-        base = f"http://{settings.host}:{bound}"
-        log.info("APRiL Lab dashboard: %s/", base)
-        log.info("API docs:            %s/api/docs", base)
-        log.info("database:            %s", settings.database_url)
-        viewer = app.state.viewer
-        log.info("3-D viewer:          %s", f"http://{settings.host}:{viewer.port}" if viewer else
-                 f"unavailable ({app.state.viewer_reason})")  # fmt: skip
-        if not app.state.web:
-            log.info("web UI not built (no %s/index.html): run `make web`", settings.web_dist)
-
-    server.startup = startup  # type: ignore[method-assign]
-    server.run()
+    AprilServer(config).run()
 
 
 app_factory = create_app  # `uvicorn --factory server.main:app_factory`

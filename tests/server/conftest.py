@@ -19,7 +19,7 @@ import httpx
 import pytest
 import uvicorn
 
-from server.main import create_app
+from server.main import AprilServer, create_app
 from server.settings import REPO_ROOT, Settings
 
 TINY = {
@@ -64,7 +64,7 @@ class ThreadServer:
         config = uvicorn.Config(
             create_app(settings), host="127.0.0.1", port=settings.port, log_level="warning"
         )
-        self.server = uvicorn.Server(config)
+        self.server = AprilServer(config)
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
     def __enter__(self) -> Live:

@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -33,9 +34,23 @@ def test_april_serve_logs_urls_and_stops_cleanly(tmp_path: Path) -> None:
             except httpx.TransportError:
                 time.sleep(0.2)
         assert httpx.get(f"http://127.0.0.1:{port}/api/health").json()["dispatcher"] is True
+        ended = threading.Event()
+
+        def listen() -> None:  # an open event stream must not keep the server from stopping
+            try:
+                with httpx.stream("GET", f"http://127.0.0.1:{port}/api/events", timeout=None) as r:
+                    for _ in r.iter_lines():
+                        pass
+            except httpx.HTTPError:
+                pass
+            ended.set()
+
+        threading.Thread(target=listen, daemon=True).start()
+        time.sleep(1.0)
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
+    assert ended.wait(5), "the SSE stream was not ended by the shutdown"
     # uvicorn shuts down gracefully, then re-raises the signal it caught (exit status -15).
     assert proc.returncode in (0, -signal.SIGTERM) and "Application shutdown complete." in out, out
     assert f"APRiL Lab dashboard: http://127.0.0.1:{port}/" in out
