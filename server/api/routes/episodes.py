@@ -10,7 +10,7 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import FileResponse
 
 from server import crud
-from server.api.deps import RunDep, SessionDep
+from server.api.deps import RunDep, SessionDep, SettingsDep
 from server.models import Episode, EpisodePublic
 
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
@@ -51,11 +51,13 @@ def read_episode(run: RunDep, episode_id: int, session: SessionDep) -> EpisodePu
 
 
 @router.get("/{episode_id}/frames", response_class=FileResponse)
-def read_frames(run: RunDep, episode_id: int, session: SessionDep) -> FileResponse:
+def read_frames(run: RunDep, episode_id: int, session: SessionDep, settings: SettingsDep) -> FileResponse:
     """The episode's observation frames as an .npz (array ``frames``, (T+1, H, W, 3) uint8)."""
     e = _episode(session, run.id or 0, episode_id)
     if not e.frames_path or not Path(e.frames_path).is_file():
         raise HTTPException(404, detail=f"episode {episode_id} of run {run.id} kept no frames")
+    if not Path(e.frames_path).resolve().is_relative_to(Path(settings.artifacts_dir).resolve()):
+        raise HTTPException(403, detail=f"episode {episode_id}: frames lie outside the artifacts folder")
     return FileResponse(
         e.frames_path, media_type="application/octet-stream", filename=Path(e.frames_path).name
     )
