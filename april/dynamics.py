@@ -298,12 +298,16 @@ class GPDynamics:
         ks, out = self._buffer("_buf_k", (3, nb, n)), self._buffer("_buf_o", (3, nb, w))
         zq = xn.unsqueeze(0) * c.inv_ls  # (3, B, 6)
         zq_aug = torch.cat([zq, c.zq_sq_coef * (zq**2).sum(-1, keepdim=True)], dim=-1)
-        torch.baddbmm(c.c0, zq_aug, c.a, out=ks)
+        # One 2-D product per output, not bmm: bmm splits its 3 batches over threads even for a
+        # single query, and on a busy machine a descheduled thread then stalls it for a time slice.
+        for i in range(3):
+            torch.addmm(c.c0[i], zq_aug[i], c.a[i], out=ks[i])
         if self.cfg.kernel == "rbf":
             ks.clamp_min_(_MIN_EXPONENT).exp_()
         else:
             ks.copy_(c.outputscale * self._kernel(ks.clamp_min_(0.0)))
-        torch.bmm(ks, c.weights, out=out)  # (3, B, 1 + r): k*ᵀα and k*ᵀ root
+        for i in range(3):  # (B, 1 + r): k*ᵀα and k*ᵀ root
+            torch.mm(ks[i], c.weights[i], out=out[i])
         mean = out[..., 0] + c.mean_w @ xn.T + c.mean_b
         q = torch.linalg.vector_norm(out[..., 1:], dim=-1) ** 2  # k*ᵀ (K + σ²I)⁻¹ k*
         var = (c.outputscale.squeeze(-1) - q).clamp_min_(0.0) + c.noise

@@ -10,9 +10,10 @@ starts and goals).
 - quality: 10 held-out random episodes (seeds 1000-1009), one-step Δpos; NLPD in nats per
   transition (summed over the three axes), RMSE in metres over all axes; beside a least-squares
   linear baseline fitted on the same data.
-- step cost, all measured in this run with ``torch.set_num_threads(2)``: (a) a rendered 64×64
-  simulator step, (b) an unrendered simulator step, (c) one ``ModelEnv.step`` of a single
-  episode, (d) one ``ModelEnv.step`` of 1,024 episodes divided by the episode-steps it advanced.
+- step cost, all measured in this run with ``torch.set_num_threads(2)``, in alternating blocks
+  and reported as medians: (a) a rendered 64×64 simulator step, (b) an unrendered simulator
+  step, (c) one ``ModelEnv.step`` of a single episode, (d) one ``ModelEnv.step`` of 1,024
+  episodes divided by the episode-steps it advanced.
 """
 
 from __future__ import annotations
@@ -41,39 +42,63 @@ def _transitions(ds: Dataset) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return ds.states[:, :3], ds.actions, ds.next_states[:, :3]
 
 
-def _sim_step_ms(render: bool, steps: int) -> float:
-    env = make("reach", render=render, image_size=64)
-    rng = np.random.default_rng(0)
-    env.reset(seed=0)
-    env.step(random_action(rng))  # warm the renderer
-    total = 0.0
-    for _ in range(steps):
-        a = random_action(rng)
+class _Stepper:
+    """One step of one kind, timed; resets (untimed) when its episode(s) end."""
+
+    def __init__(self, kind: str, gp: GPDynamics, batch: int, seed: int) -> None:
+        self.kind, self.batch = kind, batch
+        self.rng = np.random.default_rng(seed)
+        self.env = make("reach", render=kind == "sim_render", image_size=64)
+        self.menv = ModelEnv(gp, self.env) if kind.startswith("gp") else None
+        self._reset()
+
+    def _reset(self) -> None:
+        if self.menv is None:
+            self.env.reset(seed=int(self.rng.integers(1 << 30)))
+        else:
+            self.menv.reset(self.batch, self.rng)
+
+    def step(self) -> float:
+        """Seconds per episode-step of one call."""
+        a = random_action(self.rng, None if self.menv is None else self.batch)
+        if self.menv is None:
+            t0 = time.perf_counter()
+            _, _, term, trunc, _ = self.env.step(a)
+            dt = time.perf_counter() - t0
+            if term or trunc:
+                self._reset()
+            return dt
+        active = int((~self.menv.done).sum())
         t0 = time.perf_counter()
-        _, _, term, trunc, _ = env.step(a)
-        total += time.perf_counter() - t0
-        if term or trunc:
-            env.reset()
-    env.close()
-    return total / steps * 1e3
+        self.menv.step(a)
+        dt = time.perf_counter() - t0
+        if self.menv.done.all():
+            self._reset()
+        return dt / active
 
 
-def _gp_step_ms(menv: ModelEnv, batch: int, calls: int, seed: int) -> tuple[float, float]:
-    """(ms per episode-step, ms per step() call) over ``calls`` calls of B random actions."""
-    rng = np.random.default_rng(seed)
-    menv.reset(batch, rng)
-    menv.step(random_action(rng, batch))  # warm-up
-    total, advanced = 0.0, 0
-    for _ in range(calls):
-        if menv.done.all() or menv.t >= menv.max_steps:
-            menv.reset(batch, rng)
-        a = random_action(rng, batch)
-        active = int((~menv.done).sum())
-        t0 = time.perf_counter()
-        menv.step(a)
-        total += time.perf_counter() - t0
-        advanced += active
-    return total / max(advanced, 1) * 1e3, total / calls * 1e3
+def _step_costs(gp: GPDynamics, rounds: int, batch: int) -> dict[str, float]:
+    """Median ms per episode-step of (a)-(d), measured in alternating blocks, round by round.
+
+    Alternating blocks put every kind under the same machine load, and the median drops the calls
+    that a busy shared machine stretched. Blocks (not single calls) keep the software renderer's
+    threads and torch's spinning OpenMP threads from timing each other. ``gp_batch_call`` is the
+    median time of one call of B episodes.
+    """
+    kinds = {"sim_render": (1, 20), "sim": (1, 20), "gp_single": (1, 20), "gp_batch": (batch, 3)}
+    steppers = {k: _Stepper(k, gp, b, seed=i) for i, (k, (b, _)) in enumerate(kinds.items())}
+    times: dict[str, list[float]] = {k: [] for k in kinds}
+    for st in steppers.values():
+        st.step()  # warm-up: renderer, buffers
+    for _ in range(rounds):
+        for k, st in steppers.items():
+            times[k].extend(st.step() for _ in range(kinds[k][1]))
+    for st in steppers.values():
+        st.env.close()
+    out = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
+    out["gp_batch_call"] = out["gp_batch"] * batch
+    out["calls"] = {k: len(v) for k, v in times.items()}
+    return out
 
 
 def _oracle(gp: GPDynamics, episodes: int, seed0: int) -> dict[str, float]:
@@ -136,21 +161,10 @@ def run(quick: bool = False) -> dict:
     _, var = gp.predict(held[0], held[1])
     out["std_m_held_out"] = {"median": float(np.median(np.sqrt(var))), "max": float(np.sqrt(var).max())}
     out["oracle"] = _oracle(gp, 20 if quick else 100, seed0=2000)
+    out["oracle_mean"] = _oracle(gp.replace(sample=False), 20 if quick else 100, seed0=2000)
 
-    steps = 50 if quick else 300
     free = gp.replace(max_std=None)  # time full batches: no episode stops for uncertainty
-    env = make("reach", render=False)
-    menv = ModelEnv(free, env)
-    single, _ = _gp_step_ms(menv, 1, steps, seed=1)
-    per_step, per_call = _gp_step_ms(menv, 1024, 10 if quick else 40, seed=2)
-    env.close()
-    out["step_ms"] = {
-        "sim_render": _sim_step_ms(True, steps),
-        "sim": _sim_step_ms(False, steps),
-        "gp_single": single,
-        "gp_batch": per_step,
-        "gp_batch_call": per_call,
-    }
+    out["step_ms"] = _step_costs(free, rounds=4 if quick else 25, batch=1024)
     sm = out["step_ms"]
     out["batch"] = 1024
     out["ratio_render_over_batch"] = sm["sim_render"] / sm["gp_batch"]
@@ -168,7 +182,7 @@ def run(quick: bool = False) -> dict:
 
 
 def _markdown(o: dict) -> str:
-    sm, orc = o["step_ms"], o["oracle"]
+    sm, orc, orm = o["step_ms"], o["oracle"], o["oracle_mean"]
     cost = [
         {"step": "(a) simulator, rendered 64×64", "ms": sm["sim_render"], "× cheaper than (a)": 1.0},
         {
@@ -192,12 +206,35 @@ def _markdown(o: dict) -> str:
         {"model": "linear", "NLPD (nats)": o["nlpd"]["linear"], "RMSE (mm)": o["rmse_m"]["linear"] * 1e3},
     ]
     oracle = [
-        {"": "episode length", "simulator": orc["len_sim"], "GP": orc["len_gp"]},
-        {"": "success rate", "simulator": orc["success_sim"], "GP": orc["success_gp"]},
+        {
+            "": "episode length",
+            "simulator": orc["len_sim"],
+            "GP sampled": orc["len_gp"],
+            "GP mean": orm["len_gp"],
+        },
+        {
+            "": "success rate",
+            "simulator": orc["success_sim"],
+            "GP sampled": orc["success_gp"],
+            "GP mean": orm["success_gp"],
+        },
         {
             "": "final distance to goal (mm)",
             "simulator": orc["final_dist_sim_m"] * 1e3,
-            "GP": orc["final_dist_gp_m"] * 1e3,
+            "GP sampled": orc["final_dist_gp_m"] * 1e3,
+            "GP mean": orm["final_dist_gp_m"] * 1e3,
+        },
+        {
+            "": "mean abs. length difference to the simulator",
+            "simulator": 0.0,
+            "GP sampled": orc["len_abs_diff"],
+            "GP mean": orm["len_abs_diff"],
+        },
+        {
+            "": "final GP-simulator position gap (mm)",
+            "simulator": 0.0,
+            "GP sampled": orc["final_pos_gap_m"] * 1e3,
+            "GP mean": orm["final_pos_gap_m"] * 1e3,
         },
     ]
     verdict = (
@@ -207,6 +244,7 @@ def _markdown(o: dict) -> str:
         f"Fit: {o['n_train']} transitions, {o['kernel']} ARD kernel, {o['train_iters']} Adam steps: "
         f"{o['fit_s']:.1f} s (variance cache rank {o['variance_rank']}).\n\n"
         f"## Step cost ({o['threads']} torch threads, 1-min load average {o['load_avg_1m']:.1f})\n\n"
+        "Median ms per episode-step over alternating blocks of each kind (the same load for all).\n\n"
         + markdown_table(cost)
         + f"\nTarget (a)/(d) ≥ {o['target_ratio']:.0f}: **{verdict}** "
         f"(one batch call of {o['batch']}: {sm['gp_batch_call']:.2f} ms).\n\n"
@@ -216,6 +254,5 @@ def _markdown(o: dict) -> str:
         f"max {o['std_m_held_out']['max'] * 1e3:.2f} mm.\n\n"
         f"## Scripted oracle, {orc['episodes']} episodes from the same starts and goals\n\n"
         + markdown_table(oracle)
-        + f"\nMean |length difference| per episode {orc['len_abs_diff']:.2f} steps; mean gap between the "
-        f"final GP and simulator positions {orc['final_pos_gap_m'] * 1e3:.1f} mm.\n"
+        + "\nGP sampled: s + μ + σε (what the learner gets); GP mean: s + μ (`gp.sample=false`).\n"
     )
