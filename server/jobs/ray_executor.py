@@ -31,7 +31,7 @@ class RayExecutor:
 
     def __init__(
         self, address: str | None = None, num_cpus: float = 1.0, init_kwargs: dict[str, Any] | None = None
-    ):
+    ) -> None:
         import ray
 
         self._ray = ray
