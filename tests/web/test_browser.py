@@ -222,6 +222,8 @@ def test_cancel_and_delete_from_the_table(live: Any, page: Any) -> None:
 
 
 def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
+    run = post_run(live, name="narrow-window-run")  # a row for the Runs page (cancelled at once)
+    live.client.post(f"/api/runs/{run['id']}/cancel")
     ctx = browser.new_context(viewport={"width": 420, "height": 800})
     page = ctx.new_page()
     page.goto(f"{live.url}/#/launch")
@@ -242,7 +244,10 @@ def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     page.keyboard.type("0.5")
     shot(page, "launch-narrow")
     page.goto(f"{live.url}/#/runs")
-    page.wait_for_selector("table.runs")
+    page.wait_for_selector("table.runs tr.run")
+    # on a phone the status and progress of every run stay in view (config columns give way)
+    box = page.locator("table.runs tr.run td.prog").first.bounding_box()
+    assert box is not None and box["x"] + box["width"] <= 420, box
     shot(page, "runs-narrow")
     ctx.close()
 

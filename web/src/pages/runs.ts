@@ -31,6 +31,8 @@ const PAGE = 500;
 const OVERSCAN = 12;
 const ROW_H = 44; // px; CSS fixes each row's height (table.runs tr.run), measured after the first draw
 
+/** [sort key, header]; OPTIONAL columns give way on narrow windows (status and progress stay). */
+const OPTIONAL = new Set<SortKey>(["env", "input", "n", "m", "omega", "seed", "started", "duration"]);
 const COLUMNS: [SortKey | null, string][] = [
   [null, ""],
   ["id", "#"],
@@ -79,13 +81,13 @@ function rowHtml(r: Run, index: number, selected: boolean, actionError: string |
     `<td><input type="checkbox" aria-label="select run ${r.id}" ${selected ? "checked" : ""}></td>` +
     `<td class="num">${r.id}</td>` +
     `<td class="name"><a href="#/runs/${r.id}">${esc(r.name)}</a><div class="sub">${esc(r.group)}</div></td>` +
-    `<td>${esc(r.env)}</td><td>${esc(r.input)}</td>` +
-    `<td class="num">${fmtNum(r.n)}</td><td class="num">${fmtNum(r.m)}</td><td class="num">${fmtNum(r.omega)}</td>` +
-    `<td class="num">${r.seed}</td>` +
+    `<td class="opt">${esc(r.env)}</td><td class="opt">${esc(r.input)}</td>` +
+    `<td class="num opt">${fmtNum(r.n)}</td><td class="num opt">${fmtNum(r.m)}</td><td class="num opt">${fmtNum(r.omega)}</td>` +
+    `<td class="num opt">${r.seed}</td>` +
     `<td class="status">${statusBadge(r.status)}${err ? `<div class="run-error" role="alert" title="${esc(r.error ?? err)}">${esc(err)}</div>` : ""}</td>` +
     `<td class="prog">${progressBar(r)}</td>` +
     `<td class="num">${fmtNum(finalLen(r))}</td><td class="num">${fmtPct(finalSuccess(r))}</td>` +
-    `<td>${fmtTime(r.started_at)}</td><td class="num dur">${fmtDuration(duration(r))}</td>` +
+    `<td class="opt">${fmtTime(r.started_at)}</td><td class="num dur opt">${fmtDuration(duration(r))}</td>` +
     `<td class="actions">${actionButtons(r)}</td></tr>`
   );
 }
@@ -129,7 +131,9 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
       <div class="table-wrap">
         <table class="runs" aria-rowcount="1">
           <thead><tr>${COLUMNS.map(([k, label]) =>
-            k ? `<th scope="col" data-sort="${k}"><button type="button">${esc(label)}</button></th>` : `<th scope="col">${esc(label)}</th>`,
+            k
+              ? `<th scope="col" data-sort="${k}"${OPTIONAL.has(k) ? ' class="opt"' : ""}><button type="button">${esc(label)}</button></th>`
+              : `<th scope="col">${esc(label)}</th>`,
           ).join("")}</tr></thead>
           <tbody></tbody>
         </table>
