@@ -359,7 +359,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         f"Machine load average (1 min) at the start: {load_avg:.1f} on {os.cpu_count()} cores.\n\n"
         + markdown_table(table)
     )
-    write_results("web", data, body, title="Web dashboard (issue 7)")
+    # --quick (3 loads, 4 s of streaming) is a smoke run of the benchmark: it never replaces results/web
+    write_results("web_quick" if quick else "web", data, body, title="Web dashboard (issue 7)")
     log.info("web bench: %s", data)
     print(body)  # noqa: T201 - the benchmark's table, printed as the CLI promises
     return data
