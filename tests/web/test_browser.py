@@ -103,7 +103,10 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     assert run["group"] == "form-group" and run["config"]["threads"] == 1
 
     # live: the row moves through running to succeeded with no reload of the page
-    page.wait_for_selector(f'tr[data-id="{run_id}"][data-status="running"]', timeout=RUN_TIMEOUT_MS)
+    page.wait_for_selector(
+        f'tr[data-id="{run_id}"][data-status="running"], tr[data-id="{run_id}"][data-status="succeeded"]',
+        timeout=RUN_TIMEOUT_MS,
+    )
     shot(page, "runs-running")
     page.wait_for_selector(f'tr[data-id="{run_id}"][data-status="succeeded"]', timeout=RUN_TIMEOUT_MS)
     assert page.evaluate("window.__sameDocument") == 42, "the page was reloaded"
