@@ -214,30 +214,47 @@ class PerceptionConfig(Section):
     )
     omega: float = Field(1.0, ge=0.0, le=1000.0, description="Conditioning weight ω (0: none).")
     channels: tuple[int, ...] = Field(
-        (32, 64, 64, 128),
+        (16, 32, 32, 64),
         min_length=1,
         max_length=6,
         description="Encoder conv channels, one stride-2 layer each (the decoder mirrors them); "
         "env.image_size must be divisible by 2**len(channels).",
     )
     kernel: int = Field(3, ge=1, le=7, description="Encoder conv kernel size (odd).")
-    group_norm: bool = Field(False, description="GroupNorm after every hidden conv layer.")
+    group_norm: bool = Field(True, description="GroupNorm after every hidden conv layer.")
+    mean_image: bool = Field(
+        True,
+        description="Normalise by the training frames' mean image: the encoder sees o_t − ō and the "
+        "decoder predicts around ō (the camera is fixed, so what differs is the arm and the goal).",
+    )
     hidden: int = Field(256, ge=4, le=4096, description="Width of the fully connected layer each side.")
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
     )
     spatial_softmax: bool = Field(
         True,
-        description="Add a spatial soft-argmax (expected x/y per channel, Finn et al. [13]) of the "
-        "second-to-last encoder map to the flattened features.",
+        description="Add a spatial soft-argmax (expected x/y per channel, Finn et al. [13]) of one "
+        "encoder map to the flattened features.",
     )
-    epochs: int = Field(30, ge=0, le=10_000, description="Training epochs over the frames.")
+    softmax_level: int = Field(
+        1,
+        ge=0,
+        le=5,
+        description="Encoder layer (0-based) whose map the soft-argmax reads (1: 16×16 at 64 px).",
+    )
+    epochs: int = Field(12, ge=0, le=10_000, description="Training epochs over the frames.")
     batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
-    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
+    lr: float = Field(3e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
     val_fraction: float = Field(
         0.1, ge=0.0, lt=1.0, description="Share of episodes held out to report the per-axis error."
     )
     finetune: bool = Field(False, description="Fine-tune on simulator frames collected during RL.")
+    latent_gp: bool = Field(
+        True,
+        description="Latent-input runs whose input holds s̄ or its perceived copy (gt+perceived; "
+        "perceived with m = 6, ω > 0) also train on GP-imagined episodes (semantic dims imagined, the "
+        "other dims held at a real start frame's encoding); off: simulator episodes only.",
+    )
 
     @field_validator("m")
     @classmethod

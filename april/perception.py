@@ -98,8 +98,8 @@ class AutoEncoder(nn.Module):
             layers += [nn.Conv2d(c_in, c, k, stride=2, padding=pad), _norm(cfg, c), nn.SiLU()]
             c_in = c
         self.enc_conv = nn.Sequential(*layers)
-        # Soft-argmax on the map of the second-to-last layer: finer than the bottom, still cheap.
-        self.kp_level = max(n_down - 2, 0)
+        # Soft-argmax on the map of layer `softmax_level`: fine enough to place a few-pixel goal.
+        self.kp_level = min(cfg.softmax_level, n_down - 1)
         self.keypoints = SpatialSoftArgmax(cfg.channels[self.kp_level]) if cfg.spatial_softmax else None
         flat = cfg.channels[-1] * self.bottom**2 + (
             2 * cfg.channels[self.kp_level] if cfg.spatial_softmax else 0
@@ -117,6 +117,9 @@ class AutoEncoder(nn.Module):
             c_out = 3 if last else rev[i + 1]
             conv = nn.ConvTranspose2d(c + extra, c_out, 4, stride=2, padding=1)
             self.dec_up.append(conv if last else nn.Sequential(conv, _norm(cfg, c_out), nn.SiLU()))
+        # The training frames' mean image (set by train_perception, saved in the state dict): the
+        # encoder sees o_t − ō (what moves: arm and goal), the decoder predicts logits around ō.
+        self.register_buffer("mean_image", torch.full((3, image_size, image_size), 0.5))
 
     def _with_coords(self, x: torch.Tensor) -> torch.Tensor:
         if not self.cfg.coord_channels:
@@ -125,7 +128,7 @@ class AutoEncoder(nn.Module):
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """φ_enc: (B, 3, H, W) in [0, 1] → (B, n)."""
-        h = self._with_coords(x)
+        h = self._with_coords(x - self.mean_image if self.cfg.mean_image else x)
         kp = None
         for i, layer in enumerate(self.enc_conv):
             h = layer(h)
@@ -139,6 +142,8 @@ class AutoEncoder(nn.Module):
         h = self.dec_fc(z).view(z.shape[0], -1, self.bottom, self.bottom)
         for up in self.dec_up:
             h = up(self._with_coords(h))
+        if self.cfg.mean_image:
+            h = h + torch.logit(self.mean_image.clamp(0.01, 0.99))
         return torch.sigmoid(h)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -359,6 +364,7 @@ def train_perception(
         net, s_mean, s_std = init.net, init.s_mean, init.s_std
     else:
         net = AutoEncoder(cfg, frames.shape[1])
+        net.mean_image.copy_(to_tensor(frames[tr[: min(len(tr), 2000)]]).mean(dim=0))
         s_mean = states[tr, :m].mean(axis=0)
         s_std = np.maximum(states[tr, :m].std(axis=0), 1e-3)
     net.to(device)

@@ -36,10 +36,12 @@ import numpy as np
 from april.config import RunConfig
 from april.metrics import (
     FINAL_LEN,
+    FINAL_ORACLE_LEN,
     FINAL_SIM_EPISODES,
     FINAL_SUCCESS,
     FINAL_WALL_S,
     PHASE_EVALUATE,
+    PHASE_EXPLORE,
     PHASE_FIT_PERCEPTION,
     NullSink,
 )
@@ -103,13 +105,13 @@ ROWS: tuple[Row, ...] = (
     Row(3, "reach_obstacle", "perceived", 8, 6, 1.0, 20.83),
 )
 
-# Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows learn from
-# simulator episodes only (the GP cannot help them, see april.variants), so they get more of them.
+# Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows need simulator
+# episodes (the GP imagines only the semantic dims, and nothing at all for ω = 0; see
+# april.variants), so every one of them gets the same extra simulator budget.
 LATENT: dict[str, Any] = {
     "budget.iterations": 40,
-    "budget.sim_per_iter": 8,
-    "budget.max_sim_episodes": 15 + 8 * 40,
-    "budget.updates_per_iter": 20,
+    "budget.sim_per_iter": 4,
+    "budget.max_sim_episodes": 15 + 4 * 40,
 }
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,
@@ -164,7 +166,7 @@ class _PhaseTimer(NullSink):
     def __init__(self, bar: Any, label: str) -> None:
         self.bar, self.label = bar, label
         self.seconds: dict[str, float] = {}
-        self._phase, self._since = "", time.perf_counter()
+        self._phase, self._since, self._shown = "", time.perf_counter(), ""
 
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
         now = time.perf_counter()
@@ -172,7 +174,8 @@ class _PhaseTimer(NullSink):
             self.seconds[self._phase] = self.seconds.get(self._phase, 0.0) + now - self._since
         self._phase, self._since = phase, now
         if self.bar is not None:
-            self.bar.set_postfix_str(f"{self.label} · {phase} {fraction:.0%}", refresh=True)
+            self.bar.set_postfix_str(f"{self.label} · {phase}", refresh=phase != self._shown)
+            self._shown = phase
 
 
 def _evaluate_semantic(
@@ -226,27 +229,32 @@ def run_table(
     bar: Any = None,
 ) -> list[dict[str, Any]]:
     """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS)."""
-    from april.pipeline import run
+    from april.pipeline import EXPLORE_DATA, run
 
     rows = [r for r in ROWS if r.table == table]
     per: dict[Row, list[dict[str, float]]] = {r: [] for r in rows}
+    base_row = next(r for r in rows if r.semantic and r.input == "perceived")
+    order = [base_row] + [r for r in rows if not r.semantic]  # the base run first: its data is reused
     with _workdir(work_dir) as work:
         for seed in range(seeds):
-            base_row = next((r for r in rows if r.semantic and r.input == "perceived"), None)
-            for row in rows:
-                if row.semantic and row is not base_row:
-                    continue
+            explore_s, explore_file = 0.0, None
+            for row in order:
                 cfg = row_config(row, seed, quick, extra)
                 run_dir = work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}"
+                run_dir.mkdir(parents=True, exist_ok=True)
+                if explore_file is not None:  # same env, seed and explore config: same random episodes
+                    shutil.copy(explore_file, run_dir / EXPLORE_DATA)
                 timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
-                final = run(cfg, timer, run_dir, resume=False)
+                final = run(cfg, timer, run_dir, resume=row is not base_row)
                 timer.progress("done", 1.0)
                 final["renders"] = _renders(run_dir)
                 per[row].append(final)
                 if bar is not None:
                     bar.update(1)
                 if row is not base_row:
+                    final[FINAL_WALL_S] += explore_s  # the exploration it reused
                     continue
+                explore_s, explore_file = timer.seconds.get(PHASE_EXPLORE, 0.0), run_dir / EXPLORE_DATA
                 shared = (
                     final[FINAL_WALL_S]
                     - timer.seconds.get(PHASE_FIT_PERCEPTION, 0.0)
@@ -257,6 +265,7 @@ def run_table(
                         res, own = _evaluate_semantic(other, cfg, run_dir, timer)
                         res[FINAL_WALL_S] = shared + own
                         res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
+                        res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
                         res["renders"] = final["renders"] if other.input != "gt" else 0
                         per[other].append(res)
                         if bar is not None:
@@ -289,7 +298,7 @@ def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
         "wall_s": float(np.mean([f[FINAL_WALL_S] for f in finals])),
         "paper": row.paper,
         "ratio": mean / row.paper,
-        "oracle_len": float(np.mean([f.get("final/oracle_len", math.nan) for f in finals])),
+        "oracle_len": float(np.mean([f.get(FINAL_ORACLE_LEN, math.nan) for f in finals])),
         "per_seed": " ".join(f"{v:.2f}" for v in lens),
     }
 

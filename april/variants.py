@@ -20,10 +20,13 @@ What the policy sees, and what it is trained on:
   coordinates; for ``gt+perceived`` dims 3:6 are s̄'s goal. With ω = 0 or m < 6 no input dims
   are known to be the goal, so HER is off (the paper: "no HER possible").
 
-  **The GP does not contribute** to latent-input training (a named choice): it models the gripper
-  only, so an imagined episode has no images and hence no auxiliary latent dims, and it knows
-  nothing of the obstacle, whose encoding is what the auxiliary dims are for; imagined episodes
-  with those dims frozen would teach the policy that the obstacle does not matter.
+  **The GP contributes only where the input holds s̄ or its perceived copy** (``gt+perceived``,
+  and ``perceived`` with m = 6, ω > 0), and only with ``perception.latent_gp`` (default on): an
+  imagined episode starts from the input of a real simulator start frame (its gripper and goal
+  dims), the GP imagines the semantic dims 0:6, and the other dims stay at that start frame's
+  encoding (the GP has no images). The GP knows nothing of the obstacle, so those episodes teach
+  reaching, and only the simulator episodes show what the obstacle does. With ω = 0 (no semantic
+  dims) the GP cannot be used at all.
 """
 
 from __future__ import annotations
@@ -50,13 +53,17 @@ from april.metrics import (
     FINAL_SIM_EPISODES,
     FINAL_SUCCESS,
     FINAL_WALL_S,
+    IMAGINED_STEPS,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
+    PHASE_FIT_GP,
     PHASE_FIT_PERCEPTION,
     PHASE_IMAGINE,
     PHASE_RELABEL,
     PHASE_UPDATE,
     RL_BUFFER_EPISODES,
+    RL_IMAGINED_LEN,
+    RL_IMAGINED_SUCCESS,
     RL_SIM_LEN,
     SIM_EPISODES,
     SIM_RENDERS,
@@ -83,6 +90,38 @@ def latent_her(cfg: RunConfig) -> bool:
     if cfg.input == RLInput.gt_perceived:
         return True
     return cfg.input == RLInput.perceived and cfg.perception.m >= 6 and cfg.perception.omega > 0.0
+
+
+def latent_gp(cfg: RunConfig) -> bool:
+    """Whether GP-imagined episodes can (and may) enter a latent-input run (see the module doc)."""
+    if not (cfg.use_gp and cfg.perception.latent_gp and cfg.budget.imagined_per_iter > 0):
+        return False
+    return latent_her(cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": True, "k": 1})}))
+
+
+def imagine_latent(
+    model_env: Any, policy: Policy, starts: np.ndarray, rng: np.random.Generator
+) -> EpisodeBatch:
+    """GP episodes in input space: dims 0:6 imagined from ``starts`` (B, D), dims 6: held fixed."""
+    n, horizon = len(starts), model_env.max_steps
+    aux = starts[:, 6:]
+    states = np.zeros((n, horizon + 1, starts.shape[1]))
+    actions = np.zeros((n, horizon, 3))
+    rewards = np.zeros((n, horizon))
+    lengths = np.zeros(n, dtype=np.int64)
+    s = model_env.reset(n, rng, starts=starts[:, 0:3], goals=starts[:, 3:6])
+    states[:, 0] = np.concatenate([s, aux], axis=1)
+    for t in range(horizon):
+        active = ~model_env.done
+        if not active.any():
+            break
+        a = np.zeros((n, 3))
+        a[active] = np.clip(policy(states[active, t]), -1.0, 1.0)
+        s, r, _, _, _ = model_env.step(a)
+        actions[active, t], rewards[active, t] = a[active], r[active]
+        lengths[active] += 1
+        states[:, t + 1] = np.concatenate([s, aux], axis=1)
+    return EpisodeBatch(states, actions, rewards, lengths, model_env.terminated.copy(), "gp")
 
 
 def input_dim(cfg: RunConfig) -> int:
@@ -202,10 +241,25 @@ def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> Ep
     return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
 
 
+def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
+    """The run folder's exploration data when it is what this config would collect, else None."""
+    if not path.exists():
+        return None
+    ds = Dataset.load(path)
+    same = (
+        ds.env_config == cfg.env.model_copy(update={"render": True})
+        and ds.n_episodes == cfg.explore.episodes
+        and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
+    )
+    return ds if same else None
+
+
 def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
     """Train and evaluate a latent-input variant (module doc); return the FINAL_* metrics.
 
-    Not resumable (a named limit): a rerun in the same folder starts afresh.
+    Not resumable (a named limit): a rerun in the same folder starts afresh, except that with
+    ``resume`` an ``explore.npz`` already there (e.g. from a run with the same env, seed and explore
+    config) is reused instead of collected again; its renders still count.
     """
     from april.a2c import A2C
     from april.envs import make
@@ -219,6 +273,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         _write_json,
         add_with_her,
         buffer_inputs,
+        fit_gp,
         resolve_device,
         save_checkpoint,
     )
@@ -228,10 +283,15 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         raise ValueError(
             f"input {cfg.input.value!r} with m = n and ω > 0 trains on s̄: use april.pipeline.run"
         )
-    if cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0:
+    if cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0 and not latent_gp(cfg):
         raise ValueError(
-            "budget.sim_per_iter: latent-input variants learn from simulator episodes only (the GP does "
-            "not contribute); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
+            "budget.sim_per_iter: this latent-input variant learns from simulator episodes only (no "
+            "semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
+        )
+    if cfg.perception.finetune:
+        raise ValueError(
+            "perception.finetune: fine-tuning during RL is not available for latent-input runs (it would "
+            "change the meaning of the inputs already in the replay buffer); set it false"
         )
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -253,7 +313,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
 
     # --- explore: random episodes, rendered, with goal-diverse extra frames -----------------------
     sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore.episodes} random episodes (rendered)")
-    ds = collect_random(
+    ds = _reuse_explore(run_dir / EXPLORE_DATA, cfg) if resume else None
+    ds = ds or collect_random(
         cfg.env.model_copy(update={"render": True}),
         cfg.explore.episodes,
         seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
@@ -276,7 +337,13 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     buffer = ReplayBuffer(
         cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
     )
-    add_with_her(buffer, encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps), run_cfg, env, rng)
+    explore_batch = encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps)
+    add_with_her(buffer, explore_batch, run_cfg, env, rng)
+    starts = [explore_batch.states[:, 0]]  # real start inputs, the GP's starting points
+    model_env = None
+    if latent_gp(cfg):
+        sink.progress(PHASE_FIT_GP, 0.25, f"GP on {len(ds)} transitions")
+        model_env = fit_gp(cfg, ds, env, sink, run_dir, device, reuse=False)
     agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
     agent.net.set_normalizer(buffer_inputs(buffer, rng))
 
@@ -286,15 +353,24 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     for it in range(iters):
         step = it + 1
         frac = at + share * it / max(iters, 1)
+        sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
+        if model_env is not None:
+            pool = np.concatenate(starts)
+            pick = pool[rng.integers(0, len(pool), size=cfg.budget.imagined_per_iter)]
+            imagined = imagine_latent(model_env, agent.policy(deterministic=False), pick, rng)
+            counts["imagined_steps"] += int(imagined.lengths.sum())
+            sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
+            sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
+            add_with_her(buffer, imagined, run_cfg, env, rng)
         n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
         if n_sim > 0:
-            sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}: {n_sim} simulator episodes")
             seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
             sim, renders = rollout_inputs(env, agent.policy(deterministic=False), seeds, observe)
             counts["sim_episodes"] += sim.size
             counts["sim_steps"] += int(sim.lengths.sum())
             counts["renders"] += renders
             sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
+            starts.append(sim.states[:, 0])
             sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
             add_with_her(buffer, sim, run_cfg, env, rng)
         sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
@@ -306,6 +382,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
         sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
         sink.metric(SIM_STEPS, counts["sim_steps"], step)
+        sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
         if step % cfg.budget.checkpoint_every == 0:
             save_checkpoint(run_dir, cfg, agent, rng, step, counts, time.perf_counter() - t0)
 
