@@ -246,10 +246,11 @@ def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     assert page.evaluate("document.activeElement.name") == "perception.omega"
     page.keyboard.type("0.5")
     shot(page, "launch-narrow")
+    wait_status(live, run["id"], {"cancelled"}, timeout=60)
     page.goto(f"{live.url}/#/runs")
-    page.wait_for_selector("table.runs tr.run")
+    page.wait_for_selector(f'tr.run[data-id="{run["id"]}"][data-status="cancelled"]')
     # on a phone the status and progress of every run stay in view (config columns give way)
-    box = page.locator("table.runs tr.run td.prog").first.bounding_box()
+    box = page.locator(f'tr.run[data-id="{run["id"]}"] td.prog').bounding_box()
     assert box is not None and box["x"] + box["width"] <= 420, box
     shot(page, "runs-narrow")
     ctx.close()
