@@ -8,7 +8,7 @@ gpytorch ``ExactGP`` with ``batch_shape=[3]`` — with an ARD kernel (RBF or Mat
 the exact marginal likelihood with Adam. Inputs and targets are z-scored per dimension.
 
 Predictions (eq. 8) use a cache built once after fitting, so that a batch of 1,024 queries costs
-about a millisecond: α = (K + σ²I)⁻¹(y − m(X)) for the mean (exact, Cholesky) and an
+about ten milliseconds on two cores (``april bench gp``): α = (K + σ²I)⁻¹(y − m(X)) for the mean (exact, Cholesky) and an
 eigen-decomposition of K + σ²I for the variance, truncated to the leading eigenpairs whose
 dropped share of k*ᵀ(K + σ²I)⁻¹k* at the training points is below ``GPConfig.var_tol`` of the
 noise variance. Truncation can only over-estimate the variance (the dropped terms are ≥ 0). Training

@@ -133,6 +133,8 @@ def test_bad_query_and_unfitted_fail_clearly(synth_gp: GPDynamics) -> None:
         GPDynamics(FAST).predict(np.zeros((1, 3)), np.zeros((1, 3)))
     with pytest.raises(ValueError, match=r"shape \(B, 3\)"):
         synth_gp.predict(np.zeros((2, 3)), np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="only sample and max_std"):
+        synth_gp.replace(kernel="matern52")
 
 
 # --- imagined episodes on the real reach env ------------------------------------------------------

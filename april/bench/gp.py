@@ -20,18 +20,25 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 
-import numpy as np
-import torch
-import typer
+# On a shared, oversubscribed machine OpenMP's default spin-waiting makes two torch threads slower
+# than one (a waiting thread burns the time slice its partner needs). Passive waiting, set before
+# torch loads OpenMP, removes that; the results record the policy in effect.
+_TORCH_PRELOADED = "torch" in sys.modules  # then the policy above came too late to matter
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from april.config import EnvConfig, GPConfig
-from april.dynamics import GPDynamics, LinearDynamics, ModelEnv, gaussian_nlpd, rmse
-from april.envs import make
-from april.envs.dataset import Dataset, collect_random
-from april.envs.policies import oracle_action, random_action
-from april.results import markdown_table, write_results
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import typer  # noqa: E402
+
+from april.config import EnvConfig, GPConfig  # noqa: E402
+from april.dynamics import GPDynamics, LinearDynamics, ModelEnv, gaussian_nlpd, rmse  # noqa: E402
+from april.envs import make  # noqa: E402
+from april.envs.dataset import Dataset, collect_random  # noqa: E402
+from april.envs.policies import oracle_action, random_action  # noqa: E402
+from april.results import markdown_table, write_results  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -154,6 +161,7 @@ def run(quick: bool = False) -> dict:
         "n_test": len(test),
         "kernel": cfg.kernel,
         "train_iters": cfg.train_iters,
+        "fit_points": min(cfg.fit_points, gp.n_train),
         "variance_rank": gp.rank,
         "nlpd": {"gp": gaussian_nlpd(gp, *held), "linear": gaussian_nlpd(lin, *held)},
         "rmse_m": {"gp": rmse(gp, *held), "linear": rmse(lin, *held)},
@@ -172,6 +180,9 @@ def run(quick: bool = False) -> dict:
     out["target_ratio"] = TARGET_RATIO
     out["target_met"] = bool(out["ratio_render_over_batch"] >= TARGET_RATIO)
     out["threads"] = torch.get_num_threads()
+    out["omp_wait_policy"] = (
+        "default (torch loaded first)" if _TORCH_PRELOADED else os.environ["OMP_WAIT_POLICY"]
+    )
     out["load_avg_1m"] = os.getloadavg()[0]
     out["quick"] = quick
 
@@ -241,9 +252,11 @@ def _markdown(o: dict) -> str:
         "met" if o["target_met"] else f"MISSED by {o['target_ratio'] / o['ratio_render_over_batch']:.2f}×"
     )
     return (
-        f"Fit: {o['n_train']} transitions, {o['kernel']} ARD kernel, {o['train_iters']} Adam steps: "
-        f"{o['fit_s']:.1f} s (variance cache rank {o['variance_rank']}).\n\n"
-        f"## Step cost ({o['threads']} torch threads, 1-min load average {o['load_avg_1m']:.1f})\n\n"
+        f"Fit: {o['n_train']} transitions, {o['kernel']} ARD kernel, {o['train_iters']} Adam steps on the "
+        f"marginal likelihood of {o['fit_points']} of them, posterior on all: {o['fit_s']:.1f} s "
+        f"(variance cache rank {o['variance_rank']}).\n\n"
+        f"## Step cost ({o['threads']} torch threads, OMP_WAIT_POLICY {o['omp_wait_policy']}, "
+        f"1-min load average {o['load_avg_1m']:.1f})\n\n"
         "Median ms per episode-step over alternating blocks of each kind (the same load for all).\n\n"
         + markdown_table(cost)
         + f"\nTarget (a)/(d) ≥ {o['target_ratio']:.0f}: **{verdict}** "
