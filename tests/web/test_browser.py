@@ -124,16 +124,18 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     page.wait_for_selector("figure.chart canvas")
     page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
     keys = live.client.get(f"/api/runs/{run_id}/metric-keys").json()
+    wanted = {k for k in keys if not k.startswith("final/")}
+    page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length >= {len(wanted)}")
     charted = page.eval_on_selector_all("figure.chart[data-key]", "els => els.map(e => e.dataset.key)")
-    assert set(charted) == {k for k in keys if not k.startswith("final/")}, (charted, keys)
+    assert set(charted) == wanted, (charted, keys)
     assert page.locator(".finals table").inner_text().count("final/") >= 2
     assert page.locator(".run-title .badge").inner_text() == "succeeded"
     assert '"iterations": 2' in page.locator("pre.config").text_content()
     page.locator(".episodes table tbody tr").first.wait_for()
     # smoothing and the wall-time axis redraw every chart
     page.select_option("select.xaxis", "wall")
+    page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
     page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
-    assert page.locator("figure.chart").count() == len(charted)
     shot(page, "run")
 
 

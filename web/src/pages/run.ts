@@ -16,6 +16,8 @@ import { subscribe } from "../sse";
 import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run } from "../types";
 
 const IMAGE = /\.(png|jpe?g|gif|webp)$/i;
+/** New uPlot charts built per frame; the rest follow on the next frames. */
+const NEW_CHARTS_PER_FRAME = 3;
 
 export function mountRun(root: HTMLElement, route: Route): () => void {
   const id = route.id as number;
@@ -140,6 +142,8 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
     const wanted = new Set(secs.flatMap(([, ks]) => ks));
     for (const [k, c] of charts) if (!wanted.has(k)) (c.destroy(), charts.delete(k));
     const dirty = new Set(all ? wanted : store.takeDirty());
+    let created = 0;
+    let more = false;
     if (all) store.takeDirty();
     for (const [prefix, ks] of secs) {
       let sec = box.querySelector<HTMLElement>(`section[data-prefix="${CSS.escape(prefix)}"]`);
@@ -153,10 +157,16 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       const grid = sec.querySelector(".charts") as HTMLElement;
       for (const k of ks) {
         const isNew = !charts.has(k);
+        if (isNew && created >= NEW_CHARTS_PER_FRAME) {
+          more = true; // the rest next frame: a dozen new charts at once would block input
+          continue;
+        }
         chartFor(k, grid);
+        if (isNew) created++;
         if (isNew || dirty.has(k)) updateChart(k);
       }
     }
+    if (more) requestAnimationFrame(() => drawCharts());
     for (const sec of box.querySelectorAll<HTMLElement>("section[data-prefix]"))
       if (!secs.some(([p]) => p === sec.dataset.prefix)) sec.remove();
     root.dataset.points = String([...charts.values()].reduce((a, c) => a + c.points(), 0));
