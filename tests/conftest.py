@@ -1,11 +1,8 @@
 """Shared fixtures. Every test runs on 1 torch thread: the machine has 2 cores and rendering needs one."""
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import pytest  # noqa: E402
-import torch  # noqa: E402
+import april  # noqa: F401, I001  (first: sets MUJOCO_GL and OMP_WAIT_POLICY before mujoco/torch load)
+import pytest
+import torch
 
 torch.set_num_threads(1)
 
