@@ -113,8 +113,11 @@ def run(quick: bool = False) -> dict[str, Any]:
     ]
     load = os.getloadavg()[0]
     log.info("bench agent: %d runs, 2 at a time (load average %.1f)", len(jobs), load)
+    results: dict[str, dict[str, float]] = {}
     with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
-        results = dict(pool.map(_one, jobs))
+        for label, final in pool.map(_one, jobs):
+            results[label] = final
+            log.warning("bench agent: %s done: %s", label, {k: round(v, 3) for k, v in final.items()})
     per_row = {row: [results[f"{row}#{s}"] for s in seeds] for row in rows}
     episodes = QUICK["budget"]["eval_episodes"] if quick else 100
     out: dict[str, Any] = {"quick": quick, "eval_episodes": episodes, "load_average_1min_at_start": load}
@@ -125,7 +128,10 @@ def run(quick: bool = False) -> dict[str, Any]:
         for name in ABLATIONS
     }
     out["targets"] = _targets(out)
+    out["load_average_1min_at_end"] = os.getloadavg()[0]
     body = _markdown(out)
+    import torch  # noqa: F401  (so that the results' machine line names the torch build)
+
     write_results("gt_agent", out, body, title="Ground-truth-state agent (A2C + GP + HER)")
     typer.echo(body)
     return out
