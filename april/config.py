@@ -188,7 +188,13 @@ class A2CConfig(Section):
 class ReplayConfig(Section):
     """FIFO episode replay buffer Ω (paper §3.1)."""
 
-    capacity: int = Field(20_000, ge=1, le=10_000_000, description="M: episodes kept (oldest forgotten).")
+    capacity: int = Field(
+        20_000,
+        ge=1,
+        le=10_000_000,
+        description="M: episodes kept, oldest forgotten first. 20,000 holds ~16 iterations of 256 imagined "
+        "episodes with their 4 HER copies each; a buffer of 2 iterations learned slower and less stably.",
+    )
     failure_tail: bool = Field(
         True,
         description="Unsuccessful episodes add the discounted tail of the −1 rewards they would keep "
@@ -200,9 +206,15 @@ class ReplayConfig(Section):
 class HERConfig(Section):
     """Hindsight experience replay (paper §3.1.1)."""
 
-    enabled: bool = Field(True, description="Add relabelled copies of every stored episode.")
-    k: int = Field(4, ge=0, le=64, description="Relabelled copies per episode.")
-    strategy: Literal["future"] = Field("future", description="Goal choice: states achieved later.")
+    enabled: bool = Field(
+        True, description="Add relabelled copies of every stored episode (simulator and imagined alike)."
+    )
+    k: int = Field(
+        4, ge=0, le=64, description="Relabelled copies per episode (4, as HER's k = 4 future goals)."
+    )
+    strategy: Literal["future"] = Field(
+        "future", description="Goal choice: the achieved position of a later step i ~ U{1..j} of the episode."
+    )
 
 
 class PerceptionConfig(Section):
@@ -271,12 +283,25 @@ class BudgetConfig(Section):
     iterations: int = Field(
         40, ge=0, le=100_000, description="Outer RL iterations (imagine → relabel → update)."
     )
-    imagined_per_iter: int = Field(256, ge=0, le=65_536, description="GP episodes imagined per iteration.")
-    sim_per_iter: int = Field(0, ge=0, le=1000, description="Simulator episodes per iteration.")
+    imagined_per_iter: int = Field(
+        256,
+        ge=0,
+        le=65_536,
+        description="GP episodes imagined per iteration, with the current stochastic policy.",
+    )
+    sim_per_iter: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="Simulator episodes per iteration (policy samples) while `max_sim_episodes` allows; 0: the "
+        "15 exploration episodes are the whole simulator budget, as in the paper.",
+    )
     max_sim_episodes: int = Field(
         15, ge=0, le=100_000, description="Cap on simulator training episodes (exploration included)."
     )
-    updates_per_iter: int = Field(40, ge=0, le=100_000, description="Gradient updates per iteration.")
+    updates_per_iter: int = Field(
+        40, ge=0, le=100_000, description="Gradient updates per iteration (40 × 40 = 1,600 in a default run)."
+    )
     eval_episodes: int = Field(100, ge=1, le=10_000, description="Fixed, seeded test episodes.")
     eval_seed: int = Field(10_000, ge=0, description="Seed of the first test episode.")
     eval_deterministic: bool = Field(True, description="Test with the policy mean (not samples).")

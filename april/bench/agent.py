@@ -117,7 +117,9 @@ def run(quick: bool = False) -> dict[str, Any]:
     with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
         for label, final in pool.map(_one, jobs):
             results[label] = final
-            log.warning("bench agent: %s done: %s", label, {k: round(v, 3) for k, v in final.items()})
+            typer.echo(
+                f"bench agent: {label} done: { ({k: round(v, 3) for k, v in final.items()}) }", err=True
+            )
     per_row = {row: [results[f"{row}#{s}"] for s in seeds] for row in rows}
     episodes = QUICK["budget"]["eval_episodes"] if quick else 100
     out: dict[str, Any] = {"quick": quick, "eval_episodes": episodes, "load_average_1min_at_start": load}
