@@ -121,6 +121,8 @@ def imagine_latent(
         actions[active, t], rewards[active, t] = a[active], r[active]
         lengths[active] += 1
         states[:, t + 1] = np.concatenate([s, aux], axis=1)
+    filled = int(lengths.max()) if n else 0
+    states[:, filled + 1 :] = states[:, filled : filled + 1]  # padding repeats the last state
     return EpisodeBatch(states, actions, rewards, lengths, model_env.terminated.copy(), "gp")
 
 

@@ -1,0 +1,81 @@
+"""The RL input variants: which inputs train on latents, where HER and the GP apply, imagined latents."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from april.config import EnvConfig, GPConfig, load_config
+from april.dynamics import GPDynamics, ModelEnv
+from april.envs import make
+from april.envs.dataset import collect_random
+from april.replay import her_relabel
+from april.variants import imagine_latent, input_dim, latent_gp, latent_her, uses_latent_policy
+
+
+def _cfg(inp: str, n: int, m: int, omega: float, **extra: object):
+    return load_config(
+        overrides={"input": inp, "perception.n": n, "perception.m": m, "perception.omega": omega, **extra}
+    )
+
+
+@pytest.mark.parametrize(
+    ("inp", "n", "m", "omega", "latent", "her", "gp", "dim"),
+    [
+        ("gt", 6, 6, 1.0, False, False, False, 6),
+        ("perceived", 6, 6, 1.0, False, True, True, 6),  # trained on s̄ by the pipeline
+        ("perceived", 6, 6, 0.0, True, False, False, 6),  # no conditioning: nothing to relabel
+        ("perceived", 6, 0, 0.0, True, False, False, 6),
+        ("perceived", 16, 0, 0.0, True, False, False, 16),
+        ("perceived", 8, 6, 1.0, True, True, True, 8),
+        ("perceived", 8, 3, 1.0, True, False, False, 8),  # the goal is not among the semantic dims
+        ("gt+perceived", 6, 0, 0.0, True, True, True, 12),
+    ],
+)
+def test_variant_table(
+    inp: str, n: int, m: int, omega: float, latent: bool, her: bool, gp: bool, dim: int
+) -> None:
+    cfg = _cfg(inp, n, m, omega)
+    assert uses_latent_policy(cfg) is latent
+    if inp != "gt":
+        assert latent_her(cfg) is her
+        assert latent_gp(cfg) is gp
+    assert input_dim(cfg) == dim
+    assert latent_her(_cfg(inp, n, m, omega, **{"her.enabled": False})) is False
+    assert latent_gp(_cfg(inp, n, m, omega, **{"perception.latent_gp": False})) is False
+
+
+def test_imagined_latents_keep_aux_dims_and_relabel_goal_dims() -> None:
+    torch.set_num_threads(1)
+    env_cfg = EnvConfig(render=False)
+    ds = collect_random(env_cfg, episodes=3, seed=0)
+    gp = GPDynamics.from_dataset(ds, GPConfig(train_iters=30))
+    env = make(env_cfg)
+    try:
+        model_env = ModelEnv(gp, env)
+        rng = np.random.default_rng(0)
+        goals = np.stack([env.sample_goal(rng) for _ in range(5)])
+        aux = rng.normal(size=(5, 2))
+        starts = np.concatenate([np.tile(env.initial_gripper_pos, (5, 1)), goals, aux], axis=1)
+
+        def toward_goal(x: np.ndarray) -> np.ndarray:
+            assert x.shape[1] == 8
+            d = x[:, 3:6] - x[:, 0:3]
+            return d / np.maximum(np.abs(d).max(axis=1, keepdims=True), 0.05)
+
+        batch = imagine_latent(model_env, toward_goal, starts, rng)
+        assert batch.states.shape == (5, env.cfg.max_steps + 1, 8) and batch.source == "gp"
+        np.testing.assert_array_equal(
+            batch.states[:, :, 6:], np.repeat(aux[:, None], env.cfg.max_steps + 1, 1)
+        )
+        np.testing.assert_allclose(
+            batch.states[:, :, 3:6], np.repeat(goals[:, None], env.cfg.max_steps + 1, 1)
+        )
+        assert batch.success.mean() >= 0.8  # straight to the goal through the GP
+        assert np.all(batch.lengths[batch.success] <= 10)
+        her = her_relabel(batch, 2, rng, env.compute_reward, env.is_success)
+        np.testing.assert_array_equal(her.states[:, :, 6:], np.repeat(batch.states[:, :, 6:], 2, axis=0))
+        assert her.success.all()
+    finally:
+        env.close()
