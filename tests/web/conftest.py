@@ -46,6 +46,11 @@ def npm_ready() -> str | None:
 @pytest.fixture(scope="session")
 def web_dist() -> Path:
     """web/dist, rebuilt when any source is newer than the build."""
+    return ensure_web_dist()
+
+
+def ensure_web_dist() -> Path:
+    """web/dist, rebuilt (``npm run build``) when any source is newer than the build."""
     why = npm_ready()
     if why:
         pytest.fail(why)

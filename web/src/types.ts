@@ -59,6 +59,14 @@ export interface EpisodeSummary {
   trajectory?: Record<string, unknown> | null;
 }
 
+/** GET /api/viewer: where the 3-D viewer is (``url``), or why it is not running. */
+export interface ViewerInfo {
+  available: boolean;
+  port: number | null;
+  url: string | null;
+  reason: string | null;
+}
+
 export interface ArtifactInfo {
   name: string;
   size: number;

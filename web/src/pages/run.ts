@@ -1,7 +1,8 @@
 /**
  * Run page: one run's config, status, error and log tail; live charts of every metric it reports
  * (smoothing; x by step or wall time); final figures; the reconstructions grid; the episode list.
- * Live through /api/runs/{id}/events. The 3-D viewer's container (#viewer) is left for the viewer.
+ * Live through /api/runs/{id}/events. The 3-D viewer (viser, `GET /api/viewer`) is embedded in
+ * #viewer at this run; an episode row's "view" button opens it at that episode (docs/viewer.md).
  */
 
 import { type ApiError, del, get, post, withQuery } from "../api";
@@ -13,7 +14,7 @@ import type { Route } from "../router";
 import { duration, mergeEvent } from "../runs_model";
 import { confirmDialog, errorBox, progressBar, runErrorBox, statusBadge } from "../shared";
 import { subscribe } from "../sse";
-import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run } from "../types";
+import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run, type ViewerInfo } from "../types";
 
 const IMAGE = /\.(png|jpe?g|gif|webp)$/i;
 /** New uPlot charts built per frame; the rest follow on the next frames. */
@@ -27,6 +28,8 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   let smoothing = Number(localStorage.getItem("april.smoothing") ?? "0");
   let xAxis: "step" | "wall" = (localStorage.getItem("april.xaxis") as "step" | "wall") ?? "step";
   let closed = false;
+  let viewerUrl: string | null = null;
+  let viewerEpisode: number | undefined;
 
   root.innerHTML = `
     <section class="page run-page">
@@ -36,7 +39,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       </div>
       <div class="run-status"></div>
       <div class="action-error"></div>
-      <section class="viewer-slot" id="viewer" aria-label="3-D viewer" hidden></section>
+      <section class="viewer-slot" id="viewer" aria-labelledby="h-viewer"><h2 id="h-viewer">3-D viewer</h2><div class="viewer-body"><p class="empty">loading…</p></div></section>
       <div class="run-grid">
         <section class="metrics" aria-labelledby="h-metrics">
           <div class="section-head">
@@ -221,9 +224,13 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       const eps = await get<EpisodeSummary[] | { data: EpisodeSummary[] }>(`/api/runs/${id}/episodes?limit=500`);
       const list = Array.isArray(eps) ? eps : eps.data;
       $(".episodes").innerHTML = list.length
-        ? `<div class="table-wrap short"><table class="compact"><thead><tr><th scope="col">phase</th><th scope="col">#</th><th scope="col">length</th><th scope="col">success</th></tr></thead><tbody>` +
+        ? `<div class="table-wrap short"><table class="compact"><thead><tr><th scope="col">phase</th><th scope="col">#</th><th scope="col">length</th><th scope="col">success</th><th scope="col"><span class="sr-only">3-D viewer</span></th></tr></thead><tbody>` +
           list
-            .map((e) => `<tr><td>${esc(e.phase)}</td><td class="num">${e.index}</td><td class="num">${e.length}</td><td>${e.success ? "✓" : "✗"}</td></tr>`)
+            .map(
+              (e) =>
+                `<tr data-episode="${e.id}"${e.id === viewerEpisode ? ' class="selected"' : ""}><td>${esc(e.phase)}</td><td class="num">${e.index}</td><td class="num">${e.length}</td><td>${e.success ? "✓" : "✗"}</td>` +
+                `<td><button type="button" class="small" data-view-episode="${e.id}" ${viewerUrl ? "" : "disabled"} title="open episode ${e.id} in the 3-D viewer">view</button></td></tr>`,
+            )
             .join("") +
           `</tbody></table></div><p class="sub">${list.length} episode${list.length === 1 ? "" : "s"}</p>`
         : `<p class="empty">none yet</p>`;
@@ -245,6 +252,39 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
         : `<p class="empty">none yet</p>`;
     } catch (e) {
       $(".artifacts").innerHTML = errorBox(`artifacts: ${(e as ApiError).message}`);
+    }
+  }
+
+  /** The viewer's iframe at this run (and ``episode``), or the reason it is unavailable. */
+  function showViewer(episode?: number): void {
+    const body = $(".viewer-body");
+    if (!viewerUrl) return;
+    const src = `${viewerUrl}/?run=${id}` + (episode === undefined ? "" : `&episode=${episode}`);
+    let frame = body.querySelector<HTMLIFrameElement>("iframe");
+    if (!frame) {
+      body.innerHTML = `<iframe class="viewer-frame" title="3-D viewer of run ${id}" allow="fullscreen"></iframe>`;
+      frame = body.querySelector("iframe") as HTMLIFrameElement;
+    }
+    frame.src = src;
+    viewerEpisode = episode;
+    frame.dataset.episode = episode === undefined ? "" : String(episode);
+    for (const tr of root.querySelectorAll<HTMLElement>("tr[data-episode]"))
+      tr.classList.toggle("selected", tr.dataset.episode === String(episode));
+  }
+
+  async function loadViewer(): Promise<void> {
+    const body = $(".viewer-body");
+    try {
+      const v = await get<ViewerInfo>("/api/viewer");
+      if (!v.available || !v.url) {
+        body.innerHTML = `<p class="empty viewer-unavailable">The 3-D viewer is unavailable: ${esc(v.reason ?? "the server did not say why")}.</p>`;
+        return;
+      }
+      viewerUrl = v.url.replace(/\/+$/, "");
+      showViewer();
+      for (const b of root.querySelectorAll<HTMLButtonElement>("button[data-view-episode]")) b.disabled = false;
+    } catch (e) {
+      body.innerHTML = errorBox(`3-D viewer: ${(e as ApiError).message}`);
     }
   }
 
@@ -284,6 +324,13 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
     else if (ev.kind === "artifact") refreshArtifacts();
   });
 
+  root.addEventListener("click", (e) => {
+    const b = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-view-episode]");
+    if (!b) return;
+    showViewer(Number(b.dataset.viewEpisode));
+    $("#viewer").scrollIntoView({ block: "nearest" });
+  });
+
   root.addEventListener("click", async (e) => {
     const btn = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-act]");
     if (!btn || !run) return;
@@ -319,6 +366,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   void loadEpisodes();
   void loadArtifacts();
   void loadLog();
+  void loadViewer();
   return () => {
     closed = true;
     unsubscribe();
