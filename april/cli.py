@@ -29,6 +29,7 @@ BENCHES: dict[str, str] = {
     "envs": "april.bench.envs:run",
     "gp": "april.bench.gp:run",
     "agent": "april.bench.agent:run",
+    "perception": "april.bench.perception:run",
     "server": "server.bench:run",
     "viewer": "server.viewer.bench:run",
     "web": "server.webbench:run",

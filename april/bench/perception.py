@@ -1,0 +1,103 @@
+"""`april bench perception`: how well the default auto-encoder perceives s̄ (issue 5's figures to beat).
+
+Trains the default :class:`~april.config.PerceptionConfig` (n = m = 6, ω = 1) on the default
+exploration data (15 random `reach` episodes, goal re-placed ``explore.goal_resamples`` times per
+step) and reports the mean absolute error per axis, in metres, on
+
+- ``test``: 10 fresh random episodes (other reset seeds) with their own goals, the frames a policy
+  sees at test time, and
+- ``val``: the episodes ``train_perception`` held out (goal re-renders included).
+
+The issue's reference (a CNN regressor, 3 minutes of CPU, goal re-placed per frame): gripper
+0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``test_err_m`` / ``val_err_m`` (x, y, z, gx, gy, gz),
+``loss_recon``, ``loss_cond``, ``fit_s``, ``frames``, ``renders``, ``load_avg_1m``.
+Writes results/perception.json and results/perception.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+import typer
+
+from april.config import EnvConfig, ExploreConfig, PerceptionConfig
+from april.metrics import SEMANTIC_NAMES
+from april.results import markdown_table, write_results
+
+log = logging.getLogger(__name__)
+REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    """Collect, train, measure; print the table and write results/perception.{json,md}."""
+    from april.envs.dataset import collect_random
+    from april.perception import evaluate_perception, train_perception
+    from april.variants import perception_groups
+
+    torch.set_num_threads(2)
+    load = os.getloadavg()[0]
+    explore = ExploreConfig()
+    cfg = PerceptionConfig(epochs=2) if quick else PerceptionConfig()
+    episodes = 3 if quick else explore.episodes
+    t = time.perf_counter()
+    ds = collect_random(EnvConfig(), episodes, seed=1_000_000, goal_resamples=explore.goal_resamples)
+    test = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
+    collect_s = time.perf_counter() - t
+    frames, states = ds.perception_frames()
+    with tempfile.TemporaryDirectory() as tmp:
+        model, report = train_perception(
+            frames, states, cfg, seed=0, groups=perception_groups(ds), out_dir=tmp
+        )
+        grid = Path(tmp) / "reconstructions.png"
+        out_png = Path(__file__).resolve().parents[2] / "results" / "perception_reconstructions.png"
+        if not quick:
+            out_png.parent.mkdir(parents=True, exist_ok=True)
+            out_png.write_bytes(grid.read_bytes())
+    test_err = evaluate_perception(model, test.images, test.states)
+    data = {
+        "test_err_m": test_err,
+        "val_err_m": report.get("err_m", {}),
+        "loss_recon": report["loss_recon"],
+        "loss_cond": report["loss_cond"],
+        "fit_s": report["fit_s"],
+        "collect_s": collect_s,
+        "frames": int(len(frames)),
+        "train_frames": report["train_frames"],
+        "renders": int(ds.renders),
+        "test_frames": int(len(test.images)),
+        "load_avg_1m": load,
+        "config": cfg.model_dump(mode="json"),
+        "quick": quick,
+    }
+    rows = [
+        {
+            "axis": k,
+            "test error (cm)": 100 * test_err.get(k, float("nan")),
+            "held-out error (cm)": 100 * data["val_err_m"].get(k, float("nan")),
+            "issue's reference (cm)": REFERENCE_CM[k],
+            "beats reference": "yes" if 100 * test_err.get(k, 1e9) <= REFERENCE_CM[k] else "NO",
+        }
+        for k in SEMANTIC_NAMES
+    ]
+    body = (
+        f"Default PerceptionConfig (n = m = 6, ω = 1), {data['train_frames']} training frames from "
+        f"{episodes} random episodes with {explore.goal_resamples} goal re-renders per step "
+        f"({data['renders']} renders), tested on {data['test_frames']} frames of fresh episodes.\n\n"
+        + markdown_table(rows)
+        + f"\nFit: {data['fit_s']:.0f} s on 2 threads (1-minute load average at the start: {load:.1f}; "
+        f"the machine is shared). Final L_r {data['loss_recon']:.4f}, L_c {data['loss_cond']:.4f}.\n"
+        + (
+            "\nReconstructions (input | reconstruction): `results/perception_reconstructions.png`.\n"
+            if not quick
+            else "\nQUICK smoke budget, not a result.\n"
+        )
+    )
+    write_results("perception_quick" if quick else "perception", data, body, title="Perception accuracy")
+    typer.echo(markdown_table(rows))
+    return data
