@@ -12,10 +12,14 @@ Departures from the paper, each a config field (:class:`april.config.PerceptionC
 - The semantic targets are normalised per dim (training mean and std); the normaliser is saved
   with the model, and :meth:`PerceptionModel.encode` / :meth:`PerceptionModel.decode` speak metres.
   With m < 6, the first m components of s̄ condition the first m latent dims.
-- The encoder sees two coordinate channels (CoordConv) and, by default, ends in a spatial
-  soft-argmax (Finn et al., the paper's [13]) beside the flattened features: both make small
-  objects (the goal sphere covers a few pixels) easy to place.
-- The decoder also gets coordinate channels at every resolution.
+- Architecture (the paper gives none): stride-2 conv layers ``channels`` with GroupNorm and SiLU,
+  two coordinate channels (CoordConv) at the input, and a spatial soft-argmax (Finn et al., the
+  paper's [13]) of the 16×16 map beside the flattened bottom features, then an MLP to ℝⁿ. The
+  decoder mirrors it with transposed convs and coordinate channels at every level.
+- Images are normalised by the training frames' mean image ō (the camera is fixed): the encoder
+  sees o_t − ō, the decoder predicts logits around ō. Together with the soft-argmax this is what
+  places the goal sphere (a few pixels) to about 2 cm (``april bench perception``).
+- Adam with a one-cycle learning-rate schedule.
 """
 
 from __future__ import annotations
