@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -423,7 +424,9 @@ def write_table(
         "",
         f"Total wall time: {total_s:.0f} s. `sim_episodes` counts training episodes in the simulator "
         "(exploration included, evaluation not); `renders` counts every rendered frame (goal re-renders "
-        "for perception data included).",
+        "for perception data included). 1-minute load average when the table was written: "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (the machine is shared; wall times "
+        "grow with it).",
     ]
     jpath, mpath = write_results(
         name,
