@@ -1,5 +1,9 @@
 """The comparison table: finished runs grouped by (env, RL input, n, m, ω), aggregated over seeds.
 
+Asked for several groups at once, the key is (group, env, RL input, n, m, ω): the same setting in
+two groups stays two rows, each tagged with its ``group`` (groups in the order asked). Asked for one
+group, every row carries that group; asked for ids or everything, rows span groups (``group`` null).
+
 Each row holds mean, std and count of every final metric (the dict ``april.pipeline.run``
 returned), plus the paper's number where the row is one of the paper's
 (:data:`server.presets.PAPER`). The std is the sample standard deviation (ddof=1) over seeds, 0 for
@@ -32,8 +36,9 @@ class Stat(BaseModel):
 
 
 class CompareRow(BaseModel):
-    """One (env, input, n, m, ω) setting: its runs, seeds and aggregated final metrics."""
+    """One (env, input, n, m, ω) setting (of one group): its runs, seeds and aggregated final metrics."""
 
+    group: str | None = None
     env: str
     input: str
     n: int | None
@@ -60,22 +65,34 @@ def _stat(values: list[float]) -> Stat:
     return Stat(mean=mean, std=std, count=n)
 
 
-def compare(session: Session, *, group: str | None = None, ids: Sequence[int] = ()) -> CompareTable:
-    """Aggregate the succeeded runs of a group (or the given ids; all if neither)."""
+def compare(
+    session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = (), group: str | None = None
+) -> CompareTable:
+    """Aggregate the succeeded runs of ``groups`` (or the given ids; all if neither); module doc."""
+    wanted = list(dict.fromkeys([*groups, *([group] if group is not None else [])]))
     q = select(Run).where(Run.status == RunStatus.succeeded)
-    if group is not None:
-        q = q.where(Run.group == group)
+    if wanted:
+        q = q.where(col(Run.group).in_(wanted))
     if ids:
         q = q.where(col(Run.id).in_(list(ids)))
-    grouped: dict[RowKey, list[Run]] = {}
+    grouped: dict[tuple[str | None, RowKey], list[Run]] = {}
     for run in session.exec(q.order_by(col(Run.id))):
-        grouped.setdefault(row_key(run.env, run.input, run.n, run.m, run.omega), []).append(run)
+        tag = run.group if wanted else None
+        grouped.setdefault((tag, row_key(run.env, run.input, run.n, run.m, run.omega)), []).append(run)
     paper_order = {k: i for i, k in enumerate(PAPER)}
-    keys = sorted(grouped, key=lambda k: (paper_order.get(k, len(paper_order)), json.dumps(k)))
+    group_order = {g: i for i, g in enumerate(wanted)}
+    keys = sorted(
+        grouped,
+        key=lambda gk: (
+            group_order.get(gk[0], 0),
+            paper_order.get(gk[1], len(paper_order)),
+            json.dumps(gk[1]),
+        ),
+    )
     rows: list[CompareRow] = []
     names: set[str] = set()
-    for key in keys:
-        runs = grouped[key]
+    for tag, key in keys:
+        runs = grouped[(tag, key)]
         finals = [json.loads(r.final) if r.final else {} for r in runs]
         metric_names = sorted({k for f in finals for k in f})
         names.update(metric_names)
@@ -85,7 +102,7 @@ def compare(session: Session, *, group: str | None = None, ids: Sequence[int] = 
         env, inp, n, m, w = key
         rows.append(
             CompareRow(
-                env=env, input=inp, n=n, m=m, omega=w,
+                group=tag, env=env, input=inp, n=n, m=m, omega=w,
                 runs=[int(r.id or 0) for r in runs], seeds=sorted(r.seed for r in runs),
                 metrics=stats, paper_table=table, paper_avg_len=paper,
             )
@@ -95,15 +112,15 @@ def compare(session: Session, *, group: str | None = None, ids: Sequence[int] = 
 
 
 def to_csv(table: CompareTable) -> str:
-    """The same table as CSV: one column per metric's mean, std and count."""
+    """The same table as CSV (``group`` first): one column per metric's mean, std and count."""
     out = io.StringIO()
     w = csv.writer(out)
-    head = ["env", "input", "n", "m", "omega", "runs", "seeds", "paper_table", "paper_avg_len"]
+    head = ["group", "env", "input", "n", "m", "omega", "runs", "seeds", "paper_table", "paper_avg_len"]
     for k in table.metrics:
         head += [f"{k}_mean", f"{k}_std", f"{k}_count"]
     w.writerow(head)
     for r in table.rows:
-        line: list[Any] = [r.env, r.input, r.n, r.m, r.omega, " ".join(map(str, r.runs)),
+        line: list[Any] = [r.group, r.env, r.input, r.n, r.m, r.omega, " ".join(map(str, r.runs)),
                            " ".join(map(str, r.seeds)), r.paper_table, r.paper_avg_len]  # fmt: skip
         for k in table.metrics:
             s = r.metrics.get(k)

@@ -174,21 +174,53 @@ def list_runs_json(
     descending: bool = True,
     offset: int = 0,
     limit: int = 50,
+    config: bool = True,
     **filters: Any,
 ) -> str:
     """:func:`list_runs` as the JSON text of a :class:`~server.models.RunsPublic`, built without
-    ORM objects: the stored config and final JSON are spliced in as they are."""
+    ORM objects: the stored config and final JSON are spliced in as they are (``config`` null in
+    every item when ``config`` is False: most of a long list's bytes)."""
     conds = _run_conditions(**filters)
     count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
     table = Run.__table__  # type: ignore[attr-defined]
-    cols = [table.c[c] for c in _PUBLIC_COLUMNS] + [table.c.final, table.c.config]
+    cols = [table.c[c] for c in _PUBLIC_COLUMNS] + [table.c.final]
+    if config:
+        cols.append(table.c.config)
     rows = session.connection().execute(_page(select(*cols).where(*conds), sort, descending, offset, limit))
     items = []
     for row in rows:
-        *values, final, config = row
+        values, final = row[: len(_PUBLIC_COLUMNS)], row[len(_PUBLIC_COLUMNS)]
+        stored = row[-1] if config else "null"
         head = json.dumps({k: _json_value(v) for k, v in zip(_PUBLIC_COLUMNS, values, strict=True)})
-        items.append(f'{head[:-1]},"final":{final or "null"},"config":{config}}}')
+        items.append(f'{head[:-1]},"final":{final or "null"},"config":{stored}}}')
     return f'{{"data":[{",".join(items)}],"count":{int(count)}}}'
+
+
+def list_groups(session: Session) -> list[dict[str, Any]]:
+    """Every non-empty run group with its run count and counts by status, by name."""
+    rows = session.exec(
+        select(Run.group, Run.status, func.count())
+        .where(Run.group != "")
+        .group_by(col(Run.group), col(Run.status))
+    )
+    groups: dict[str, dict[str, Any]] = {}
+    for name, status, count in rows:
+        g = groups.setdefault(name, {"group": name, "count": 0, "by_status": {}})
+        g["count"] += int(count)
+        g["by_status"][str(status)] = int(count)
+    return [groups[k] for k in sorted(groups)]
+
+
+def split_groups(session: Session, items: Iterable[str]) -> list[str]:
+    """Group names from repeated ``group`` parameters; an item with commas is a comma list unless a
+    group has exactly that name."""
+    out: list[str] = []
+    for item in items:
+        if "," in item and session.exec(select(Run.id).where(Run.group == item).limit(1)).first() is None:
+            out += [g.strip() for g in item.split(",") if g.strip()]
+        elif item:
+            out.append(item)
+    return list(dict.fromkeys(out))
 
 
 def claim_next_run(session: Session, *, executor: str) -> Run | None:

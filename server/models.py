@@ -90,7 +90,9 @@ class RunPublic(RunBase):
     attempts: int
     cancel_requested: bool
     final: dict[str, float | None] | None
-    config: dict[str, Any]
+    config: dict[str, Any] | None = Field(
+        description="The run's RunConfig; null in lists asked for with config=false."
+    )
 
     @field_validator("final", "config", mode="before")
     @classmethod

@@ -186,15 +186,20 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     page.wait_for_function("Number(document.getElementById('app').dataset.curvePoints || 0) > 0")
     shot(page, "compare")
 
-    # the server's CSV for each group
-    for group, run in (("cmp-a", a), ("cmp-b", b)):
-        with page.expect_download() as dl:
-            page.click(f'a.csv:has-text("{group}")')
-        content = open(dl.value.path(), encoding="utf-8").read()
-        table = list(csv.DictReader(io.StringIO(content)))
-        assert len(table) == 1, content
-        assert table[0]["runs"] == str(run["id"]) and table[0]["env"] == "reach"
-        assert 1 <= float(table[0]["final/avg_len_mean"]) <= 50
+    # the groups picker lists both groups from GET /api/groups
+    picker = page.locator(".group-list").inner_text()
+    assert "cmp-a" in picker and "cmp-b" in picker
+
+    # the server's one CSV for both groups: a row per group, with a group column
+    with page.expect_download() as dl:
+        page.click('a.csv:has-text("cmp-a + cmp-b")')
+    content = open(dl.value.path(), encoding="utf-8").read()
+    table = list(csv.DictReader(io.StringIO(content)))
+    assert [(t["group"], t["runs"], t["env"]) for t in table] == [
+        ("cmp-a", str(a["id"]), "reach"),
+        ("cmp-b", str(b["id"]), "reach"),
+    ], content
+    assert all(1 <= float(t["final/avg_len_mean"]) <= 50 for t in table)
 
     # the perceived run's page shows its reconstructions grid (input | reconstruction)
     page.goto(f"{live.url}/#/runs/{b['id']}")

@@ -1,6 +1,6 @@
 /**
  * The Compare page's table handling: rows of GET /api/compare (one per (env, RL input, n, m, ω),
- * aggregated over seeds), tagged with the group they were asked for, our/paper ratio, sorting.
+ * aggregated over seeds; per group when several are asked for), our/paper ratio, sorting.
  */
 
 import { FINAL_LEN, FINAL_SUCCESS } from "./runs_model";
@@ -79,13 +79,12 @@ export function sortRows(rows: CompareRow[], key: CompareKey | null, desc: boole
     .map(([, , r]) => r);
 }
 
-/** Merge per-group tables into one, each row tagged with its group. */
-export function mergeTables(parts: [string, CompareTable][]): CompareTable {
-  const rows: CompareRow[] = [];
-  const metrics: string[] = [];
-  for (const [group, t] of parts) {
-    for (const r of t.rows) rows.push({ ...r, group: r.group ?? group });
-    for (const m of t.metrics) if (!metrics.includes(m)) metrics.push(m);
-  }
-  return { rows, metrics };
+/** GET /api/compare for these groups (one repeated `group` each: rows stay per group) or run ids. */
+export function compareUrl(groups: string[], ids: number[] | string[] = [], format?: "csv"): string {
+  const sp = new URLSearchParams();
+  if (ids.length) sp.set("ids", ids.join(","));
+  else for (const g of groups) sp.append("group", g);
+  if (format) sp.set("format", format);
+  const q = sp.toString();
+  return q ? `/api/compare?${q}` : "/api/compare";
 }

@@ -121,7 +121,8 @@ export function matches(r: Run, f: RunFilter): boolean {
   if (f.n && r.n !== Number(f.n)) return false;
   if (f.m && r.m !== Number(f.m)) return false;
   if (f.omega && (r.omega === null || Math.abs(r.omega - Number(f.omega)) > 1e-9)) return false;
-  if (f.param) {
+  if (f.param && r.config) {
+    // a list item without its config (config=false) passed the server's param filter; configs never change
     const p = parseParam(f.param);
     if (p && JSON.stringify(getPath(r.config, p[0])) !== JSON.stringify(p[1])) return false;
   }

@@ -27,7 +27,15 @@ export interface Run {
   attempts: number;
   cancel_requested: boolean;
   final: Record<string, number> | null;
-  config: Record<string, unknown>;
+  /** null in lists asked for with `config=false` (the Runs page's list) */
+  config: Record<string, unknown> | null;
+}
+
+/** GET /api/groups: one run group with its run counts. */
+export interface GroupInfo {
+  group: string;
+  count: number;
+  by_status: Record<string, number>;
 }
 
 export interface RunsPage {

@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { type CompareRow, mergeTables, ratio, rowId, sortRows } from "../src/compare_model";
+import { type CompareRow, compareUrl, ratio, rowId, sortRows } from "../src/compare_model";
 
 function row(over: Partial<CompareRow>): CompareRow {
   return {
@@ -22,12 +22,15 @@ describe("compare rows", () => {
     expect(sortRows([a, b, c], null, false)).toEqual([a, b, c]);
   });
   it("keeps the same setting from two groups as two rows", () => {
-    const t = mergeTables([
-      ["g1", { rows: [a], metrics: ["final/avg_len"] }],
-      ["g2", { rows: [a], metrics: ["final/avg_len", "final/success"] }],
-    ]);
-    expect(t.rows.map((r) => r.group)).toEqual(["g1", "g2"]);
-    expect(new Set(t.rows.map(rowId)).size).toBe(2);
-    expect(t.metrics).toEqual(["final/avg_len", "final/success"]);
+    const g1 = { ...a, group: "g1" };
+    const g2 = { ...a, group: "g2" };
+    expect(new Set([g1, g2].map(rowId)).size).toBe(2);
+    expect(sortRows([g2, g1], "group", false).map((r) => r.group)).toEqual(["g1", "g2"]);
+  });
+  it("asks the server once for several groups (repeated group), or for ids", () => {
+    expect(compareUrl(["sweep A", "b,c"])).toBe("/api/compare?group=sweep+A&group=b%2Cc");
+    expect(compareUrl(["a", "b"], [], "csv")).toBe("/api/compare?group=a&group=b&format=csv");
+    expect(compareUrl(["a"], [3, 4])).toBe("/api/compare?ids=3%2C4");
+    expect(compareUrl([])).toBe("/api/compare");
   });
 });

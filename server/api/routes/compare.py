@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import PlainTextResponse, Response
 
+from server import crud
 from server.api.deps import SessionDep
 from server.compare import CompareTable, compare, to_csv
 
@@ -16,13 +17,19 @@ router = APIRouter(prefix="/compare", tags=["compare"])
 @router.get("", response_model=CompareTable)
 def read_compare(
     session: SessionDep,
-    group: str | None = None,
+    group: Annotated[
+        list[str], Query(description="Groups to compare (repeat or comma-separate); rows stay per group.")
+    ] = [],  # noqa: B006
     ids: Annotated[list[str], Query(description="Run ids (repeat or comma-separate).")] = [],  # noqa: B006
     format: Literal["json", "csv"] = "json",
 ) -> Response | CompareTable:
-    """Succeeded runs of a group (or ids) aggregated per setting, beside the paper's figures."""
-    wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
-    table = compare(session, group=group, ids=wanted)
+    """Succeeded runs of groups (or ids) aggregated per setting, beside the paper's figures."""
+    try:
+        wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
+    except ValueError:
+        raise HTTPException(422, detail=f"ids {ids!r}: expected run ids, e.g. ids=3,4") from None
+    groups = crud.split_groups(session, group)
+    table = compare(session, groups=groups, ids=wanted)
     if format == "csv":
         return PlainTextResponse(
             to_csv(table),

@@ -45,6 +45,9 @@ def list_runs(
     order: Literal["asc", "desc"] = "desc",
     offset: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+    config: Annotated[
+        bool, Query(description="Include each run's config (false: null, a much smaller list).")
+    ] = True,
 ) -> Response:
     """A filtered, sorted page of runs and the total matching."""
     params = {}
@@ -59,7 +62,7 @@ def list_runs(
     body = crud.list_runs_json(
         session, status=[str(s) for s in status], env=env, input=input, group=group, n=n, m=m,
         omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
-        offset=offset, limit=limit,
+        offset=offset, limit=limit, config=config,
     )  # fmt: skip
     return Response(body, media_type="application/json")  # RunsPublic, built as text in crud
 

@@ -95,3 +95,62 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     rows = list(csv.DictReader(io.StringIO(r.text)))
     assert len(rows) == 3 and float(rows[0][f"{FINAL_LEN}_mean"]) == 5.0 and rows[0]["paper_avg_len"] == "3.1"
     assert json.loads(json.dumps(table))  # plain JSON
+
+
+def test_compare_several_groups_keeps_rows_per_group_in_json_and_csv(live: Live) -> None:
+    a = [
+        _finished(live, RunConfig(group="a", seed=s), {FINAL_LEN: 3.0 + s, FINAL_SUCCESS: 1.0})
+        for s in (0, 1)
+    ]
+    b = [
+        _finished(live, RunConfig(group="b", seed=s), {FINAL_LEN: 10.0 + s, FINAL_SUCCESS: 0.5})
+        for s in (0, 1)
+    ]
+    pb = _finished(
+        live,
+        RunConfig.model_validate({"group": "b", "input": "perceived", "perception": {"n": 6, "m": 6}}),
+        {FINAL_LEN: 15.0, FINAL_SUCCESS: 0.2},
+    )
+    c = _finished(live, RunConfig(group="c"), {FINAL_LEN: 1.0, FINAL_SUCCESS: 1.0})  # not asked for
+    for params in ([("group", "b"), ("group", "a")], {"group": "b,a"}):
+        table = live.client.get("/api/compare", params=params).json()
+        # the same (env, input, n, m, ω) in two groups: two rows, each tagged, in the order asked
+        got = [(r["group"], r["input"], r["runs"]) for r in table["rows"]]
+        assert got == [("b", "gt", b), ("b", "perceived", [pb]), ("a", "gt", a)], got
+        means = [r["metrics"][FINAL_LEN]["mean"] for r in table["rows"]]
+        assert means == [10.5, 15.0, 3.5]
+    one = live.client.get("/api/compare", params={"group": "a"}).json()["rows"]
+    assert [(r["group"], r["runs"]) for r in one] == [("a", a)]
+    everything = live.client.get("/api/compare").json()["rows"]
+    assert [(r["group"], r["runs"]) for r in everything] == [(None, sorted([*a, *b, c])), (None, [pb])]
+    r = live.client.get("/api/compare", params=[("group", "a"), ("group", "b"), ("format", "csv")])
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv")
+    rows = list(csv.DictReader(io.StringIO(r.text)))
+    assert next(csv.reader(io.StringIO(r.text)))[0] == "group"
+    assert [(x["group"], x["input"], float(x[f"{FINAL_LEN}_mean"])) for x in rows] == [
+        ("a", "gt", 3.5), ("b", "gt", 10.5), ("b", "perceived", 15.0)
+    ]  # fmt: skip
+    assert live.client.get("/api/compare", params={"ids": "x"}).status_code == 422
+
+
+def test_a_group_named_with_a_comma_is_one_group(live: Live) -> None:
+    x = _finished(live, RunConfig(group="x,y", seed=0), {FINAL_LEN: 4.0})
+    _finished(live, RunConfig(group="x", seed=0), {FINAL_LEN: 9.0})
+    rows = live.client.get("/api/compare", params={"group": "x,y"}).json()["rows"]
+    assert [(r["group"], r["runs"]) for r in rows] == [("x,y", [x])]
+
+
+def test_groups_lists_names_with_counts_by_status(live: Live) -> None:
+    _finished(live, RunConfig(group="sweepA", seed=0), {FINAL_LEN: 4.0})
+    _finished(live, RunConfig(group="sweepA", seed=1), {FINAL_LEN: 5.0})
+    assert live.client.post("/api/runs", json={"group": "sweepA", "seed": 2}).status_code == 201
+    assert (
+        live.client.post("/api/sweeps", json={"group": "sweepB", "grid": {"seed": [0, 1, 2]}}).status_code
+        == 201
+    )
+    assert live.client.post("/api/runs", json={"name": "ungrouped"}).status_code == 201
+    got = live.client.get("/api/groups").json()
+    assert got == [
+        {"group": "sweepA", "count": 3, "by_status": {"queued": 1, "succeeded": 2}},
+        {"group": "sweepB", "count": 3, "by_status": {"queued": 3}},
+    ]

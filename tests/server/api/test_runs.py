@@ -79,6 +79,15 @@ def test_listed_runs_equal_their_detail(live: Live) -> None:
         assert listed[run["id"]] == live.client.get(f"/api/runs/{run['id']}").json()
     assert listed[b["id"]]["final"] == {"final/avg_len": 4.5, "final/success": None}
     assert listed[b["id"]]["finished_at"].endswith("Z") and listed[a["id"]]["finished_at"] is None
+    # config=false: the same items with config null (the Runs table's 500-run list), far fewer bytes
+    full = live.client.get("/api/runs")
+    lean = live.client.get("/api/runs", params={"config": "false"})
+    assert lean.status_code == 200 and lean.json()["count"] == 2
+    for item in lean.json()["data"]:
+        assert item["config"] is None
+        assert item == {**listed[item["id"]], "config": None}
+    assert len(lean.content) < len(full.content) / 2
+    assert live.client.get("/api/runs", params={"config": "nope"}).status_code == 422
 
 
 def test_unknown_ids_are_404(live: Live) -> None:

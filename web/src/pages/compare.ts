@@ -1,7 +1,7 @@
 /**
- * Compare page: GET /api/compare per chosen group (or for the ids selected on the Runs page):
- * rows by (env, RL input, n, m, ω) with mean ± std over seeds and count, the paper's figure and
- * our/paper ratio; sortable; the server's CSV per group; overlaid learning curves of the selected
+ * Compare page: one GET /api/compare for the chosen groups (from GET /api/groups) or for the ids
+ * selected on the Runs page: rows by (group, env, RL input, n, m, ω) with mean ± std over seeds and
+ * count, the paper's figure and our/paper ratio; sortable; the server's CSV; overlaid curves of the selected
  * rows (mean over the row's runs with a ±1 std band).
  */
 
@@ -10,7 +10,7 @@ import { Chart, type LineSpec, PALETTE } from "../chart";
 import {
   type CompareKey,
   type CompareTable,
-  mergeTables,
+  compareUrl,
   ratio,
   rowId,
   rowLabel,
@@ -22,7 +22,7 @@ import { type Route, setQuery } from "../router";
 import { FINAL_LEN, FINAL_SUCCESS } from "../runs_model";
 import { align, meanStd, type Series } from "../series";
 import { errorBox } from "../shared";
-import type { MetricsPage, RunsPage } from "../types";
+import type { GroupInfo, MetricsPage } from "../types";
 
 const CURVE_KEYS = ["eval/avg_len", "eval/success", "rl/imagined_len", "rl/loss", "perception/loss", "gp/rmse_m"];
 const MAX_CURVES = 8;
@@ -110,24 +110,24 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
   }
 
   function csvLinks(): void {
-    const links = ids.length
-      ? [[`ids ${ids.join(",")}`, withQuery("/api/compare", { ids: ids.join(","), format: "csv" })]]
-      : groups.length
-        ? groups.map((g) => [g, withQuery("/api/compare", { group: g, format: "csv" })])
-        : [["all runs", "/api/compare?format=csv"]];
-    $(".csv-links").innerHTML = links
-      .map(([label, href]) => `<a class="button csv" href="${esc(href)}" download="compare-${esc(label.replace(/[^\w.-]+/g, "_"))}.csv">CSV: ${esc(label)}</a>`)
-      .join("");
+    const label = ids.length ? `ids ${ids.join(",")}` : groups.length ? groups.join(" + ") : "all runs";
+    const href = compareUrl(groups, ids, "csv");
+    $(".csv-links").innerHTML =
+      `<a class="button csv" href="${esc(href)}" download="compare-${esc(label.replace(/[^\w.-]+/g, "_"))}.csv">CSV: ${esc(label)}</a>`;
   }
 
   async function loadGroups(): Promise<void> {
     try {
-      // the distinct groups, from the newest 1000 runs (GET /api/runs has no group listing)
-      const page = await get<RunsPage>("/api/runs?limit=1000&sort=id&order=desc");
-      const all = [...new Set(page.data.map((r) => r.group).filter(Boolean))].sort();
+      const listed = await get<GroupInfo[]>("/api/groups");
+      const all = listed.map((g) => g.group);
+      const counts = new Map(listed.map((g) => [g.group, g]));
       for (const g of groups) if (!all.includes(g)) all.push(g);
+      const note = (g: string) => {
+        const c = counts.get(g);
+        return c ? ` <span class="sub">${c.by_status.succeeded ?? 0}/${c.count} succeeded</span>` : "";
+      };
       $(".group-list").innerHTML = all.length
-        ? all.map((g) => `<label><input type="checkbox" name="group" value="${esc(g)}" ${groups.includes(g) ? "checked" : ""}> ${esc(g)}</label>`).join("")
+        ? all.map((g) => `<label><input type="checkbox" name="group" value="${esc(g)}" ${groups.includes(g) ? "checked" : ""}> ${esc(g)}${note(g)}</label>`).join("")
         : `<p class="empty">no groups yet (runs launched with a group name or as a sweep appear here)</p>`;
     } catch (e) {
       $(".group-list").innerHTML = errorBox(`groups: ${(e as ApiError).message}`);
@@ -138,12 +138,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
     const my = ++gen;
     $(".compare-error").innerHTML = "";
     try {
-      if (ids.length) table = await get<CompareTable>(withQuery("/api/compare", { ids: ids.join(",") }));
-      else if (groups.length)
-        table = mergeTables(
-          await Promise.all(groups.map(async (g) => [g, await get<CompareTable>(withQuery("/api/compare", { group: g }))] as [string, CompareTable])),
-        );
-      else table = await get<CompareTable>("/api/compare");
+      table = await get<CompareTable>(compareUrl(groups, ids));
       if (my !== gen) return;
       chosen.clear();
       for (const r of table.rows.slice(0, MAX_CURVES)) chosen.add(rowId(r));

@@ -244,6 +244,7 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
       order: serverSort && !sort.desc ? "asc" : "desc",
       limit: PAGE,
       offset: append ? runs.size : 0,
+      config: "false", // the table never shows configs: most of a 500-run list's bytes
     });
     try {
       const t0 = performance.now();
