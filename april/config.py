@@ -331,7 +331,13 @@ class RunConfig(Section):
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Master seed.")
     input: RLInput = Field(RLInput.gt, description="Policy input at test time.")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Torch device.")
-    threads: int = Field(2, ge=1, le=256, description="torch.set_num_threads for this run.")
+    threads: int = Field(
+        1,
+        ge=1,
+        le=256,
+        description="torch.set_num_threads for this run. 1 by default: on 2 cores the renderer and the "
+        "dashboard need the other, and 2 threads on a busy machine were 5× slower (docs/design.md).",
+    )
     env: EnvConfig = EnvConfig()
     explore: ExploreConfig = ExploreConfig()
     gp: GPConfig = GPConfig()
