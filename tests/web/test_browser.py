@@ -257,7 +257,14 @@ def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     page.goto(f"{live.url}/#/runs")
     page.wait_for_selector(f'tr.run[data-id="{run["id"]}"][data-status="cancelled"]')
     # on a phone the status and progress of every run stay in view (config columns give way)
-    box = page.locator(f'tr.run[data-id="{run["id"]}"] td.prog').bounding_box()
+    prog = page.locator(f'tr.run[data-id="{run["id"]}"] td.prog')
+    box = None
+    for _ in range(20):  # a live redraw may replace the row between two looks
+        prog.wait_for(state="visible")
+        box = prog.bounding_box()
+        if box is not None:
+            break
+        time.sleep(0.1)
     assert box is not None and box["x"] + box["width"] <= 420, box
     shot(page, "runs-narrow")
     ctx.close()
