@@ -26,7 +26,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -228,14 +228,21 @@ def run_table(
     extra: dict[str, Any] | None = None,
     work_dir: Path | None = None,
     bar: Any = None,
+    on_update: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS)."""
+    """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS).
+
+    ``on_update`` gets the rows so far after every finished run (rows not run yet have ``seeds`` 0),
+    so a run that is stopped early still leaves its figures behind.
+    """
     from april.pipeline import EXPLORE_DATA, run
 
     rows = [r for r in ROWS if r.table == table]
     per: dict[Row, list[dict[str, float]]] = {r: [] for r in rows}
     base_row = next(r for r in rows if r.semantic and r.input == "perceived")
-    order = [base_row] + [r for r in rows if not r.semantic]  # the base run first: its data is reused
+    # The base run first (its exploration data is reused), then the partially semantic rows.
+    latent = sorted((r for r in rows if not r.semantic), key=lambda r: (r.input != "perceived", -(r.m or 0)))
+    order = [base_row, *latent]
     with _workdir(work_dir) as work:
         for seed in range(seeds):
             explore_s, explore_file = 0.0, None
@@ -254,6 +261,8 @@ def run_table(
                     bar.update(1)
                 if row is not base_row:
                     final[FINAL_WALL_S] += explore_s  # the exploration it reused
+                    if on_update is not None:
+                        on_update([_summarise(r, per[r]) for r in rows])
                     continue
                 explore_s, explore_file = timer.seconds.get(PHASE_EXPLORE, 0.0), run_dir / EXPLORE_DATA
                 shared = (
@@ -271,6 +280,8 @@ def run_table(
                         per[other].append(res)
                         if bar is not None:
                             bar.update(1)
+                if on_update is not None:
+                    on_update([_summarise(r, per[r]) for r in rows])
     return [_summarise(r, per[r]) for r in rows]
 
 
@@ -282,6 +293,18 @@ def _renders(run_dir: Path) -> int:
 
 
 def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
+    if not finals:  # not run yet
+        finals = [
+            {
+                FINAL_LEN: math.nan,
+                FINAL_SUCCESS: math.nan,
+                FINAL_SIM_EPISODES: math.nan,
+                FINAL_WALL_S: math.nan,
+            }
+        ]
+        empty = True
+    else:
+        empty = False
     lens = np.array([f[FINAL_LEN] for f in finals])
     mean = float(lens.mean())
     return {
@@ -290,7 +313,7 @@ def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
         "n": row.n,
         "m": row.m,
         "omega": row.omega,
-        "seeds": len(finals),
+        "seeds": 0 if empty else len(finals),
         "mean_len": mean,
         "std_len": float(lens.std()),
         "success": float(np.mean([f[FINAL_SUCCESS] for f in finals])),
@@ -388,7 +411,13 @@ def write_table(
         for r in rows:
             w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
     env = "reach" if table == 2 else "reach_obstacle"
+    done = sum(r["seeds"] for r in rows)
     body = [
+        *(
+            [f"**INCOMPLETE**: {done} of {len(rows) * seeds} row-seeds done when this was written.", ""]
+            if done < len(rows) * seeds
+            else []
+        ),
         f"Average episode length on `{env}` (actions to success, 50 on failure; lower is better), "
         f"mean ± std over {seeds} seed(s){' — QUICK smoke budget, not a result' if quick else ''}.",
         "",
@@ -462,8 +491,18 @@ def main(
     with tqdm(total=total, desc="reproduce", unit="row-seed", dynamic_ncols=True) as bar:
         for t in tables:
             t0 = time.perf_counter()
+
+            def partial(rows: list[dict[str, Any]], t: int = t, t0: float = t0) -> None:
+                write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
+
             rows = run_table(
-                t, seeds, quick, extra=extra, work_dir=work_dir / f"table{t}" if work_dir else None, bar=bar
+                t,
+                seeds,
+                quick,
+                extra=extra,
+                work_dir=work_dir / f"table{t}" if work_dir else None,
+                bar=bar,
+                on_update=partial,
             )
             write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
             out[t] = rows
