@@ -1,6 +1,8 @@
 # The dashboard plus a Ray head and workers: `docker compose up --scale ray-worker=4`.
 # The dashboard binds 0.0.0.0 inside its container, so every route but /api/health needs
-# APRIL_TOKEN (set it in the environment or an .env file beside this file).
+# APRIL_TOKEN (set it in the environment or an .env file beside this file). The 3-D viewer
+# (viser, no auth of its own) binds the container's loopback only; browsers reach it through the
+# dashboard's port at /viewer/, behind the same token (docs/viewer.md). So 8000 is the one port.
 services:
   dashboard:
     build: .
@@ -14,7 +16,6 @@ services:
       APRIL_TOKEN: ${APRIL_TOKEN:?set APRIL_TOKEN to protect the dashboard}
     ports:
       - "127.0.0.1:8000:8000"
-      - "127.0.0.1:8080:8080"
     volumes:
       - april-data:/data
     depends_on:

@@ -21,6 +21,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 
+from server import viewer_proxy
 from server.api.main import api_router
 from server.auth import TokenMiddleware
 from server.db import init_db, make_engine
@@ -106,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = make_engine(settings.database_url)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.include_router(api_router)
+    app.include_router(viewer_proxy.router)  # before the web UI's catch-all mount at /
     if settings.token:
         app.add_middleware(TokenMiddleware, token=settings.token)
     # CORS outermost (added last), so preflights are answered before the token check.
@@ -130,7 +132,7 @@ class AprilServer(uvicorn.Server):
         log.info("API docs:            %s/api/docs", base)
         log.info("database:            %s", settings.database_url)
         viewer = getattr(app.state, "viewer", None)
-        log.info("3-D viewer:          %s", f"http://{settings.host}:{viewer.port}" if viewer else
+        log.info("3-D viewer:          %s", f"{base}/viewer/ (proxied; viser on 127.0.0.1:{viewer.port})" if viewer else
                  f"unavailable ({getattr(app.state, 'viewer_reason', 'not started')})")  # fmt: skip
         if not app.state.web:
             log.info("web UI not built (no %s/index.html): run `make web`", settings.web_dist)

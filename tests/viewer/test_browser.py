@@ -105,7 +105,7 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     run = demo.perceived_run
     first, second = demo.episodes[run][:2]
     info = httpx.get(f"{dashboard.url}/api/viewer").json()
-    assert info["available"], info
+    assert info["available"] and info["url"] == f"{dashboard.url}/viewer", info  # proxied, same origin
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))

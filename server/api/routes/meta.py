@@ -25,11 +25,16 @@ class Health(BaseModel):
 
 
 class ViewerInfo(BaseModel):
-    """Where the 3-D viewer listens (``available`` false with the reason when it does not)."""
+    """Where the 3-D viewer is (``available`` false with the reason when it is not running).
+
+    ``url`` is the viewer through the dashboard's own port (``/viewer``, same origin and token as
+    the page; see server/viewer_proxy.py): embed ``{url}/?run=<id>&episode=<id>``. ``port`` and
+    ``direct_url`` are viser's own loopback address, reachable only from this machine."""
 
     available: bool
     port: int | None = None
     url: str | None = None
+    direct_url: str | None = None
     reason: str | None = None
 
 
@@ -62,9 +67,10 @@ def list_presets() -> list[Preset]:
 
 @router.get("/viewer")
 def viewer(request: Request) -> ViewerInfo:
-    """The viser viewer's port and URL, or why it is not running."""
+    """The viewer's URL through this server (and viser's loopback port), or why it is not running."""
     handle = getattr(request.app.state, "viewer", None)
     if handle is None:
         return ViewerInfo(available=False, reason=getattr(request.app.state, "viewer_reason", "not started"))
-    host = request.url.hostname or "127.0.0.1"
-    return ViewerInfo(available=True, port=handle.port, url=f"http://{host}:{handle.port}")
+    base = str(request.base_url).rstrip("/")  # the host and port the caller reached us on
+    return ViewerInfo(available=True, port=handle.port, url=f"{base}/viewer",
+                      direct_url=f"http://127.0.0.1:{handle.port}")  # fmt: skip

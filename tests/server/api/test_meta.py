@@ -25,6 +25,7 @@ def test_health_schema_and_viewer_info(live: Live) -> None:
         "available": False,
         "port": None,
         "url": None,
+        "direct_url": None,
         "reason": "disabled (APRIL_VIEWER=false)",
     }
     paths = live.client.get("/api/openapi.json").json()["paths"]
