@@ -260,7 +260,11 @@ class PerceptionConfig(Section):
     val_fraction: float = Field(
         0.1, ge=0.0, lt=1.0, description="Share of episodes held out to report the per-axis error."
     )
-    finetune: bool = Field(False, description="Fine-tune on simulator frames collected during RL.")
+    finetune: bool = Field(
+        False,
+        description="Fine-tune on simulator frames collected during RL (§3.2). Not implemented yet: "
+        "true is refused when a run starts; the network is fitted on the exploration frames.",
+    )
     latent_gp: bool = Field(
         True,
         description="Latent-input runs whose input holds s̄ or its perceived copy (gt+perceived; "

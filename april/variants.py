@@ -175,6 +175,11 @@ def fit_perception_phase(
 
     With ``reuse`` (a resumed run) the run folder's ``perception.pt`` is loaded instead of refitted.
     """
+    if cfg.perception.finetune:
+        raise ValueError(
+            "perception.finetune: fine-tuning on the frames of RL simulator episodes is not implemented "
+            "yet (the auto-encoder is fitted on the exploration frames); set it false"
+        )
     path = Path(run_dir) / ARTIFACT_MODEL
     if reuse and path.exists():
         model = PerceptionModel.load(path, device=device)
@@ -292,8 +297,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         )
     if cfg.perception.finetune:
         raise ValueError(
-            "perception.finetune: fine-tuning during RL is not available for latent-input runs (it would "
-            "change the meaning of the inputs already in the replay buffer); set it false"
+            "perception.finetune: not implemented yet; for latent-input runs it would also change the "
+            "meaning of the inputs already in the replay buffer; set it false"
         )
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
