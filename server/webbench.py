@@ -322,6 +322,9 @@ def run(quick: bool = False) -> dict[str, Any]:
             assert srv.db_url == db_url
             browser = launch_chromium(p)
             times = measure_load(browser, srv.url, ids, loads)
+            list_url = f"{srv.url}/api/runs?sort=id&order=desc&limit={rows}"
+            list_bytes = len(httpx.get(f"{list_url}&config=false", timeout=30).content)  # the page's list
+            list_bytes_config = len(httpx.get(list_url, timeout=30).content)
             streaming_ids = [ids[-1], ids[-2]]
             start_running(db_url, streaming_ids)
             streaming = measure_streaming(browser, srv, streaming_ids, seconds)
@@ -336,12 +339,16 @@ def run(quick: bool = False) -> dict[str, Any]:
         "loads": loads,
         "browser": f"{CHROMIUM} (headless), 1280x800",
         "machine_load_avg_1m": round(load_avg, 2),
+        "list_500_runs_bytes": list_bytes,
+        "list_500_runs_bytes_with_config": list_bytes_config,
         **streaming,
     }
     ok = "met" if data["load_500_runs_ms"] < 1000 else f"MISSED by {data['load_500_runs_ms'] - 1000:.0f} ms"
     table = [
         {"figure": "load_500_runs_ms (median)", "value": data["load_500_runs_ms"], "target": "< 1000", "status": ok},
         {"figure": "load p95 / max (ms)", "value": f"{data['load_500_runs_ms_p95']:.0f} / {data['load_500_runs_ms_max']:.0f}"},
+        {"figure": "the page's 500-run list, config=false / with configs (KiB)",
+         "value": f"{list_bytes / 1024:.0f} / {list_bytes_config / 1024:.0f}"},
         {"figure": "frame gap p50 / p95 / max while 2 runs stream (ms)",
          "value": f"{data['streaming_frame_gap_p50_ms']:.0f} / {data['streaming_frame_gap_p95_ms']:.0f} / "
                   f"{data['streaming_frame_gap_max_ms']:.0f}"},

@@ -7,7 +7,9 @@ people looking at different runs do not fight. Runs, episodes and artifacts are 
 
 ## Telling the viewer what to show (the web page's side)
 
-Open (or embed in an iframe) ``http://<host>:<viewer port>/?run=<run id>&episode=<episode id>``:
+Open (or embed in an iframe) ``<GET /api/viewer's url>/?run=<run id>&episode=<episode id>``, i.e.
+``http://<dashboard>/viewer/?run=…`` through the dashboard's proxy (``server/viewer_proxy.py``), or
+``http://127.0.0.1:<viewer port>/?run=…`` on the server's own machine:
 ``run`` is the run's id (``RunPublic.id``), ``episode`` optionally the episode's row id
 (``EpisodePublic.id``). Without ``episode`` the run's first test episode is shown; without
 ``run``, the newest run. The viewer port is ``ViewerHandle.port`` (read back, since viser moves

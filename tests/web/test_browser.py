@@ -132,6 +132,12 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     assert page.locator(".run-title .badge").inner_text() == "succeeded"
     assert '"iterations": 2' in page.locator("pre.config").text_content()
     page.locator(".episodes table tbody tr").first.wait_for()
+    # this server runs without the viewer (APRIL_VIEWER=false): the viewer section says why
+    note = page.locator("#viewer .viewer-unavailable")
+    note.wait_for()
+    assert "unavailable" in note.inner_text() and "APRIL_VIEWER=false" in note.inner_text()
+    assert page.locator("#viewer iframe").count() == 0
+    assert page.locator(".episodes button[data-view-episode]").first.is_disabled()
     # smoothing and the wall-time axis redraw every chart
     page.select_option("select.xaxis", "wall")
     page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
