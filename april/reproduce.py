@@ -229,6 +229,7 @@ def run_table(
     work_dir: Path | None = None,
     bar: Any = None,
     on_update: Callable[[list[dict[str, Any]]], None] | None = None,
+    keep_dir: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS).
 
@@ -255,6 +256,8 @@ def run_table(
                 timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
                 final = run(cfg, timer, run_dir, resume=row is not base_row)
                 timer.progress("done", 1.0)
+                if keep_dir is not None and seed == 0:
+                    _keep_reconstructions(run_dir, keep_dir, table, row)
                 final["renders"] = _renders(run_dir)
                 per[row].append(final)
                 if bar is not None:
@@ -273,6 +276,8 @@ def run_table(
                 for other in rows:
                     if other.semantic and other is not base_row:
                         res, own = _evaluate_semantic(other, cfg, run_dir, timer)
+                        if keep_dir is not None and seed == 0 and other.input != "gt":
+                            _keep_reconstructions(run_dir / f"omega{other.omega}", keep_dir, table, other)
                         res[FINAL_WALL_S] = shared + own
                         res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
                         res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
@@ -283,6 +288,15 @@ def run_table(
                 if on_update is not None:
                     on_update([_summarise(r, per[r]) for r in rows])
     return [_summarise(r, per[r]) for r in rows]
+
+
+def _keep_reconstructions(run_dir: Path, keep_dir: Path, table: int, row: Row) -> None:
+    """Seed 0's reconstructions grid (input | reconstruction, the paper's Fig. 3 / Fig. 5) into results/."""
+    src = run_dir / "reconstructions.png"
+    if src.exists():
+        keep_dir.mkdir(parents=True, exist_ok=True)
+        name = f"table{table}_reconstructions_{row.input}_n{row.n}_m{row.m}_w{row.omega}.png"
+        shutil.copy(src, keep_dir / name.replace("+", "_"))
 
 
 def _renders(run_dir: Path) -> int:
@@ -503,6 +517,7 @@ def main(
                 work_dir=work_dir / f"table{t}" if work_dir else None,
                 bar=bar,
                 on_update=partial,
+                keep_dir=None if quick else Path(results_dir or RESULTS_DIR),
             )
             write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
             out[t] = rows
