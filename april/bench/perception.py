@@ -4,12 +4,15 @@ Trains the default :class:`~april.config.PerceptionConfig` (n = m = 6, ω = 1) o
 exploration data (15 random `reach` episodes, goal re-placed ``explore.goal_resamples`` times per
 step) and reports the mean absolute error per axis, in metres, on
 
-- ``test``: 10 fresh random episodes (other reset seeds) with their own goals, the frames a policy
-  sees at test time, and
+- ``test``: the frames of the scripted oracle on the first 50 test episodes (reset seeds 10,000+),
+  i.e. the states a policy visits at test time;
+- ``random``: 10 fresh random-policy episodes (other reset seeds) with their own goals; a random
+  walk can leave the region the 15 training episodes covered, so this includes extrapolation;
 - ``val``: the episodes ``train_perception`` held out (goal re-renders included).
 
 The issue's reference (a CNN regressor, 3 minutes of CPU, goal re-placed per frame): gripper
-0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``test_err_m`` / ``val_err_m`` (x, y, z, gx, gy, gz),
+0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``test_err_m`` / ``random_err_m`` / ``val_err_m``
+(x, y, z, gx, gy, gz),
 ``loss_recon``, ``loss_cond``, ``fit_s``, ``frames``, ``renders``, ``load_avg_1m``.
 Writes results/perception.json and results/perception.md.
 """
@@ -23,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import typer
 
@@ -32,6 +36,29 @@ from april.results import markdown_table, write_results
 
 log = logging.getLogger(__name__)
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
+
+
+def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames and s̄ along the scripted oracle's episodes (reset seeds seed, seed+1, ...)."""
+    from april.envs import make
+    from april.envs.policies import oracle_action
+
+    env = make(env_cfg)
+    frames, states = [], []
+    try:
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=seed + ep)
+            done = False
+            while True:
+                frames.append(obs["image"])
+                states.append(obs["state"])
+                if done:
+                    break
+                obs, _, term, trunc, _ = env.step(oracle_action(obs["state"]))
+                done = term or trunc
+    finally:
+        env.close()
+    return np.stack(frames), np.stack(states)
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -47,7 +74,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     episodes = 3 if quick else explore.episodes
     t = time.perf_counter()
     ds = collect_random(EnvConfig(), episodes, seed=1_000_000, goal_resamples=explore.goal_resamples)
-    test = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
+    rand = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
+    test_frames, test_states = oracle_frames(EnvConfig(), 5 if quick else 50, seed=10_000)
     collect_s = time.perf_counter() - t
     frames, states = ds.perception_frames()
     with tempfile.TemporaryDirectory() as tmp:
@@ -59,9 +87,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         if not quick:
             out_png.parent.mkdir(parents=True, exist_ok=True)
             out_png.write_bytes(grid.read_bytes())
-    test_err = evaluate_perception(model, test.images, test.states)
+    test_err = evaluate_perception(model, test_frames, test_states)
+    rand_err = evaluate_perception(model, rand.images, rand.states)
     data = {
         "test_err_m": test_err,
+        "random_err_m": rand_err,
         "val_err_m": report.get("err_m", {}),
         "loss_recon": report["loss_recon"],
         "loss_cond": report["loss_cond"],
@@ -70,7 +100,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "frames": int(len(frames)),
         "train_frames": report["train_frames"],
         "renders": int(ds.renders),
-        "test_frames": int(len(test.images)),
+        "test_frames": int(len(test_frames)),
+        "random_frames": int(len(rand.images)),
         "load_avg_1m": load,
         "config": cfg.model_dump(mode="json"),
         "quick": quick,
@@ -79,6 +110,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         {
             "axis": k,
             "test error (cm)": 100 * test_err.get(k, float("nan")),
+            "random-walk error (cm)": 100 * rand_err.get(k, float("nan")),
             "held-out error (cm)": 100 * data["val_err_m"].get(k, float("nan")),
             "issue's reference (cm)": REFERENCE_CM[k],
             "beats reference": "yes" if 100 * test_err.get(k, 1e9) <= REFERENCE_CM[k] else "NO",
@@ -88,7 +120,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     body = (
         f"Default PerceptionConfig (n = m = 6, ω = 1), {data['train_frames']} training frames from "
         f"{episodes} random episodes with {explore.goal_resamples} goal re-renders per step "
-        f"({data['renders']} renders), tested on {data['test_frames']} frames of fresh episodes.\n\n"
+        f"({data['renders']} renders); test: {data['test_frames']} frames along the oracle's paths on "
+        f"the test episodes; random walk: {data['random_frames']} frames of fresh random episodes.\n\n"
         + markdown_table(rows)
         + f"\nFit: {data['fit_s']:.0f} s on 2 threads (1-minute load average at the start: {load:.1f}; "
         f"the machine is shared). Final L_r {data['loss_recon']:.4f}, L_c {data['loss_cond']:.4f}.\n"
