@@ -91,6 +91,8 @@ class AutoEncoder(nn.Module):
                 f"env.image_size ({image_size}) must be divisible by 2**len(perception.channels) "
                 f"({2**n_down}); change one of them"
             )
+        if cfg.kernel % 2 == 0:
+            raise ValueError(f"perception.kernel: must be odd (same-size padding), got {cfg.kernel}")
         self.cfg = cfg
         self.image_size = image_size
         self.bottom = image_size // 2**n_down

@@ -72,6 +72,8 @@ def test_bad_config_refused_with_field_messages() -> None:
         load_config(overrides={"perception.omega": -0.5})
     with pytest.raises(ValueError, match=r"env\.image_size \(40\) must be divisible"):
         AutoEncoder(PerceptionConfig(**SMALL), 40)
+    with pytest.raises(ValueError, match=r"perception\.kernel: must be odd"):
+        AutoEncoder(PerceptionConfig(**SMALL, kernel=4), 32)
 
 
 # --- learning tests on real renders ---------------------------------------------------------------
