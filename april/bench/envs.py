@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 from april.config import BudgetConfig
 from april.envs import ALL_ENVS, make
 from april.envs.policies import oracle_action, random_action
-from april.envs.visibility import goal_pixels
+from april.envs.visibility import camera_report
 from april.results import markdown_table, write_results
 
 log = logging.getLogger(__name__)
@@ -67,20 +67,8 @@ def run(quick: bool = False) -> dict:
     steps = 100 if quick else 500
     out["sim_step_ms"] = {"render": _step_ms(True, steps), "no_render": _step_ms(False, steps)}
     env = make("reach")
-    vis, unocc = [], []
-    for s in range(20 if quick else 100):
-        env.reset(seed=s)
-        v, u = goal_pixels(env)
-        vis.append(v)
-        unocc.append(u)
+    out["camera"] = camera_report(env, 20 if quick else 100)
     env.close()
-    vis_a, un_a = np.array(vis), np.array(unocc)
-    out["camera"] = {
-        "resets": len(vis),
-        "goal_px_unoccluded_min": int(un_a.min()),
-        "goal_px_unoccluded_mean": float(un_a.mean()),
-        "occluded_fraction": float(np.mean(vis_a < 0.5 * un_a)),
-    }
     rows = [
         {
             "env": n,
@@ -102,6 +90,7 @@ def run(quick: bool = False) -> dict:
         f"{cam['goal_px_unoccluded_min']} px (mean {cam['goal_px_unoccluded_mean']:.1f}) at 64×64; "
         f"the arm or the table hides more than half of it in {cam['occluded_fraction']:.0%} of resets.\n"
     )
-    write_results("envs", out, body, title="Environments: step cost, reference controllers, camera")
+    name = "envs_quick" if quick else "envs"  # a smoke run never replaces the real figures
+    write_results(name, out, body, title="Environments: step cost, reference controllers, camera")
     print(body)  # noqa: T201 - the benchmark's table, printed as the CLI promises
     return out

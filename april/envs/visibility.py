@@ -52,3 +52,20 @@ def goal_pixels(env: ReachEnv) -> tuple[int, int]:
     with _alpha(m, "geom", robot, 0.0):
         unoccluded = count()
     return visible, unoccluded
+
+
+def camera_report(env: ReachEnv, resets: int = 100) -> dict[str, float]:
+    """Goal visibility over ``resets`` seeded resets (seeds 0, 1, ...): the camera's figures of merit.
+
+    ``occluded_fraction`` counts resets where the arm or the table hides more than half the sphere.
+    """
+    vis, unocc = np.zeros(resets), np.zeros(resets)
+    for seed in range(resets):
+        env.reset(seed=seed)
+        vis[seed], unocc[seed] = goal_pixels(env)
+    return {
+        "resets": resets,
+        "goal_px_unoccluded_min": int(unocc.min()),
+        "goal_px_unoccluded_mean": float(unocc.mean()),
+        "occluded_fraction": float(np.mean(vis < 0.5 * unocc)),
+    }

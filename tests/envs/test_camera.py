@@ -1,28 +1,17 @@
 """The default camera shows the goal: ≥ 4 pixels when unoccluded, on 100 seeded resets at 64×64."""
 
-import numpy as np
-
 from april.envs import make
-from april.envs.visibility import goal_pixels
+from april.envs.visibility import camera_report, goal_pixels
 
 
 def test_default_camera_shows_the_goal(record_property):
     env = make("reach")
-    visible, unoccluded = [], []
-    for seed in range(100):
-        env.reset(seed=seed)
-        v, u = goal_pixels(env)
-        visible.append(v)
-        unoccluded.append(u)
+    report = camera_report(env, resets=100)
     env.close()
-    visible, unoccluded = np.array(visible), np.array(unoccluded)
-    occluded = float(np.mean(visible < 0.5 * unoccluded))
-    record_property("occluded_fraction", occluded)
-    print(
-        f"goal pixels unoccluded min {unoccluded.min()} mean {unoccluded.mean():.1f}; occluded {occluded:.0%}"
-    )
-    assert unoccluded.min() >= 4
-    assert occluded < 0.3
+    record_property("occluded_fraction", report["occluded_fraction"])
+    print(f"goal pixels on 100 resets: {report}")
+    assert report["goal_px_unoccluded_min"] >= 4
+    assert report["occluded_fraction"] < 0.3
 
 
 def test_stock_camera_would_not_do():
