@@ -229,6 +229,28 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     test_env.close()
     env.close()
     wall = wall_before + time.perf_counter() - t0
+    return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
+
+
+def report_final(
+    sink: Sink,
+    run_dir: Path,
+    cfg: RunConfig,
+    agent: A2C,
+    rng: np.random.Generator,
+    iters: int,
+    counts: dict[str, Any],
+    wall: float,
+    result: Any,
+    oracle: Any,
+    extra_artifacts: tuple[str, ...] = (),
+    extra_json: dict[str, Any] | None = None,
+) -> dict[str, float]:
+    """The evaluate phase's bookkeeping, shared by every input variant.
+
+    Reports the FINAL_* metrics (and the last EVAL_* point), checkpoints, writes ``final.json``
+    and announces the artifacts; returns the final metrics.
+    """
     final = {
         FINAL_LEN: result.avg_len,
         FINAL_LEN_STD: result.std_len,
@@ -246,7 +268,10 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         sink.metric(key, value, step)
     save_checkpoint(run_dir, cfg, agent, rng, iters, counts, wall)
     sink.artifact(CHECKPOINT, run_dir / CHECKPOINT)
-    _write_json(run_dir / FINAL, {"final": final, "counts": counts, "config": cfg.model_dump(mode="json")})
+    for name in extra_artifacts:
+        sink.artifact(name, run_dir / name)
+    summary = {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), **(extra_json or {})}
+    _write_json(run_dir / FINAL, summary)
     sink.artifact(FINAL, run_dir / FINAL)
     sink.progress(PHASE_EVALUATE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
     return final

@@ -44,15 +44,6 @@ from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
-    EVAL_LEN,
-    EVAL_ORACLE_LEN,
-    EVAL_SUCCESS,
-    FINAL_LEN,
-    FINAL_LEN_STD,
-    FINAL_ORACLE_LEN,
-    FINAL_SIM_EPISODES,
-    FINAL_SUCCESS,
-    FINAL_WALL_S,
     IMAGINED_STEPS,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
@@ -66,7 +57,6 @@ from april.metrics import (
     RL_IMAGINED_SUCCESS,
     RL_SIM_LEN,
     SIM_EPISODES,
-    SIM_RENDERS,
     SIM_STEPS,
     Sink,
 )
@@ -273,14 +263,12 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     from april.envs.dataset import collect_random
     from april.pipeline import (
         _UPDATE_LOG,
-        CHECKPOINT,
         EXPLORE_DATA,
         EXPLORE_SEED_BASE,
-        FINAL,
-        _write_json,
         add_with_her,
         buffer_inputs,
         fit_gp,
+        report_final,
         resolve_device,
         save_checkpoint,
     )
@@ -413,28 +401,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     test_env.close()
     env.close()
     wall = time.perf_counter() - t0
-    final = {
-        FINAL_LEN: result.avg_len,
-        FINAL_LEN_STD: result.std_len,
-        FINAL_SUCCESS: result.success_rate,
-        FINAL_SIM_EPISODES: float(counts["sim_episodes"]),
-        FINAL_WALL_S: wall,
-        FINAL_ORACLE_LEN: oracle.avg_len,
-    }
-    step = max(iters, 1)
-    sink.metric(EVAL_LEN, result.avg_len, step)
-    sink.metric(EVAL_SUCCESS, result.success_rate, step)
-    sink.metric(EVAL_ORACLE_LEN, oracle.avg_len, step)
-    sink.metric(SIM_RENDERS, counts["renders"], step)
-    for key, value in final.items():
-        sink.metric(key, value, step)
-    save_checkpoint(run_dir, cfg, agent, rng, iters, counts, wall)
-    sink.artifact(CHECKPOINT, run_dir / CHECKPOINT)
-    sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
-    _write_json(
-        run_dir / FINAL,
-        {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), "her": her_on},
-    )
-    sink.artifact(FINAL, run_dir / FINAL)
-    sink.progress(PHASE_EVALUATE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
-    return final
+    return report_final(
+        sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
+        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on},
+    )  # fmt: skip
