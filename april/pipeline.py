@@ -189,15 +189,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             add_with_her(buffer, batch, cfg, env, rng)
         # update: A2C steps on batches drawn uniformly over the stored steps
         sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
-        stats: dict[str, float] = {}
-        for _ in range(cfg.budget.updates_per_iter):
-            stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
-        for name, value in stats.items():
-            sink.metric(_UPDATE_LOG[name], value, step)
-        sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
-        sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
-        sink.metric(SIM_STEPS, counts["sim_steps"], step)
-        sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
+        update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
             quick = evaluate(
                 env,
@@ -230,6 +222,28 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     env.close()
     wall = wall_before + time.perf_counter() - t0
     return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
+
+
+def update_phase(
+    agent: A2C,
+    buffer: ReplayBuffer,
+    cfg: RunConfig,
+    rng: np.random.Generator,
+    sink: Sink,
+    step: int,
+    counts: dict[str, Any],
+) -> None:
+    """update: ``budget.updates_per_iter`` A2C steps on uniform batches from Ω, then the loss and
+    budget metrics of this iteration. Shared by the s̄ loop and the latent-input loop."""
+    stats: dict[str, float] = {}
+    for _ in range(cfg.budget.updates_per_iter):
+        stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
+    for name, value in stats.items():
+        sink.metric(_UPDATE_LOG[name], value, step)
+    sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
+    sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
+    sink.metric(SIM_STEPS, counts["sim_steps"], step)
+    sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
 
 
 def report_final(

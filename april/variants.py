@@ -44,7 +44,6 @@ from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
-    IMAGINED_STEPS,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
     PHASE_FIT_GP,
@@ -52,12 +51,9 @@ from april.metrics import (
     PHASE_IMAGINE,
     PHASE_RELABEL,
     PHASE_UPDATE,
-    RL_BUFFER_EPISODES,
     RL_IMAGINED_LEN,
     RL_IMAGINED_SUCCESS,
     RL_SIM_LEN,
-    SIM_EPISODES,
-    SIM_STEPS,
     Sink,
 )
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
@@ -262,7 +258,6 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     from april.envs import make
     from april.envs.dataset import collect_random
     from april.pipeline import (
-        _UPDATE_LOG,
         EXPLORE_DATA,
         EXPLORE_SEED_BASE,
         add_with_her,
@@ -271,6 +266,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         report_final,
         resolve_device,
         save_checkpoint,
+        update_phase,
     )
     from april.replay import ReplayBuffer
 
@@ -369,15 +365,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
             add_with_her(buffer, sim, run_cfg, env, rng)
         sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
-        stats: dict[str, float] = {}
-        for _ in range(cfg.budget.updates_per_iter):
-            stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
-        for name, value in stats.items():
-            sink.metric(_UPDATE_LOG[name], value, step)
-        sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
-        sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
-        sink.metric(SIM_STEPS, counts["sim_steps"], step)
-        sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
+        update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if step % cfg.budget.checkpoint_every == 0:
             save_checkpoint(run_dir, cfg, agent, rng, step, counts, time.perf_counter() - t0)
 
