@@ -76,8 +76,11 @@ def rollout_sim(
     Returns the episodes as an EpisodeBatch (source "sim") and, with ``record``, one
     EpisodeRecord each (s̄, actions, rewards, joint positions, goal, obstacle pose; frames for the
     first ``record_frames`` episodes, rendered even when the env does not render observations).
+    When ``observe`` has a ``latent_of(input) -> latent`` method (the perceived variants' observer),
+    each record also holds the perceived latent φ_enc(o_t) per step (``EpisodeRecord.perceived``).
     """
     horizon = env.cfg.max_steps
+    latent_of = getattr(observe, "latent_of", None)
     n = len(seeds)
     states = np.zeros((n, horizon + 1, 6))
     actions = np.zeros((n, horizon, 3))
@@ -92,13 +95,18 @@ def rollout_sim(
         keep_frames = record and b < record_frames
         if keep_frames:
             frames.append(obs["image"] if "image" in obs else env.render())
+        x = observe(obs)
+        perceived = [latent_of(x).tolist()] if record and latent_of is not None else None
         t = 0
         while t < horizon:
-            a = np.asarray(policy(observe(obs)[None]), dtype=np.float64).reshape(3)
+            a = np.asarray(policy(x[None]), dtype=np.float64).reshape(3)
             obs, r, term, trunc, info = env.step(a)
             actions[b, t], rewards[b, t] = np.clip(a, -1.0, 1.0), r
             t += 1
             states[b, t] = obs["state"]
+            x = observe(obs)
+            if perceived is not None:
+                perceived.append(latent_of(x).tolist())
             if record:
                 qpos.append(info["qpos"].tolist())
                 if keep_frames:
@@ -121,6 +129,7 @@ def rollout_sim(
                     rewards=rewards[b, :t].tolist(),
                     qpos=qpos,
                     obstacle=obstacle,
+                    perceived=perceived,
                     frames=np.stack(frames).astype(np.uint8) if keep_frames else None,
                 )
             )

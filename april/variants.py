@@ -153,6 +153,10 @@ class PerceivedObserver:
         z = self.model.encode(obs["image"][None])[0]
         return np.concatenate([obs["state"], z]) if self.with_gt else z
 
+    def latent_of(self, x: np.ndarray) -> np.ndarray:
+        """The latent φ_enc(o_t) inside a policy input this observer made (recorded per episode)."""
+        return x[6:] if self.with_gt else x
+
 
 def fit_perception_phase(
     cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path, device: str = "cpu", reuse: bool = False

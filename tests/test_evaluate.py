@@ -81,3 +81,49 @@ def test_obstacle_pose_is_recorded() -> None:
 def test_zero_episodes_is_refused(reach) -> None:
     with pytest.raises(ValueError, match="budget.eval_episodes"):
         evaluate(reach, oracle_policy, episodes=0)
+
+
+@pytest.mark.parametrize("with_gt", [False, True])
+def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool) -> None:
+    """EpisodeRecord.perceived is φ_enc(o_t) per step: the viewer's perceived markers and decoder."""
+    import torch
+
+    from april.config import PerceptionConfig
+    from april.perception import AutoEncoder, PerceptionModel
+    from april.variants import PerceivedObserver
+
+    torch.manual_seed(0)
+    cfg = PerceptionConfig(n=8, m=6, channels=(8, 8, 8, 8), hidden=16)
+    model = PerceptionModel(
+        AutoEncoder(cfg, 64), np.zeros(6), np.ones(6), np.zeros((6, 2)), np.zeros(8), np.ones(8)
+    )
+    env = make("reach", render=True)
+    seen: list[np.ndarray] = []
+
+    def policy(x: np.ndarray) -> np.ndarray:
+        seen.append(x[0].copy())
+        return oracle_policy(x[:, :6]) if with_gt else np.full((1, 3), 0.3)
+
+    try:
+        res = evaluate(
+            env,
+            policy,
+            episodes=2,
+            seed=10_000,
+            observe=PerceivedObserver(model, with_gt),
+            record=True,
+            record_frames=1,
+        )
+    finally:
+        env.close()
+    rec = res.records[0]
+    perceived = np.asarray(rec.perceived)
+    assert perceived.shape == (rec.length + 1 if rec.success else 51, 8)
+    np.testing.assert_allclose(perceived, model.encode(rec.frames), atol=1e-5)  # the frames it saw
+    acted = np.stack(seen[: len(rec.actions)])
+    np.testing.assert_allclose(acted[:, 6:] if with_gt else acted, perceived[:-1], atol=1e-5)
+    assert res.records[1].perceived is not None and res.records[1].frames is None
+    assert (
+        evaluate(make("reach", render=False), oracle_policy, episodes=1, record=True).records[0].perceived
+        is None
+    )
