@@ -15,7 +15,15 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 
 class Section(BaseModel):
@@ -262,8 +270,17 @@ class PerceptionConfig(Section):
     )
     finetune: bool = Field(
         False,
-        description="Fine-tune on simulator frames collected during RL (§3.2). Not implemented yet: "
-        "true is refused when a run starts; the network is fitted on the exploration frames.",
+        description="Fine-tune the auto-encoder on the frames of the simulator episodes collected during "
+        "RL (§3.2, last line), on top of the exploration frames. Needs budget.sim_per_iter ≥ 1. "
+        "Latent-input runs fine-tune every `finetune_every` iterations and re-encode the stored "
+        "simulator episodes; s̄-trained runs (m = n, ω > 0) fine-tune once before the test.",
+    )
+    finetune_every: int = Field(
+        10, ge=1, le=100_000, description="Latent-input runs: iterations between fine-tunes."
+    )
+    finetune_epochs: int = Field(3, ge=1, le=10_000, description="Epochs of each fine-tune.")
+    finetune_lr: float = Field(
+        1e-3, gt=0.0, le=1.0, description="Peak learning rate of each fine-tune (one-cycle schedule)."
     )
     latent_gp: bool = Field(
         True,
@@ -351,6 +368,29 @@ class RunConfig(Section):
     perception: PerceptionConfig = PerceptionConfig()
     budget: BudgetConfig = BudgetConfig()
     use_gp: bool = Field(True, description="Train on GP-imagined episodes (ablation `no_gp` sets False).")
+
+    @model_validator(mode="after")
+    def _finetune_needs_frames(self) -> RunConfig:
+        b = self.budget
+        if self.perception.finetune and self.input != RLInput.gt:
+            if b.sim_per_iter < 1 or b.max_sim_episodes <= self.explore.episodes:
+                raise _field_error(
+                    ("perception", "finetune"),
+                    "fine-tuning needs simulator episodes during RL to fine-tune on: set "
+                    "budget.sim_per_iter ≥ 1 and budget.max_sim_episodes above explore.episodes "
+                    f"(now {b.sim_per_iter} and {b.max_sim_episodes} vs {self.explore.episodes}), "
+                    "or perception.finetune=false",
+                    True,
+                )
+        return self
+
+
+def _field_error(loc: tuple[str, ...], message: str, value: Any) -> ValidationError:
+    """A validation error placed at a field (so forms and `format_validation_error` name it)."""
+    from pydantic_core import InitErrorDetails, PydanticCustomError
+
+    detail = InitErrorDetails(type=PydanticCustomError("value_error", message), loc=loc, input=value)
+    return ValidationError.from_exception_data("RunConfig", [detail])
 
 
 class ConfigError(ValueError):

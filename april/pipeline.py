@@ -99,7 +99,14 @@ _UPDATE_LOG = {
 
 def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
     """Train and evaluate one APRiL run; return the FINAL_* metrics (see the module doc)."""
-    from april.variants import fit_perception_phase, run_latent, uses_latent_policy
+    from april.variants import (
+        PerceivedObserver,
+        SimFrames,
+        finetune_perception,
+        fit_perception_phase,
+        run_latent,
+        uses_latent_policy,
+    )
 
     if uses_latent_policy(cfg):  # policy trained on φ_enc of simulator frames (april.variants)
         return run_latent(cfg, sink, run_dir, resume)
@@ -141,8 +148,13 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     at += _SHARE[PHASE_FIT_GP]
     sink.progress(PHASE_FIT_PERCEPTION, at, "not needed for input=gt" if cfg.input == RLInput.gt else "")
     observe = test_observe = observe_gt
+    perception = None
     if cfg.input != RLInput.gt:  # perceived, m = n: trained on s̄, tested on φ_enc(o_t) (april.variants)
-        _, test_observe = fit_perception_phase(cfg, ds, sink, run_dir, device, reuse=ckpt is not None)
+        perception, test_observe = fit_perception_phase(
+            cfg, ds, sink, run_dir, device, reuse=ckpt is not None
+        )
+    finetune = perception is not None and cfg.perception.finetune
+    kept = SimFrames([], [])  # frames of the RL simulator episodes, to fine-tune on before the test
 
     # --- the learner and its replay buffer Ω, seeded with the exploration episodes + HER -------
     buffer = ReplayBuffer(
@@ -178,7 +190,14 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
         if n_sim > 0:
             seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-            sim, _ = rollout_sim(env, agent.policy(deterministic=False), seeds, observe)
+            before = env.renders
+            sim, recs = rollout_sim(
+                env, agent.policy(deterministic=False), seeds, observe, record=finetune, record_frames=n_sim
+            )
+            for rec in recs:
+                kept.frames.append(rec.frames)
+                kept.states.append(np.asarray(rec.states))
+            counts["renders"] += env.renders - before
             counts["sim_episodes"] += sim.size
             counts["sim_steps"] += int(sim.lengths.sum())
             sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
@@ -202,6 +221,12 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             sink.metric(EVAL_SUCCESS, quick.success_rate, step)
         if step % cfg.budget.checkpoint_every == 0 or step == iters:
             save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
+
+    # §3.2's fine-tuning: the policy never saw φ_enc, so the RL frames are used once, before the test
+    if finetune and kept.frames:
+        sink.progress(PHASE_FIT_PERCEPTION, at + _LOOP_SHARE, f"fine-tune on {len(kept.frames)} RL episodes")
+        perception = finetune_perception(cfg, perception, ds, kept, sink, run_dir, device, 1)
+        test_observe = PerceivedObserver(perception, with_gt=False)
 
     # --- 5. evaluate: the fixed test set, the policy beside the scripted oracle -----------------
     sink.progress(PHASE_EVALUATE, at + _LOOP_SHARE, f"{cfg.budget.eval_episodes} test episodes")

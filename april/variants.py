@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -165,11 +166,6 @@ def fit_perception_phase(
 
     With ``reuse`` (a resumed run) the run folder's ``perception.pt`` is loaded instead of refitted.
     """
-    if cfg.perception.finetune:
-        raise ValueError(
-            "perception.finetune: fine-tuning on the frames of RL simulator episodes is not implemented "
-            "yet (the auto-encoder is fitted on the exploration frames); set it false"
-        )
     path = Path(run_dir) / ARTIFACT_MODEL
     if reuse and path.exists():
         model = PerceptionModel.load(path, device=device)
@@ -179,24 +175,55 @@ def fit_perception_phase(
     return model, PerceivedObserver(model, with_gt=cfg.input == RLInput.gt_perceived)
 
 
-def rollout_inputs(env: Any, policy: Policy, seeds: np.ndarray, observe: Observe) -> tuple[EpisodeBatch, int]:
-    """Simulator episodes whose ``states`` are the policy inputs (B, T+1, D); returns them and renders."""
+@dataclass
+class SimFrames:
+    """The frames o_t and s̄_t of simulator episodes (for fine-tuning and re-encoding)."""
+
+    frames: list[np.ndarray]  # per episode (j+1, H, W, 3) uint8
+    states: list[np.ndarray]  # per episode (j+1, 6)
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All frames, their s̄ and their episode index (for whole-episode validation splits)."""
+        groups = np.concatenate([np.full(len(f), i) for i, f in enumerate(self.frames)])
+        return np.concatenate(self.frames), np.concatenate(self.states), groups
+
+
+def rollout_inputs(
+    env: Any, policy: Policy, seeds: np.ndarray, observe: Observe, keep: SimFrames | None = None
+) -> tuple[EpisodeBatch, int]:
+    """Simulator episodes whose ``states`` are the policy inputs (B, T+1, D); returns them and renders.
+
+    With ``keep``, every episode's frames and s̄ are appended to it.
+    """
     horizon = env.cfg.max_steps
     rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]] = []
     before = env.renders
     for seed in seeds:
         obs, _ = env.reset(seed=int(seed))
         xs, acts, rews, ok = [observe(obs)], [], [], False
+        frames, sts = [obs["image"]], [obs["state"]]
         for _ in range(horizon):
             a = np.clip(np.asarray(policy(xs[-1][None]), dtype=np.float64).reshape(3), -1.0, 1.0)
             obs, r, term, trunc, _ = env.step(a)
             xs.append(observe(obs))
             acts.append(a)
             rews.append(r)
+            if keep is not None:
+                frames.append(obs["image"])
+                sts.append(obs["state"])
             if term or trunc:
                 ok = bool(term)
                 break
         rows.append((xs, acts, rews, ok))
+        if keep is not None:
+            keep.frames.append(np.stack(frames))
+            keep.states.append(np.stack(sts))
+    return _input_batch(rows, horizon), env.renders - before
+
+
+def _input_batch(
+    rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]], horizon: int
+) -> EpisodeBatch:
     d = len(rows[0][0][0])
     b = len(rows)
     states = np.zeros((b, horizon + 1, d))
@@ -209,7 +236,64 @@ def rollout_inputs(env: Any, policy: Policy, seeds: np.ndarray, observe: Observe
         states[i, : j + 1] = xs
         states[i, j + 1 :] = xs[-1]
         actions[i, :j], rewards[i, :j], lengths[i], success[i] = acts, rews, j, ok
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim"), env.renders - before
+    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
+
+
+def reencode(batch: EpisodeBatch, start: int, kept: SimFrames, observe_batch: Any) -> EpisodeBatch:
+    """``batch`` (episodes ``start``.. of ``kept``) with its inputs encoded again by the current model."""
+    out = [observe_batch(kept.frames[start + i], kept.states[start + i]) for i in range(batch.size)]
+    d = out[0].shape[1]
+    states = np.zeros((batch.size, batch.states.shape[1], d))
+    for i, x in enumerate(out):
+        states[i, : len(x)] = x
+        states[i, len(x) :] = x[-1]
+    return EpisodeBatch(states, batch.actions, batch.rewards, batch.lengths, batch.success, "sim")
+
+
+def finetune_perception(
+    cfg: RunConfig,
+    model: PerceptionModel,
+    ds: Dataset,
+    kept: SimFrames,
+    sink: Sink,
+    run_dir: Path,
+    device: str,
+    round_: int,
+) -> PerceptionModel:
+    """§3.2's fine-tuning: the auto-encoder trained further on exploration + RL simulator frames.
+
+    Starts from ``model`` (its normaliser kept), ``perception.finetune_epochs`` epochs at
+    ``perception.finetune_lr``; the metrics continue the fit's steps; ``perception.pt`` is replaced.
+    """
+    frames, states = ds.perception_frames()
+    groups = perception_groups(ds)
+    if kept.frames:
+        f2, s2, g2 = kept.stacked()
+        frames, states = np.concatenate([frames, f2]), np.concatenate([states, s2])
+        groups = np.concatenate([groups, g2 + int(groups.max()) + 1])
+    p = cfg.perception
+    offset = p.epochs + 1 + (round_ - 1) * (p.finetune_epochs + 1)
+    tuned, report = train_perception(
+        frames,
+        states,
+        p.model_copy(update={"lr": p.finetune_lr}),
+        sink,
+        seed=cfg.seed + round_,
+        groups=groups,
+        out_dir=run_dir,
+        init=model,
+        epochs=p.finetune_epochs,
+        step_offset=offset,
+        device=device,
+    )
+    log.info(
+        "fine-tune %d on %d frames (%d from RL): %s",
+        round_,
+        len(frames),
+        sum(map(len, kept.frames)),
+        report.get("err_m"),
+    )
+    return tuned
 
 
 def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> EpisodeBatch:
@@ -254,9 +338,13 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
 def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
     """Train and evaluate a latent-input variant (module doc); return the FINAL_* metrics.
 
-    Not resumable (a named limit): a rerun in the same folder starts afresh, except that with
-    ``resume`` an ``explore.npz`` already there (e.g. from a run with the same env, seed and explore
-    config) is reused instead of collected again; its renders still count.
+    Resuming (``resume`` and a ``policy.pt`` whose config matches): the exploration data, the
+    auto-encoder (``perception.pt``, the last fine-tune when there was one) and the GP are read back
+    from the run folder, the networks, optimiser, counters and generator state from the checkpoint;
+    as in :func:`april.pipeline.run` the replay buffer is not checkpointed: it is refilled from the
+    exploration episodes and then from new episodes (and the earlier RL frames are not fine-tuned
+    on again). Without a checkpoint, an ``explore.npz`` already there that this config would collect
+    is reused; its renders still count.
     """
     from april.a2c import A2C
     from april.envs import make
@@ -267,6 +355,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         add_with_her,
         buffer_inputs,
         fit_gp,
+        load_checkpoint,
         report_final,
         resolve_device,
         save_checkpoint,
@@ -283,16 +372,13 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             "budget.sim_per_iter: this latent-input variant learns from simulator episodes only (no "
             "semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
         )
-    if cfg.perception.finetune:
-        raise ValueError(
-            "perception.finetune: not implemented yet; for latent-input runs it would also change the "
-            "meaning of the inputs already in the replay buffer; set it false"
-        )
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     torch.set_num_threads(cfg.threads)
     device = resolve_device(cfg.device)
+    ckpt = load_checkpoint(run_dir, cfg) if resume else None
+    wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
     rng = np.random.default_rng(cfg.seed)
     env = make(cfg.env, render=True)
     with_gt = cfg.input == RLInput.gt_perceived
@@ -319,33 +405,64 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     ds.save(run_dir / EXPLORE_DATA)
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
 
-    # --- fit_perception, then freeze --------------------------------------------------------------
+    # --- fit_perception (frozen between fine-tunes) -----------------------------------------------
     sink.progress(PHASE_FIT_PERCEPTION, 0.05, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}")
-    model, _ = fit_perception(cfg, ds, sink, run_dir, device)
+    if ckpt and (run_dir / ARTIFACT_MODEL).exists():
+        model = PerceptionModel.load(run_dir / ARTIFACT_MODEL, device=device)
+        sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
+    else:
+        model, _ = fit_perception(cfg, ds, sink, run_dir, device)
     observe = PerceivedObserver(model, with_gt)
 
     def observe_batch(images: np.ndarray, states: np.ndarray) -> np.ndarray:
-        z = model.encode(images)
+        z = observe.model.encode(images)
         return np.concatenate([states, z], axis=1) if with_gt else z
 
     dim = input_dim(cfg)
-    buffer = ReplayBuffer(
-        cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
-    )
-    explore_batch = encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps)
-    add_with_her(buffer, explore_batch, run_cfg, env, rng)
-    starts = [explore_batch.states[:, 0]]  # real start inputs, the GP's starting points
+
+    def refill() -> tuple[ReplayBuffer, list[np.ndarray]]:
+        """Ω from the exploration and kept simulator episodes, encoded by the current model."""
+        buf = ReplayBuffer(
+            cfg.replay.capacity,
+            cfg.env.max_steps,
+            dim,
+            3,
+            cfg.a2c.gamma,
+            failure_tail=cfg.replay.failure_tail,
+        )
+        explore = encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps)
+        add_with_her(buf, explore, run_cfg, env, rng)
+        firsts = [explore.states[:, 0]]  # real start inputs, the GP's starting points
+        for start, batch in sims:
+            again = reencode(batch, start, kept, observe_batch)
+            add_with_her(buf, again, run_cfg, env, rng)
+            firsts.append(again.states[:, 0])
+        return buf, firsts
+
+    finetune = cfg.perception.finetune
+    kept = SimFrames([], [])  # frames of this run's RL simulator episodes (kept only to fine-tune)
+    sims: list[tuple[int, EpisodeBatch]] = []  # (index of its first episode in `kept`, batch)
+    buffer, starts = refill()
     model_env = None
     if latent_gp(cfg):
         sink.progress(PHASE_FIT_GP, 0.25, f"GP on {len(ds)} transitions")
-        model_env = fit_gp(cfg, ds, env, sink, run_dir, device, reuse=False)
+        model_env = fit_gp(cfg, ds, env, sink, run_dir, device, reuse=ckpt is not None)
     agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
-    agent.net.set_normalizer(buffer_inputs(buffer, rng))
+    start_it, rounds = 0, 0
+    if ckpt:
+        agent.load_state_dict(ckpt["a2c"])
+        rng.bit_generator.state = ckpt["rng"]
+        counts.update(ckpt["counts"])
+        start_it = int(ckpt["iteration"])
+        rounds = start_it // cfg.perception.finetune_every if finetune else 0
+        log.info("resuming %s at iteration %d of %d", run_dir, start_it, cfg.budget.iterations)
+    else:
+        agent.net.set_normalizer(buffer_inputs(buffer, rng))
 
     # --- the loop: simulator episodes (render → encode → act) → relabel → update ----------------
     at, share = 0.3, 0.6
     iters = cfg.budget.iterations
-    for it in range(iters):
+    for it in range(start_it, iters):
         step = it + 1
         frac = at + share * it / max(iters, 1)
         sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
@@ -360,7 +477,12 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
         if n_sim > 0:
             seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-            sim, renders = rollout_inputs(env, agent.policy(deterministic=False), seeds, observe)
+            first = len(kept.frames)
+            sim, renders = rollout_inputs(
+                env, agent.policy(deterministic=False), seeds, observe, kept if finetune else None
+            )
+            if finetune:
+                sims.append((first, sim))
             counts["sim_episodes"] += sim.size
             counts["sim_steps"] += int(sim.lengths.sum())
             counts["renders"] += renders
@@ -370,8 +492,13 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             add_with_her(buffer, sim, run_cfg, env, rng)
         sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
         update_phase(agent, buffer, cfg, rng, sink, step, counts)
+        if finetune and kept.frames and step % cfg.perception.finetune_every == 0 and step < iters:
+            rounds += 1
+            sink.progress(PHASE_FIT_PERCEPTION, frac, f"fine-tune {rounds} on {len(kept.frames)} RL episodes")
+            observe.model = finetune_perception(cfg, observe.model, ds, kept, sink, run_dir, device, rounds)
+            buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
         if step % cfg.budget.checkpoint_every == 0:
-            save_checkpoint(run_dir, cfg, agent, rng, step, counts, time.perf_counter() - t0)
+            save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
 
     # --- evaluate: render → encode → act on the fixed test set -----------------------------------
     sink.progress(PHASE_EVALUATE, at + share, f"{cfg.budget.eval_episodes} test episodes")
@@ -392,8 +519,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         sink.episode(record)
     test_env.close()
     env.close()
-    wall = time.perf_counter() - t0
+    wall = wall_before + time.perf_counter() - t0
     return report_final(
         sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
-        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on},
+        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds},
     )  # fmt: skip
