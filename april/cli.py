@@ -11,7 +11,7 @@ import json
 import logging
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -89,13 +89,47 @@ def reproduce(
     ] = None,
     seeds: Annotated[int, typer.Option(min=1, max=20, help="Seeds per row.")] = 3,
     quick: Annotated[bool, typer.Option(help="A small budget for a smoke run.")] = False,
+    db: Annotated[
+        str | None,
+        typer.Option(
+            "--db",
+            help="SQLite file (or SQLAlchemy URL) the runs also go to, made or migrated as the "
+            "dashboard does; default: the dashboard's (APRIL_DATABASE_URL, else experiments.db at "
+            "the repo root). Run folders go to APRIL_ARTIFACTS_DIR (default artifacts/).",
+        ),
+    ] = None,
+    no_db: Annotated[
+        bool, typer.Option("--no-db", help="Write only results/: no runs in the database.")
+    ] = False,
 ) -> None:
-    """Run the paper's Table 2 / Table 3 rows and write results/table{2,3}.{csv,md}."""
+    """Run the paper's Table 2 / Table 3 rows and write results/table{2,3}.{csv,md}.
+
+    Each (row, seed) also becomes a run in the dashboard's database (group reproduce-table2 or
+    reproduce-table3, -quick with --quick), so the Compare page shows the table beside the paper's.
+    """
     if table not in (None, 2, 3):
         _fail(f"--table: must be 2 or 3, got {table}")
+    if no_db and db is not None:
+        _fail("--db and --no-db: give one of them")
     from april.reproduce import main as reproduce_main
 
-    reproduce_main(tables=[table] if table else [2, 3], seeds=seeds, quick=quick)
+    store = reproduce_store(db, no_db)
+    try:
+        reproduce_main(tables=[table] if table else [2, 3], seeds=seeds, quick=quick, store=store)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def reproduce_store(db: str | None, no_db: bool) -> Any:
+    """``april reproduce``'s store: None for ``--no-db``, else the database (server.reproduce_store)."""
+    if no_db:
+        return None
+    from server.reproduce_store import ReproduceStore
+
+    store = ReproduceStore(db)
+    typer.echo(f"runs also go to {store.database_url} (run folders in {store.artifacts_dir})", err=True)
+    return store
 
 
 @app.command()

@@ -15,6 +15,8 @@ Rows are the table in ``shared/DESIGN.md``. Per env and seed:
 Figures are the mean ± std over seeds of each seed's average over the fixed test episodes.
 Writes ``results/table{2,3}.csv``, ``.json`` and ``.md``, with the command line and the machine
 (``--quick`` writes ``table{2,3}_quick.*`` instead, so a smoke run never overwrites a result).
+Given a ``store`` (``april reproduce`` unless ``--no-db``), every (row, seed) is also a run in the
+dashboard's database, group ``reproduce-table{2,3}`` (``-quick``): :mod:`server.reproduce_store`.
 """
 
 from __future__ import annotations
@@ -27,10 +29,10 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -45,6 +47,8 @@ from april.metrics import (
     PHASE_EXPLORE,
     PHASE_FIT_PERCEPTION,
     NullSink,
+    Sink,
+    TeeSink,
 )
 from april.results import RESULTS_DIR, markdown_table, write_results
 
@@ -179,10 +183,46 @@ class _PhaseTimer(NullSink):
             self._shown = phase
 
 
+class StoredRow(Protocol):
+    """One (row, seed) recorded as a run (``server.reproduce_store.StoredRun``): a context manager
+    that records the run as failed when its block raises."""
+
+    run_id: int
+    run_dir: Path  # the row's persistent folder, used instead of one in the temp work dir
+    sink: Sink  # tee'd with the row's _PhaseTimer
+
+    def finish(self, final: dict[str, float]) -> None: ...
+
+    def __enter__(self) -> StoredRow: ...
+
+    def __exit__(self, *exc: Any) -> Any: ...
+
+
+class RowStore(Protocol):
+    """Where each (row, seed) is also recorded (``server.reproduce_store.ReproduceStore``: the
+    dashboard's database; the core never imports it). ``base``: the base run a derived row uses."""
+
+    def start(self, row: Row, cfg: RunConfig, *, quick: bool, base: Any = None) -> StoredRow: ...
+
+
+def _stored(
+    store: RowStore | None, row: Row, cfg: RunConfig, quick: bool, base: StoredRow | None = None
+) -> AbstractContextManager[StoredRow | None]:
+    return nullcontext() if store is None else store.start(row, cfg, quick=quick, base=base)
+
+
 def _evaluate_semantic(
-    row: Row, cfg: RunConfig, base_dir: Path, timer: _PhaseTimer
+    row: Row,
+    cfg: RunConfig,
+    base_dir: Path,
+    timer: _PhaseTimer,
+    sink: Sink | None = None,
+    out_dir: Path | None = None,
 ) -> tuple[dict[str, float], float]:
-    """A gt or further-ω row from the shared base run: its own (fit +) test; returns final, own secs."""
+    """A gt or further-ω row from the shared base run: its own (fit +) test; returns final, own secs.
+
+    With a ``sink`` (the row's stored run) the fit and the recorded test episodes are reported to it;
+    a further ω's auto-encoder goes to ``out_dir`` (default: ``omega<ω>`` in the base folder)."""
     from april.envs import make
     from april.envs.dataset import Dataset
     from april.evaluate import evaluate, observe_gt
@@ -196,14 +236,24 @@ def _evaluate_semantic(
         env, observe = make(cfg.env, render=False), observe_gt
     else:
         rcfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"omega": row.omega})})
-        own = base_dir / f"omega{row.omega}"
+        own = out_dir or base_dir / f"omega{row.omega}"
         ds = Dataset.load(base_dir / EXPLORE_DATA)
-        _, observe = fit_perception_phase(rcfg, ds, NullSink(), own)
+        _, observe = fit_perception_phase(rcfg, ds, sink or NullSink(), own)
         env = make(cfg.env, render=True)
     try:
-        res = evaluate(env, policy, cfg.budget.eval_episodes, cfg.budget.eval_seed, observe)
+        res = evaluate(
+            env,
+            policy,
+            cfg.budget.eval_episodes,
+            cfg.budget.eval_seed,
+            observe,
+            record=sink is not None,
+            record_frames=cfg.budget.record_frames,
+        )
     finally:
         env.close()
+    for record in res.records if sink is not None else []:
+        sink.episode(record)
     return {FINAL_LEN: res.avg_len, FINAL_SUCCESS: res.success_rate}, time.perf_counter() - t
 
 
@@ -230,11 +280,13 @@ def run_table(
     bar: Any = None,
     on_update: Callable[[list[dict[str, Any]]], None] | None = None,
     keep_dir: Path | None = None,
+    store: RowStore | None = None,
 ) -> list[dict[str, Any]]:
     """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS).
 
     ``on_update`` gets the rows so far after every finished run (rows not run yet have ``seeds`` 0),
-    so a run that is stopped early still leaves its figures behind.
+    so a run that is stopped early still leaves its figures behind. With a ``store`` every (row, seed)
+    is also recorded as a run (its folder replaces the temp one, its sink gets the reports).
     """
     from april.pipeline import EXPLORE_DATA, run
 
@@ -249,21 +301,30 @@ def run_table(
             explore_s, explore_file = 0.0, None
             for row in order:
                 cfg = row_config(row, seed, quick, extra)
-                run_dir = work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}"
-                run_dir.mkdir(parents=True, exist_ok=True)
-                if explore_file is not None:  # same env, seed and explore config: same random episodes
-                    shutil.copy(explore_file, run_dir / EXPLORE_DATA)
-                timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
-                final = run(cfg, timer, run_dir, resume=row is not base_row)
-                timer.progress("done", 1.0)
-                if keep_dir is not None and seed == 0:
-                    _keep_reconstructions(run_dir, keep_dir, table, row)
-                final["renders"] = _renders(run_dir)
+                with _stored(store, row, cfg, quick) as rec:
+                    run_dir = (
+                        rec.run_dir
+                        if rec is not None
+                        else work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}"
+                    )
+                    run_dir.mkdir(parents=True, exist_ok=True)
+                    if explore_file is not None:  # same env, seed and explore config: same random episodes
+                        shutil.copy(explore_file, run_dir / EXPLORE_DATA)
+                    timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
+                    sink = timer if rec is None else TeeSink(timer, rec.sink)
+                    final = run(cfg, sink, run_dir, resume=row is not base_row)
+                    timer.progress("done", 1.0)
+                    if keep_dir is not None and seed == 0:
+                        _keep_reconstructions(run_dir, keep_dir, table, row)
+                    final["renders"] = _renders(run_dir)
+                    if row is not base_row:
+                        final[FINAL_WALL_S] += explore_s  # the exploration it reused
+                    if rec is not None:
+                        rec.finish(final)
                 per[row].append(final)
                 if bar is not None:
                     bar.update(1)
                 if row is not base_row:
-                    final[FINAL_WALL_S] += explore_s  # the exploration it reused
                     if on_update is not None:
                         on_update([_summarise(r, per[r]) for r in rows])
                     continue
@@ -275,13 +336,20 @@ def run_table(
                 )
                 for other in rows:
                     if other.semantic and other is not base_row:
-                        res, own = _evaluate_semantic(other, cfg, run_dir, timer)
-                        if keep_dir is not None and seed == 0 and other.input != "gt":
-                            _keep_reconstructions(run_dir / f"omega{other.omega}", keep_dir, table, other)
-                        res[FINAL_WALL_S] = shared + own
-                        res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
-                        res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
-                        res["renders"] = final["renders"] if other.input != "gt" else 0
+                        own_cfg = row_config(other, seed, quick, extra)
+                        with _stored(store, other, own_cfg, quick, base=rec) as orec:
+                            own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
+                            res, own = _evaluate_semantic(
+                                other, cfg, run_dir, timer, orec.sink if orec is not None else None, own_dir
+                            )
+                            if keep_dir is not None and seed == 0 and other.input != "gt":
+                                _keep_reconstructions(own_dir, keep_dir, table, other)
+                            res[FINAL_WALL_S] = shared + own
+                            res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
+                            res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
+                            res["renders"] = final["renders"] if other.input != "gt" else 0
+                            if orec is not None:
+                                orec.finish(res)
                         per[other].append(res)
                         if bar is not None:
                             bar.update(1)
@@ -491,8 +559,11 @@ def main(
     results_dir: Path | None = None,
     work_dir: Path | None = None,
     command: str | None = None,
+    store: RowStore | None = None,
 ) -> dict[int, list[dict[str, Any]]]:
-    """Run the rows of ``tables`` for ``seeds`` seeds and write the results files (module doc)."""
+    """Run the rows of ``tables`` for ``seeds`` seeds and write the results files (module doc);
+    with a ``store`` every (row, seed) is also recorded there (``april reproduce`` without
+    ``--no-db``: the dashboard's database, see :mod:`server.reproduce_store`)."""
     from tqdm.auto import tqdm
 
     for t in tables:
@@ -518,6 +589,7 @@ def main(
                 bar=bar,
                 on_update=partial,
                 keep_dir=None if quick else Path(results_dir or RESULTS_DIR),
+                store=store,
             )
             write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
             out[t] = rows

@@ -29,6 +29,7 @@ from server.models import (
     utcnow,
 )
 
+EXTERNAL_EXECUTOR = "reproduce"  # runs `april reproduce` records itself; never queued
 SORTABLE = ("id", "created_at", "started_at", "finished_at", "name", "status", "seed", "n", "m", "omega")
 
 
@@ -311,10 +312,17 @@ def retry_run(session: Session, *, run: Run) -> Run:
 
 
 def interrupt_orphans(session: Session) -> list[int]:
-    """Runs left ``running`` by a dead server become ``interrupted``, then ``queued`` (resume)."""
+    """Runs left ``running`` by a dead server become ``interrupted``, then ``queued`` (resume).
+
+    Runs another process executes outside the queue (executor ``reproduce``: ``april reproduce``
+    writes them itself, see :mod:`server.reproduce_store`) are not the server's and stay as they are.
+    """
     ids: list[int] = []
     for run in session.exec(
-        select(Run).where(col(Run.status).in_([RunStatus.running, RunStatus.interrupted]))
+        select(Run).where(
+            col(Run.status).in_([RunStatus.running, RunStatus.interrupted]),
+            Run.executor != EXTERNAL_EXECUTOR,
+        )
     ):
         if run.status == RunStatus.running:
             run.status = RunStatus.interrupted

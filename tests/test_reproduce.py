@@ -1,17 +1,63 @@
-"""`april reproduce`: both tables end to end on a tiny budget, and well-formed results files."""
+"""`april reproduce`: both tables end to end on a tiny budget, well-formed results files, and the
+runs it records in the dashboard's database (table 2 with a store, table 3 without: ``--no-db``)."""
 
 from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
+from fastapi.testclient import TestClient
+from typer.testing import CliRunner
 
+from april.cli import app, reproduce_store
 from april.reproduce import COLUMNS, ROWS, main, row_config
+from server import crud
+from server.db import make_engine, read_session, write_session
+from server.main import create_app
+from server.models import RunStatus
+from server.reproduce_store import EXECUTOR, ReproduceStore, group_name
+from server.settings import Settings
 
 TINY = {"env.max_steps": 15, "explore.episodes": 3, "budget.eval_episodes": 3, "budget.iterations": 2}
+GROUP = "reproduce-table2-quick"
+
+
+@dataclass
+class Quick:
+    """One tiny reproduce of both tables: table 3 with no store, then table 2 into a database that a
+    dashboard (dispatcher on) serves meanwhile."""
+
+    out: dict[int, list[dict[str, Any]]]
+    results: Path
+    db: Path
+    artifacts: Path
+    wrote_without_store: list[Path]
+    client: TestClient
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Quick]:
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("reproduce")
+    db, arts = tmp / "db" / "experiments.db", tmp / "artifacts"
+    kw: dict[str, Any] = dict(
+        seeds=1, quick=True, extra=TINY, results_dir=tmp, command="april reproduce --quick (test)"
+    )
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("APRIL_DATABASE_URL", f"sqlite:///{db}")  # what the store and the dashboard default to
+        mp.setenv("APRIL_ARTIFACTS_DIR", str(arts))
+        t3 = main([3], work_dir=tmp / "work", **kw)[3]  # store=None: what `--no-db` runs
+        wrote = [p for p in (db.parent, arts) if p.exists()]
+        settings = Settings(viewer=False, poll_s=0.1, web_dist=tmp / "no-web")
+        with TestClient(create_app(settings)) as client, ReproduceStore() as store:
+            t2 = main([2], store=store, **kw)[2]
+            yield Quick({2: t2, 3: t3}, tmp, db, arts, wrote, client)
 
 
 def test_row_configs_follow_the_paper_rows() -> None:
@@ -27,17 +73,8 @@ def test_row_configs_follow_the_paper_rows() -> None:
 
 
 @pytest.mark.timeout(600)
-def test_reproduce_quick_writes_both_tables(tmp_path: Path) -> None:
-    torch.set_num_threads(1)
-    out = main(
-        [2, 3],
-        seeds=1,
-        quick=True,
-        extra=TINY,
-        results_dir=tmp_path,
-        work_dir=tmp_path / "work",
-        command="april reproduce --quick (test)",
-    )
+def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
+    out, tmp_path = quick.out, quick.results
     assert set(out) == {2, 3}
     for table, n_rows in ((2, 4), (3, 5)):
         with (tmp_path / f"table{table}_quick.csv").open() as fh:
@@ -60,3 +97,90 @@ def test_reproduce_quick_writes_both_tables(tmp_path: Path) -> None:
         assert set(meta) >= {"command", "date", "machine"}
     latent = [r for r in out[2] if r["input"] == "perceived" and r["m"] == 0][0]
     assert latent["sim_episodes"] > 3  # the latent row learned from simulator episodes of its own
+
+
+def _table2_runs(quick: Quick) -> dict[tuple[str, int | None, int | None, float | None], dict[str, Any]]:
+    runs = quick.client.get("/api/runs", params={"group": GROUP, "limit": 100}).json()["data"]
+    return {(r["input"], r["n"], r["m"], r["omega"]): r for r in runs}
+
+
+def test_reproduce_runs_land_in_the_db(quick: Quick) -> None:
+    """Every (row, seed) is a succeeded run of the group, served by a dashboard on the same file."""
+    c, table = quick.client, quick.out[2]
+    runs = _table2_runs(quick)
+    assert len(runs) == 4 and set(runs) == {(r["input"], r["n"], r["m"], r["omega"]) for r in table}
+    for r in table:
+        run = runs[(r["input"], r["n"], r["m"], r["omega"])]
+        assert run["status"] == "succeeded" and run["executor"] == EXECUTOR and run["group"] == GROUP
+        assert run["final"]["final/avg_len"] == pytest.approx(r["mean_len"])  # 1 seed: the table's figure
+        assert run["config"]["group"] == GROUP and run["config"]["input"] == r["input"]
+        assert run["config"]["budget"]["iterations"] == TINY["budget.iterations"]
+    assert c.get("/api/groups").json() == [{"group": GROUP, "count": 4, "by_status": {"succeeded": 4}}]
+
+    # the Compare page: one row per paper row, with the paper's number
+    cmp = c.get("/api/compare", params={"group": GROUP}).json()
+    paper = {(r.input, r.n, r.m, r.omega): r.paper for r in ROWS if r.table == 2}
+    assert {(x["input"], x["n"], x["m"], x["omega"]): x["paper_avg_len"] for x in cmp["rows"]} == paper
+    assert all(x["paper_table"] == 2 and x["metrics"]["final/avg_len"]["count"] == 1 for x in cmp["rows"])
+
+    # trained runs stream curves, episodes and artifacts kept in their run folder
+    base, latent = runs[("perceived", 6, 6, 1.0)], runs[("perceived", 6, 0, 0.0)]
+    for run in (base, latent):
+        series = c.get(f"/api/runs/{run['id']}/metrics").json()["series"]
+        assert len(series["rl/loss"]["steps"]) == TINY["budget.iterations"] and "final/avg_len" in series
+        assert len(c.get(f"/api/runs/{run['id']}/episodes").json()) == TINY["budget.eval_episodes"]
+    arts = {a["name"] for a in c.get(f"/api/runs/{base['id']}/artifacts").json()}
+    assert {"policy.pt", "perception.pt", "reconstructions.png", "final.json"} <= arts
+    assert c.get(f"/api/runs/{base['id']}/artifacts/reconstructions.png").status_code == 200
+    assert (quick.artifacts / str(base["id"]) / "policy.pt").is_file()
+
+    # derived rows: the base run's policy, a fit of their own (ω = 0.5), recorded test episodes
+    gt, half = runs[("gt", None, None, None)], runs[("perceived", 6, 6, 0.5)]
+    for run in (gt, half):
+        assert f"run {base['id']}" in run["message"]
+        assert c.get(f"/api/runs/{run['id']}/artifacts/policy.pt").status_code == 200
+        assert len(c.get(f"/api/runs/{run['id']}/episodes").json()) == TINY["budget.eval_episodes"]
+    half_arts = {a["name"] for a in c.get(f"/api/runs/{half['id']}/artifacts").json()}
+    assert {"perception.pt", "reconstructions.png", "final.json"} <= half_arts
+    assert (quick.artifacts / str(half["id"]) / "perception.pt").is_file()
+    assert "perception/loss" in c.get(f"/api/runs/{half['id']}/metrics").json()["series"]
+
+    # SSE sees them: status, metrics and artifact events of the base run
+    with read_session(make_engine(f"sqlite:///{quick.db}")) as s:
+        kinds = {e.kind for e in crud.events_after(s, after_id=0, run_id=base["id"], limit=100_000)}
+    assert {"status", "metrics", "artifact", "episode", "progress"} <= kinds
+
+
+def test_no_db_writes_nothing(quick: Quick, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert quick.wrote_without_store == []  # table 3 ran with no store: no database, no run folders
+    assert not any(r["env"] == "reach_obstacle" for r in _table2_runs(quick).values())
+    db = tmp_path / "x.db"
+    monkeypatch.setenv("APRIL_DATABASE_URL", f"sqlite:///{db}")
+    assert reproduce_store(None, no_db=True) is None and not db.exists()
+    res = CliRunner().invoke(app, ["reproduce", "--quick", "--no-db", "--db", str(db)])
+    assert res.exit_code == 2 and "--no-db" in res.output and not db.exists()
+
+
+def test_failed_row_keeps_its_metrics_and_is_never_requeued(tmp_path: Path) -> None:
+    """A row whose training raises is failed with the error; runs of a live reproduce stay running
+    through a server restart (never re-queued, never claimed)."""
+    row = next(r for r in ROWS if r.table == 3 and r.input == "gt+perceived")
+    with ReproduceStore(tmp_path / "e.db", tmp_path / "arts") as store:
+        with pytest.raises(ValueError, match="boom"):
+            with store.start(row, row_config(row, 0, quick=True), quick=True) as rec:
+                rec.sink.metric("rl/loss", 1.5, 1)
+                raise ValueError("boom")
+        live = store.start(row, row_config(row, 1, quick=True), quick=True)
+        with write_session(store.engine) as s:
+            assert crud.interrupt_orphans(s) == []
+            assert crud.claim_next_run(s, executor="local") is None
+        with read_session(store.engine) as s:
+            failed, running = crud.get_run(s, run_id=rec.run_id), crud.get_run(s, run_id=live.run_id)
+            assert failed is not None and running is not None
+            assert failed.status == RunStatus.failed and "ValueError: boom" in (failed.error or "")
+            assert running.status == RunStatus.running and running.executor == EXECUTOR
+            assert failed.group == group_name(3, quick=True) == "reproduce-table3-quick"
+        series, _ = crud.read_metrics(store.engine, run_id=rec.run_id)
+        assert series["rl/loss"]["values"] == [1.5]
+        assert rec.run_dir == tmp_path / "arts" / str(rec.run_id) and rec.run_dir.is_dir()
+        live.finish({"final/avg_len": 3.0})
