@@ -56,7 +56,9 @@ def test_overrides_and_files(tmp_path):
 
 def test_config_reference_is_current():
     committed = (ROOT / "docs" / "config.md").read_text()
-    assert committed.strip() == config_markdown().strip(), "docs/config.md is stale: run `april config --markdown > docs/config.md`"
+    assert committed.strip() == config_markdown().strip(), (
+        "docs/config.md is stale: run `april config --markdown > docs/config.md`"
+    )
 
 
 def test_m_default_checked_against_a_smaller_n():
