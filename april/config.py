@@ -97,12 +97,21 @@ class ExploreConfig(Section):
 
     episodes: int = Field(15, ge=0, le=10_000, description="Random-policy simulator episodes.")
     goal_resamples: int = Field(
-        3,
+        4,
         ge=0,
         le=64,
         description="Extra renders per exploration step with the goal re-placed at random, for "
         "perception-data goal diversity. Each extra render counts as simulator time.",
     )
+    near_fraction: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="Share of the goal re-renders whose goal is drawn within `near_radius` of the "
+        "gripper (else as the env draws goals): the arrival views, where the gripper is about to hide "
+        "the goal, that test episodes end in and random episodes rarely show.",
+    )
+    near_radius: float = Field(0.08, gt=0.0, le=0.5, description="Radius (m) of those near-gripper goals.")
 
 
 class GPConfig(Section):
@@ -262,7 +271,13 @@ class PerceptionConfig(Section):
         le=5,
         description="Encoder layer (0-based) whose map the soft-argmax reads (1: 16×16 at 64 px).",
     )
-    epochs: int = Field(12, ge=0, le=10_000, description="Training epochs over the frames.")
+    epochs: int = Field(
+        30,
+        ge=0,
+        le=10_000,
+        description="Training epochs over the frames (30: the perceived gripper settles; 12 left test "
+        "episodes 2-3 steps longer on average, 60 gained nothing; docs/design.md).",
+    )
     batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
     lr: float = Field(3e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
     val_fraction: float = Field(

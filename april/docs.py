@@ -31,7 +31,9 @@ def _rows(model: type[BaseModel], prefix: str) -> list[str]:
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             nested.append((f"{prefix}{name}", ann))
             continue
-        bounds = [f"{k} {getattr(m, k)}" for m in field.metadata for k in ("ge", "gt", "le", "lt") if hasattr(m, k)]
+        bounds = [
+            f"{k} {getattr(m, k)}" for m in field.metadata for k in ("ge", "gt", "le", "lt") if hasattr(m, k)
+        ]
         lines.append(
             f"| `{prefix}{name}` | {_default(field.default)} | {', '.join(bounds)} | {field.description or ''} |"
         )

@@ -331,6 +331,8 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
         ds.env_config == cfg.env.model_copy(update={"render": True})
         and ds.n_episodes == cfg.explore.episodes
         and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
+        and ds.near_fraction == (cfg.explore.near_fraction if cfg.explore.goal_resamples else 0.0)
+        and ds.near_radius == (cfg.explore.near_radius if ds.near_fraction else 0.0)
     )
     return ds if same else None
 
@@ -401,6 +403,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
         goal_resamples=cfg.explore.goal_resamples,
         progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
+        near_fraction=cfg.explore.near_fraction,
+        near_radius=cfg.explore.near_radius,
     )
     ds.save(run_dir / EXPLORE_DATA)
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}

@@ -73,7 +73,14 @@ def run(quick: bool = False) -> dict[str, Any]:
     cfg = PerceptionConfig(epochs=2) if quick else PerceptionConfig()
     episodes = 3 if quick else explore.episodes
     t = time.perf_counter()
-    ds = collect_random(EnvConfig(), episodes, seed=1_000_000, goal_resamples=explore.goal_resamples)
+    ds = collect_random(
+        EnvConfig(),
+        episodes,
+        seed=1_000_000,
+        goal_resamples=explore.goal_resamples,
+        near_fraction=explore.near_fraction,
+        near_radius=explore.near_radius,
+    )
     rand = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
     test_frames, test_states = oracle_frames(EnvConfig(), 5 if quick else 50, seed=10_000)
     collect_s = time.perf_counter() - t

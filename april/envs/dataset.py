@@ -21,6 +21,8 @@ import numpy as np
 from april.config import EnvConfig
 from april.envs.policies import random_action
 
+_SCALARS = ("env_config", "renders", "near_fraction", "near_radius")
+
 
 @dataclass
 class Dataset:
@@ -36,6 +38,8 @@ class Dataset:
     extra_states: np.ndarray  # (K, 6) their s̄ (same arm, new goal)
     renders: int
     env_config: EnvConfig
+    near_fraction: float = 0.0  # how the goal re-renders were drawn (see collect_random)
+    near_radius: float = 0.0
 
     def __len__(self) -> int:
         return len(self.states)
@@ -55,13 +59,13 @@ class Dataset:
     def save(self, path: str | Path) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {
-            f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("env_config", "renders")
-        }
+        arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _SCALARS}
         np.savez_compressed(
             p,
             **arrays,
             renders=np.array(self.renders),
+            near_fraction=np.array(self.near_fraction),
+            near_radius=np.array(self.near_radius),
             env_config=np.array(self.env_config.model_dump_json()),
         )
         return p
@@ -69,7 +73,8 @@ class Dataset:
     @classmethod
     def load(cls, path: str | Path) -> Dataset:
         with np.load(Path(path), allow_pickle=False) as z:
-            kw = {k: z[k] for k in z.files if k not in ("env_config", "renders")}
+            kw: dict = {k: z[k] for k in z.files if k not in _SCALARS}
+            kw.update({k: float(z[k]) for k in ("near_fraction", "near_radius") if k in z.files})
             cfg = EnvConfig.model_validate(json.loads(str(z["env_config"])))
             return cls(**kw, renders=int(z["renders"]), env_config=cfg)
 
@@ -80,8 +85,16 @@ def collect_random(
     seed: int = 0,
     goal_resamples: int = 0,
     progress: Callable[[float], None] | None = None,
+    near_fraction: float = 0.0,
+    near_radius: float = 0.08,
 ) -> Dataset:
-    """Run ``episodes`` random-policy episodes (reset seeds ``seed``, ``seed+1``, ...)."""
+    """Run ``episodes`` random-policy episodes (reset seeds ``seed``, ``seed+1``, ...).
+
+    Each of the ``goal_resamples`` extra renders per step draws its goal as the env does, or, with
+    probability ``near_fraction``, within ``near_radius`` of the gripper (clipped to the env's goal
+    box): the arrival views, where the gripper is about to hide the goal, that a policy's test
+    episodes end in and random episodes rarely show.
+    """
     from april.envs import make
 
     if episodes < 0:
@@ -100,6 +113,8 @@ def collect_random(
                     cols["img"].append(obs["image"])
                     for _ in range(goal_resamples):
                         g = env.sample_goal(goal_rng)
+                        if near_fraction > 0 and goal_rng.random() < near_fraction:
+                            g = env.goal_near(s[:3], near_radius, goal_rng)
                         cols["ximg"].append(env.render_with_goal(g))
                         cols["xs"].append(np.concatenate([s[:3], g]))
                 a = random_action(rng)
@@ -138,4 +153,6 @@ def collect_random(
         extra_states=arr("xs", (0, 6)),
         renders=env.renders,
         env_config=env_cfg,
+        near_fraction=near_fraction if goal_resamples else 0.0,
+        near_radius=near_radius if goal_resamples and near_fraction else 0.0,
     )

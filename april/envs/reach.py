@@ -180,6 +180,13 @@ class ReachEnv(gym.Env):
         """A goal drawn as the env draws it (uniform in the box around the initial gripper)."""
         return self.initial_gripper_pos + rng.uniform(-TARGET_RANGE, TARGET_RANGE, size=3)
 
+    def goal_near(self, point: np.ndarray, radius: float, rng: np.random.Generator) -> np.ndarray:
+        """A goal uniform in the ball of ``radius`` around ``point``, clipped to the goal box."""
+        d = rng.normal(size=3)
+        d *= radius * rng.random() ** (1 / 3) / max(float(np.linalg.norm(d)), 1e-9)
+        lo, hi = self.initial_gripper_pos - TARGET_RANGE, self.initial_gripper_pos + TARGET_RANGE
+        return np.clip(np.asarray(point, dtype=np.float64) + d, lo, hi)
+
     def compute_reward(self, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
         """The env's own sparse reward, batched over leading dims."""
         return self._fetch.compute_reward(np.asarray(achieved), np.asarray(desired), None)

@@ -179,3 +179,25 @@ def test_random_dataset_roundtrip(tmp_path):
     np.testing.assert_array_equal(back.images, ds.images)
     np.testing.assert_array_equal(back.qpos, ds.qpos)
     assert back.env_config == ds.env_config and back.renders == ds.renders
+
+
+def test_near_gripper_goal_re_renders(tmp_path):
+    """near_fraction=1: every re-rendered goal lies within near_radius of the gripper, inside the box."""
+    ds = collect_random(
+        EnvConfig(image_size=32, max_steps=10),
+        episodes=2,
+        seed=0,
+        goal_resamples=2,
+        near_fraction=1.0,
+        near_radius=0.06,
+    )
+    gap = np.linalg.norm(ds.extra_states[:, 3:] - ds.extra_states[:, :3], axis=1)
+    assert gap.max() <= 0.06 + 1e-9 and gap.mean() > 0.02  # spread over the ball, not on the gripper
+    env = make("reach", render=False)
+    lo, hi = env.initial_gripper_pos - 0.15, env.initial_gripper_pos + 0.15
+    env.close()
+    assert np.all(ds.extra_states[:, 3:] >= lo - 1e-9) and np.all(ds.extra_states[:, 3:] <= hi + 1e-9)
+    far = collect_random(EnvConfig(image_size=32, max_steps=10), episodes=2, seed=0, goal_resamples=2)
+    assert np.median(np.linalg.norm(far.extra_states[:, 3:] - far.extra_states[:, :3], axis=1)) > 0.1
+    back = Dataset.load(ds.save(tmp_path / "near.npz"))
+    assert (back.near_fraction, back.near_radius) == (1.0, 0.06) and far.near_fraction == 0.0
