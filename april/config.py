@@ -112,6 +112,12 @@ class ExploreConfig(Section):
         "the goal, that test episodes end in and random episodes rarely show.",
     )
     near_radius: float = Field(0.08, gt=0.0, le=0.5, description="Radius (m) of those near-gripper goals.")
+    obstacle_resample: bool = Field(
+        True,
+        description="`reach_obstacle`: each goal re-render also re-places the box (drawn as the env "
+        "draws it, from the current gripper to the new goal), so the perception data holds many box "
+        "placements, not one per episode. No effect on `reach`.",
+    )
 
 
 class GPConfig(Section):

@@ -133,6 +133,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             goal_resamples=cfg.explore.goal_resamples if cfg.input != RLInput.gt else 0,
             near_fraction=cfg.explore.near_fraction,
             near_radius=cfg.explore.near_radius,
+            obstacle_resample=cfg.explore.obstacle_resample,
             progress=lambda f: sink.progress(PHASE_EXPLORE, _SHARE[PHASE_EXPLORE] * f),
         )
         ds.save(run_dir / EXPLORE_DATA)

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from april.config import RLInput, RunConfig
+from april.config import EnvName, RLInput, RunConfig
 from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
@@ -333,6 +333,12 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
         and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
         and ds.near_fraction == (cfg.explore.near_fraction if cfg.explore.goal_resamples else 0.0)
         and ds.near_radius == (cfg.explore.near_radius if ds.near_fraction else 0.0)
+        and ds.obstacle_resample
+        == (
+            cfg.explore.obstacle_resample
+            and cfg.env.name == EnvName.reach_obstacle
+            and cfg.explore.goal_resamples > 0
+        )
     )
     return ds if same else None
 
@@ -405,6 +411,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
         near_fraction=cfg.explore.near_fraction,
         near_radius=cfg.explore.near_radius,
+        obstacle_resample=cfg.explore.obstacle_resample,
     )
     ds.save(run_dir / EXPLORE_DATA)
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}

@@ -21,7 +21,7 @@ import numpy as np
 from april.config import EnvConfig
 from april.envs.policies import random_action
 
-_SCALARS = ("env_config", "renders", "near_fraction", "near_radius")
+_SCALARS = ("env_config", "renders", "near_fraction", "near_radius", "obstacle_resample")
 
 
 @dataclass
@@ -40,6 +40,7 @@ class Dataset:
     env_config: EnvConfig
     near_fraction: float = 0.0  # how the goal re-renders were drawn (see collect_random)
     near_radius: float = 0.0
+    obstacle_resample: bool = False  # the goal re-renders also re-placed the obstacle
 
     def __len__(self) -> int:
         return len(self.states)
@@ -66,6 +67,7 @@ class Dataset:
             renders=np.array(self.renders),
             near_fraction=np.array(self.near_fraction),
             near_radius=np.array(self.near_radius),
+            obstacle_resample=np.array(self.obstacle_resample),
             env_config=np.array(self.env_config.model_dump_json()),
         )
         return p
@@ -75,6 +77,8 @@ class Dataset:
         with np.load(Path(path), allow_pickle=False) as z:
             kw: dict = {k: z[k] for k in z.files if k not in _SCALARS}
             kw.update({k: float(z[k]) for k in ("near_fraction", "near_radius") if k in z.files})
+            if "obstacle_resample" in z.files:
+                kw["obstacle_resample"] = bool(z["obstacle_resample"])
             cfg = EnvConfig.model_validate(json.loads(str(z["env_config"])))
             return cls(**kw, renders=int(z["renders"]), env_config=cfg)
 
@@ -87,6 +91,7 @@ def collect_random(
     progress: Callable[[float], None] | None = None,
     near_fraction: float = 0.0,
     near_radius: float = 0.08,
+    obstacle_resample: bool = False,
 ) -> Dataset:
     """Run ``episodes`` random-policy episodes (reset seeds ``seed``, ``seed+1``, ...).
 
@@ -102,6 +107,8 @@ def collect_random(
     env = make(env_cfg)
     rng = np.random.default_rng(seed)
     goal_rng = np.random.default_rng(seed + 7919)
+    moves_obstacle = obstacle_resample and env.has_obstacle and goal_resamples > 0
+    obstacle_rng = np.random.default_rng(seed + 104729) if moves_obstacle else None
     cols: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "term", "ep", "q", "img", "ximg", "xs")}
     try:
         for ep in range(episodes):
@@ -115,7 +122,7 @@ def collect_random(
                         g = env.sample_goal(goal_rng)
                         if near_fraction > 0 and goal_rng.random() < near_fraction:
                             g = env.goal_near(s[:3], near_radius, goal_rng)
-                        cols["ximg"].append(env.render_with_goal(g))
+                        cols["ximg"].append(env.render_with_goal(g, obstacle_rng))
                         cols["xs"].append(np.concatenate([s[:3], g]))
                 a = random_action(rng)
                 obs, r, term, trunc, info = env.step(a)
@@ -155,4 +162,5 @@ def collect_random(
         env_config=env_cfg,
         near_fraction=near_fraction if goal_resamples else 0.0,
         near_radius=near_radius if goal_resamples and near_fraction else 0.0,
+        obstacle_resample=moves_obstacle,
     )

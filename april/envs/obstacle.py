@@ -10,6 +10,13 @@ each reset moves it by assigning the body's position (no second mocap body, no n
 A placement is redrawn (up to 100 times) while the box would touch the goal sphere or the gripper's
 start (clearance 3 cm); after that the box is parked out of reach and ``info["obstacle"]["parked"]``
 says so. Its pose is in ``info["obstacle"]``, never in s̄.
+
+## Re-placed for perception data
+``render_with_goal(goal, obstacle_rng)`` (the exploration's goal re-renders, with
+``explore.obstacle_resample``) also draws a new box for that one frame, the same way, relative to
+the current gripper and the new goal, then puts the episode's box back. Without it the perception
+data would hold one box placement per exploration episode (15), and an encoder trained on them
+misplaces the goal beside a box in a new place (measured: docs/design.md, Perception).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ class ReachObstacleEnv(ReachEnv):
     """`reach` with a randomly placed box between gripper and goal. See module doc."""
 
     env_name: ClassVar[EnvName] = EnvName.reach_obstacle
+    has_obstacle: ClassVar[bool] = True
 
     def edit_spec(self, spec: mujoco.MjSpec) -> None:
         super().edit_spec(spec)
@@ -47,29 +55,39 @@ class ReachObstacleEnv(ReachEnv):
     def _after_reset(self, rng: np.random.Generator) -> None:
         self._obstacle_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "obstacle0")
         self._parked = True
-        pos = PARKED
-        for _ in range(100):
-            cand = self._draw(rng)
-            if self._clear(cand):
-                pos, self._parked = cand, False
-                break
-        self.model.body_pos[self._obstacle_body] = pos
+        pos = self._place(rng, self.initial_gripper_pos, self.goal)
+        self._parked = pos is None
+        self.model.body_pos[self._obstacle_body] = PARKED if pos is None else pos
 
-    def _draw(self, rng: np.random.Generator) -> np.ndarray:
+    def _place(self, rng: np.random.Generator, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+        """A box centre clear of ``start`` and ``goal`` (module doc), or None after 100 draws."""
         ob = self.cfg.obstacle
-        start, goal = self.initial_gripper_pos, self.goal
-        if rng.uniform() < ob.between_prob:
-            u = rng.uniform(*ob.between_range)
-            return start + u * (goal - start) + rng.uniform(-ob.jitter, ob.jitter, size=3)
-        return start + rng.uniform(-TARGET_RANGE, TARGET_RANGE, size=3)
+        margin = np.asarray(ob.half_size) + CLEARANCE
+        for _ in range(100):
+            if rng.uniform() < ob.between_prob:
+                u = rng.uniform(*ob.between_range)
+                cand = start + u * (goal - start) + rng.uniform(-ob.jitter, ob.jitter, size=3)
+            else:
+                cand = self.initial_gripper_pos + rng.uniform(-TARGET_RANGE, TARGET_RANGE, size=3)
+            if not any(np.all(np.abs(p - cand) < margin) for p in (start, goal)):
+                return cand
+        return None
 
-    def _clear(self, centre: np.ndarray) -> bool:
-        half = np.asarray(self.cfg.obstacle.half_size)
-        margin = half + CLEARANCE
-        for p in (self.goal, self.initial_gripper_pos):
-            if np.all(np.abs(p - centre) < margin):
-                return False
-        return True
+    def render_with_goal(
+        self, goal: np.ndarray, obstacle_rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """As :meth:`ReachEnv.render_with_goal`; with ``obstacle_rng`` the box is re-placed too (doc)."""
+        if obstacle_rng is None or not hasattr(self, "_obstacle_body"):
+            return super().render_with_goal(goal)
+        body = self._obstacle_body
+        saved = self.model.body_pos[body].copy()
+        pos = self._place(obstacle_rng, self.gripper_pos, np.asarray(goal, dtype=np.float64))
+        self.model.body_pos[body] = saved if pos is None else pos
+        try:
+            return super().render_with_goal(goal)
+        finally:
+            self.model.body_pos[body] = saved
+            self._fetch._render_callback()  # mj_forward: the episode's box back in the data
 
     @property
     def obstacle_pos(self) -> np.ndarray:

@@ -80,6 +80,7 @@ class ReachEnv(gym.Env):
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
     env_name: ClassVar[EnvName] = EnvName.reach
+    has_obstacle: ClassVar[bool] = False
 
     def __init__(self, cfg: EnvConfig | None = None, **overrides: Any) -> None:
         base = (cfg or EnvConfig(name=self.env_name)).model_dump()
@@ -145,8 +146,13 @@ class ReachEnv(gym.Env):
         self.renders += 1
         return self._renderer.render(self.data)
 
-    def render_with_goal(self, goal: np.ndarray) -> np.ndarray:
-        """Render the current arm with the goal sphere drawn at ``goal`` (for perception data)."""
+    def render_with_goal(
+        self, goal: np.ndarray, obstacle_rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """Render the current arm with the goal sphere drawn at ``goal`` (for perception data).
+
+        ``obstacle_rng`` is for envs with an obstacle (they re-place it for the frame); ignored here.
+        """
         saved = self._fetch.goal.copy()
         self._fetch.goal = np.asarray(goal, dtype=np.float64).copy()
         try:
