@@ -201,3 +201,41 @@ def test_near_gripper_goal_re_renders(tmp_path):
     assert np.median(np.linalg.norm(far.extra_states[:, 3:] - far.extra_states[:, :3], axis=1)) > 0.1
     back = Dataset.load(ds.save(tmp_path / "near.npz"))
     assert (back.near_fraction, back.near_radius) == (1.0, 0.06) and far.near_fraction == 0.0
+
+
+def test_obstacle_re_placed_for_goal_re_renders_only(tmp_path):
+    """explore.obstacle_resample: the re-renders show the box elsewhere; the episode itself is untouched."""
+    env = make("reach_obstacle")
+    env.reset(seed=4)
+    box, geom_xpos = env.obstacle_pos, env.data.geom_xpos.copy()
+    goal = env.sample_goal(np.random.default_rng(0))
+    plain = env.render_with_goal(goal)
+    rng = np.random.default_rng(1)
+    moved = [env.render_with_goal(goal, rng) for _ in range(4)]
+    assert all(np.abs(m.astype(int) - plain).max() > 100 for m in moved)  # the box is drawn elsewhere
+    np.testing.assert_array_equal(env.obstacle_pos, box)  # and put back, in the model and the data
+    np.testing.assert_array_equal(env.data.geom_xpos, geom_xpos)
+    np.testing.assert_array_equal(env.render_with_goal(goal), plain)
+    for _ in range(20):  # every placement keeps clear of the gripper and the goal it was drawn for
+        centre = env._place(rng, env.gripper_pos, goal)
+        margin = np.asarray(env.cfg.obstacle.half_size) + 0.03
+        assert centre is not None
+        assert not np.all(np.abs(centre - goal) < margin)
+        assert not np.all(np.abs(centre - env.gripper_pos) < margin)
+    env.close()
+
+    cfg = EnvConfig(name="reach_obstacle", image_size=32, max_steps=8)
+    on = collect_random(cfg, episodes=2, seed=0, goal_resamples=2, obstacle_resample=True)
+    off = collect_random(cfg, episodes=2, seed=0, goal_resamples=2)
+    np.testing.assert_array_equal(on.images, off.images)  # same episodes, same frames
+    np.testing.assert_array_equal(on.states, off.states)
+    np.testing.assert_array_equal(on.extra_states, off.extra_states)  # s̄ holds no box
+    assert (
+        np.abs(on.extra_images.astype(int) - off.extra_images).reshape(len(on.extra_images), -1).max(1) > 60
+    ).mean() > 0.5
+    assert on.obstacle_resample and not off.obstacle_resample and on.renders == off.renders
+    assert Dataset.load(on.save(tmp_path / "on.npz")).obstacle_resample
+    free = collect_random(
+        EnvConfig(image_size=32, max_steps=8), episodes=1, seed=0, goal_resamples=1, obstacle_resample=True
+    )
+    assert not free.obstacle_resample  # no box in `reach`: nothing re-placed, nothing recorded
