@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from april.config import EnvName, RLInput, RunConfig
-from april.envs.dataset import Dataset
+from april.config import RLInput, RunConfig
+from april.envs.dataset import Dataset, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
@@ -327,18 +327,15 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     if not path.exists():
         return None
     ds = Dataset.load(path)
+    ex = cfg.explore
+    options = recorded_options(
+        cfg.env, ex.goal_resamples, ex.near_fraction, ex.near_radius, ex.obstacle_resample
+    )
     same = (
         ds.env_config == cfg.env.model_copy(update={"render": True})
         and ds.n_episodes == cfg.explore.episodes
         and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
-        and ds.near_fraction == (cfg.explore.near_fraction if cfg.explore.goal_resamples else 0.0)
-        and ds.near_radius == (cfg.explore.near_radius if ds.near_fraction else 0.0)
-        and ds.obstacle_resample
-        == (
-            cfg.explore.obstacle_resample
-            and cfg.env.name == EnvName.reach_obstacle
-            and cfg.explore.goal_resamples > 0
-        )
+        and all(getattr(ds, k) == v for k, v in options.items())
     )
     return ds if same else None
 

@@ -79,3 +79,26 @@ def test_imagined_latents_keep_aux_dims_and_relabel_goal_dims() -> None:
         assert her.success.all()
     finally:
         env.close()
+
+
+def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> None:
+    """A run folder's explore.npz is reused for the config that would collect it, not for another."""
+    from april.variants import _reuse_explore
+
+    ov = ["env.name=reach_obstacle", "env.max_steps=4", "env.image_size=32", "explore.episodes=2"]
+    cfg = load_config(overrides=[*ov, "explore.goal_resamples=1"])
+    ex = cfg.explore
+    ds = collect_random(
+        cfg.env.model_copy(update={"render": True}),
+        ex.episodes,
+        seed=0,
+        goal_resamples=ex.goal_resamples,
+        near_fraction=ex.near_fraction,
+        near_radius=ex.near_radius,
+        obstacle_resample=ex.obstacle_resample,
+    )
+    path = ds.save(tmp_path / "explore.npz")
+    assert ds.obstacle_resample and _reuse_explore(path, cfg) is not None
+    for other in ("explore.obstacle_resample=false", "explore.near_fraction=0.5", "explore.goal_resamples=2"):
+        changed = load_config(overrides=[*ov, "explore.goal_resamples=1", other])
+        assert _reuse_explore(path, changed) is None, other

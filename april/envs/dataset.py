@@ -15,6 +15,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -83,6 +84,25 @@ class Dataset:
             return cls(**kw, renders=int(z["renders"]), env_config=cfg)
 
 
+def recorded_options(
+    env_cfg: EnvConfig,
+    goal_resamples: int,
+    near_fraction: float,
+    near_radius: float,
+    obstacle_resample: bool,
+) -> dict[str, Any]:
+    """How the goal re-renders are drawn, as a :class:`Dataset` records it (and a reuse check compares)."""
+    from april.envs import REGISTRY
+
+    return {
+        "near_fraction": near_fraction if goal_resamples else 0.0,
+        "near_radius": near_radius if goal_resamples and near_fraction else 0.0,
+        "obstacle_resample": bool(
+            obstacle_resample and goal_resamples > 0 and REGISTRY[env_cfg.name.value].has_obstacle
+        ),
+    }
+
+
 def collect_random(
     env_cfg: EnvConfig,
     episodes: int,
@@ -107,8 +127,8 @@ def collect_random(
     env = make(env_cfg)
     rng = np.random.default_rng(seed)
     goal_rng = np.random.default_rng(seed + 7919)
-    moves_obstacle = obstacle_resample and env.has_obstacle and goal_resamples > 0
-    obstacle_rng = np.random.default_rng(seed + 104729) if moves_obstacle else None
+    options = recorded_options(env_cfg, goal_resamples, near_fraction, near_radius, obstacle_resample)
+    obstacle_rng = np.random.default_rng(seed + 104729) if options["obstacle_resample"] else None
     cols: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "term", "ep", "q", "img", "ximg", "xs")}
     try:
         for ep in range(episodes):
@@ -160,7 +180,5 @@ def collect_random(
         extra_states=arr("xs", (0, 6)),
         renders=env.renders,
         env_config=env_cfg,
-        near_fraction=near_fraction if goal_resamples else 0.0,
-        near_radius=near_radius if goal_resamples and near_fraction else 0.0,
-        obstacle_resample=moves_obstacle,
+        **options,
     )
