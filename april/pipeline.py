@@ -37,7 +37,7 @@ import torch
 from april.a2c import A2C
 from april.config import RLInput, RunConfig
 from april.envs import make
-from april.envs.dataset import Dataset, collect_random
+from april.envs.dataset import Dataset, collect_random, explore_options
 from april.episodes import EpisodeBatch
 from april.evaluate import evaluate, observe_gt, oracle_policy, rollout_sim
 from april.metrics import (
@@ -130,11 +130,8 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             cfg.env.model_copy(update={"render": cfg.input != RLInput.gt}),
             cfg.explore.episodes,
             seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
-            goal_resamples=cfg.explore.goal_resamples if cfg.input != RLInput.gt else 0,
-            near_fraction=cfg.explore.near_fraction,
-            near_radius=cfg.explore.near_radius,
-            obstacle_resample=cfg.explore.obstacle_resample,
             progress=lambda f: sink.progress(PHASE_EXPLORE, _SHARE[PHASE_EXPLORE] * f),
+            **(explore_options(cfg.explore) if cfg.input != RLInput.gt else {}),  # gt: no images
         )
         ds.save(run_dir / EXPLORE_DATA)
     explore_batch = dataset_episodes(ds, cfg.env.max_steps)

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from april.config import RLInput, RunConfig
-from april.envs.dataset import Dataset, recorded_options
+from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
@@ -327,10 +327,7 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     if not path.exists():
         return None
     ds = Dataset.load(path)
-    ex = cfg.explore
-    options = recorded_options(
-        cfg.env, ex.goal_resamples, ex.near_fraction, ex.near_radius, ex.obstacle_resample
-    )
+    options = recorded_options(cfg.env, **explore_options(cfg.explore))
     same = (
         ds.env_config == cfg.env.model_copy(update={"render": True})
         and ds.n_episodes == cfg.explore.episodes
@@ -404,11 +401,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         cfg.env.model_copy(update={"render": True}),
         cfg.explore.episodes,
         seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
-        goal_resamples=cfg.explore.goal_resamples,
         progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
-        near_fraction=cfg.explore.near_fraction,
-        near_radius=cfg.explore.near_radius,
-        obstacle_resample=cfg.explore.obstacle_resample,
+        **explore_options(cfg.explore),
     )
     ds.save(run_dir / EXPLORE_DATA)
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}

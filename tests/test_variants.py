@@ -9,7 +9,7 @@ import torch
 from april.config import EnvConfig, GPConfig, load_config
 from april.dynamics import GPDynamics, ModelEnv
 from april.envs import make
-from april.envs.dataset import collect_random
+from april.envs.dataset import collect_random, explore_options
 from april.replay import her_relabel
 from april.variants import imagine_latent, input_dim, latent_gp, latent_her, uses_latent_policy
 
@@ -87,16 +87,8 @@ def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> N
 
     ov = ["env.name=reach_obstacle", "env.max_steps=4", "env.image_size=32", "explore.episodes=2"]
     cfg = load_config(overrides=[*ov, "explore.goal_resamples=1"])
-    ex = cfg.explore
-    ds = collect_random(
-        cfg.env.model_copy(update={"render": True}),
-        ex.episodes,
-        seed=0,
-        goal_resamples=ex.goal_resamples,
-        near_fraction=ex.near_fraction,
-        near_radius=ex.near_radius,
-        obstacle_resample=ex.obstacle_resample,
-    )
+    env_cfg = cfg.env.model_copy(update={"render": True})
+    ds = collect_random(env_cfg, cfg.explore.episodes, seed=0, **explore_options(cfg.explore))
     path = ds.save(tmp_path / "explore.npz")
     assert ds.obstacle_resample and _reuse_explore(path, cfg) is not None
     for other in ("explore.obstacle_resample=false", "explore.near_fraction=0.5", "explore.goal_resamples=2"):

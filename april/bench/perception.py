@@ -63,7 +63,7 @@ def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndar
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Collect, train, measure; print the table and write results/perception.{json,md}."""
-    from april.envs.dataset import collect_random
+    from april.envs.dataset import collect_random, explore_options
     from april.perception import evaluate_perception, train_perception
     from april.variants import perception_groups
 
@@ -73,14 +73,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     cfg = PerceptionConfig(epochs=2) if quick else PerceptionConfig()
     episodes = 3 if quick else explore.episodes
     t = time.perf_counter()
-    ds = collect_random(
-        EnvConfig(),
-        episodes,
-        seed=1_000_000,
-        goal_resamples=explore.goal_resamples,
-        near_fraction=explore.near_fraction,
-        near_radius=explore.near_radius,
-    )
+    ds = collect_random(EnvConfig(), episodes, seed=1_000_000, **explore_options(explore))
     rand = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
     test_frames, test_states = oracle_frames(EnvConfig(), 5 if quick else 50, seed=10_000)
     collect_s = time.perf_counter() - t

@@ -19,10 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from april.config import EnvConfig
+from april.config import EnvConfig, ExploreConfig
 from april.envs.policies import random_action
 
-_SCALARS = ("env_config", "renders", "near_fraction", "near_radius", "obstacle_resample")
+# how the goal re-renders were drawn (recorded_options), with the type each is read back as
+_OPTIONS: dict[str, type] = {"near_fraction": float, "near_radius": float, "obstacle_resample": bool}
+_SCALARS = ("env_config", "renders", *_OPTIONS)
 
 
 @dataclass
@@ -66,9 +68,7 @@ class Dataset:
             p,
             **arrays,
             renders=np.array(self.renders),
-            near_fraction=np.array(self.near_fraction),
-            near_radius=np.array(self.near_radius),
-            obstacle_resample=np.array(self.obstacle_resample),
+            **{k: np.array(getattr(self, k)) for k in _OPTIONS},
             env_config=np.array(self.env_config.model_dump_json()),
         )
         return p
@@ -77,11 +77,19 @@ class Dataset:
     def load(cls, path: str | Path) -> Dataset:
         with np.load(Path(path), allow_pickle=False) as z:
             kw: dict = {k: z[k] for k in z.files if k not in _SCALARS}
-            kw.update({k: float(z[k]) for k in ("near_fraction", "near_radius") if k in z.files})
-            if "obstacle_resample" in z.files:
-                kw["obstacle_resample"] = bool(z["obstacle_resample"])
+            kw.update({k: kind(z[k]) for k, kind in _OPTIONS.items() if k in z.files})
             cfg = EnvConfig.model_validate(json.loads(str(z["env_config"])))
             return cls(**kw, renders=int(z["renders"]), env_config=cfg)
+
+
+def explore_options(explore: ExploreConfig) -> dict[str, Any]:
+    """The :func:`collect_random` keyword arguments that an ``explore`` config section sets."""
+    return {
+        "goal_resamples": explore.goal_resamples,
+        "near_fraction": explore.near_fraction,
+        "near_radius": explore.near_radius,
+        "obstacle_resample": explore.obstacle_resample,
+    }
 
 
 def recorded_options(

@@ -12,7 +12,7 @@ start (clearance 3 cm); after that the box is parked out of reach and ``info["ob
 says so. Its pose is in ``info["obstacle"]``, never in s̄.
 
 ## Re-placed for perception data
-``render_with_goal(goal, obstacle_rng)`` (the exploration's goal re-renders, with
+``render_with_goal(goal, obstacle_rng)`` (:meth:`_rearrange`; the exploration's goal re-renders, with
 ``explore.obstacle_resample``) also draws a new box for that one frame, the same way, relative to
 the current gripper and the new goal, then puts the episode's box back. Without it the perception
 data would hold one box placement per exploration episode (15), and an encoder trained on them
@@ -21,6 +21,7 @@ misplaces the goal beside a box in a new place (measured: docs/design.md, Percep
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import mujoco
@@ -54,7 +55,6 @@ class ReachObstacleEnv(ReachEnv):
 
     def _after_reset(self, rng: np.random.Generator) -> None:
         self._obstacle_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "obstacle0")
-        self._parked = True
         pos = self._place(rng, self.initial_gripper_pos, self.goal)
         self._parked = pos is None
         self.model.body_pos[self._obstacle_body] = PARKED if pos is None else pos
@@ -73,21 +73,20 @@ class ReachObstacleEnv(ReachEnv):
                 return cand
         return None
 
-    def render_with_goal(
-        self, goal: np.ndarray, obstacle_rng: np.random.Generator | None = None
-    ) -> np.ndarray:
-        """As :meth:`ReachEnv.render_with_goal`; with ``obstacle_rng`` the box is re-placed too (doc)."""
-        if obstacle_rng is None or not hasattr(self, "_obstacle_body"):
-            return super().render_with_goal(goal)
+    def _rearrange(self, rng: np.random.Generator) -> Callable[[], None] | None:
+        """The box re-placed for one goal re-render (module doc); the undo puts the episode's back."""
+        if not hasattr(self, "_obstacle_body"):  # not reset yet: no box placed
+            return None
         body = self._obstacle_body
         saved = self.model.body_pos[body].copy()
-        pos = self._place(obstacle_rng, self.gripper_pos, np.asarray(goal, dtype=np.float64))
-        self.model.body_pos[body] = saved if pos is None else pos
-        try:
-            return super().render_with_goal(goal)
-        finally:
+        pos = self._place(rng, self.gripper_pos, self.goal)
+        if pos is not None:
+            self.model.body_pos[body] = pos
+
+        def undo() -> None:
             self.model.body_pos[body] = saved
-            self._fetch._render_callback()  # mj_forward: the episode's box back in the data
+
+        return undo
 
     @property
     def obstacle_pos(self) -> np.ndarray:

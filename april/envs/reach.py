@@ -34,6 +34,7 @@ episode in 3-D) and, for the obstacle variant, ``obstacle`` (its pose; not part 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -151,15 +152,23 @@ class ReachEnv(gym.Env):
     ) -> np.ndarray:
         """Render the current arm with the goal sphere drawn at ``goal`` (for perception data).
 
-        ``obstacle_rng`` is for envs with an obstacle (they re-place it for the frame); ignored here.
+        With ``obstacle_rng`` an env with an obstacle also re-places it for this one frame
+        (:meth:`_rearrange`); everything is put back before the method returns.
         """
         saved = self._fetch.goal.copy()
         self._fetch.goal = np.asarray(goal, dtype=np.float64).copy()
+        undo = self._rearrange(obstacle_rng) if obstacle_rng is not None else None
         try:
             return self.render()
         finally:
+            if undo is not None:
+                undo()
             self._fetch.goal = saved
-            self._fetch._render_callback()
+            self._fetch._render_callback()  # mj_forward: the episode's scene back in the data
+
+    def _rearrange(self, rng: np.random.Generator) -> Callable[[], None] | None:
+        """Scene changes beyond the goal for one re-render (the goal is already moved); their undo."""
+        return None
 
     def close(self) -> None:
         if self._renderer is not None:
