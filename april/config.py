@@ -310,6 +310,15 @@ class PerceptionConfig(Section):
         "other dims held at a real start frame's encoding); off: simulator episodes only.",
     )
 
+    hold_free: bool = Field(
+        True,
+        description="Latent-input runs with GP episodes (latent_gp applies): the input dims after the "
+        "six semantic ones (gt+perceived: the whole latent) hold the encoding of the episode's first "
+        "frame at every step, in simulator, imagined and test episodes alike. The GP cannot move "
+        "them, so imagined episodes always held them; moving in the simulator only, they misled the "
+        "policy (n=8, m=6, seed 0: 19.93 → 13.40 steps; docs/results.md).",
+    )
+
     @field_validator("m")
     @classmethod
     def _m_le_n(cls, m: int, info: ValidationInfo) -> int:

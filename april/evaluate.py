@@ -77,10 +77,12 @@ def rollout_sim(
     EpisodeRecord each (s̄, actions, rewards, joint positions, goal, obstacle pose; frames for the
     first ``record_frames`` episodes, rendered even when the env does not render observations).
     When ``observe`` has a ``latent_of(input) -> latent`` method (the perceived variants' observer),
-    each record also holds the perceived latent φ_enc(o_t) per step (``EpisodeRecord.perceived``).
+    each record also holds the perceived latent φ_enc(o_t) per step (``EpisodeRecord.perceived``);
+    a ``begin_episode()`` method is called after every reset, before the first ``observe``.
     """
     horizon = env.cfg.max_steps
     latent_of = getattr(observe, "latent_of", None)
+    begin = getattr(observe, "begin_episode", None)
     n = len(seeds)
     states = np.zeros((n, horizon + 1, 6))
     actions = np.zeros((n, horizon, 3))
@@ -95,6 +97,8 @@ def rollout_sim(
         keep_frames = record and b < record_frames
         if keep_frames:
             frames.append(obs["image"] if "image" in obs else env.render())
+        if begin is not None:
+            begin()
         x = observe(obs)
         perceived = [latent_of(x).tolist()] if record and latent_of is not None else None
         t = 0

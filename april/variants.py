@@ -27,6 +27,14 @@ What the policy sees, and what it is trained on:
   encoding (the GP has no images). The GP knows nothing of the obstacle, so those episodes teach
   reaching, and only the simulator episodes show what the obstacle does. With ω = 0 (no semantic
   dims) the GP cannot be used at all.
+
+  **Held dims** (``perception.hold_free``, default on, only where GP episodes enter): since an
+  imagined episode holds the dims 6: at its start frame's encoding, the simulator and test
+  episodes hold them there too — the policy input is φ_enc(o_t)'s semantic dims beside φ_enc(o_0)'s
+  others (:func:`holds_free`). Left moving, they told the policy something in the simulator that
+  they never told it in the GP, and the n = 8, m = 6 policy scored 19.93 steps instead of 13.40
+  (seed 0, reach_obstacle; with its dims 6: frozen at test only: 13.77). What the free dims carry
+  about a scene that does not move (the box) is kept; what they carry about the moving arm is lost.
 """
 
 from __future__ import annotations
@@ -86,6 +94,16 @@ def latent_gp(cfg: RunConfig) -> bool:
     return latent_her(cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": True, "k": 1})}))
 
 
+def holds_free(cfg: RunConfig) -> bool:
+    """Whether the input dims 6: hold the episode's first-frame encoding (``perception.hold_free``).
+
+    Only where GP episodes enter (:func:`latent_gp`): the GP imagines dims 0:6 and cannot move the
+    others, so imagined episodes hold them at their start frame's encoding; holding them in the
+    simulator and test episodes too gives the policy one meaning for them (see the module doc).
+    """
+    return cfg.perception.hold_free and latent_gp(cfg)
+
+
 def imagine_latent(
     model_env: Any, policy: Policy, starts: np.ndarray, rng: np.random.Generator
 ) -> EpisodeBatch:
@@ -143,20 +161,45 @@ def fit_perception(
 
 
 class PerceivedObserver:
-    """``observe`` for the perceived variants: φ_enc(o_t), or [s̄, φ_enc(o_t)] for gt+perceived."""
+    """``observe`` for the perceived variants: φ_enc(o_t), or [s̄, φ_enc(o_t)] for gt+perceived.
 
-    def __init__(self, model: PerceptionModel, with_gt: bool) -> None:
-        self.model, self.with_gt = model, with_gt
+    With ``hold`` (:func:`holds_free`) the input dims 6: are the first frame's encoding for the
+    whole episode; :meth:`begin_episode` (called by the rollouts at every reset) starts a new one.
+    """
+
+    def __init__(self, model: PerceptionModel, with_gt: bool, hold: bool = False) -> None:
+        self.model, self.with_gt, self.hold = model, with_gt, hold
+        self._held: np.ndarray | None = None
+        self._z: np.ndarray | None = None
+
+    def begin_episode(self) -> None:
+        self._held = None
 
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if "image" not in obs:
             raise ValueError("a perceived input needs an env that renders (env.render=true)")
-        z = self.model.encode(obs["image"][None])[0]
-        return np.concatenate([obs["state"], z]) if self.with_gt else z
+        z = self._z = self.model.encode(obs["image"][None])[0]
+        x = np.concatenate([obs["state"], z]) if self.with_gt else z.copy()
+        if self.hold:
+            if self._held is None:
+                self._held = x[6:].copy()
+            x[6:] = self._held
+        return x
 
     def latent_of(self, x: np.ndarray) -> np.ndarray:
-        """The latent φ_enc(o_t) inside a policy input this observer made (recorded per episode)."""
+        """φ_enc(o_t) of the frame behind a policy input this observer just made (recorded per episode).
+
+        With ``hold`` that is the frame's own encoding, not the held dims the policy saw.
+        """
+        if self.hold and self._z is not None:
+            return self._z
         return x[6:] if self.with_gt else x
+
+
+def hold_episodes(batch: EpisodeBatch) -> EpisodeBatch:
+    """``batch`` with every episode's input dims 6: set to its first step's (in place; see holds_free)."""
+    batch.states[:, :, 6:] = batch.states[:, 0:1, 6:]
+    return batch
 
 
 def fit_perception_phase(
@@ -198,8 +241,11 @@ def rollout_inputs(
     horizon = env.cfg.max_steps
     rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]] = []
     before = env.renders
+    begin = getattr(observe, "begin_episode", None)
     for seed in seeds:
         obs, _ = env.reset(seed=int(seed))
+        if begin is not None:
+            begin()
         xs, acts, rews, ok = [observe(obs)], [], [], False
         frames, sts = [obs["image"]], [obs["state"]]
         for _ in range(horizon):
@@ -414,7 +460,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
     else:
         model, _ = fit_perception(cfg, ds, sink, run_dir, device)
-    observe = PerceivedObserver(model, with_gt)
+    hold = holds_free(cfg)
+    observe = PerceivedObserver(model, with_gt, hold=hold)
 
     def observe_batch(images: np.ndarray, states: np.ndarray) -> np.ndarray:
         z = observe.model.encode(images)
@@ -433,10 +480,14 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             failure_tail=cfg.replay.failure_tail,
         )
         explore = encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps)
+        if hold:
+            hold_episodes(explore)
         add_with_her(buf, explore, run_cfg, env, rng)
         firsts = [explore.states[:, 0]]  # real start inputs, the GP's starting points
         for start, batch in sims:
             again = reencode(batch, start, kept, observe_batch)
+            if hold:
+                hold_episodes(again)
             add_with_her(buf, again, run_cfg, env, rng)
             firsts.append(again.states[:, 0])
         return buf, firsts
@@ -524,5 +575,5 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     wall = wall_before + time.perf_counter() - t0
     return report_final(
         sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
-        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds},
+        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds, "hold_free": hold},
     )  # fmt: skip
