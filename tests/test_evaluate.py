@@ -83,9 +83,13 @@ def test_zero_episodes_is_refused(reach) -> None:
         evaluate(reach, oracle_policy, episodes=0)
 
 
-@pytest.mark.parametrize("with_gt", [False, True])
-def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool) -> None:
-    """EpisodeRecord.perceived is φ_enc(o_t) per step: the viewer's perceived markers and decoder."""
+@pytest.mark.parametrize(("with_gt", "hold"), [(False, False), (True, False), (False, True), (True, True)])
+def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool, hold: bool) -> None:
+    """EpisodeRecord.perceived is φ_enc(o_t) per step: the viewer's perceived markers and decoder.
+
+    With ``hold`` the policy's input dims 6: are the episode's first-frame encoding at every step
+    (a new one each episode), while the record still holds each frame's own encoding.
+    """
     import torch
 
     from april.config import PerceptionConfig
@@ -101,7 +105,9 @@ def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool) -> None:
     seen: list[np.ndarray] = []
 
     def policy(x: np.ndarray) -> np.ndarray:
-        seen.append(x[0].copy())
+        seen.append(x[0].copy())  # also the inputs of the second episode, after the first's
+        if hold:  # away from every goal: long episodes, along which the frames' encodings move
+            return np.full((1, 3), -0.2)
         return oracle_policy(x[:, :6]) if with_gt else np.full((1, 3), 0.3)
 
     try:
@@ -109,8 +115,8 @@ def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool) -> None:
             env,
             policy,
             episodes=2,
-            seed=10_000,
-            observe=PerceivedObserver(model, with_gt),
+            seed=10_001,  # (10_000's goal is reached at the reset)
+            observe=PerceivedObserver(model, with_gt, hold=hold),
             record=True,
             record_frames=1,
         )
@@ -120,8 +126,17 @@ def test_perceived_runs_record_the_latent_they_acted_on(with_gt: bool) -> None:
     perceived = np.asarray(rec.perceived)
     assert perceived.shape == (rec.length + 1 if rec.success else 51, 8)
     np.testing.assert_allclose(perceived, model.encode(rec.frames), atol=1e-5)  # the frames it saw
-    acted = np.stack(seen[: len(rec.actions)])
-    np.testing.assert_allclose(acted[:, 6:] if with_gt else acted, perceived[:-1], atol=1e-5)
+    offset = 0
+    for r in res.records:  # the inputs each episode's policy calls saw, against its record
+        lat = np.asarray(r.perceived)[: len(r.actions)]
+        expected = np.concatenate([np.asarray(r.states)[: len(r.actions)], lat], 1) if with_gt else lat
+        if hold:
+            expected[:, 6:] = expected[0, 6:]  # the first frame's, re-held at every reset
+        np.testing.assert_allclose(np.stack(seen[offset : offset + len(r.actions)]), expected, atol=1e-5)
+        offset += len(r.actions)
+    if hold:
+        assert all(len(r.actions) >= 3 for r in res.records)
+        assert np.ptp(np.asarray(res.records[0].perceived)[:, -2:], axis=0).max() > 1e-3  # so held ≠ own
     assert res.records[1].perceived is not None and res.records[1].frames is None
     assert (
         evaluate(make("reach", render=False), oracle_policy, episodes=1, record=True).records[0].perceived

@@ -11,7 +11,15 @@ from april.dynamics import GPDynamics, ModelEnv
 from april.envs import make
 from april.envs.dataset import collect_random, explore_options
 from april.replay import her_relabel
-from april.variants import imagine_latent, input_dim, latent_gp, latent_her, uses_latent_policy
+from april.variants import (
+    hold_episodes,
+    holds_free,
+    imagine_latent,
+    input_dim,
+    latent_gp,
+    latent_her,
+    uses_latent_policy,
+)
 
 
 def _cfg(inp: str, n: int, m: int, omega: float, **extra: object):
@@ -44,6 +52,35 @@ def test_variant_table(
     assert input_dim(cfg) == dim
     assert latent_her(_cfg(inp, n, m, omega, **{"her.enabled": False})) is False
     assert latent_gp(_cfg(inp, n, m, omega, **{"perception.latent_gp": False})) is False
+
+
+@pytest.mark.parametrize(
+    ("inp", "n", "m", "omega", "extra", "held"),
+    [
+        ("perceived", 8, 6, 1.0, {}, True),
+        ("gt+perceived", 6, 0, 0.0, {}, True),
+        ("perceived", 16, 0, 0.0, {}, False),  # no GP episodes: nothing to match, the dims keep moving
+        ("perceived", 8, 6, 1.0, {"perception.latent_gp": False}, False),
+        ("perceived", 8, 6, 1.0, {"perception.hold_free": False}, False),
+    ],
+)
+def test_free_dims_held_only_where_gp_episodes_hold_them(
+    inp: str, n: int, m: int, omega: float, extra: dict, held: bool
+) -> None:
+    assert holds_free(_cfg(inp, n, m, omega, **extra)) is held
+
+
+def test_hold_episodes_sets_every_step_to_the_first() -> None:
+    from april.episodes import EpisodeBatch
+
+    rng = np.random.default_rng(0)
+    states = rng.normal(size=(3, 5, 8))
+    batch = EpisodeBatch(
+        states.copy(), np.zeros((3, 4, 3)), np.zeros((3, 4)), np.full(3, 4), np.zeros(3, bool), "sim"
+    )
+    hold_episodes(batch)
+    np.testing.assert_array_equal(batch.states[:, :, :6], states[:, :, :6])
+    np.testing.assert_array_equal(batch.states[:, :, 6:], np.repeat(states[:, :1, 6:], 5, axis=1))
 
 
 def test_imagined_latents_keep_aux_dims_and_relabel_goal_dims() -> None:
