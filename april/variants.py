@@ -171,17 +171,26 @@ class PerceivedObserver:
     def __init__(self, model: PerceptionModel, with_gt: bool, hold: bool = False) -> None:
         self.model, self.with_gt, self.hold = model, with_gt, hold
         self._held: np.ndarray | None = None
-        self._z: np.ndarray | None = None
+        self._last: np.ndarray | None = None  # the last input before holding (for latent_of)
 
     def begin_episode(self) -> None:
         self._held = None
 
+    def inputs(self, images: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The policy inputs of many frames (N, D), nothing held: φ_enc(o), or [s̄, φ_enc(o)]."""
+        z = self.model.encode(images)
+        return np.concatenate([states, z], axis=1) if self.with_gt else z
+
+    def held(self, batch: EpisodeBatch) -> EpisodeBatch:
+        """Episodes of :meth:`inputs` with this observer's dims held (:func:`hold_episodes`), if it holds."""
+        return hold_episodes(batch) if self.hold else batch
+
     def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         if "image" not in obs:
             raise ValueError("a perceived input needs an env that renders (env.render=true)")
-        z = self._z = self.model.encode(obs["image"][None])[0]
-        x = np.concatenate([obs["state"], z]) if self.with_gt else z.copy()
+        x = self.inputs(obs["image"][None], obs["state"][None])[0]
         if self.hold:
+            self._last = x.copy()
             if self._held is None:
                 self._held = x[6:].copy()
             x[6:] = self._held
@@ -192,9 +201,8 @@ class PerceivedObserver:
 
         With ``hold`` that is the frame's own encoding, not the held dims the policy saw.
         """
-        if self.hold and self._z is not None:
-            return self._z
-        return x[6:] if self.with_gt else x
+        src = self._last if self.hold and self._last is not None else x
+        return src[6:] if self.with_gt else src
 
 
 def hold_episodes(batch: EpisodeBatch) -> EpisodeBatch:
@@ -461,13 +469,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
     else:
         model, _ = fit_perception(cfg, ds, sink, run_dir, device)
-    hold = holds_free(cfg)
-    observe = PerceivedObserver(model, with_gt, hold=hold)
-
-    def observe_batch(images: np.ndarray, states: np.ndarray) -> np.ndarray:
-        z = observe.model.encode(images)
-        return np.concatenate([states, z], axis=1) if with_gt else z
-
+    observe = PerceivedObserver(model, with_gt, hold=holds_free(cfg))
     dim = input_dim(cfg)
 
     def refill() -> tuple[ReplayBuffer, list[np.ndarray]]:
@@ -480,15 +482,11 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             cfg.a2c.gamma,
             failure_tail=cfg.replay.failure_tail,
         )
-        explore = encode_dataset_episodes(ds, observe_batch, cfg.env.max_steps)
-        if hold:
-            hold_episodes(explore)
+        explore = observe.held(encode_dataset_episodes(ds, observe.inputs, cfg.env.max_steps))
         add_with_her(buf, explore, run_cfg, env, rng)
         firsts = [explore.states[:, 0]]  # real start inputs, the GP's starting points
         for start, batch in sims:
-            again = reencode(batch, start, kept, observe_batch)
-            if hold:
-                hold_episodes(again)
+            again = observe.held(reencode(batch, start, kept, observe.inputs))
             add_with_her(buf, again, run_cfg, env, rng)
             firsts.append(again.states[:, 0])
         return buf, firsts
@@ -576,5 +574,5 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     wall = wall_before + time.perf_counter() - t0
     return report_final(
         sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
-        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds, "hold_free": hold},
+        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds, "hold_free": observe.hold},
     )  # fmt: skip
