@@ -96,6 +96,16 @@ class ExploreConfig(Section):
     """Random-policy exploration in the simulator (paper §4.1: 15 episodes)."""
 
     episodes: int = Field(15, ge=0, le=10_000, description="Random-policy simulator episodes.")
+    perception_episodes: int = Field(
+        15,
+        ge=0,
+        le=10_000,
+        description="Extra random-policy episodes, rendered with the same goal re-renders, whose frames "
+        "train only the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an "
+        "s̄-trained policy see only the first `episodes`. They count as simulator episodes and renders. "
+        "15: the arm's test paths leave the region 15 random walks cover, and the perceived gripper "
+        "stops following there; 15 more lifted Table 3 (6,6) from 13.4 to 10.2 steps (docs/results.md).",
+    )
     goal_resamples: int = Field(
         4,
         ge=0,
@@ -399,16 +409,24 @@ class RunConfig(Section):
     budget: BudgetConfig = BudgetConfig()
     use_gp: bool = Field(True, description="Train on GP-imagined episodes (ablation `no_gp` sets False).")
 
+    @property
+    def explore_total(self) -> int:
+        """Random episodes this run collects: ``explore.episodes``, plus the perception-only ones
+        when the run has an image input."""
+        extra = self.explore.perception_episodes if self.input != RLInput.gt else 0
+        return self.explore.episodes + extra
+
     @model_validator(mode="after")
     def _finetune_needs_frames(self) -> RunConfig:
         b = self.budget
         if self.perception.finetune and self.input != RLInput.gt:
-            if b.sim_per_iter < 1 or b.max_sim_episodes <= self.explore.episodes:
+            if b.sim_per_iter < 1 or b.max_sim_episodes <= self.explore_total:
                 raise _field_error(
                     ("perception", "finetune"),
                     "fine-tuning needs simulator episodes during RL to fine-tune on: set "
-                    "budget.sim_per_iter ≥ 1 and budget.max_sim_episodes above explore.episodes "
-                    f"(now {b.sim_per_iter} and {b.max_sim_episodes} vs {self.explore.episodes}), "
+                    "budget.sim_per_iter ≥ 1 and budget.max_sim_episodes above explore.episodes + "
+                    f"explore.perception_episodes (now {b.sim_per_iter} and {b.max_sim_episodes} vs "
+                    f"{self.explore_total}), "
                     "or perception.finetune=false",
                     True,
                 )

@@ -58,6 +58,7 @@ RL_BUFFER_EPISODES = "rl/buffer_episodes"
 PERC_LOSS = "perception/loss"
 PERC_LOSS_RECON = "perception/loss_recon"
 PERC_LOSS_COND = "perception/loss_cond"
+PERC_FRAMES = "perception/frames"  # frames the auto-encoder is fitted on (train + held out)
 PERC_ERR_PREFIX = "perception/err_m/"  # + x, y, z, gx, gy, gz: held-out per-axis error (m)
 # budget
 SIM_EPISODES = "budget/sim_episodes"

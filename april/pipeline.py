@@ -2,7 +2,8 @@
 
 Read top to bottom; the phases are the names the dashboard shows (``april.metrics.PHASE_*``):
 
-1. **explore**         ``explore.episodes`` random-policy simulator episodes (paper: 15).
+1. **explore**         ``explore.episodes`` random-policy simulator episodes (paper: 15), plus
+                        ``explore.perception_episodes`` for the auto-encoder only (image inputs).
 2. **fit_gp**          the GP dynamics model D̂ on those transitions (eq. 6-8; skipped by ``use_gp=False``).
 3. **fit_perception**  the auto-encoder (eq. 9-11); a no-op for ``input=gt``.
    The exploration episodes, with ``her.k`` HER copies each, seed the replay buffer Ω.
@@ -122,27 +123,28 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     counts = {"sim_episodes": 0, "sim_steps": 0, "imagined_steps": 0, "renders": 0}
 
     # --- 1. explore: random-policy simulator episodes (paper §4.1) -------------------------------
-    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore.episodes} random episodes")
+    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore_total} random episodes")
     if ckpt and (run_dir / EXPLORE_DATA).exists():
         ds = Dataset.load(run_dir / EXPLORE_DATA)
     else:
         ds = collect_random(
             cfg.env.model_copy(update={"render": cfg.input != RLInput.gt}),
-            cfg.explore.episodes,
+            cfg.explore_total,
             seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
             progress=lambda f: sink.progress(PHASE_EXPLORE, _SHARE[PHASE_EXPLORE] * f),
             **(explore_options(cfg.explore) if cfg.input != RLInput.gt else {}),  # gt: no images
         )
         ds.save(run_dir / EXPLORE_DATA)
-    explore_batch = dataset_episodes(ds, cfg.env.max_steps)
-    counts.update(sim_episodes=explore_batch.size, sim_steps=len(ds), renders=ds.renders)
+    rl_ds = ds.first_episodes(cfg.explore.episodes)  # the rest trains the auto-encoder only
+    explore_batch = dataset_episodes(rl_ds, cfg.env.max_steps)
+    counts.update(sim_episodes=ds.n_episodes, sim_steps=len(ds), renders=ds.renders)
 
     # --- 2. fit_gp: D̂ on the exploration transitions (eq. 6-8) ---------------------------------
     at = _SHARE[PHASE_EXPLORE]
     sink.progress(
-        PHASE_FIT_GP, at, f"GP on {len(ds)} transitions" if cfg.use_gp else "skipped (use_gp=false)"
+        PHASE_FIT_GP, at, f"GP on {len(rl_ds)} transitions" if cfg.use_gp else "skipped (use_gp=false)"
     )
-    model_env = fit_gp(cfg, ds, env, sink, run_dir, device, reuse=ckpt is not None) if cfg.use_gp else None
+    model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None) if cfg.use_gp else None
 
     # --- 3. fit_perception: the auto-encoder (eq. 9-11); nothing to do for ground-truth input ---
     at += _SHARE[PHASE_FIT_GP]

@@ -116,10 +116,11 @@ ROWS: tuple[Row, ...] = (
 LATENT: dict[str, Any] = {
     "budget.iterations": 40,
     "budget.sim_per_iter": 4,
-    "budget.max_sim_episodes": 15 + 4 * 40,
+    "budget.max_sim_episodes": 15 + 15 + 4 * 40,  # exploration (explore.episodes + perception_episodes) + RL
 }
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,
+    "explore.perception_episodes": 2,
     "explore.goal_resamples": 1,
     "perception.epochs": 2,
     "perception.channels": [8, 16, 16, 32],
@@ -130,7 +131,7 @@ QUICK: dict[str, Any] = {
     "budget.eval_episodes": 5,
     "budget.eval_every": 0,
 }
-QUICK_LATENT: dict[str, Any] = {"budget.sim_per_iter": 2, "budget.max_sim_episodes": 10}
+QUICK_LATENT: dict[str, Any] = {"budget.sim_per_iter": 2, "budget.max_sim_episodes": 12}
 
 
 def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = None) -> RunConfig:

@@ -54,6 +54,7 @@ from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
+    PERC_FRAMES,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
     PHASE_FIT_GP,
@@ -149,6 +150,7 @@ def fit_perception(
 ) -> tuple[PerceptionModel, dict[str, Any]]:
     """Phase ``fit_perception``: the auto-encoder on the exploration frames (eq. 9-11)."""
     frames, states = ds.perception_frames()
+    sink.metric(PERC_FRAMES, float(len(frames)), 0)
     return train_perception(
         frames,
         states,
@@ -385,7 +387,7 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     options = recorded_options(cfg.env, **explore_options(cfg.explore))
     same = (
         ds.env_config == cfg.env.model_copy(update={"render": True})
-        and ds.n_episodes == cfg.explore.episodes
+        and ds.n_episodes == cfg.explore_total
         and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
         and all(getattr(ds, k) == v for k, v in options.items())
     )
@@ -450,16 +452,17 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     run_cfg = cfg if her_on else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
 
     # --- explore: random episodes, rendered, with goal-diverse extra frames -----------------------
-    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore.episodes} random episodes (rendered)")
+    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore_total} random episodes (rendered)")
     ds = _reuse_explore(run_dir / EXPLORE_DATA, cfg) if resume else None
     ds = ds or collect_random(
         cfg.env.model_copy(update={"render": True}),
-        cfg.explore.episodes,
+        cfg.explore_total,
         seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
         progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
         **explore_options(cfg.explore),
     )
     ds.save(run_dir / EXPLORE_DATA)
+    rl_ds = ds.first_episodes(cfg.explore.episodes)  # the rest trains the auto-encoder only
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
 
     # --- fit_perception (frozen between fine-tunes) -----------------------------------------------
@@ -482,7 +485,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             cfg.a2c.gamma,
             failure_tail=cfg.replay.failure_tail,
         )
-        explore = observe.held(encode_dataset_episodes(ds, observe.inputs, cfg.env.max_steps))
+        explore = observe.held(encode_dataset_episodes(rl_ds, observe.inputs, cfg.env.max_steps))
         add_with_her(buf, explore, run_cfg, env, rng)
         firsts = [explore.states[:, 0]]  # real start inputs, the GP's starting points
         for start, batch in sims:
@@ -497,8 +500,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     buffer, starts = refill()
     model_env = None
     if latent_gp(cfg):
-        sink.progress(PHASE_FIT_GP, 0.25, f"GP on {len(ds)} transitions")
-        model_env = fit_gp(cfg, ds, env, sink, run_dir, device, reuse=ckpt is not None)
+        sink.progress(PHASE_FIT_GP, 0.25, f"GP on {len(rl_ds)} transitions")
+        model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None)
     agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
     start_it, rounds = 0, 0
     if ckpt:

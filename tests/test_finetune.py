@@ -24,14 +24,14 @@ def _cfg(**over: object):
     tree = {
         "threads": 1,
         "input": "perceived",
-        "explore": {"episodes": 2, "goal_resamples": 0},
+        "explore": {"episodes": 2, "perception_episodes": 1, "goal_resamples": 0},
         "gp": {"train_iters": 10},
         "perception": {"n": 8, "m": 6, "omega": 1.0, "finetune": True, "finetune_every": 1, **SMALL_AE},
         "budget": {
             "iterations": 3,
             "imagined_per_iter": 8,
             "sim_per_iter": 1,
-            "max_sim_episodes": 5,
+            "max_sim_episodes": 6,
             "updates_per_iter": 2,
             "eval_episodes": 2,
             "checkpoint_every": 1,
@@ -65,7 +65,7 @@ def test_latent_run_fine_tunes_on_rl_frames_and_re_encodes(tmp_path: Path) -> No
     # the fit logs epoch 0 and its error at 1; fine-tune k continues at 2 + 2(k-1)
     assert _perc_steps(sink) == [0, 2, 4]
     assert any(k == M.PERC_ERR_PREFIX + "gx" and s == 5 for k, _, s in sink.metrics)
-    assert summary["counts"]["sim_episodes"] == 5 and final[M.FINAL_SIM_EPISODES] == 5.0
+    assert summary["counts"]["sim_episodes"] == 6 and final[M.FINAL_SIM_EPISODES] == 6.0
     phases = [m for p, _, m in sink.phases if p == M.PHASE_FIT_PERCEPTION]
     assert "fine-tune 2 on 2 RL episodes" in phases
     assert (tmp_path / ARTIFACT_MODEL).exists()
@@ -91,14 +91,14 @@ def test_an_interrupted_latent_run_resumes_with_its_encoder(tmp_path: Path) -> N
     with pytest.raises(Interrupt):
         run(cfg, DiesAtIteration(3), tmp_path)
     ckpt = torch.load(tmp_path / CHECKPOINT, weights_only=True)
-    assert ckpt["iteration"] == 2 and ckpt["counts"]["sim_episodes"] == 4
+    assert ckpt["iteration"] == 2 and ckpt["counts"]["sim_episodes"] == 5
     encoder = (tmp_path / ARTIFACT_MODEL).read_bytes()
     sink = MemorySink()
     final = run(cfg, sink, tmp_path, resume=True)
     assert [m for p, _, m in sink.phases if p == M.PHASE_IMAGINE] == ["iteration 3/3"]
     assert _perc_steps(sink) == []  # the auto-encoder was read back, not fitted again
     assert (tmp_path / ARTIFACT_MODEL).read_bytes() == encoder
-    assert final[M.FINAL_SIM_EPISODES] == 5.0  # 2 explore + 2 before + 1 after the restart
+    assert final[M.FINAL_SIM_EPISODES] == 6.0  # 2 + 1 explore (the 1 for the AE only) + 2 before + 1 after
     assert torch.load(tmp_path / CHECKPOINT, weights_only=True)["a2c"]["updates"] == 6
     # without resume the same folder starts afresh
     fresh = MemorySink()

@@ -24,7 +24,13 @@ from server.models import RunStatus
 from server.reproduce_store import EXECUTOR, ReproduceStore, group_name
 from server.settings import Settings
 
-TINY = {"env.max_steps": 15, "explore.episodes": 3, "budget.eval_episodes": 3, "budget.iterations": 2}
+TINY = {
+    "env.max_steps": 15,
+    "explore.episodes": 3,
+    "explore.perception_episodes": 1,
+    "budget.eval_episodes": 3,
+    "budget.iterations": 2,
+}
 GROUP = "reproduce-table2-quick"
 
 

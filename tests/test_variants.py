@@ -122,12 +122,63 @@ def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> N
     """A run folder's explore.npz is reused for the config that would collect it, not for another."""
     from april.variants import _reuse_explore
 
-    ov = ["env.name=reach_obstacle", "env.max_steps=4", "env.image_size=32", "explore.episodes=2"]
+    ov = [
+        "env.name=reach_obstacle",
+        "env.max_steps=4",
+        "env.image_size=32",
+        "explore.episodes=2",
+        "explore.perception_episodes=1",
+        "input=perceived",
+        "perception.n=8",
+    ]
     cfg = load_config(overrides=[*ov, "explore.goal_resamples=1"])
     env_cfg = cfg.env.model_copy(update={"render": True})
-    ds = collect_random(env_cfg, cfg.explore.episodes, seed=0, **explore_options(cfg.explore))
+    ds = collect_random(env_cfg, cfg.explore_total, seed=0, **explore_options(cfg.explore))
     path = ds.save(tmp_path / "explore.npz")
-    assert ds.obstacle_resample and _reuse_explore(path, cfg) is not None
-    for other in ("explore.obstacle_resample=false", "explore.near_fraction=0.5", "explore.goal_resamples=2"):
+    assert ds.n_episodes == 3 and ds.obstacle_resample and _reuse_explore(path, cfg) is not None
+    for other in (
+        "explore.obstacle_resample=false",
+        "explore.near_fraction=0.5",
+        "explore.goal_resamples=2",
+        "explore.perception_episodes=2",
+    ):
         changed = load_config(overrides=[*ov, "explore.goal_resamples=1", other])
         assert _reuse_explore(path, changed) is None, other
+
+
+SMALL_AE = {"channels": [8, 8, 8, 8], "hidden": 32, "epochs": 1}
+
+
+@pytest.mark.parametrize(("inp", "n"), [("gt", 6), ("perceived", 6), ("perceived", 8)])
+def test_perception_episodes_train_the_auto_encoder_only(tmp_path, inp: str, n: int) -> None:
+    """explore.perception_episodes: rendered and counted, seen by the auto-encoder, not by the GP or Ω;
+    ``gt`` runs skip them."""
+    from april import metrics as M
+    from april.envs.dataset import Dataset
+    from april.metrics import MemorySink
+    from april.pipeline import EXPLORE_DATA, GP_FILE, run
+
+    cfg = load_config(
+        None,
+        {
+            "threads": 1,
+            "input": inp,
+            "env": {"max_steps": 6, "image_size": 32},
+            "explore": {"episodes": 2, "perception_episodes": 2, "goal_resamples": 1},
+            "gp": {"train_iters": 5},
+            "perception": {"n": n, "m": 6, "omega": 1.0, **SMALL_AE},
+            "budget": {"iterations": 1, "imagined_per_iter": 4, "updates_per_iter": 1, "eval_episodes": 2},
+        },
+    )
+    sink = MemorySink()
+    final = run(cfg, sink, tmp_path)
+    ds = Dataset.load(tmp_path / EXPLORE_DATA)
+    images = inp != "gt"
+    assert ds.n_episodes == (4 if images else 2) and final[M.FINAL_SIM_EPISODES] == ds.n_episodes
+    rl = ds.first_episodes(2)
+    assert rl.n_episodes == 2 and len(rl) < len(ds) if images else rl is ds
+    gp = [m for p, _, m in sink.phases if p == M.PHASE_FIT_GP and m.startswith("GP on")]
+    assert gp == [f"GP on {len(rl)} transitions"]
+    assert GPDynamics.load(tmp_path / GP_FILE).n_train == len(rl)
+    frames = [v for k, v, _ in sink.metrics if k == M.PERC_FRAMES]
+    assert frames == ([float(2 * len(ds))] if images else [])  # every step and its goal re-render

@@ -52,6 +52,29 @@ class Dataset:
     def n_episodes(self) -> int:
         return int(len(np.unique(self.episode))) if len(self.episode) else 0
 
+    def first_episodes(self, k: int) -> Dataset:
+        """The transitions and frames of episodes 0..k-1 (``self`` when it holds no more);
+        ``renders`` stays the whole collection's (the simulator time spent)."""
+        if k >= self.n_episodes:
+            return self
+        keep = self.episode < k
+        per_step = len(self.extra_images) // max(len(self), 1)
+        extra = np.repeat(keep, per_step)
+        arrays = {
+            f.name: getattr(self, f.name)[keep]
+            for f in fields(self)
+            if f.name not in _SCALARS and f.name not in ("images", "extra_images", "extra_states")
+        }
+        return Dataset(
+            **arrays,
+            images=self.images[keep] if self.images.ndim == 4 else self.images,
+            extra_images=self.extra_images[extra],
+            extra_states=self.extra_states[extra],
+            renders=self.renders,
+            env_config=self.env_config,
+            **{k_: getattr(self, k_) for k_ in _OPTIONS},
+        )
+
     def perception_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """All frames and their semantic targets: (M, H, W, 3) uint8, (M, 6)."""
         if self.images.ndim != 4:

@@ -181,6 +181,19 @@ def test_random_dataset_roundtrip(tmp_path):
     assert back.env_config == ds.env_config and back.renders == ds.renders
 
 
+def test_first_episodes_is_the_shorter_collection():
+    """Random episodes are drawn in order, so the first k of a longer collection are a k-episode one."""
+    kw = {"seed": 3, "goal_resamples": 2, "near_fraction": 0.5}
+    env_cfg = EnvConfig(image_size=32, max_steps=8)
+    long, short = collect_random(env_cfg, 3, **kw), collect_random(env_cfg, 2, **kw)
+    head = long.first_episodes(2)
+    assert head.n_episodes == 2 and len(head) == len(short) < len(long)
+    for name in ("states", "actions", "qpos", "images", "extra_images", "extra_states", "episode"):
+        np.testing.assert_array_equal(getattr(head, name), getattr(short, name), err_msg=name)
+    assert head.renders == long.renders > short.renders  # the simulator time spent stays counted
+    assert long.first_episodes(3) is long and long.first_episodes(9) is long
+
+
 def test_near_gripper_goal_re_renders(tmp_path):
     """near_fraction=1: every re-rendered goal lies within near_radius of the gripper, inside the box."""
     ds = collect_random(

@@ -24,7 +24,7 @@ from server.settings import REPO_ROOT, Settings
 
 TINY = {
     "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3},
-    "explore": {"episodes": 2},
+    "explore": {"episodes": 2, "perception_episodes": 1},
     "gp": {"train_iters": 5},
     "threads": 1,
 }

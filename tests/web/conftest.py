@@ -25,7 +25,7 @@ ARTIFACTS = REPO_ROOT / "test-artifacts" / "web"
 # The brief's tiny run: the whole pipeline (explore, GP, perception, A2C, evaluation) in seconds.
 TINY: dict[str, Any] = {
     "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3},
-    "explore": {"episodes": 2},
+    "explore": {"episodes": 2, "perception_episodes": 1},
     "threads": 1,
 }
 
