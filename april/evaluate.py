@@ -70,6 +70,7 @@ def rollout_sim(
     record: bool = False,
     record_frames: int = 0,
     phase: str = "sim",
+    inputs: bool = False,
 ) -> tuple[EpisodeBatch, list[EpisodeRecord]]:
     """One simulator episode per reset seed; stops on success or after T actions.
 
@@ -79,6 +80,8 @@ def rollout_sim(
     When ``observe`` has a ``latent_of(input) -> latent`` method (the perceived variants' observer),
     each record also holds the perceived latent φ_enc(o_t) per step (``EpisodeRecord.perceived``);
     a ``begin_episode()`` method is called after every reset, before the first ``observe``.
+    With ``inputs`` the batch's ``states`` are the policy inputs ``observe`` made, (B, T+1, D), for
+    a policy trained on them (the latent variants); the records keep s̄.
     """
     horizon = env.cfg.max_steps
     latent_of = getattr(observe, "latent_of", None)
@@ -89,6 +92,7 @@ def rollout_sim(
     rewards = np.zeros((n, horizon))
     lengths = np.zeros(n, dtype=np.int64)
     success = np.zeros(n, dtype=bool)
+    xs: np.ndarray | None = None  # the policy inputs, with ``inputs``
     records: list[EpisodeRecord] = []
     for b, seed in enumerate(seeds):
         obs, info = env.reset(seed=int(seed))
@@ -100,6 +104,9 @@ def rollout_sim(
         if begin is not None:
             begin()
         x = observe(obs)
+        if inputs:
+            xs = np.zeros((n, horizon + 1, len(x))) if xs is None else xs
+            xs[b, 0] = x
         perceived = [latent_of(x).tolist()] if record and latent_of is not None else None
         t = 0
         while t < horizon:
@@ -109,6 +116,8 @@ def rollout_sim(
             t += 1
             states[b, t] = obs["state"]
             x = observe(obs)
+            if xs is not None:
+                xs[b, t] = x
             if perceived is not None:
                 perceived.append(latent_of(x).tolist())
             if record:
@@ -120,6 +129,8 @@ def rollout_sim(
                 break
         lengths[b] = t
         states[b, t + 1 :] = states[b, t]
+        if xs is not None:
+            xs[b, t + 1 :] = xs[b, t]
         if record:
             records.append(
                 EpisodeRecord(
@@ -137,7 +148,8 @@ def rollout_sim(
                     frames=np.stack(frames).astype(np.uint8) if keep_frames else None,
                 )
             )
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim"), records
+    batch_states = xs if xs is not None else states
+    return EpisodeBatch(batch_states, actions, rewards, lengths, success, "sim"), records
 
 
 def _obstacle(info: dict[str, Any]) -> dict[str, list[float]] | None:

@@ -196,9 +196,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             sim, recs = rollout_sim(
                 env, agent.policy(deterministic=False), seeds, observe, record=finetune, record_frames=n_sim
             )
-            for rec in recs:
-                kept.frames.append(rec.frames)
-                kept.states.append(np.asarray(rec.states))
+            kept.add(recs)
             counts["renders"] += env.renders - before
             counts["sim_episodes"] += sim.size
             counts["sim_steps"] += int(sim.lengths.sum())

@@ -52,7 +52,7 @@ import torch
 from april.config import RLInput, RunConfig
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
-from april.evaluate import Observe, Policy, evaluate, oracle_policy
+from april.evaluate import Observe, Policy, evaluate, oracle_policy, rollout_sim
 from april.metrics import (
     PERC_FRAMES,
     PHASE_EVALUATE,
@@ -65,6 +65,7 @@ from april.metrics import (
     RL_IMAGINED_LEN,
     RL_IMAGINED_SUCCESS,
     RL_SIM_LEN,
+    EpisodeRecord,
     Sink,
 )
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
@@ -236,64 +237,18 @@ class SimFrames:
     frames: list[np.ndarray]  # per episode (j+1, H, W, 3) uint8
     states: list[np.ndarray]  # per episode (j+1, 6)
 
+    def add(self, records: list[EpisodeRecord]) -> None:
+        """Keep the frames and s̄ of recorded simulator episodes (recorded with their frames)."""
+        for rec in records:
+            if rec.frames is None:
+                raise ValueError(f"episode {rec.index} was recorded without its frames")
+            self.frames.append(rec.frames)
+            self.states.append(np.asarray(rec.states))
+
     def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """All frames, their s̄ and their episode index (for whole-episode validation splits)."""
         groups = np.concatenate([np.full(len(f), i) for i, f in enumerate(self.frames)])
         return np.concatenate(self.frames), np.concatenate(self.states), groups
-
-
-def rollout_inputs(
-    env: Any, policy: Policy, seeds: np.ndarray, observe: Observe, keep: SimFrames | None = None
-) -> tuple[EpisodeBatch, int]:
-    """Simulator episodes whose ``states`` are the policy inputs (B, T+1, D); returns them and renders.
-
-    With ``keep``, every episode's frames and s̄ are appended to it.
-    """
-    horizon = env.cfg.max_steps
-    rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]] = []
-    before = env.renders
-    begin = getattr(observe, "begin_episode", None)
-    for seed in seeds:
-        obs, _ = env.reset(seed=int(seed))
-        if begin is not None:
-            begin()
-        xs, acts, rews, ok = [observe(obs)], [], [], False
-        frames, sts = [obs["image"]], [obs["state"]]
-        for _ in range(horizon):
-            a = np.clip(np.asarray(policy(xs[-1][None]), dtype=np.float64).reshape(3), -1.0, 1.0)
-            obs, r, term, trunc, _ = env.step(a)
-            xs.append(observe(obs))
-            acts.append(a)
-            rews.append(r)
-            if keep is not None:
-                frames.append(obs["image"])
-                sts.append(obs["state"])
-            if term or trunc:
-                ok = bool(term)
-                break
-        rows.append((xs, acts, rews, ok))
-        if keep is not None:
-            keep.frames.append(np.stack(frames))
-            keep.states.append(np.stack(sts))
-    return _input_batch(rows, horizon), env.renders - before
-
-
-def _input_batch(
-    rows: list[tuple[list[np.ndarray], list[np.ndarray], list[float], bool]], horizon: int
-) -> EpisodeBatch:
-    d = len(rows[0][0][0])
-    b = len(rows)
-    states = np.zeros((b, horizon + 1, d))
-    actions = np.zeros((b, horizon, 3))
-    rewards = np.zeros((b, horizon))
-    lengths = np.zeros(b, dtype=np.int64)
-    success = np.zeros(b, dtype=bool)
-    for i, (xs, acts, rews, ok) in enumerate(rows):
-        j = len(acts)
-        states[i, : j + 1] = xs
-        states[i, j + 1 :] = xs[-1]
-        actions[i, :j], rewards[i, :j], lengths[i], success[i] = acts, rews, j, ok
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
 
 
 def reencode(batch: EpisodeBatch, start: int, kept: SimFrames, observe_batch: Any) -> EpisodeBatch:
@@ -532,15 +487,22 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
         if n_sim > 0:
             seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-            first = len(kept.frames)
-            sim, renders = rollout_inputs(
-                env, agent.policy(deterministic=False), seeds, observe, kept if finetune else None
+            first, before = len(kept.frames), env.renders
+            sim, recs = rollout_sim(
+                env,
+                agent.policy(deterministic=False),
+                seeds,
+                observe,
+                record=finetune,
+                record_frames=n_sim,
+                inputs=True,
             )
+            kept.add(recs)  # the frames and s̄ to fine-tune on
             if finetune:
                 sims.append((first, sim))
             counts["sim_episodes"] += sim.size
             counts["sim_steps"] += int(sim.lengths.sum())
-            counts["renders"] += renders
+            counts["renders"] += env.renders - before
             sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
             starts.append(sim.states[:, 0])
             sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")

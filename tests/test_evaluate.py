@@ -66,6 +66,28 @@ def test_sim_rollouts_share_the_episode_batch_shape(reach) -> None:
     )
 
 
+def test_sim_rollouts_can_return_the_policy_inputs(reach) -> None:
+    """inputs=True: the batch holds what ``observe`` made (the latent variants train on it), the
+    records still hold s̄, and the episodes are the ones an s̄ rollout gives."""
+
+    def observe(obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.concatenate([obs["state"], [obs["state"][0] * 2.0, -1.0]])
+
+    def policy(x: np.ndarray) -> np.ndarray:
+        assert x.shape == (1, 8)
+        return oracle_policy(x[:, :6])
+
+    plain, _ = rollout_sim(reach, oracle_policy, [1, 2, 3])
+    batch, records = rollout_sim(reach, policy, [1, 2, 3], observe, record=True, inputs=True)
+    assert batch.states.shape == (3, 51, 8)
+    np.testing.assert_array_equal(batch.lengths, plain.lengths)
+    np.testing.assert_allclose(batch.states[:, :, :6], plain.states)  # padded past the end alike
+    np.testing.assert_allclose(batch.states[:, :, 6], 2.0 * plain.states[:, :, 0])
+    assert np.all(batch.states[:, :, 7] == -1.0)
+    for rec, j in zip(records, batch.lengths, strict=True):
+        np.testing.assert_allclose(rec.states, plain.states[rec.index, : j + 1])
+
+
 def test_obstacle_pose_is_recorded() -> None:
     env = make("reach_obstacle", render=False)
     try:
