@@ -346,7 +346,10 @@ def run_table(
                             if keep_dir is not None and seed == 0 and other.input != "gt":
                                 _keep_reconstructions(own_dir, keep_dir, table, other)
                             res[FINAL_WALL_S] = shared + own
-                            res[FINAL_SIM_EPISODES] = final[FINAL_SIM_EPISODES]
+                            # gt needs no images: only the episodes its s̄ policy used (no perception ones)
+                            res[FINAL_SIM_EPISODES] = (
+                                final[FINAL_SIM_EPISODES] if other.input != "gt" else cfg.explore.episodes
+                            )
                             res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
                             res["renders"] = final["renders"] if other.input != "gt" else 0
                             if orec is not None:

@@ -101,8 +101,12 @@ def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
         assert "april reproduce --quick (test)" in md and "## Targets" in md and "QUICK" in md
         meta = json.loads((tmp_path / f"table{table}_quick.json").read_text())["meta"]
         assert set(meta) >= {"command", "date", "machine"}
-    latent = [r for r in out[2] if r["input"] == "perceived" and r["m"] == 0][0]
-    assert latent["sim_episodes"] > 3  # the latent row learned from simulator episodes of its own
+    by = {(r["input"], r["m"], r["omega"]): r for r in out[2]}
+    # gt skips the perception-only episodes; the rows that see images count them
+    assert by[("gt", None, None)]["sim_episodes"] == 3 and by[("gt", None, None)]["renders"] == 0
+    assert by[("perceived", 6, 1.0)]["sim_episodes"] == by[("perceived", 6, 0.5)]["sim_episodes"] == 4
+    latent = by[("perceived", 0, 0.0)]
+    assert latent["sim_episodes"] > 4  # the latent row learned from simulator episodes of its own
 
 
 def _table2_runs(quick: Quick) -> dict[tuple[str, int | None, int | None, float | None], dict[str, Any]]:
