@@ -61,7 +61,9 @@ class DBSink:
         self._metrics: list[tuple[str, float, int, float]] = []
         self._episodes: list[dict[str, Any]] = []
         self._artifacts: list[tuple[str, Path]] = []
-        self._progress: tuple[str, float, str] | None = None
+        # the last update of each phase since the last flush, in order: a fast phase that starts
+        # and ends between two flushes is still written (and streamed) once
+        self._progress: list[tuple[str, float, str]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         if background:
@@ -102,7 +104,10 @@ class DBSink:
 
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
         with self._lock:
-            self._progress = (phase, float(fraction), message)
+            if self._progress and self._progress[-1][0] == phase:
+                self._progress[-1] = (phase, float(fraction), message)
+            else:
+                self._progress.append((phase, float(fraction), message))
 
     # --- batching --------------------------------------------------------------------------------
     def _flusher(self) -> None:
@@ -119,7 +124,7 @@ class DBSink:
                 metrics, self._metrics = self._metrics, []
                 episodes, self._episodes = self._episodes, []
                 artifacts, self._artifacts = self._artifacts, []
-                progress, self._progress = self._progress, None
+                progress, self._progress = self._progress, []
             if not (metrics or episodes or artifacts or progress):
                 return
             arts = []
@@ -135,7 +140,7 @@ class DBSink:
                     self._metrics[:0] = metrics
                     self._episodes[:0] = episodes
                     self._artifacts[:0] = artifacts
-                    self._progress = self._progress or progress
+                    self._progress[:0] = progress
                 raise
             self.points_written += len(metrics)
 
@@ -144,7 +149,7 @@ class DBSink:
         metrics: list[tuple[str, float, int, float]],
         episodes: list[dict[str, Any]],
         arts: list[tuple[str, Path, int, str]],
-        progress: tuple[str, float, str] | None,
+        progress: list[tuple[str, float, str]],
     ) -> None:
         for attempt in range(1000):
             try:
@@ -163,7 +168,7 @@ class DBSink:
         metrics: list[tuple[str, float, int, float]],
         episodes: list[dict[str, Any]],
         arts: list[tuple[str, Path, int, str]],
-        progress: tuple[str, float, str] | None,
+        progress: list[tuple[str, float, str]],
     ) -> None:
         with write_session(self.engine) as session:
             crud.add_metrics(session, run_id=self.run_id, points=metrics)
@@ -181,9 +186,9 @@ class DBSink:
                 crud.upsert_artifact(
                     session, run_id=self.run_id, name=name, path=str(path), size=size, sha256=digest
                 )
-            if progress is not None:
+            for phase, fraction, message in progress:
                 crud.update_progress(
-                    session, run_id=self.run_id, phase=progress[0], fraction=progress[1], message=progress[2]
+                    session, run_id=self.run_id, phase=phase, fraction=fraction, message=message
                 )
 
     def close(self) -> None:

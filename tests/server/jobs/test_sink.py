@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 from pathlib import Path
 
@@ -72,3 +73,32 @@ def test_a_failed_write_keeps_the_batch_for_the_next_flush(tmp_path: Path) -> No
     assert _count(url, run_id) == 11 and sink.points_written == 11
     with read_session(engine) as s:
         assert crud.list_artifacts(s, run_id=run_id) == []
+
+
+def test_every_phase_is_written_even_between_two_flushes(tmp_path: Path) -> None:
+    """Progress is coalesced within a phase, never across phases: a phase that starts and ends
+    between two flushes (a tiny run's explore) still reaches the event stream, with its last update."""
+    url = f"sqlite:///{tmp_path / 'x.db'}"
+    (run_id,) = _runs(url, 1)
+    engine = make_engine(url)
+    sink = DBSink(engine, run_id, tmp_path, background=False)
+    for f in (0.0, 0.05, 0.1):
+        sink.progress("explore", f, f"step {f}")
+    sink.progress("fit_gp", 0.1, "GP")
+    sink.progress("explore", 0.12, "again")  # a phase may come back (resume, fine-tune rounds)
+    sink.flush()
+    sink.progress("imagine", 0.3, "iteration 1/2")
+    sink.close()
+    with read_session(engine) as s:
+        rows = s.connection().exec_driver_sql(
+            f"SELECT data FROM event WHERE run_id={run_id} AND kind='progress' ORDER BY id"
+        )
+        got = [json.loads(r[0]) for r in rows]
+        run = crud.get_run(s, run_id=run_id)
+    assert [(e["phase"], e["fraction"]) for e in got] == [
+        ("explore", 0.1),
+        ("fit_gp", 0.1),
+        ("explore", 0.12),
+        ("imagine", 0.3),
+    ]
+    assert run is not None and (run.phase, run.progress) == ("imagine", 0.3)
