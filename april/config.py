@@ -129,6 +129,10 @@ class ExploreConfig(Section):
         "placements, not one per episode. No effect on `reach`.",
     )
 
+    def total(self, images: bool) -> int:
+        """Random episodes a run collects: ``episodes``, plus ``perception_episodes`` with images."""
+        return self.episodes + (self.perception_episodes if images else 0)
+
 
 class GPConfig(Section):
     """GP dynamics model D̂(x_t) (eq. 6-8), independent outputs for Δx, Δy, Δz."""
@@ -413,8 +417,7 @@ class RunConfig(Section):
     def explore_total(self) -> int:
         """Random episodes this run collects: ``explore.episodes``, plus the perception-only ones
         when the run has an image input."""
-        extra = self.explore.perception_episodes if self.input != RLInput.gt else 0
-        return self.explore.episodes + extra
+        return self.explore.total(images=self.input != RLInput.gt)
 
     @model_validator(mode="after")
     def _finetune_needs_frames(self) -> RunConfig:

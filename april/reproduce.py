@@ -36,7 +36,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from april.config import RunConfig
+from april.config import ExploreConfig, RunConfig
 from april.metrics import (
     FINAL_LEN,
     FINAL_ORACLE_LEN,
@@ -116,7 +116,7 @@ ROWS: tuple[Row, ...] = (
 LATENT: dict[str, Any] = {
     "budget.iterations": 40,
     "budget.sim_per_iter": 4,
-    "budget.max_sim_episodes": 15 + 15 + 4 * 40,  # exploration (explore.episodes + perception_episodes) + RL
+    "budget.max_sim_episodes": ExploreConfig().total(images=True) + 4 * 40,  # exploration + RL
 }
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,

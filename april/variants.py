@@ -142,8 +142,7 @@ def input_dim(cfg: RunConfig) -> int:
 
 def perception_groups(ds: Dataset) -> np.ndarray:
     """Episode id of every frame of ``ds.perception_frames()`` (main frames, then goal re-renders)."""
-    per_step = len(ds.extra_images) // max(len(ds), 1)
-    return np.concatenate([ds.episode, np.repeat(ds.episode, per_step)])
+    return np.concatenate([ds.episode, np.repeat(ds.episode, ds.resamples_per_step)])
 
 
 def fit_perception(

@@ -71,7 +71,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     load = os.getloadavg()[0]
     explore = ExploreConfig()
     cfg = PerceptionConfig(epochs=2) if quick else PerceptionConfig()
-    episodes = 3 if quick else explore.episodes + explore.perception_episodes  # what a perceived run renders
+    episodes = 3 if quick else explore.total(images=True)  # what a perceived run renders
     t = time.perf_counter()
     ds = collect_random(EnvConfig(), episodes, seed=1_000_000, **explore_options(explore))
     rand = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)

@@ -49,6 +49,11 @@ class Dataset:
         return len(self.states)
 
     @property
+    def resamples_per_step(self) -> int:
+        """Goal re-renders per transition (``extra_images`` hold them in transition order)."""
+        return len(self.extra_images) // max(len(self), 1)
+
+    @property
     def n_episodes(self) -> int:
         return int(len(np.unique(self.episode))) if len(self.episode) else 0
 
@@ -58,8 +63,7 @@ class Dataset:
         if k >= self.n_episodes:
             return self
         keep = self.episode < k
-        per_step = len(self.extra_images) // max(len(self), 1)
-        extra = np.repeat(keep, per_step)
+        extra = np.repeat(keep, self.resamples_per_step)
         arrays = {
             f.name: getattr(self, f.name)[keep]
             for f in fields(self)
