@@ -101,8 +101,9 @@ class ExploreConfig(Section):
         ge=0,
         le=10_000,
         description="Extra random-policy episodes, rendered with the same goal re-renders, whose frames "
-        "train only the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an "
-        "s̄-trained policy see only the first `episodes`. They count as simulator episodes and renders. "
+        "train the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an "
+        "s̄-trained policy see only the first `episodes`; a latent-input policy sees them all with "
+        "perception.latent_replay_all. They count as simulator episodes and renders. "
         "15: the arm's test paths leave the region 15 random walks cover, and the perceived gripper "
         "stops following there; 15 more lifted Table 3 (6,6) from 13.4 to 10.2 steps (docs/results.md).",
     )
@@ -324,6 +325,14 @@ class PerceptionConfig(Section):
         "other dims held at a real start frame's encoding); off: simulator episodes only.",
     )
 
+    latent_replay_all: bool = Field(
+        True,
+        description="Latent-input runs put every exploration episode, the perception-only ones "
+        "(explore.perception_episodes) too, into Ω and the GP's data: a latent policy learns from "
+        "simulator episodes, and these are ones the run has already paid for. Off: only the first "
+        "explore.episodes, as an s̄-trained policy (which always keeps those). Measured on "
+        "reach_obstacle, n=8, m=6 (docs/results.md).",
+    )
     hold_free: bool = Field(
         True,
         description="Latent-input runs with GP episodes (latent_gp applies): the input dims after the "

@@ -12,7 +12,8 @@ What the policy sees, and what it is trained on:
   Lange & Riedmiller [11]) and ``gt+perceived`` (s̄ concatenated with an unconditioned latent, as
   Finn et al. [13]). The auto-encoder is fitted on the exploration frames and then frozen (so the
   inputs stored in the replay buffer keep their meaning). Every training episode runs in the
-  simulator: render → encode → act.
+  simulator: render → encode → act. Ω and the GP get every exploration episode, the
+  perception-only ones too (``perception.latent_replay_all``): the run has paid for them.
 
   **HER** relabels the goal coordinates of the input: for ``perceived`` with m = 6 and ω > 0 the
   latent dims 3:6 (the perceived goal, metres) take the perceived gripper position (dims 0:3) of a
@@ -416,7 +417,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         **explore_options(cfg.explore),
     )
     ds.save(run_dir / EXPLORE_DATA)
-    rl_ds = ds.first_episodes(cfg.explore.episodes)  # the rest trains the auto-encoder only
+    # Ω's and the GP's episodes: all of them, or the first as an s̄ policy's (latent_replay_all)
+    rl_ds = ds if cfg.perception.latent_replay_all else ds.first_episodes(cfg.explore.episodes)
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
 
     # --- fit_perception (frozen between fine-tunes) -----------------------------------------------

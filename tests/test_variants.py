@@ -149,10 +149,16 @@ def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> N
 SMALL_AE = {"channels": [8, 8, 8, 8], "hidden": 32, "epochs": 1}
 
 
-@pytest.mark.parametrize(("inp", "n"), [("gt", 6), ("perceived", 6), ("perceived", 8)])
-def test_perception_episodes_train_the_auto_encoder_only(tmp_path, inp: str, n: int) -> None:
-    """explore.perception_episodes: rendered and counted, seen by the auto-encoder, not by the GP or Ω;
-    ``gt`` runs skip them."""
+@pytest.mark.parametrize(
+    ("inp", "n", "replay_all"),
+    [("gt", 6, True), ("perceived", 6, True), ("perceived", 8, False), ("perceived", 8, True)],
+)
+def test_perception_episodes_train_the_auto_encoder_only(
+    tmp_path, inp: str, n: int, replay_all: bool
+) -> None:
+    """explore.perception_episodes: rendered and counted, seen by the auto-encoder; not by the GP or Ω
+    of an s̄-trained policy, and by a latent one's only with perception.latent_replay_all; ``gt``
+    runs skip them."""
     from april import metrics as M
     from april.envs.dataset import Dataset
     from april.metrics import MemorySink
@@ -166,7 +172,7 @@ def test_perception_episodes_train_the_auto_encoder_only(tmp_path, inp: str, n: 
             "env": {"max_steps": 6, "image_size": 32},
             "explore": {"episodes": 2, "perception_episodes": 2, "goal_resamples": 1},
             "gp": {"train_iters": 5},
-            "perception": {"n": n, "m": 6, "omega": 1.0, **SMALL_AE},
+            "perception": {"n": n, "m": 6, "omega": 1.0, "latent_replay_all": replay_all, **SMALL_AE},
             "budget": {"iterations": 1, "imagined_per_iter": 4, "updates_per_iter": 1, "eval_episodes": 2},
         },
     )
@@ -175,8 +181,9 @@ def test_perception_episodes_train_the_auto_encoder_only(tmp_path, inp: str, n: 
     ds = Dataset.load(tmp_path / EXPLORE_DATA)
     images = inp != "gt"
     assert ds.n_episodes == (4 if images else 2) and final[M.FINAL_SIM_EPISODES] == ds.n_episodes
-    rl = ds.first_episodes(2)
-    assert rl.n_episodes == 2 and len(rl) < len(ds) if images else rl is ds
+    rl = ds if n == 8 and replay_all else ds.first_episodes(2)  # n = 8: a latent policy
+    assert rl.n_episodes == (4 if n == 8 and replay_all else 2)
+    assert len(rl) < len(ds) if images and rl is not ds else rl.n_episodes == ds.n_episodes
     gp = [m for p, _, m in sink.phases if p == M.PHASE_FIT_GP and m.startswith("GP on")]
     assert gp == [f"GP on {len(rl)} transitions"]
     assert GPDynamics.load(tmp_path / GP_FILE).n_train == len(rl)
