@@ -40,7 +40,7 @@ from april.config import RLInput, RunConfig
 from april.envs import make
 from april.envs.dataset import Dataset, collect_random, explore_options
 from april.episodes import EpisodeBatch
-from april.evaluate import evaluate, observe_gt, oracle_policy, rollout_sim
+from april.evaluate import Observe, Policy, evaluate, observe_gt, oracle_policy, rollout_sim
 from april.metrics import (
     EVAL_LEN,
     EVAL_ORACLE_LEN,
@@ -74,6 +74,7 @@ from april.metrics import (
     SIM_EPISODES,
     SIM_RENDERS,
     SIM_STEPS,
+    EpisodeRecord,
     Sink,
 )
 from april.replay import ReplayBuffer, her_relabel
@@ -189,19 +190,12 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
             sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
             new.append(imagined)
-        n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
-        if n_sim > 0:
-            seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-            before = env.renders
-            sim, recs = rollout_sim(
-                env, agent.policy(deterministic=False), seeds, observe, record=finetune, record_frames=n_sim
-            )
-            kept.add(recs)
-            counts["renders"] += env.renders - before
-            counts["sim_episodes"] += sim.size
-            counts["sim_steps"] += int(sim.lengths.sum())
-            sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
-            new.append(sim)
+        got = sim_phase(
+            env, agent.policy(deterministic=False), cfg, counts, sink, step, observe, record=finetune
+        )
+        if got is not None:
+            kept.add(got[1])
+            new.append(got[0])
         # relabel: HER copies of every new episode; everything enters Ω
         sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
         for batch in new:
@@ -247,6 +241,34 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     env.close()
     wall = wall_before + time.perf_counter() - t0
     return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
+
+
+def sim_phase(
+    env: Any,
+    policy: Policy,
+    cfg: RunConfig,
+    counts: dict[str, Any],
+    sink: Sink,
+    step: int,
+    observe: Observe,
+    record: bool,
+    inputs: bool = False,
+) -> tuple[EpisodeBatch, list[EpisodeRecord]] | None:
+    """This iteration's simulator episodes (``budget.sim_per_iter``, while ``max_sim_episodes``
+    allows; None once it is spent): rolled out with :func:`~april.evaluate.rollout_sim` (``record``:
+    frames too; ``inputs``: the batch holds the policy inputs), counted in ``counts`` (episodes,
+    steps, renders) and their mean length logged. Shared by the s̄ loop and the latent-input loop."""
+    n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
+    if n_sim <= 0:
+        return None
+    seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
+    before = env.renders
+    sim, recs = rollout_sim(env, policy, seeds, observe, record=record, record_frames=n_sim, inputs=inputs)
+    counts["renders"] += env.renders - before
+    counts["sim_episodes"] += sim.size
+    counts["sim_steps"] += int(sim.lengths.sum())
+    sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
+    return sim, recs
 
 
 def update_phase(

@@ -53,7 +53,7 @@ import torch
 from april.config import RLInput, RunConfig
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
-from april.evaluate import Observe, Policy, evaluate, oracle_policy, rollout_sim
+from april.evaluate import Observe, Policy, evaluate, oracle_policy
 from april.metrics import (
     PERC_FRAMES,
     PHASE_EVALUATE,
@@ -65,7 +65,6 @@ from april.metrics import (
     PHASE_UPDATE,
     RL_IMAGINED_LEN,
     RL_IMAGINED_SUCCESS,
-    RL_SIM_LEN,
     EpisodeRecord,
     Sink,
 )
@@ -373,6 +372,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         report_final,
         resolve_device,
         save_checkpoint,
+        sim_phase,
         update_phase,
     )
     from april.replay import ReplayBuffer
@@ -485,26 +485,15 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
             sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
             add_with_her(buffer, imagined, run_cfg, env, rng)
-        n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
-        if n_sim > 0:
-            seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-            first, before = len(kept.frames), env.renders
-            sim, recs = rollout_sim(
-                env,
-                agent.policy(deterministic=False),
-                seeds,
-                observe,
-                record=finetune,
-                record_frames=n_sim,
-                inputs=True,
-            )
+        first = len(kept.frames)
+        got = sim_phase(
+            env, agent.policy(deterministic=False), cfg, counts, sink, step, observe, finetune, True
+        )
+        if got is not None:
+            sim, recs = got
             kept.add(recs)  # the frames and s̄ to fine-tune on
             if finetune:
                 sims.append((first, sim))
-            counts["sim_episodes"] += sim.size
-            counts["sim_steps"] += int(sim.lengths.sum())
-            counts["renders"] += env.renders - before
-            sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
             starts.append(sim.states[:, 0])
             sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
             add_with_her(buffer, sim, run_cfg, env, rng)
