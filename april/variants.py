@@ -486,9 +486,8 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
             add_with_her(buffer, imagined, run_cfg, env, rng)
         first = len(kept.frames)
-        got = sim_phase(
-            env, agent.policy(deterministic=False), cfg, counts, sink, step, observe, finetune, True
-        )
+        policy = agent.policy(deterministic=False)
+        got = sim_phase(env, policy, cfg, counts, sink, step, observe, record=finetune, inputs=True)
         if got is not None:
             sim, recs = got
             kept.add(recs)  # the frames and s̄ to fine-tune on
