@@ -194,8 +194,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             env, agent.policy(deterministic=False), cfg, counts, sink, step, observe, record=finetune
         )
         if got is not None:
-            kept.add(got[1])
-            new.append(got[0])
+            sim, recs = got
+            kept.add(recs)
+            new.append(sim)
         # relabel: HER copies of every new episode; everything enters Ω
         sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
         for batch in new:

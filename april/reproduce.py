@@ -113,10 +113,12 @@ ROWS: tuple[Row, ...] = (
 # Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows need simulator
 # episodes (the GP imagines only the semantic dims, and nothing at all for ω = 0; see
 # april.variants), so every one of them gets the same extra simulator budget.
+_LATENT_ITERATIONS, _LATENT_SIM_PER_ITER = 40, 4
 LATENT: dict[str, Any] = {
-    "budget.iterations": 40,
-    "budget.sim_per_iter": 4,
-    "budget.max_sim_episodes": ExploreConfig().total(images=True) + 4 * 40,  # exploration + RL
+    "budget.iterations": _LATENT_ITERATIONS,
+    "budget.sim_per_iter": _LATENT_SIM_PER_ITER,
+    # exploration + RL: every episode the loop may roll out
+    "budget.max_sim_episodes": ExploreConfig().total(images=True) + _LATENT_SIM_PER_ITER * _LATENT_ITERATIONS,
 }
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,
