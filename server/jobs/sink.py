@@ -39,6 +39,19 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def _coalesce(
+    older: list[tuple[str, float, str]], newer: list[tuple[str, float, str]]
+) -> list[tuple[str, float, str]]:
+    """``older + newer`` with each run of one phase cut to its last update (phases keep their order)."""
+    out = list(older)
+    for update in newer:
+        if out and out[-1][0] == update[0]:
+            out[-1] = update
+        else:
+            out.append(update)
+    return out
+
+
 class DBSink:
     """A :class:`april.metrics.Sink` that writes one run's reports to the database in batches."""
 
@@ -104,10 +117,7 @@ class DBSink:
 
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
         with self._lock:
-            if self._progress and self._progress[-1][0] == phase:
-                self._progress[-1] = (phase, float(fraction), message)
-            else:
-                self._progress.append((phase, float(fraction), message))
+            self._progress = _coalesce(self._progress, [(phase, float(fraction), message)])
 
     # --- batching --------------------------------------------------------------------------------
     def _flusher(self) -> None:
@@ -140,7 +150,7 @@ class DBSink:
                     self._metrics[:0] = metrics
                     self._episodes[:0] = episodes
                     self._artifacts[:0] = artifacts
-                    self._progress[:0] = progress
+                    self._progress = _coalesce(progress, self._progress)
                 raise
             self.points_written += len(metrics)
 

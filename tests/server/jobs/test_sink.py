@@ -61,10 +61,19 @@ def test_a_failed_write_keeps_the_batch_for_the_next_flush(tmp_path: Path) -> No
     sink = DBSink(engine, run_id, tmp_path, background=False)
     for i in range(10):
         sink.metric("k", float(i), i)
+    sink.progress("imagine", 0.3, "iteration 1/2")
+    write = sink._write_retrying
+
+    def write_while_the_core_reports(*batch: object) -> None:
+        sink.progress("imagine", 0.4, "iteration 2/2")  # the core goes on during the write
+        write(*batch)
+
+    sink._write_retrying = write_while_the_core_reports  # type: ignore[method-assign]
     with write_session(engine) as s:  # a real failure: the table is gone for a moment
         s.connection().exec_driver_sql("ALTER TABLE metric RENAME TO metric_away")
     with pytest.raises(OperationalError, match="no such table"):
         sink.flush()
+    sink._write_retrying = write  # type: ignore[method-assign]
     with write_session(engine) as s:
         s.connection().exec_driver_sql("ALTER TABLE metric_away RENAME TO metric")
     sink.metric("k", 10.0, 10)
@@ -73,6 +82,11 @@ def test_a_failed_write_keeps_the_batch_for_the_next_flush(tmp_path: Path) -> No
     assert _count(url, run_id) == 11 and sink.points_written == 11
     with read_session(engine) as s:
         assert crud.list_artifacts(s, run_id=run_id) == []
+        rows = s.connection().exec_driver_sql(
+            f"SELECT data FROM event WHERE run_id={run_id} AND kind='progress' ORDER BY id"
+        )
+        # one update of the phase, the newer one: not the kept one and the new one side by side
+        assert [json.loads(r[0])["fraction"] for r in rows] == [0.4]
 
 
 def test_every_phase_is_written_even_between_two_flushes(tmp_path: Path) -> None:
