@@ -66,8 +66,10 @@ class ObstacleConfig(Section):
         0.7,
         ge=0.0,
         le=1.0,
-        description="Probability that the box is centred on the gripper→goal segment (at a uniform "
-        "fraction `between_range` of it); otherwise uniform in the goal box.",
+        description="Probability that a placement draw centres the box on the gripper→goal segment (at "
+        "a uniform fraction `between_range` of it); otherwise uniform in the goal box. Draws too close "
+        "to the start or goal are redrawn, coin included, and 'between' ones are refused more often, "
+        "so fewer boxes end between: 17% of the test resets at the defaults (`april bench envs`).",
     )
     between_range: tuple[float, float] = Field(
         (0.35, 0.65), description="Range of the fraction along gripper→goal where a 'between' box sits."

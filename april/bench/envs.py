@@ -1,7 +1,9 @@
 """`april bench envs`: simulator step cost, the oracle's and the random policy's episode lengths, the camera.
 
 Writes results/envs.json (keys ``oracle_len.reach``, ``oracle_len.reach_obstacle``, ``random_len.*``,
-``success.*``, ``sim_step_ms.render``, ``sim_step_ms.no_render``, ``camera.*``) and results/envs.md.
+``success.*``, ``sim_step_ms.render``, ``sim_step_ms.no_render``, ``camera.*``, ``obstacle_between``,
+``obstacle_parked``: the shares of the test resets whose box was a "between" draw or parked) and
+results/envs.md.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from april.config import BudgetConfig
+from april.config import BudgetConfig, EnvConfig
 from april.envs import ALL_ENVS, make
 from april.envs.policies import oracle_action, random_action
 from april.envs.visibility import camera_report
@@ -36,6 +38,14 @@ def _episode_lengths(name: str, policy: str, episodes: int, seed0: int) -> tuple
         succ.append(term)
     env.close()
     return np.array(lens), np.array(succ)
+
+
+def _obstacle_kinds(episodes: int, seed0: int) -> tuple[float, float]:
+    """Shares of the test resets whose box is a "between" placement, and parked (april.envs.obstacle)."""
+    env = make("reach_obstacle", render=False)
+    kinds = [env.reset(seed=seed0 + i)[1]["obstacle"] for i in range(episodes)]
+    env.close()
+    return float(np.mean([k["between"] for k in kinds])), float(np.mean([k["parked"] for k in kinds]))
 
 
 def _step_ms(render: bool, steps: int) -> float:
@@ -64,6 +74,7 @@ def run(quick: bool = False) -> dict:
         out.setdefault(f"{policy}_len", {})[name] = float(lens.mean())
         out.setdefault(f"{policy}_len_std", {})[name] = float(lens.std())
         out.setdefault(f"{policy}_success", {})[name] = float(succ.mean())
+    out["obstacle_between"], out["obstacle_parked"] = _obstacle_kinds(episodes, seed0)
     steps = 100 if quick else 500
     out["sim_step_ms"] = {"render": _step_ms(True, steps), "no_render": _step_ms(False, steps)}
     env = make("reach")
@@ -88,7 +99,11 @@ def run(quick: bool = False) -> dict:
         + f"| no render | {out['sim_step_ms']['no_render']:.2f} |\n\n"
         + f"Camera: over {cam['resets']} seeded resets the unoccluded goal covers ≥ "
         f"{cam['goal_px_unoccluded_min']} px (mean {cam['goal_px_unoccluded_mean']:.1f}) at 64×64; "
-        f"the arm or the table hides more than half of it in {cam['occluded_fraction']:.0%} of resets.\n"
+        f"the arm or the table hides more than half of it in {cam['occluded_fraction']:.0%} of resets.\n\n"
+        + f"Obstacle: on the same test resets {out['obstacle_between']:.0%} of the boxes are 'between' "
+        f"placements (on the gripper→goal segment; `env.obstacle.between_prob` is "
+        f"{EnvConfig().obstacle.between_prob} per draw, and redraws favour the others) and "
+        f"{out['obstacle_parked']:.0%} are parked.\n"
     )
     name = "envs_quick" if quick else "envs"  # a smoke run never replaces the real figures
     write_results(name, out, body, title="Environments: step cost, reference controllers, camera")

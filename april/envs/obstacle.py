@@ -9,7 +9,14 @@ each reset moves it by assigning the body's position (no second mocap body, no n
 - otherwise uniform in the goal box (initial gripper ± 0.15 m).
 A placement is redrawn (up to 100 times) while the box would touch the goal sphere or the gripper's
 start (clearance 3 cm); after that the box is parked out of reach and ``info["obstacle"]["parked"]``
-says so. Its pose is in ``info["obstacle"]``, never in s̄.
+says so. Its pose is in ``info["obstacle"]``, never in s̄, with ``between``: whether the accepted
+draw was a "between" one.
+
+Each redraw tosses the coin again, and a "between" draw is refused far more often (with the default
+3.5 cm box it is refused whenever it lies within 6.5 cm of the start or the goal on all three axes,
+which the middle of a short gripper→goal segment does), so fewer boxes than ``between_prob`` end up
+between gripper and goal: 17% of the test resets at the defaults (`april bench envs`,
+``obstacle_between``).
 
 ## Re-placed for perception data
 ``render_with_goal(goal, obstacle_rng)`` (:meth:`_rearrange`; the exploration's goal re-renders, with
@@ -55,23 +62,27 @@ class ReachObstacleEnv(ReachEnv):
 
     def _after_reset(self, rng: np.random.Generator) -> None:
         self._obstacle_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "obstacle0")
-        pos = self._place(rng, self.initial_gripper_pos, self.goal)
+        pos, self._between = self._place(rng, self.initial_gripper_pos, self.goal)
         self._parked = pos is None
         self.model.body_pos[self._obstacle_body] = PARKED if pos is None else pos
 
-    def _place(self, rng: np.random.Generator, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
-        """A box centre clear of ``start`` and ``goal`` (module doc), or None after 100 draws."""
+    def _place(
+        self, rng: np.random.Generator, start: np.ndarray, goal: np.ndarray
+    ) -> tuple[np.ndarray | None, bool]:
+        """A box centre clear of ``start`` and ``goal`` (module doc) and whether it was a "between"
+        draw, or (None, False) after 100 draws."""
         ob = self.cfg.obstacle
         margin = np.asarray(ob.half_size) + CLEARANCE
         for _ in range(100):
-            if rng.uniform() < ob.between_prob:
+            between = rng.uniform() < ob.between_prob
+            if between:
                 u = rng.uniform(*ob.between_range)
                 cand = start + u * (goal - start) + rng.uniform(-ob.jitter, ob.jitter, size=3)
             else:
                 cand = self.initial_gripper_pos + rng.uniform(-TARGET_RANGE, TARGET_RANGE, size=3)
             if not any(np.all(np.abs(p - cand) < margin) for p in (start, goal)):
-                return cand
-        return None
+                return cand, between
+        return None, False
 
     def _rearrange(self, rng: np.random.Generator) -> Callable[[], None] | None:
         """The box re-placed for one goal re-render (module doc); the undo puts the episode's back."""
@@ -79,7 +90,7 @@ class ReachObstacleEnv(ReachEnv):
             return None
         body = self._obstacle_body
         saved = self.model.body_pos[body].copy()
-        pos = self._place(rng, self.gripper_pos, self.goal)
+        pos, _ = self._place(rng, self.gripper_pos, self.goal)
         if pos is not None:
             self.model.body_pos[body] = pos
 
@@ -99,5 +110,6 @@ class ReachObstacleEnv(ReachEnv):
                 "pos": self.obstacle_pos.tolist(),
                 "half_size": list(self.cfg.obstacle.half_size),
                 "parked": self._parked,
+                "between": self._between,
             }
         return info

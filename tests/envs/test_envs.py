@@ -150,6 +150,35 @@ def test_obstacle_pose_in_info_not_in_state_and_visible():
     env.close()
 
 
+@pytest.mark.parametrize("prob", [0.0, 0.7, 1.0])
+def test_obstacle_info_says_whether_the_box_was_placed_between(prob):
+    """``between`` is the accepted draw's kind: a between box sits on the gripper→goal segment (within
+    the jitter); at 0 none is, at 1 every box placed is (the others are parked: no clear spot on a
+    short segment); at 0.7 the redraws make it far fewer than 70%."""
+    cfg = EnvConfig(name="reach_obstacle", obstacle={"between_prob": prob})
+    env = make(cfg, render=False)
+    flags = []
+    for i in range(60):
+        _, info = env.reset(seed=500 + i)
+        ob = info["obstacle"]
+        start, goal, box = env.initial_gripper_pos, env.goal, np.asarray(ob["pos"])
+        if ob["between"]:
+            lo, hi = cfg.obstacle.between_range
+            u = np.clip(np.dot(box - start, goal - start) / np.dot(goal - start, goal - start), lo, hi)
+            off = box - (start + u * (goal - start))
+            assert np.linalg.norm(off) <= cfg.obstacle.jitter * np.sqrt(3) + 1e-9
+        flags.append((ob["between"], ob["parked"]))
+    env.close()
+    between, parked = np.array(flags).T
+    assert not (between & parked).any()
+    if prob == 0.0:
+        assert not between.any() and not parked.any()
+    elif prob == 1.0:
+        assert (between | parked).all() and between.mean() > 0.3
+    else:
+        assert 0.05 < between.mean() < 0.5
+
+
 def test_bad_env_input_messages():
     with pytest.raises(ValueError, match="env.name: unknown env 'push'; allowed: reach, reach_obstacle"):
         make("push")
@@ -230,7 +259,7 @@ def test_obstacle_re_placed_for_goal_re_renders_only(tmp_path):
     np.testing.assert_array_equal(env.data.geom_xpos, geom_xpos)
     np.testing.assert_array_equal(env.render_with_goal(goal), plain)
     for _ in range(20):  # every placement keeps clear of the gripper and the goal it was drawn for
-        centre = env._place(rng, env.gripper_pos, goal)
+        centre, _ = env._place(rng, env.gripper_pos, goal)
         margin = np.asarray(env.cfg.obstacle.half_size) + 0.03
         assert centre is not None
         assert not np.all(np.abs(centre - goal) < margin)
