@@ -327,6 +327,24 @@ def evaluate_perception(model: PerceptionModel, frames: np.ndarray, states: np.n
     return {SEMANTIC_NAMES[i]: float(err[i]) for i in range(model.m)}
 
 
+def probe_r2(features: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Leave-one-out R² of a linear probe (least squares with a bias) from ``features`` (N, F) to each
+    column of ``targets`` (N, K): how much of the targets the features hold linearly, (K,).
+
+    1 when the targets are an affine function of the features; about 0 (or below) when they hold
+    nothing of them. Used to ask whether an encoding carries something s̄ does not (the box)."""
+    x = np.c_[np.asarray(features, dtype=np.float64), np.ones(len(features))]
+    y = np.asarray(targets, dtype=np.float64)
+    if len(x) <= x.shape[1] + 1:
+        raise ValueError(f"probe_r2: {len(x)} samples cannot fit {x.shape[1]} coefficients; use more")
+    # leave-one-out residuals of least squares without refitting: e_i / (1 − h_ii)
+    pinv = np.linalg.pinv(x)
+    resid = y - x @ (pinv @ y)
+    hat = np.einsum("ij,ji->i", x, pinv)
+    loo = resid / (1.0 - hat)[:, None]
+    return 1.0 - (loo**2).sum(axis=0) / ((y - y.mean(axis=0)) ** 2).sum(axis=0)
+
+
 def train_perception(
     frames: np.ndarray,
     states: np.ndarray,

@@ -19,6 +19,7 @@ from april.perception import (
     ARTIFACT_RECONSTRUCTIONS,
     AutoEncoder,
     PerceptionModel,
+    probe_r2,
     train_perception,
     vp_losses,
 )
@@ -201,3 +202,24 @@ def test_decoder_moves_the_arm_in_the_expected_direction(trained: dict) -> None:
         cos = float(real @ dec / (np.linalg.norm(real) * np.linalg.norm(dec) + 1e-9))
         assert cos > 0.7, (axis, real, dec)
         assert np.linalg.norm(dec) > 0.4 * np.linalg.norm(real), (axis, real, dec)
+
+
+def test_probe_r2_finds_what_features_hold_and_nothing_else() -> None:
+    """The box probe of `april bench perception`: leave-one-out R² of a linear probe."""
+    rng = np.random.default_rng(0)
+    feats = rng.normal(size=(200, 4))
+    held = feats @ rng.normal(size=(4, 2)) + 0.3  # affine in the features
+    noise = rng.normal(size=(200, 1))  # unrelated
+    r2 = probe_r2(feats, np.c_[held, noise])
+    assert r2[0] > 0.999 and r2[1] > 0.999 and r2[2] < 0.05
+    # the closed form equals refitting without each sample in turn
+    x, y = np.c_[feats[:30], np.ones(30)], noise[:30, 0]
+    loo = []
+    for i in range(30):
+        keep = np.arange(30) != i
+        w, *_ = np.linalg.lstsq(x[keep], y[keep], rcond=None)
+        loo.append(y[i] - x[i] @ w)
+    expected = 1 - np.sum(np.square(loo)) / np.sum((y - y.mean()) ** 2)
+    assert probe_r2(feats[:30], noise[:30]) == pytest.approx([expected])
+    with pytest.raises(ValueError, match="probe_r2: 5 samples"):
+        probe_r2(feats[:5], noise[:5])

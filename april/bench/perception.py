@@ -14,6 +14,14 @@ The issue's reference (a CNN regressor, 3 minutes of CPU, goal re-placed per fra
 0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``test_err_m`` / ``random_err_m`` / ``val_err_m``
 (x, y, z, gx, gy, gz),
 ``loss_recon``, ``loss_cond``, ``fit_s``, ``frames``, ``renders``, ``load_avg_1m``.
+
+``box_probe`` (Table 3's mechanism: do the free dims hold the box?): an (n = 8, m = 6, ω = 1)
+auto-encoder trained the same way on `reach_obstacle` exploration data, then a leave-one-out linear
+probe (:func:`april.perception.probe_r2`) from the encoding of the first frame of 300 fresh resets
+(seeds 20,000+) to the box centre: ``r2_latent`` (all 8 dims), ``r2_semantic`` (dims 0:6) and
+``r2_state`` (the exact s̄, the baseline: what knowing gripper and goal tells), each {x, y, z};
+``free_std_train`` / ``free_std_resets``: the spread of the free dims over the training frames and
+over those resets (where only goal and box move).
 Writes results/perception.json and results/perception.md.
 """
 
@@ -61,6 +69,50 @@ def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndar
     return np.stack(frames), np.stack(states)
 
 
+def box_probe(quick: bool) -> dict[str, Any]:
+    """The ``box_probe`` figures (module doc)."""
+    from april.config import EnvName
+    from april.envs import make
+    from april.envs.dataset import collect_random, explore_options
+    from april.perception import probe_r2, train_perception
+    from april.variants import perception_groups
+
+    env_cfg = EnvConfig(name=EnvName.reach_obstacle)
+    explore = ExploreConfig()
+    cfg = PerceptionConfig(n=8, m=6, omega=1.0, epochs=2 if quick else PerceptionConfig().epochs)
+    episodes = 3 if quick else explore.total(images=True)
+    ds = collect_random(env_cfg, episodes, seed=3_000_000, **explore_options(explore))
+    frames, states = ds.perception_frames()
+    model, report = train_perception(frames, states, cfg, seed=0, groups=perception_groups(ds))
+    env = make(env_cfg)
+    images, boxes, sbar = [], [], []
+    try:
+        for i in range(40 if quick else 300):
+            obs, info = env.reset(seed=20_000 + i)
+            images.append(obs["image"])
+            boxes.append(info["obstacle"]["pos"])
+            sbar.append(obs["state"])
+    finally:
+        env.close()
+    z, box = model.encode(np.stack(images)), np.asarray(boxes)
+    axes = ("x", "y", "z")
+
+    def r2(features: np.ndarray) -> dict[str, float]:
+        return dict(zip(axes, probe_r2(features, box).tolist(), strict=True))
+
+    z_train = model.encode(frames[:: max(1, len(frames) // 2000)])
+    return {
+        "resets": len(images),
+        "episodes": episodes,
+        "r2_latent": r2(z),
+        "r2_semantic": r2(z[:, :6]),
+        "r2_state": r2(np.asarray(sbar)),
+        "free_std_train": z_train[:, 6:].std(axis=0).tolist(),
+        "free_std_resets": z[:, 6:].std(axis=0).tolist(),
+        "fit_s": report["fit_s"],
+    }
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     """Collect, train, measure; print the table and write results/perception.{json,md}."""
     from april.envs.dataset import collect_random, explore_options
@@ -105,6 +157,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         "load_avg_1m": load,
         "config": cfg.model_dump(mode="json"),
         "quick": quick,
+        "box_probe": box_probe(quick),
     }
     rows = [
         {
@@ -125,6 +178,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         + markdown_table(rows)
         + f"\nFit: {data['fit_s']:.0f} s on 2 threads (1-minute load average at the start: {load:.1f}; "
         f"the machine is shared). Final L_r {data['loss_recon']:.4f}, L_c {data['loss_cond']:.4f}.\n"
+        + _box_section(data["box_probe"])
         + (
             "\nReconstructions (input | reconstruction): `results/perception_reconstructions.png`.\n"
             if not quick
@@ -134,3 +188,26 @@ def run(quick: bool = False) -> dict[str, Any]:
     write_results("perception_quick" if quick else "perception", data, body, title="Perception accuracy")
     typer.echo(markdown_table(rows))
     return data
+
+
+def _box_section(box: dict[str, Any]) -> str:
+    rows = [
+        {"features": label, **{f"box {a} R²": box[key][a] for a in ("x", "y", "z")}}
+        for label, key in (
+            ("φ_enc, all 8 dims", "r2_latent"),
+            ("φ_enc, semantic dims 0:6", "r2_semantic"),
+            ("exact s̄ (baseline)", "r2_state"),
+        )
+    ]
+    std = ", ".join(
+        f"{a:.2f} → {b:.2f}" for a, b in zip(box["free_std_train"], box["free_std_resets"], strict=True)
+    )
+    return (
+        f"\n## Does the free latent hold the box? (Table 3's mechanism)\n\nAn n = 8, m = 6, ω = 1 "
+        f"auto-encoder trained the same way on `reach_obstacle` ({box['episodes']} random episodes, fit "
+        f"{box['fit_s']:.0f} s); leave-one-out linear probe from the first frame's encoding to the box "
+        f"centre over {box['resets']} fresh resets (1: holds it linearly; ≤ 0: nothing).\n\n"
+        + markdown_table(rows)
+        + f"\nSpread of the free dims 6, 7 (std), training frames → resets (arm still, goal and box "
+        f"moving): {std}.\n"
+    )
