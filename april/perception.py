@@ -329,12 +329,12 @@ def evaluate_perception(model: PerceptionModel, frames: np.ndarray, states: np.n
 
 def probe_r2(features: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """Leave-one-out R² of a linear probe (least squares with a bias) from ``features`` (N, F) to each
-    column of ``targets`` (N, K): how much of the targets the features hold linearly, (K,).
+    column of ``targets`` (N, K) or (N,): how much of the targets the features hold linearly, (K,).
 
     1 when the targets are an affine function of the features; about 0 (or below) when they hold
     nothing of them. Used to ask whether an encoding carries something s̄ does not (the box)."""
     x = np.c_[np.asarray(features, dtype=np.float64), np.ones(len(features))]
-    y = np.asarray(targets, dtype=np.float64)
+    y = np.asarray(targets, dtype=np.float64).reshape(len(x), -1)
     if len(x) <= x.shape[1] + 1:
         raise ValueError(f"probe_r2: {len(x)} samples cannot fit {x.shape[1]} coefficients; use more")
     # leave-one-out residuals of least squares without refitting: e_i / (1 − h_ii)

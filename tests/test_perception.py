@@ -220,6 +220,6 @@ def test_probe_r2_finds_what_features_hold_and_nothing_else() -> None:
         w, *_ = np.linalg.lstsq(x[keep], y[keep], rcond=None)
         loo.append(y[i] - x[i] @ w)
     expected = 1 - np.sum(np.square(loo)) / np.sum((y - y.mean()) ** 2)
-    assert probe_r2(feats[:30], noise[:30]) == pytest.approx([expected])
+    assert probe_r2(feats[:30], noise[:30, 0]) == pytest.approx([expected])
     with pytest.raises(ValueError, match="probe_r2: 5 samples"):
         probe_r2(feats[:5], noise[:5])
