@@ -70,20 +70,21 @@ def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndar
 
 
 def box_probe(quick: bool) -> dict[str, Any]:
-    """The ``box_probe`` figures (module doc)."""
-    from april.config import EnvName
+    """The ``box_probe`` figures (module doc); the encoder is fitted as a Table 3 (8,6) run fits it."""
+    from april.config import load_config
     from april.envs import make
     from april.envs.dataset import collect_random, explore_options
-    from april.perception import probe_r2, train_perception
-    from april.variants import perception_groups
+    from april.metrics import NullSink
+    from april.perception import probe_r2
+    from april.variants import fit_perception
 
-    env_cfg = EnvConfig(name=EnvName.reach_obstacle)
-    explore = ExploreConfig()
-    cfg = PerceptionConfig(n=8, m=6, omega=1.0, epochs=2 if quick else PerceptionConfig().epochs)
-    episodes = 3 if quick else explore.total(images=True)
-    ds = collect_random(env_cfg, episodes, seed=3_000_000, **explore_options(explore))
-    frames, states = ds.perception_frames()
-    model, report = train_perception(frames, states, cfg, seed=0, groups=perception_groups(ds))
+    overrides = {"env.name": "reach_obstacle", "input": "perceived", "perception.n": 8, "perception.m": 6}
+    cfg = load_config(overrides={**overrides, **({"perception.epochs": 2} if quick else {})})
+    env_cfg = cfg.env
+    episodes = 3 if quick else cfg.explore_total
+    ds = collect_random(env_cfg, episodes, seed=3_000_000, **explore_options(cfg.explore))
+    frames, _ = ds.perception_frames()
+    model, report = fit_perception(cfg, ds, NullSink(), None)
     env = make(env_cfg)
     images, boxes, sbar = [], [], []
     try:
