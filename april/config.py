@@ -280,6 +280,13 @@ class PerceptionConfig(Section):
         "decoder predicts around ō (the camera is fixed, so what differs is the arm and the goal).",
     )
     hidden: int = Field(256, ge=4, le=4096, description="Width of the fully connected layer each side.")
+    recon_loss: Literal["l1", "bce"] = Field(
+        "l1",
+        description="L_r (eq. 9): 'l1', the paper's mean |o − ô|; 'bce', the per-pixel binary cross-entropy "
+        "of ô against o. Under L1 a few-pixel object that moves between frames (the box) is cheaper to "
+        "leave out than to draw half-right, so no free dim learns it; BCE rewards a blurred guess and the "
+        "free dims start to hold it (docs/results.md, Table 3).",
+    )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
     )

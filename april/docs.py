@@ -34,9 +34,8 @@ def _rows(model: type[BaseModel], prefix: str) -> list[str]:
         bounds = [
             f"{k} {getattr(m, k)}" for m in field.metadata for k in ("ge", "gt", "le", "lt") if hasattr(m, k)
         ]
-        lines.append(
-            f"| `{prefix}{name}` | {_default(field.default)} | {', '.join(bounds)} | {field.description or ''} |"
-        )
+        text = (field.description or "").replace("|", "\\|")  # a bare pipe would end the cell
+        lines.append(f"| `{prefix}{name}` | {_default(field.default)} | {', '.join(bounds)} | {text} |")
     for path, sub in nested:
         lines += ["", f"### `{path}` — {(sub.__doc__ or '').strip().splitlines()[0]}", ""]
         lines += ["| field | default | range | meaning |", "|---|---|---|---|"]

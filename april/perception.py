@@ -20,6 +20,9 @@ Departures from the paper, each a config field (:class:`april.config.PerceptionC
   sees o_t − ō, the decoder predicts logits around ō. Together with the soft-argmax this is what
   places the goal sphere (a few pixels) to about 2 cm (``april bench perception``).
 - Adam with a one-cycle learning-rate schedule.
+- ``recon_loss = "bce"`` (off by default, so L_r stays eq. 9) swaps the L1 for the per-pixel
+  binary cross-entropy: it is the loss under which the (8,6) encoder's two free dims start to hold
+  the box (docs/results.md, Table 3).
 """
 
 from __future__ import annotations
@@ -158,10 +161,23 @@ class AutoEncoder(nn.Module):
 
 
 def vp_losses(
-    x: torch.Tensor, x_hat: torch.Tensor, z: torch.Tensor, s_norm: torch.Tensor, m: int, omega: float
+    x: torch.Tensor,
+    x_hat: torch.Tensor,
+    z: torch.Tensor,
+    s_norm: torch.Tensor,
+    m: int,
+    omega: float,
+    recon: str = "l1",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(L_VP, L_r, L_c): eq. (9) L_r = mean|o − ô|, eq. (10) L_c = mean|s^{1:m} − s̄|, eq. (11)."""
-    l_r = (x - x_hat).abs().mean()  # eq. (9)
+    """(L_VP, L_r, L_c): eq. (9) L_r = mean|o − ô|, eq. (10) L_c = mean|s^{1:m} − s̄|, eq. (11).
+
+    ``recon="bce"`` (``perception.recon_loss``) makes L_r the mean per-pixel binary cross-entropy."""
+    if recon == "l1":
+        l_r = (x - x_hat).abs().mean()  # eq. (9)
+    elif recon == "bce":
+        l_r = nn.functional.binary_cross_entropy(x_hat.clamp(1e-4, 1.0 - 1e-4), x)
+    else:
+        raise ValueError(f"perception.recon_loss: unknown loss {recon!r}; allowed: l1, bce")
     l_c = (z[:, :m] - s_norm[:, :m]).abs().mean() if m > 0 else z.new_zeros(())  # eq. (10)
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
@@ -410,7 +426,7 @@ def train_perception(
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
             z, x_hat = net(x)
-            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega)
+            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega, cfg.recon_loss)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -449,7 +465,7 @@ def train_perception(
                 zs.append(z.cpu())
                 recons.append(xh.cpu())
             z, xh = torch.cat(zs), torch.cat(recons)
-            _, vr, vc = vp_losses(xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega)
+            _, vr, vc = vp_losses(xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega, cfg.recon_loss)
         report["val_loss_recon"], report["val_loss_cond"] = float(vr), float(vc)
         err = evaluate_perception(model, frames[split.val], states[split.val])
         report["err_m"] = err

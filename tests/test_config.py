@@ -61,6 +61,16 @@ def test_config_reference_is_current():
     )
 
 
+def test_config_reference_rows_have_four_cells() -> None:
+    """A pipe inside a description is escaped, so no row of the field tables splits."""
+    import re
+
+    rows = [line for line in config_markdown().splitlines() if line.startswith("| `")]
+    assert len(rows) > 40
+    for line in rows:
+        assert len(re.findall(r"(?<!\\)\|", line)) == 5, line
+
+
 def test_m_default_checked_against_a_smaller_n():
     """n=4 with m left at its default (6) is refused too, not stored."""
     with pytest.raises(ConfigError, match=r"perception.m: m \(6\) must not exceed n \(4\)"):

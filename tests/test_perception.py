@@ -55,6 +55,25 @@ def test_shapes_and_losses(n: int, m: int, omega: float) -> None:
     assert all(p.grad is not None for p in net.parameters())
 
 
+def test_bce_reconstruction_loss() -> None:
+    """perception.recon_loss = bce: L_r is the mean per-pixel cross-entropy, lowest at ô = o."""
+    x = torch.tensor([[0.0, 1.0], [0.25, 0.9]]).reshape(1, 1, 2, 2).expand(2, 3, 2, 2).contiguous()
+    x_hat = torch.full_like(x, 0.5)
+    z, s = torch.zeros(2, 6), torch.zeros(2, 6)
+    _, l_r, _ = vp_losses(x, x_hat, z, s, 6, 1.0, "bce")
+    assert float(l_r) == pytest.approx(np.log(2.0), rel=1e-5)  # −[x log ½ + (1 − x) log ½]
+    xo, xh = x.numpy(), (x * 0.8 + 0.1).numpy()
+    _, l_r2, _ = vp_losses(x, x * 0.8 + 0.1, z, s, 6, 1.0, "bce")
+    assert float(l_r2) == pytest.approx(-(xo * np.log(xh) + (1 - xo) * np.log(1 - xh)).mean(), rel=1e-5)
+    # ô = o (clamped) beats any other guess, pixel for pixel
+    _, best, _ = vp_losses(x, x, z, s, 6, 1.0, "bce")
+    assert float(best) < float(l_r2) < float(l_r)
+    with pytest.raises(ValueError, match=r"perception\.recon_loss: unknown loss 'l2'"):
+        vp_losses(x, x_hat, z, s, 6, 1.0, "l2")
+    with pytest.raises(ConfigError, match=r"perception\.recon_loss: .*'l1' or 'bce'"):
+        load_config(overrides={"perception.recon_loss": "mse"})
+
+
 @pytest.mark.parametrize(
     "flags", [{"coord_channels": False}, {"spatial_softmax": False}, {"group_norm": True}]
 )
