@@ -242,3 +242,20 @@ def test_probe_r2_finds_what_features_hold_and_nothing_else() -> None:
     assert probe_r2(feats[:30], noise[:30, 0]) == pytest.approx([expected])
     with pytest.raises(ValueError, match="probe_r2: 5 samples"):
         probe_r2(feats[:5], noise[:5])
+
+
+def test_hidden_goal_split_counts_each_side() -> None:
+    """`april bench perception` goal_first_frame: errors split by a visible goal pixel."""
+    from april.bench.perception import hidden_goal_split
+
+    err = np.array([0.01, 0.02, 0.09, 0.12, 0.03, 0.07])
+    px = np.array([9, 12, 0, 0, 0, 4])
+    g = hidden_goal_split(err, px, 0.05)
+    assert g["hidden_fraction"] == pytest.approx(0.5)
+    assert g["err_visible_m"] == pytest.approx((0.01 + 0.02 + 0.07) / 3)
+    assert g["err_hidden_m"] == pytest.approx((0.09 + 0.12 + 0.03) / 3)
+    assert (g["off_visible"], g["off_hidden"]) == (pytest.approx(1 / 3), pytest.approx(2 / 3))
+    assert g["off_that_are_hidden"] == pytest.approx(2 / 3)  # 0.09, 0.12 of 0.09, 0.12, 0.07
+    assert np.isnan(hidden_goal_split(err[:2], px[:2], 0.05)["err_hidden_m"])
+    with pytest.raises(ValueError, match="hidden_goal_split: \\(6,\\) errors against \\(5,\\)"):
+        hidden_goal_split(err, px[:5], 0.05)

@@ -21,7 +21,11 @@ probe (:func:`april.perception.probe_r2`) from the encoding of the first frame o
 (seeds 20,000+) to the box centre: ``r2_latent`` (all 8 dims), ``r2_semantic`` (dims 0:6) and
 ``r2_state`` (the exact s̄, the baseline: what knowing gripper and goal tells), each {x, y, z};
 ``free_std_train`` / ``free_std_resets``: the spread of the free dims over the training frames and
-over those resets (where only goal and box move).
+over those resets (where only goal and box move). ``goal_first_frame`` (Table 3's largest failure
+class, a goal perceived off at the start): over the same resets, the fraction whose goal the arm or
+the box hides entirely (0 visible pixels, :func:`april.envs.visibility.goal_pixels`) and the
+first frame's goal error (Euclidean, metres) with the share farther off than the success radius,
+for visible and for hidden goals (:func:`hidden_goal_split`).
 Writes results/perception.json and results/perception.md.
 """
 
@@ -69,11 +73,26 @@ def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndar
     return np.stack(frames), np.stack(states)
 
 
+def hidden_goal_split(err_m: np.ndarray, visible_px: np.ndarray, radius: float) -> dict[str, float]:
+    """First-frame goal errors (metres) split by whether any goal pixel is visible (``goal_first_frame``)."""
+    err_m, hidden = np.asarray(err_m, dtype=np.float64), np.asarray(visible_px) == 0
+    if err_m.shape != hidden.shape or err_m.ndim != 1:
+        raise ValueError(f"hidden_goal_split: {err_m.shape} errors against {hidden.shape} pixel counts")
+    out: dict[str, float] = {"hidden_fraction": float(hidden.mean()), "radius_m": float(radius)}
+    for name, mask in (("visible", ~hidden), ("hidden", hidden)):
+        out[f"err_{name}_m"] = float(err_m[mask].mean()) if mask.any() else float("nan")
+        out[f"off_{name}"] = float((err_m[mask] > radius).mean()) if mask.any() else float("nan")
+    off = err_m > radius
+    out["off_that_are_hidden"] = float(hidden[off].mean()) if off.any() else float("nan")
+    return out
+
+
 def box_probe(quick: bool) -> dict[str, Any]:
     """The ``box_probe`` figures (module doc); the encoder is fitted as a Table 3 (8,6) run fits it."""
     from april.config import load_config
     from april.envs import make
     from april.envs.dataset import collect_random, explore_options
+    from april.envs.visibility import goal_pixels
     from april.metrics import NullSink
     from april.perception import probe_r2
     from april.variants import fit_perception
@@ -86,16 +105,18 @@ def box_probe(quick: bool) -> dict[str, Any]:
     frames, _ = ds.perception_frames()
     model, report = fit_perception(cfg, ds, NullSink(), None)
     env = make(env_cfg)
-    images, boxes, sbar = [], [], []
+    images, boxes, sbar, visible = [], [], [], []
     try:
         for i in range(40 if quick else 300):
             obs, info = env.reset(seed=20_000 + i)
             images.append(obs["image"])
             boxes.append(info["obstacle"]["pos"])
             sbar.append(obs["state"])
+            visible.append(goal_pixels(env)[0])
     finally:
         env.close()
     z, box = model.encode(np.stack(images)), np.asarray(boxes)
+    goal_err = np.linalg.norm(z[:, 3:6] - np.asarray(sbar)[:, 3:6], axis=1)
     axes = ("x", "y", "z")
 
     def r2(features: np.ndarray) -> dict[str, float]:
@@ -110,6 +131,7 @@ def box_probe(quick: bool) -> dict[str, Any]:
         "r2_state": r2(np.asarray(sbar)),
         "free_std_train": z_train[:, 6:].std(axis=0).tolist(),
         "free_std_resets": z[:, 6:].std(axis=0).tolist(),
+        "goal_first_frame": hidden_goal_split(goal_err, np.asarray(visible), env_cfg.distance_threshold),
         "fit_s": report["fit_s"],
     }
 
@@ -210,5 +232,25 @@ def _box_section(box: dict[str, Any]) -> str:
         f"centre over {box['resets']} fresh resets (1: holds it linearly; ≤ 0: nothing).\n\n"
         + markdown_table(rows)
         + f"\nSpread of the free dims 6, 7 (std), training frames → resets (arm still, goal and box "
-        f"moving): {std}.\n"
+        f"moving): {std}.\n" + _hidden_goal_section(box["goal_first_frame"], box["resets"])
+    )
+
+
+def _hidden_goal_section(g: dict[str, float], resets: int) -> str:
+    rows = [
+        {
+            "first frame": name,
+            "share of resets": g["hidden_fraction"] if name == "goal hidden" else 1 - g["hidden_fraction"],
+            "goal error (cm)": 100 * g[f"err_{key}_m"],
+            f"perceived > {100 * g['radius_m']:.0f} cm off": g[f"off_{key}"],
+        }
+        for name, key in (("goal visible", "visible"), ("goal hidden", "hidden"))
+    ]
+    return (
+        f"\n## Goals hidden at the first frame (Table 3's largest failure class)\n\nThe same encoder "
+        f"and {resets} resets: the goal error of the first frame (Euclidean), where at least one goal "
+        f"pixel is visible and where the arm or the box hides the sphere entirely.\n\n"
+        + markdown_table(rows)
+        + f"\nOf the goals perceived farther off than the success radius, "
+        f"{g['off_that_are_hidden']:.0%} are hidden ones.\n"
     )
