@@ -6,6 +6,8 @@ and two short trainings (ω = 1 and ω = 0) of a small network, module-scoped.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -20,6 +22,7 @@ from april.perception import (
     AutoEncoder,
     PerceptionModel,
     probe_r2,
+    to_tensor,
     train_perception,
     vp_losses,
 )
@@ -163,6 +166,34 @@ def test_reports_losses_errors_and_artifacts(trained: dict) -> None:
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
     _, report0, _ = trained[0.0]
     assert "err_m" not in report0 or report0["err_m"] == {}
+
+
+def test_bce_training_learns_and_reports_its_own_loss(data: dict, trained: dict, tmp_path: Path) -> None:
+    """perception.recon_loss = bce end to end: the held-out L_r reported is the BCE, and a model
+    trained on it beats the L1-trained one (same data, net, seed, epochs) at BCE, and loses at L1."""
+    torch.set_num_threads(1)
+    cfg = PerceptionConfig(
+        n=6, m=6, omega=1.0, epochs=20, batch_size=32, val_fraction=0.25, recon_loss="bce", **SMALL
+    )
+    sink = MemorySink()
+    model, report = train_perception(
+        data["frames"], data["states"], cfg, sink, seed=0, groups=data["groups"], out_dir=tmp_path
+    )
+    recon = [v for k, v, _ in sink.metrics if k == PERC_LOSS_RECON]
+    assert recon[-1] < recon[0], recon
+    assert max(report["err_m"][k] for k in ("x", "y", "z")) < 0.05  # gripper within 5 cm, as with L1
+    frames, _ = _val(data, report)
+    x, zeros = to_tensor(frames), torch.zeros(len(frames), 6)
+
+    def losses(m: PerceptionModel) -> dict[str, float]:
+        with torch.no_grad():
+            z, x_hat = m.net(x)  # the decoder's own output
+        return {loss: float(vp_losses(x, x_hat, z, zeros, 6, 1.0, loss)[1]) for loss in ("bce", "l1")}
+
+    mine, l1_model = losses(model), losses(trained[1.0][0])
+    print("bce-trained", mine, "l1-trained", l1_model)
+    assert mine["bce"] == pytest.approx(report["val_loss_recon"], rel=1e-3)
+    assert mine["bce"] < l1_model["bce"] and l1_model["l1"] < mine["l1"], (mine, l1_model)
 
 
 def test_model_api_round_trip(data: dict, trained: dict) -> None:
