@@ -1,5 +1,6 @@
 """The one config tree: validation messages name the field, overrides parse, the reference is current."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -63,8 +64,6 @@ def test_config_reference_is_current():
 
 def test_config_reference_rows_have_four_cells() -> None:
     """A pipe inside a description is escaped, so no row of the field tables splits."""
-    import re
-
     rows = [line for line in config_markdown().splitlines() if line.startswith("| `")]
     assert len(rows) > 40
     for line in rows:

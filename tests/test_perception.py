@@ -65,8 +65,9 @@ def test_bce_reconstruction_loss() -> None:
     z, s = torch.zeros(2, 6), torch.zeros(2, 6)
     _, l_r, _ = vp_losses(x, x_hat, z, s, 6, 1.0, "bce")
     assert float(l_r) == pytest.approx(np.log(2.0), rel=1e-5)  # −[x log ½ + (1 − x) log ½]
-    xo, xh = x.numpy(), (x * 0.8 + 0.1).numpy()
-    _, l_r2, _ = vp_losses(x, x * 0.8 + 0.1, z, s, 6, 1.0, "bce")
+    guess = x * 0.8 + 0.1
+    _, l_r2, _ = vp_losses(x, guess, z, s, 6, 1.0, "bce")
+    xo, xh = x.numpy(), guess.numpy()
     assert float(l_r2) == pytest.approx(-(xo * np.log(xh) + (1 - xo) * np.log(1 - xh)).mean(), rel=1e-5)
     # ô = o (clamped) beats any other guess, pixel for pixel
     _, best, _ = vp_losses(x, x, z, s, 6, 1.0, "bce")
@@ -191,7 +192,6 @@ def test_bce_training_learns_and_reports_its_own_loss(data: dict, trained: dict,
         return {loss: float(vp_losses(x, x_hat, z, zeros, 6, 1.0, loss)[1]) for loss in ("bce", "l1")}
 
     mine, l1_model = losses(model), losses(trained[1.0][0])
-    print("bce-trained", mine, "l1-trained", l1_model)
     assert mine["bce"] == pytest.approx(report["val_loss_recon"], rel=1e-3)
     assert mine["bce"] < l1_model["bce"] and l1_model["l1"] < mine["l1"], (mine, l1_model)
 

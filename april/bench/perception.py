@@ -21,7 +21,7 @@ probe (:func:`april.perception.probe_r2`) from the encoding of the first frame o
 (seeds 20,000+) to the box centre: ``r2_latent`` (all 8 dims), ``r2_semantic`` (dims 0:6) and
 ``r2_state`` (the exact s̄, the baseline: what knowing gripper and goal tells), each {x, y, z};
 ``free_std_train`` / ``free_std_resets``: the spread of the free dims over the training frames and
-over those resets (where only goal and box move). ``goal_first_frame`` (Table 3's largest failure
+over those resets (where only goal and box move). ``box_probe.goal_first_frame`` (Table 3's largest failure
 class, a goal perceived off at the start): over the same resets, the fraction whose goal the arm or
 the box hides entirely (0 visible pixels, :func:`april.envs.visibility.goal_pixels`) and the
 first frame's goal error (Euclidean, metres) with the share farther off than the success radius,
