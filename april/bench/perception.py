@@ -21,9 +21,9 @@ probe (:func:`april.perception.probe_r2`) from the encoding of the first frame o
 (seeds 20,000+) to the box centre: ``r2_latent`` (all 8 dims), ``r2_semantic`` (dims 0:6) and
 ``r2_state`` (the exact s̄, the baseline: what knowing gripper and goal tells), each {x, y, z};
 ``free_std_train`` / ``free_std_resets``: the spread of the free dims over the training frames and
-over those resets (where only goal and box move). ``box_probe.goal_first_frame`` (Table 3's largest failure
-class, a goal perceived off at the start): over the same resets, the fraction whose goal the arm or
-the box hides entirely (0 visible pixels, :func:`april.envs.visibility.goal_pixels`) and the
+over those resets (where only goal and box move). ``box_probe.goal_first_frame`` (Table 3's
+largest failure class, a goal perceived off at the start): over the same resets, the fraction whose
+goal the arm or the box hides entirely (0 visible pixels, :func:`april.envs.visibility.goal_pixels`) and the
 first frame's goal error (Euclidean, metres) with the share farther off than the success radius,
 for visible and for hidden goals (:func:`hidden_goal_split`).
 Writes results/perception.json and results/perception.md.
@@ -80,8 +80,8 @@ def hidden_goal_split(err_m: np.ndarray, visible_px: np.ndarray, radius: float) 
         raise ValueError(f"hidden_goal_split: {err_m.shape} errors against {hidden.shape} pixel counts")
     out: dict[str, float] = {"hidden_fraction": float(hidden.mean()), "radius_m": float(radius)}
     for name, mask in (("visible", ~hidden), ("hidden", hidden)):
-        out[f"err_{name}_m"] = float(err_m[mask].mean()) if mask.any() else float("nan")
-        out[f"off_{name}"] = float((err_m[mask] > radius).mean()) if mask.any() else float("nan")
+        side = err_m[mask] if mask.any() else np.full(1, np.nan)
+        out[f"err_{name}_m"], out[f"off_{name}"] = float(side.mean()), float((side > radius).mean())
     off = err_m > radius
     out["off_that_are_hidden"] = float(hidden[off].mean()) if off.any() else float("nan")
     return out
@@ -95,6 +95,7 @@ def box_probe(quick: bool) -> dict[str, Any]:
     from april.envs.visibility import goal_pixels
     from april.metrics import NullSink
     from april.perception import probe_r2
+    from april.replay import GOAL
     from april.variants import fit_perception
 
     overrides = {"env.name": "reach_obstacle", "input": "perceived", "perception.n": 8, "perception.m": 6}
@@ -116,7 +117,7 @@ def box_probe(quick: bool) -> dict[str, Any]:
     finally:
         env.close()
     z, box = model.encode(np.stack(images)), np.asarray(boxes)
-    goal_err = np.linalg.norm(z[:, 3:6] - np.asarray(sbar)[:, 3:6], axis=1)
+    goal_err = np.linalg.norm(z[:, GOAL] - np.asarray(sbar)[:, GOAL], axis=1)
     axes = ("x", "y", "z")
 
     def r2(features: np.ndarray) -> dict[str, float]:
@@ -239,12 +240,12 @@ def _box_section(box: dict[str, Any]) -> str:
 def _hidden_goal_section(g: dict[str, float], resets: int) -> str:
     rows = [
         {
-            "first frame": name,
-            "share of resets": g["hidden_fraction"] if name == "goal hidden" else 1 - g["hidden_fraction"],
+            "first frame": f"goal {key}",
+            "share of resets": share,
             "goal error (cm)": 100 * g[f"err_{key}_m"],
             f"perceived > {100 * g['radius_m']:.0f} cm off": g[f"off_{key}"],
         }
-        for name, key in (("goal visible", "visible"), ("goal hidden", "hidden"))
+        for key, share in (("visible", 1 - g["hidden_fraction"]), ("hidden", g["hidden_fraction"]))
     ]
     return (
         f"\n## Goals hidden at the first frame (Table 3's largest failure class)\n\nThe same encoder "
