@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
@@ -54,6 +54,26 @@ class CameraConfig(Section):
     lookat: tuple[float, float, float] = Field(
         (1.30, 0.75, 0.55), description="World point the camera looks at (the reach workspace centre)."
     )
+    extra_azimuths: tuple[Annotated[float, Field(ge=-360, le=360)], ...] = Field(
+        (),
+        max_length=3,
+        description="Further views: this camera turned to each of these azimuths (degrees), same distance, "
+        "elevation and look-at point. o_t stacks the views' RGB images on the channel axis (3 channels "
+        "per view) and every view counts as a render. Empty: one view, the paper's. One view hides the "
+        "goal entirely at 12% of the test resets; a second at 240° or 330° shows ≥ 3 goal pixels of 94% "
+        "of the goals the single view misreads (docs/results.md, Table 3).",
+    )
+
+    @property
+    def views(self) -> int:
+        """How many camera views make one observation."""
+        return 1 + len(self.extra_azimuths)
+
+    def view(self, i: int) -> CameraConfig:
+        """View ``i`` as a one-view camera (0: this camera; i ≥ 1: turned to ``extra_azimuths[i-1]``)."""
+        if i == 0:
+            return self.model_copy(update={"extra_azimuths": ()})
+        return self.model_copy(update={"azimuth": self.extra_azimuths[i - 1], "extra_azimuths": ()})
 
 
 class ObstacleConfig(Section):

@@ -86,7 +86,7 @@ def _norm(cfg: PerceptionConfig, channels: int) -> nn.Module:
 class AutoEncoder(nn.Module):
     """φ_enc and φ_dec; the latent's first m dims are in normalised s̄ units."""
 
-    def __init__(self, cfg: PerceptionConfig, image_size: int) -> None:
+    def __init__(self, cfg: PerceptionConfig, image_size: int, channels: int = 3) -> None:
         super().__init__()
         n_down = len(cfg.channels)
         if image_size % (2**n_down):
@@ -98,11 +98,12 @@ class AutoEncoder(nn.Module):
             raise ValueError(f"perception.kernel: must be odd (same-size padding), got {cfg.kernel}")
         self.cfg = cfg
         self.image_size = image_size
+        self.channels = channels  # 3 per camera view (env.camera.extra_azimuths)
         self.bottom = image_size // 2**n_down
         extra = 2 if cfg.coord_channels else 0
         k, pad = cfg.kernel, cfg.kernel // 2
         layers: list[nn.Module] = []
-        c_in = 3 + extra
+        c_in = channels + extra
         for c in cfg.channels:
             layers += [nn.Conv2d(c_in, c, k, stride=2, padding=pad), _norm(cfg, c), nn.SiLU()]
             c_in = c
@@ -123,12 +124,12 @@ class AutoEncoder(nn.Module):
         self.dec_up = nn.ModuleList()
         for i, c in enumerate(rev):
             last = i + 1 == len(rev)
-            c_out = 3 if last else rev[i + 1]
+            c_out = channels if last else rev[i + 1]
             conv = nn.ConvTranspose2d(c + extra, c_out, 4, stride=2, padding=1)
             self.dec_up.append(conv if last else nn.Sequential(conv, _norm(cfg, c_out), nn.SiLU()))
         # The training frames' mean image (set by train_perception, saved in the state dict): the
         # encoder sees o_t − ō (what moves: arm and goal), the decoder predicts logits around ō.
-        self.register_buffer("mean_image", torch.full((3, image_size, image_size), 0.5))
+        self.register_buffer("mean_image", torch.full((channels, image_size, image_size), 0.5))
 
     def _with_coords(self, x: torch.Tensor) -> torch.Tensor:
         if not self.cfg.coord_channels:
@@ -136,7 +137,7 @@ class AutoEncoder(nn.Module):
         return torch.cat([x, _coords(x.shape[0], x.shape[-1], x.device)], dim=1)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        """φ_enc: (B, 3, H, W) in [0, 1] → (B, n)."""
+        """φ_enc: (B, C, H, W) in [0, 1] → (B, n)."""
         h = self._with_coords(x - self.mean_image if self.cfg.mean_image else x)
         kp = None
         for i, layer in enumerate(self.enc_conv):
@@ -147,7 +148,7 @@ class AutoEncoder(nn.Module):
         return self.enc_head(torch.cat(feats, dim=1))
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """φ_dec: (B, n) → (B, 3, H, W) in [0, 1]."""
+        """φ_dec: (B, n) → (B, C, H, W) in [0, 1]."""
         h = self.dec_fc(z).view(z.shape[0], -1, self.bottom, self.bottom)
         for up in self.dec_up:
             h = up(self._with_coords(h))
@@ -211,7 +212,7 @@ class PerceptionModel:
         self.net = net.eval()
         self.cfg: PerceptionConfig = net.cfg
         self.n, self.m = self.cfg.n, self.cfg.m
-        self.image_size = net.image_size
+        self.image_size, self.channels = net.image_size, net.channels
         self.s_mean = np.asarray(s_mean, dtype=np.float64)  # (m,)
         self.s_std = np.asarray(s_std, dtype=np.float64)  # (m,)
         self.semantic_range = np.asarray(semantic_range, dtype=np.float64).reshape(self.m, 2)
@@ -234,13 +235,14 @@ class PerceptionModel:
 
     @torch.no_grad()
     def encode(self, images: np.ndarray, batch: int = 256) -> np.ndarray:
-        """φ_enc: (B, H, W, 3) uint8 → (B, n); first m dims in metres (s̄ units)."""
+        """φ_enc: (B, H, W, C) uint8 → (B, n); first m dims in metres (s̄ units). C = 3 per view."""
         imgs = np.asarray(images)
         if imgs.ndim == 3:
             return self.encode(imgs[None], batch)[0]
-        if imgs.ndim != 4 or imgs.shape[1:] != (self.image_size, self.image_size, 3):
+        if imgs.ndim != 4 or imgs.shape[1:] != (self.image_size, self.image_size, self.channels):
             raise ValueError(
-                f"encode: images must be (B, {self.image_size}, {self.image_size}, 3) uint8, got {imgs.shape}"
+                f"encode: images must be (B, {self.image_size}, {self.image_size}, {self.channels}) uint8, "
+                f"got {imgs.shape}"
             )
         self.net.eval()
         out = [
@@ -251,7 +253,7 @@ class PerceptionModel:
 
     @torch.no_grad()
     def decode(self, latents: np.ndarray, batch: int = 256) -> np.ndarray:
-        """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, 3) uint8."""
+        """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, C) uint8."""
         lat = np.asarray(latents, dtype=np.float64)
         if lat.ndim == 1:
             return self.decode(lat[None], batch)[0]
@@ -268,6 +270,7 @@ class PerceptionModel:
             {
                 "config": self.cfg.model_dump_json(),
                 "image_size": self.image_size,
+                "channels": self.channels,
                 "state_dict": {k: v.cpu() for k, v in self.net.state_dict().items()},
                 "s_mean": self.s_mean.tolist(),
                 "s_std": self.s_std.tolist(),
@@ -283,7 +286,7 @@ class PerceptionModel:
     def load(cls, path: str | Path, device: str = "cpu") -> PerceptionModel:
         blob = torch.load(Path(path), map_location=device, weights_only=True)
         cfg = PerceptionConfig.model_validate_json(blob["config"])
-        net = AutoEncoder(cfg, int(blob["image_size"]))
+        net = AutoEncoder(cfg, int(blob["image_size"]), int(blob.get("channels", 3)))
         net.load_state_dict(blob["state_dict"])
         net.to(device)
         return cls(
@@ -315,9 +318,13 @@ def _split(count: int, fraction: float, rng: np.random.Generator, groups: np.nda
 
 
 def reconstruction_grid(images: np.ndarray, recon: np.ndarray, path: str | Path, scale: int = 3) -> Path:
-    """A PNG of rows (input | reconstruction), as the paper's Fig. 3 and Fig. 5."""
+    """A PNG of rows (input | reconstruction), as the paper's Fig. 3 and Fig. 5; several camera views
+    are drawn side by side (:func:`april.envs.render.tile_views`)."""
     from PIL import Image
 
+    from april.envs.render import tile_views
+
+    images, recon = tile_views(images), tile_views(recon)
     rows = [
         np.concatenate([a, np.full((a.shape[0], 2, 3), 255, np.uint8), b], axis=1)
         for a, b in zip(images, recon, strict=True)
@@ -386,8 +393,13 @@ def train_perception(
     sink = sink or NullSink()
     frames = np.asarray(frames)
     states = np.asarray(states, dtype=np.float64)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.shape[1] != frames.shape[2]:
-        raise ValueError(f"frames must be (N, S, S, 3) uint8, got {frames.shape}")
+    if (
+        frames.ndim != 4
+        or frames.shape[-1] % 3
+        or frames.shape[-1] == 0
+        or frames.shape[1] != frames.shape[2]
+    ):
+        raise ValueError(f"frames must be (N, S, S, 3 · views) uint8, got {frames.shape}")
     if len(states) != len(frames) or states.ndim != 2 or states.shape[1] < cfg.m:
         raise ValueError(f"states must be (N={len(frames)}, ≥{cfg.m}), got {states.shape}")
     t0 = time.perf_counter()
@@ -397,13 +409,14 @@ def train_perception(
     tr = split.train if len(split.train) else np.arange(len(frames))
     m = cfg.m
     if init is not None:
-        if init.cfg.n != cfg.n or init.cfg.m != cfg.m:
+        if init.cfg.n != cfg.n or init.cfg.m != cfg.m or init.channels != frames.shape[-1]:
             raise ValueError(
-                f"fine-tuning needs the same n, m (model {init.n}, {init.m}; config {cfg.n}, {cfg.m})"
+                f"fine-tuning needs the same n, m and image channels (model {init.n}, {init.m}, "
+                f"{init.channels}; config {cfg.n}, {cfg.m}, frames {frames.shape[-1]})"
             )
         net, s_mean, s_std = init.net, init.s_mean, init.s_std
     else:
-        net = AutoEncoder(cfg, frames.shape[1])
+        net = AutoEncoder(cfg, frames.shape[1], frames.shape[-1])
         net.mean_image.copy_(to_tensor(frames[tr[: min(len(tr), 2000)]]).mean(dim=0))
         s_mean = states[tr, :m].mean(axis=0)
         s_std = np.maximum(states[tr, :m].std(axis=0), 1e-3)

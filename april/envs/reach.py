@@ -16,7 +16,8 @@ a ``ValueError``.
 ## Observation Space
 ``{"state": s̄, "image": o_t}``: s̄ = (x, y, z, gx, gy, gz), the gripper and goal positions in
 metres (world frame), and o_t an RGB image (``image_size``², uint8) from the fixed free camera in
-``EnvConfig.camera``. The stock camera (distance 2.5) shows the goal as 0-1 pixels at 64×64;
+``EnvConfig.camera`` — with ``camera.extra_azimuths``, the RGB images of every view stacked on the
+channel axis, (``image_size``, ``image_size``, 3 · views). The stock camera (distance 2.5) shows the goal as 0-1 pixels at 64×64;
 ours sits at distance 1.0 looking at the workspace, where an unoccluded goal covers 4 pixels or
 more (``tests/envs/test_camera.py`` measures it on 100 seeded resets). The mocap body's helper
 geoms (green lines) are made invisible; nothing physical changes.
@@ -98,9 +99,9 @@ class ReachEnv(gym.Env):
             "state": spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float64)
         }
         if self.cfg.render:
-            obs_spaces["image"] = spaces.Box(0, 255, shape=(s, s, 3), dtype=np.uint8)
+            obs_spaces["image"] = spaces.Box(0, 255, shape=(s, s, 3 * self.cfg.camera.views), dtype=np.uint8)
         self.observation_space = spaces.Dict(obs_spaces)
-        self._renderer: Renderer | None = None
+        self._renderers: list[Renderer] = []
         self.t = 0
         self.renders = 0  # every rendered frame, counted as simulator time in the reports
 
@@ -140,12 +141,18 @@ class ReachEnv(gym.Env):
         return self._obs(), float(reward), terminated, truncated, info
 
     def render(self) -> np.ndarray:
-        """RGB observation of the current state, (image_size, image_size, 3) uint8."""
-        if self._renderer is None:
-            self._renderer = Renderer(self.model, self.cfg.image_size, self.cfg.camera)
+        """RGB observation of the current state, (image_size, image_size, 3 · views) uint8.
+
+        Each view is one render (``renders`` counts them all)."""
+        cam = self.cfg.camera
+        if not self._renderers:
+            self._renderers = [
+                Renderer(self.model, self.cfg.image_size, cam.view(i)) for i in range(cam.views)
+            ]
         self._fetch._render_callback()  # moves the target site to the goal
-        self.renders += 1
-        return self._renderer.render(self.data)
+        self.renders += len(self._renderers)
+        images = [r.render(self.data) for r in self._renderers]
+        return images[0] if len(images) == 1 else np.concatenate(images, axis=-1)
 
     def render_with_goal(
         self, goal: np.ndarray, obstacle_rng: np.random.Generator | None = None
@@ -171,9 +178,9 @@ class ReachEnv(gym.Env):
         return None
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in self._renderers:
+            r.close()
+        self._renderers = []
 
     # --- state access -------------------------------------------------------------------------
     @property

@@ -77,3 +77,15 @@ class Renderer:
         if not self._closed:
             self._closed = True
             self._r.close()
+
+
+def tile_views(image: np.ndarray) -> np.ndarray:
+    """An observation of k views, (..., H, W, 3k), as one RGB picture: the views side by side,
+    (..., H, k·W, 3). A one-view image comes back unchanged."""
+    img = np.asarray(image)
+    k = img.shape[-1] // 3
+    if img.shape[-1] != 3 * k or k == 0:
+        raise ValueError(f"tile_views: the last axis must hold 3 channels per view, got shape {img.shape}")
+    if k == 1:
+        return img
+    return np.concatenate([img[..., 3 * i : 3 * i + 3] for i in range(k)], axis=-2)

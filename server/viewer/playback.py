@@ -31,6 +31,7 @@ import trimesh
 import viser
 from PIL import Image
 
+from april.envs.render import tile_views
 from april.metrics import EpisodeRecord
 from server.viewer.scene import ROOT, MujocoScene, kinematics
 
@@ -153,7 +154,9 @@ def prepare_episode(
 
 
 def upscale(image: np.ndarray, k: int = UPSCALE) -> np.ndarray:
-    """Nearest-neighbour upscaling, so a 64² observation stays crisp at 256²."""
+    """Nearest-neighbour upscaling, so a 64² observation stays crisp at 256²; an observation of
+    several camera views is shown with its views side by side."""
+    image = tile_views(image)
     return np.ascontiguousarray(np.repeat(np.repeat(image, k, axis=0), k, axis=1))
 
 
@@ -279,7 +282,7 @@ class Playback:
             self._obs = self._recon = self._cam = None
             if view.frames is not None:
                 self._obs = [encode_png(upscale(f)) for f in view.frames]
-                self._cam = [encode_png(f) for f in view.frames]
+                self._cam = [encode_png(f[..., :3]) for f in view.frames]  # the frustum is view 0
             if view.recon is not None:
                 self._recon = [encode_png(upscale(f)) for f in view.recon]
             # static bodies (world, table, obstacle) are posed once here, not every step

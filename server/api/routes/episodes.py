@@ -52,7 +52,7 @@ def read_episode(run: RunDep, episode_id: int, session: SessionDep) -> EpisodePu
 
 @router.get("/{episode_id}/frames", response_class=FileResponse)
 def read_frames(run: RunDep, episode_id: int, session: SessionDep, settings: SettingsDep) -> FileResponse:
-    """The episode's observation frames as an .npz (array ``frames``, (T+1, H, W, 3) uint8)."""
+    """The episode's observation frames as an .npz (array ``frames``, (T+1, H, W, 3 · views) uint8)."""
     e = _episode(session, run.id or 0, episode_id)
     if not e.frames_path or not Path(e.frames_path).is_file():
         raise HTTPException(404, detail=f"episode {episode_id} of run {run.id} kept no frames")

@@ -1,0 +1,98 @@
+"""Several camera views per observation (`env.camera.extra_azimuths`): the env, the auto-encoder,
+the reconstructions grid and the viewer's images, on real renders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from april.config import CameraConfig, ConfigError, EnvConfig, PerceptionConfig, load_config
+from april.envs import make
+from april.envs.dataset import collect_random
+from april.envs.render import tile_views
+from april.metrics import MemorySink
+from april.perception import ARTIFACT_MODEL, ARTIFACT_RECONSTRUCTIONS, PerceptionModel, train_perception
+from server.viewer.playback import UPSCALE, upscale
+
+TWO = {"camera": {"extra_azimuths": [330.0]}}
+
+
+def test_extra_azimuths_are_validated_per_item() -> None:
+    assert CameraConfig().views == 1 and CameraConfig(extra_azimuths=(240, 330)).views == 3
+    with pytest.raises(ConfigError, match=r"env\.camera\.extra_azimuths\.0"):
+        load_config(overrides={"env.camera.extra_azimuths": [400]})
+    with pytest.raises(ConfigError, match=r"env\.camera\.extra_azimuths"):
+        load_config(overrides={"env.camera.extra_azimuths": [0, 60, 120, 180]})  # at most 3 more
+
+
+@pytest.mark.parametrize("name", ["reach", "reach_obstacle"])
+def test_each_view_is_the_one_view_render_of_its_camera(name: str) -> None:
+    two = make(EnvConfig(name=name, **TWO))
+    one = make(EnvConfig(name=name))
+    turned = make(EnvConfig(name=name, camera={"azimuth": 330.0}))
+    try:
+        obs, _ = two.reset(seed=5)
+        assert obs["image"].shape == (64, 64, 6) and two.observation_space["image"].contains(obs["image"])
+        assert two.renders == 2  # every view is a render
+        one.reset(seed=5)
+        turned.reset(seed=5)
+        np.testing.assert_array_equal(obs["image"][..., :3], one.render())
+        np.testing.assert_array_equal(obs["image"][..., 3:], turned.render())
+        assert (
+            np.abs(obs["image"][..., :3].astype(int) - obs["image"][..., 3:]).mean() > 5
+        )  # two views differ
+        g = two.goal + 0.05
+        img = two.render_with_goal(g)
+        assert img.shape == (64, 64, 6) and two.renders == 4
+    finally:
+        for e in (two, one, turned):
+            e.close()
+
+
+def test_tile_views_puts_views_side_by_side() -> None:
+    a = np.zeros((4, 5, 3), np.uint8)
+    b = np.full((4, 5, 3), 7, np.uint8)
+    tiled = tile_views(np.concatenate([a, b], axis=-1))
+    assert tiled.shape == (4, 10, 3)
+    np.testing.assert_array_equal(tiled[:, :5], a)
+    np.testing.assert_array_equal(tiled[:, 5:], b)
+    assert tile_views(a) is a
+    assert tile_views(np.zeros((2, 4, 5, 6))).shape == (2, 4, 10, 3)
+    with pytest.raises(ValueError, match="3 channels per view"):
+        tile_views(np.zeros((4, 5, 4)))
+    up = upscale(np.concatenate([a, b], axis=-1))
+    assert up.shape == (4 * UPSCALE, 10 * UPSCALE, 3)
+
+
+def test_two_view_auto_encoder_learns_saves_and_draws_both_views(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    ds = collect_random(EnvConfig(max_steps=20, **TWO), episodes=10, seed=3, goal_resamples=1)
+    frames, states = ds.perception_frames()
+    one = collect_random(EnvConfig(max_steps=20), episodes=10, seed=3, goal_resamples=1)
+    assert frames.shape[1:] == (64, 64, 6) and ds.renders == 2 * one.renders  # each view counts
+    np.testing.assert_array_equal(frames[..., :3], one.perception_frames()[0])
+    cfg = PerceptionConfig(epochs=15, batch_size=32, val_fraction=0.2, channels=(8, 16, 16, 32), hidden=64)
+    sink = MemorySink()
+    groups = np.concatenate([ds.episode, ds.episode])
+    model, report = train_perception(frames, states, cfg, sink, seed=0, groups=groups, out_dir=tmp_path)
+    assert model.channels == 6
+    # it learnt: the held-out gripper within 4 cm per axis (an untrained encoder is off by ~10 cm)
+    assert max(report["err_m"][k] for k in ("x", "y", "z")) < 0.04, report["err_m"]
+    z = model.encode(frames[:5])
+    assert model.decode(z).shape == (5, 64, 64, 6)
+    loaded = PerceptionModel.load(sink.artifacts[ARTIFACT_MODEL])
+    assert loaded.channels == 6
+    np.testing.assert_allclose(loaded.encode(frames[:5]), z, atol=1e-5)
+    with pytest.raises(ValueError, match=r"encode: images must be \(B, 64, 64, 6\)"):
+        model.encode(frames[:2, ..., :3])
+    # the grid shows input | reconstruction with both views side by side in each
+    grid = Image.open(sink.artifacts[ARTIFACT_RECONSTRUCTIONS])
+    one_view_width = 3 * (64 + 2 + 64)
+    assert grid.width == 3 * (128 + 2 + 128) and grid.width != one_view_width
+    # fine-tuning refuses frames of another view count
+    with pytest.raises(ValueError, match="image channels"):
+        train_perception(frames[..., :3], states, cfg, seed=0, init=model, epochs=1)
