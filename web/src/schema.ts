@@ -50,6 +50,7 @@ export interface Field {
   exclusiveMax?: number;
   minLength?: number;
   maxLength?: number;
+  minItems?: number; // lists
 }
 
 export interface Section {
@@ -126,6 +127,7 @@ export function schemaToSections(root: JsonSchema): Section[] {
         exclusiveMax: s.exclusiveMaximum,
         minLength: s.minLength,
         maxLength: s.maxLength,
+        minItems: s.minItems,
       };
       if (kind === "enum") f.options = (s.enum ?? [s.const]).map(String);
       if (kind === "list") {
@@ -161,6 +163,7 @@ export function parseValue(f: Field, text: string | boolean): { value: unknown }
   if (t === "") {
     if (f.nullable) return { value: null };
     if (f.kind === "text") return { value: "" };
+    if (f.kind === "list" && !f.length && !f.minItems) return { value: [] }; // an empty list is a value
     return { error: "a value is required" };
   }
   switch (f.kind) {

@@ -21,6 +21,8 @@ const SCHEMA: JsonSchema = {
       title: "Camera",
       properties: {
         lookat: { type: "array", prefixItems: [{ type: "number" }, { type: "number" }, { type: "number" }], minItems: 3, maxItems: 3, default: [1.3, 0.75, 0.55] },
+        extra_azimuths: { type: "array", items: { type: "number", minimum: -360, maximum: 360 }, maxItems: 3, default: [] },
+        channels: { type: "array", items: { type: "integer" }, minItems: 1, default: [16, 32] },
       },
     },
     PerceptionConfig: {
@@ -49,7 +51,7 @@ describe("schemaToSections", () => {
   it("walks nested models into dotted leaf fields, in order", () => {
     expect(secs.map((s) => s.name)).toEqual(["", "env", "env.camera", "perception"]);
     expect(fields.map((x) => x.path)).toEqual([
-      "name", "seed", "env.name", "env.camera.lookat", "perception.n", "perception.m", "perception.omega",
+      "name", "seed", "env.name", "env.camera.lookat", "env.camera.extra_azimuths", "env.camera.channels", "perception.n", "perception.m", "perception.omega",
       "perception.max_std", "perception.finetune",
     ]);
   });
@@ -66,6 +68,10 @@ describe("schemaToSections", () => {
     expect(parseValue(f("perception.max_std"), "")).toEqual({ value: null });
     expect(parseValue(f("perception.omega"), "")).toHaveProperty("error");
     expect(parseValue(f("env.camera.lookat"), "1, 2,3")).toEqual({ value: [1, 2, 3] });
+    expect(parseValue(f("env.camera.extra_azimuths"), "")).toEqual({ value: [] }); // an empty list is a value
+    expect(parseValue(f("env.camera.extra_azimuths"), "240, 330")).toEqual({ value: [240, 330] });
+    expect(parseValue(f("env.camera.channels"), "")).toHaveProperty("error"); // minItems 1
+    expect(parseValue(f("env.camera.lookat"), "")).toHaveProperty("error"); // a fixed-length tuple
     expect(parseList("0-2, 5", true)).toEqual([0, 1, 2, 5]);
     expect(parseList("0, 0.5, 1", false)).toEqual([0, 0.5, 1]);
     expect(parseList("a", false)).toHaveProperty("error");
