@@ -17,10 +17,10 @@ a ``ValueError``.
 ``{"state": s̄, "image": o_t}``: s̄ = (x, y, z, gx, gy, gz), the gripper and goal positions in
 metres (world frame), and o_t an RGB image (``image_size``², uint8) from the fixed free camera in
 ``EnvConfig.camera`` — with ``camera.extra_azimuths``, the RGB images of every view stacked on the
-channel axis, (``image_size``, ``image_size``, 3 · views). The stock camera (distance 2.5) shows the goal as 0-1 pixels at 64×64;
-ours sits at distance 1.0 looking at the workspace, where an unoccluded goal covers 4 pixels or
-more (``tests/envs/test_camera.py`` measures it on 100 seeded resets). The mocap body's helper
-geoms (green lines) are made invisible; nothing physical changes.
+channel axis, (``image_size``, ``image_size``, 3 · views). The stock camera (distance 2.5) shows
+the goal as 0-1 pixels at 64×64; ours sits at distance 1.0 looking at the workspace, where an
+unoccluded goal covers 4 pixels or more (``tests/envs/test_camera.py`` measures it on 100 seeded
+resets). The mocap body's helper geoms (green lines) are made invisible; nothing physical changes.
 
 ## Rewards
 Sparse, the env's own ``compute_reward``: -1 while the goal distance is ≥ 0.05 m, else 0.
