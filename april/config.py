@@ -60,8 +60,8 @@ class CameraConfig(Section):
         description="Further views: this camera turned to each of these azimuths (degrees), same distance, "
         "elevation and look-at point. o_t stacks the views' RGB images on the channel axis (3 channels "
         "per view) and every view counts as a render. Empty: one view, the paper's. One view hides the "
-        "goal entirely at 12% of the test resets; a second at 240° or 330° shows ≥ 3 goal pixels of 94% "
-        "of the goals the single view misreads (docs/results.md, Table 3).",
+        "goal entirely at 12% of the test resets; [330] cut Table 3's first-frame goal error from 4.2 "
+        "to 1.2-1.5 cm and (6,6) from 10.79 to 7.23 steps over three seeds (docs/results.md, Table 3).",
     )
 
     @property
