@@ -91,8 +91,7 @@ def test_two_view_auto_encoder_learns_saves_and_draws_both_views(tmp_path: Path)
         model.encode(frames[:2, ..., :3])
     # the grid shows input | reconstruction with both views side by side in each
     grid = Image.open(sink.artifacts[ARTIFACT_RECONSTRUCTIONS])
-    one_view_width = 3 * (64 + 2 + 64)
-    assert grid.width == 3 * (128 + 2 + 128) and grid.width != one_view_width
+    assert grid.width == 3 * (128 + 2 + 128)  # scale 3 × (two views | gap | two views)
     # fine-tuning refuses frames of another view count
     with pytest.raises(ValueError, match="image channels"):
         train_perception(frames[..., :3], states, cfg, seed=0, init=model, epochs=1)
