@@ -80,8 +80,9 @@ def test_two_view_auto_encoder_learns_saves_and_draws_both_views(tmp_path: Path)
     groups = np.concatenate([ds.episode, ds.episode])
     model, report = train_perception(frames, states, cfg, sink, seed=0, groups=groups, out_dir=tmp_path)
     assert model.channels == 6
-    # it learnt: the held-out gripper within 4 cm per axis (an untrained encoder is off by ~10 cm)
-    assert max(report["err_m"][k] for k in ("x", "y", "z")) < 0.04, report["err_m"]
+    # it learnt: the held-out gripper within 3 cm per axis (measured 1.3-2.0 cm; predicting the
+    # training mean is off by 4.3-5.3 cm on these frames)
+    assert max(report["err_m"][k] for k in ("x", "y", "z")) < 0.03, report["err_m"]
     z = model.encode(frames[:5])
     assert model.decode(z).shape == (5, 64, 64, 6)
     loaded = PerceptionModel.load(sink.artifacts[ARTIFACT_MODEL])
