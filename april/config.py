@@ -69,6 +69,11 @@ class CameraConfig(Section):
         """How many camera views make one observation."""
         return 1 + len(self.extra_azimuths)
 
+    @property
+    def channels(self) -> int:
+        """Channels of one observation image: RGB per view."""
+        return 3 * self.views
+
     def view(self, i: int) -> CameraConfig:
         """View ``i`` as a one-view camera (0: this camera; i ≥ 1: turned to ``extra_azimuths[i-1]``)."""
         if i == 0:

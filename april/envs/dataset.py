@@ -197,7 +197,7 @@ def collect_random(
     finally:
         env.close()
     size = env_cfg.image_size
-    img_shape = (0, size, size, 3 * env_cfg.camera.views)
+    img_shape = (0, size, size, env_cfg.camera.channels)
 
     def arr(key: str, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
         return np.asarray(cols[key], dtype=dtype) if cols[key] else np.zeros(shape, dtype=dtype)

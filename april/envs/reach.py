@@ -99,7 +99,7 @@ class ReachEnv(gym.Env):
             "state": spaces.Box(-np.inf, np.inf, shape=(6,), dtype=np.float64)
         }
         if self.cfg.render:
-            obs_spaces["image"] = spaces.Box(0, 255, shape=(s, s, 3 * self.cfg.camera.views), dtype=np.uint8)
+            obs_spaces["image"] = spaces.Box(0, 255, shape=(s, s, self.cfg.camera.channels), dtype=np.uint8)
         self.observation_space = spaces.Dict(obs_spaces)
         self._renderers: list[Renderer] = []
         self.t = 0
@@ -151,8 +151,7 @@ class ReachEnv(gym.Env):
             ]
         self._fetch._render_callback()  # moves the target site to the goal
         self.renders += len(self._renderers)
-        images = [r.render(self.data) for r in self._renderers]
-        return images[0] if len(images) == 1 else np.concatenate(images, axis=-1)
+        return np.concatenate([r.render(self.data) for r in self._renderers], axis=-1)
 
     def render_with_goal(
         self, goal: np.ndarray, obstacle_rng: np.random.Generator | None = None
