@@ -101,21 +101,49 @@ def reproduce(
     no_db: Annotated[
         bool, typer.Option("--no-db", help="Write only results/: no runs in the database.")
     ] = False,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            help="Override a field on every row (a variant; needs --tag): --set env.camera.extra_azimuths=[330]. "
+            "The rows' own fields (env.name, input, perception.n/m/omega, seed, name) are refused.",
+        ),
+    ] = None,
+    tag: Annotated[
+        str | None,
+        typer.Option(
+            help="Name of the variant: writes results/table<N>_<tag>.*, group reproduce-table<N>-<tag>."
+        ),
+    ] = None,
 ) -> None:
     """Run the paper's Table 2 / Table 3 rows and write results/table{2,3}.{csv,md}.
 
     Each (row, seed) also becomes a run in the dashboard's database (group reproduce-table2 or
     reproduce-table3, -quick with --quick), so the Compare page shows the table beside the paper's.
+    A variant (--set ... --tag NAME) runs the same rows with the overrides and writes beside them.
     """
+    from april.config import parse_override
+    from april.reproduce import check_overrides, check_tag
+    from april.reproduce import main as reproduce_main
+
+    tables = [table] if table else [2, 3]
     if table not in (None, 2, 3):
         _fail(f"--table: must be 2 or 3, got {table}")
     if no_db and db is not None:
         _fail("--db and --no-db: give one of them")
-    from april.reproduce import main as reproduce_main
-
+    if set_ and not tag:
+        _fail("--set changes every row: name the variant with --tag NAME (results/table<N>_NAME.*), so the "
+              "paper's protocol in results/table<N>.* is not overwritten")  # fmt: skip
+    try:
+        extra = dict(parse_override(item) for item in set_ or [])
+        if tag is not None:
+            check_tag(tag)
+        check_overrides(extra, tables, quick)  # every row, before anything runs
+    except ConfigError as e:
+        _fail(str(e))
     store = reproduce_store(db, no_db)
     try:
-        reproduce_main(tables=[table] if table else [2, 3], seeds=seeds, quick=quick, store=store)
+        reproduce_main(tables=tables, seeds=seeds, quick=quick, store=store, extra=extra, tag=tag or "")
     finally:
         if store is not None:
             store.close()

@@ -17,14 +17,22 @@ Writes ``results/table{2,3}.csv``, ``.json`` and ``.md``, with the command line 
 (``--quick`` writes ``table{2,3}_quick.*`` instead, so a smoke run never overwrites a result).
 Given a ``store`` (``april reproduce`` unless ``--no-db``), every (row, seed) is also a run in the
 dashboard's database, group ``reproduce-table{2,3}`` (``-quick``): :mod:`server.reproduce_store`.
+
+**Variants** (``april reproduce --set KEY=VALUE --tag NAME``): the same rows with config overrides on
+every row (a second camera, another budget), checked against every row before anything runs
+(:func:`check_overrides`); the fields that make the rows (:data:`ROW_FIELDS`) are refused. They
+write ``table{2,3}_<tag>.*`` (group ``reproduce-table{2,3}-<tag>``), so the paper's protocol in
+``table{2,3}.*`` is never overwritten, and the overrides head the table.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -36,7 +44,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from april.config import ExploreConfig, RunConfig
+from april.config import ConfigError, ExploreConfig, RunConfig
 from april.metrics import (
     FINAL_LEN,
     FINAL_ORACLE_LEN,
@@ -136,6 +144,63 @@ QUICK: dict[str, Any] = {
 QUICK_LATENT: dict[str, Any] = {"budget.sim_per_iter": 2, "budget.max_sim_episodes": 12}
 
 
+# What each row sets (its env, RL input, n/m/ω, seed and name): a variant's overrides may not.
+ROW_FIELDS: tuple[str, ...] = (
+    "env.name",
+    "input",
+    "perception.n",
+    "perception.m",
+    "perception.omega",
+    "seed",
+    "name",
+)
+TAG_RE = re.compile(r"[a-z0-9][a-z0-9_-]{0,39}")
+
+
+def check_overrides(extra: dict[str, Any], tables: list[int], quick: bool = False) -> None:
+    """Refuse (ConfigError, one line per problem) overrides that touch a row's own fields, or that
+    some row of ``tables`` would not validate with — before anything runs."""
+    problems = []
+    for key in extra:
+        hit = next(
+            (f for f in ROW_FIELDS if key == f or f.startswith(key + ".") or key.startswith(f + ".")), None
+        )
+        if hit is not None:
+            if hit.startswith(key + "."):
+                what = f"a section holding {hit}, which each row of the table sets"
+            else:
+                what = "a field each row of the table sets" + (f" (inside {hit})" if key != hit else "")
+            problems.append(
+                f"--set {key}: {what}; the rows fix {', '.join(ROW_FIELDS)} — override any other field, "
+                "one by one (e.g. env.camera.extra_azimuths=[330])"
+            )
+    if problems:
+        raise ConfigError("\n".join(problems))
+    for row in ROWS:
+        if row.table in tables:
+            try:
+                row_config(row, 0, quick, extra)
+            except ConfigError as err:
+                raise ConfigError(
+                    f"with the overrides, the row {row.label!r} (table {row.table}) is invalid:\n{err}"
+                ) from None
+
+
+def check_tag(tag: str) -> str:
+    """A variant's name as it goes into file and group names: lower-case letters, digits, - and _."""
+    if not TAG_RE.fullmatch(tag):
+        raise ConfigError(
+            f"--tag {tag!r}: use 1-40 lower-case letters, digits, '-' or '_', starting with a letter or "
+            "digit (it names results/table<N>_<tag>.* and the group reproduce-table<N>-<tag>)"
+        )
+    return tag
+
+
+def table_name(table: int, quick: bool, tag: str = "") -> str:
+    """The results files' stem: ``table3``, ``table3_quick``, ``table3_twoview``, ``table3_twoview_quick``."""
+    return f"table{table}{'_' + tag if tag else ''}{'_quick' if quick else ''}"
+
+
 def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = None) -> RunConfig:
     """The RunConfig of one row and seed (for a semantic row: the shared base run)."""
     from april.config import load_config
@@ -165,6 +230,12 @@ def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = 
         if not row.semantic:
             ov.update(QUICK_LATENT)
     ov.update(extra or {})
+    if not row.semantic and not quick and "budget.max_sim_episodes" not in (extra or {}):
+        # LATENT's cap, under the variant's own exploration and RL budgets (the default: LATENT's)
+        c = load_config(overrides=ov)
+        ov["budget.max_sim_episodes"] = (
+            c.explore.total(images=True) + c.budget.sim_per_iter * c.budget.iterations
+        )
     return load_config(overrides=ov)
 
 
@@ -205,13 +276,20 @@ class RowStore(Protocol):
     """Where each (row, seed) is also recorded (``server.reproduce_store.ReproduceStore``: the
     dashboard's database; the core never imports it). ``base``: the base run a derived row uses."""
 
-    def start(self, row: Row, cfg: RunConfig, *, quick: bool, base: Any = None) -> StoredRow: ...
+    def start(
+        self, row: Row, cfg: RunConfig, *, quick: bool, base: Any = None, tag: str = ""
+    ) -> StoredRow: ...
 
 
 def _stored(
-    store: RowStore | None, row: Row, cfg: RunConfig, quick: bool, base: StoredRow | None = None
+    store: RowStore | None,
+    row: Row,
+    cfg: RunConfig,
+    quick: bool,
+    base: StoredRow | None = None,
+    tag: str = "",
 ) -> AbstractContextManager[StoredRow | None]:
-    return nullcontext() if store is None else store.start(row, cfg, quick=quick, base=base)
+    return nullcontext() if store is None else store.start(row, cfg, quick=quick, base=base, tag=tag)
 
 
 def _evaluate_semantic(
@@ -284,12 +362,14 @@ def run_table(
     on_update: Callable[[list[dict[str, Any]]], None] | None = None,
     keep_dir: Path | None = None,
     store: RowStore | None = None,
+    tag: str = "",
 ) -> list[dict[str, Any]]:
     """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS).
 
     ``on_update`` gets the rows so far after every finished run (rows not run yet have ``seeds`` 0),
     so a run that is stopped early still leaves its figures behind. With a ``store`` every (row, seed)
-    is also recorded as a run (its folder replaces the temp one, its sink gets the reports).
+    is also recorded as a run (its folder replaces the temp one, its sink gets the reports); ``tag``
+    names a variant (its group and its reconstructions' file names).
     """
     from april.pipeline import EXPLORE_DATA, run
 
@@ -304,7 +384,7 @@ def run_table(
             explore_s, explore_file = 0.0, None
             for row in order:
                 cfg = row_config(row, seed, quick, extra)
-                with _stored(store, row, cfg, quick) as rec:
+                with _stored(store, row, cfg, quick, tag=tag) as rec:
                     run_dir = (
                         rec.run_dir
                         if rec is not None
@@ -318,7 +398,7 @@ def run_table(
                     final = run(cfg, sink, run_dir, resume=row is not base_row)
                     timer.progress("done", 1.0)
                     if keep_dir is not None and seed == 0:
-                        _keep_reconstructions(run_dir, keep_dir, table, row)
+                        _keep_reconstructions(run_dir, keep_dir, table, row, tag)
                     final["renders"] = _renders(run_dir)
                     if row is not base_row:
                         final[FINAL_WALL_S] += explore_s  # the exploration it reused
@@ -340,13 +420,13 @@ def run_table(
                 for other in rows:
                     if other.semantic and other is not base_row:
                         own_cfg = row_config(other, seed, quick, extra)
-                        with _stored(store, other, own_cfg, quick, base=rec) as orec:
+                        with _stored(store, other, own_cfg, quick, base=rec, tag=tag) as orec:
                             own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
                             res, own = _evaluate_semantic(
                                 other, cfg, run_dir, timer, orec.sink if orec is not None else None, own_dir
                             )
                             if keep_dir is not None and seed == 0 and other.input != "gt":
-                                _keep_reconstructions(own_dir, keep_dir, table, other)
+                                _keep_reconstructions(own_dir, keep_dir, table, other, tag)
                             res[FINAL_WALL_S] = shared + own
                             # gt needs no images: only the episodes its s̄ policy used (no perception ones)
                             res[FINAL_SIM_EPISODES] = (
@@ -364,18 +444,18 @@ def run_table(
     return [_summarise(r, per[r]) for r in rows]
 
 
-def _keep_reconstructions(run_dir: Path, keep_dir: Path, table: int, row: Row) -> None:
+def _keep_reconstructions(run_dir: Path, keep_dir: Path, table: int, row: Row, tag: str = "") -> None:
     """Seed 0's reconstructions grid (input | reconstruction, the paper's Fig. 3 / Fig. 5) into results/."""
     src = run_dir / "reconstructions.png"
     if src.exists():
         keep_dir.mkdir(parents=True, exist_ok=True)
-        name = f"table{table}_reconstructions_{row.input}_n{row.n}_m{row.m}_w{row.omega}.png"
+        name = (
+            f"{table_name(table, False, tag)}_reconstructions_{row.input}_n{row.n}_m{row.m}_w{row.omega}.png"
+        )
         shutil.copy(src, keep_dir / name.replace("+", "_"))
 
 
 def _renders(run_dir: Path) -> int:
-    import json
-
     p = run_dir / "final.json"
     return int(json.loads(p.read_text()).get("counts", {}).get("renders", 0)) if p.exists() else 0
 
@@ -487,11 +567,14 @@ def write_table(
     quick: bool,
     results_dir: Path | None = None,
     command: str | None = None,
+    *,
+    tag: str = "",
+    extra: dict[str, Any] | None = None,
 ) -> tuple[Path, Path, Path]:
-    """results/table{N}.csv, .json and .md."""
+    """results/table{N}.csv, .json and .md (``table{N}_<tag>`` for a variant, ``_quick`` for --quick)."""
     out = Path(results_dir or RESULTS_DIR)
     out.mkdir(parents=True, exist_ok=True)
-    name = f"table{table}_quick" if quick else f"table{table}"  # a smoke run never overwrites a result
+    name = table_name(table, quick, tag)  # a smoke run or a variant never overwrites a result
     csv_path = out / f"{name}.csv"
     with csv_path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -500,7 +583,14 @@ def write_table(
             w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
     env = "reach" if table == 2 else "reach_obstacle"
     done = sum(r["seeds"] for r in rows)
+    overrides = ", ".join(f"`{k}={json.dumps(v)}`" for k, v in (extra or {}).items())
     body = [
+        *(
+            [f"**Variant `{tag}`** of the paper's protocol (`april reproduce --tag {tag}`).", ""]
+            if tag
+            else []
+        ),
+        *([f"Overrides on every row: {overrides}.", ""] if overrides else []),
         *(
             [f"**INCOMPLETE**: {done} of {len(rows) * seeds} row-seeds done when this was written.", ""]
             if done < len(rows) * seeds
@@ -547,7 +637,14 @@ def write_table(
     ]
     jpath, mpath = write_results(
         name,
-        {"rows": rows, "total_s": total_s, "seeds": seeds, "quick": quick},
+        {
+            "rows": rows,
+            "total_s": total_s,
+            "seeds": seeds,
+            "quick": quick,
+            "tag": tag,
+            "overrides": extra or {},
+        },
         "\n".join(body),
         title=f"Table {table}: {env}",
         command=command,
@@ -566,10 +663,12 @@ def main(
     work_dir: Path | None = None,
     command: str | None = None,
     store: RowStore | None = None,
+    tag: str = "",
 ) -> dict[int, list[dict[str, Any]]]:
     """Run the rows of ``tables`` for ``seeds`` seeds and write the results files (module doc);
     with a ``store`` every (row, seed) is also recorded there (``april reproduce`` without
-    ``--no-db``: the dashboard's database, see :mod:`server.reproduce_store`)."""
+    ``--no-db``: the dashboard's database, see :mod:`server.reproduce_store`). ``extra``: overrides
+    on every row (checked first, :func:`check_overrides`); ``tag`` names the variant they make."""
     from tqdm.auto import tqdm
 
     for t in tables:
@@ -577,6 +676,9 @@ def main(
             raise ValueError(f"--table: must be 2 or 3, got {t}")
     if seeds < 1:
         raise ValueError(f"--seeds: must be ≥ 1, got {seeds}")
+    if tag:
+        check_tag(tag)
+    check_overrides(extra or {}, tables, quick)
     total = sum(1 for r in ROWS if r.table in tables) * seeds
     out: dict[int, list[dict[str, Any]]] = {}
     with tqdm(total=total, desc="reproduce", unit="row-seed", dynamic_ncols=True) as bar:
@@ -584,7 +686,17 @@ def main(
             t0 = time.perf_counter()
 
             def partial(rows: list[dict[str, Any]], t: int = t, t0: float = t0) -> None:
-                write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
+                write_table(
+                    t,
+                    rows,
+                    time.perf_counter() - t0,
+                    seeds,
+                    quick,
+                    results_dir,
+                    command,
+                    tag=tag,
+                    extra=extra,
+                )
 
             rows = run_table(
                 t,
@@ -596,7 +708,10 @@ def main(
                 on_update=partial,
                 keep_dir=None if quick else Path(results_dir or RESULTS_DIR),
                 store=store,
+                tag=tag,
             )
-            write_table(t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command)
+            write_table(
+                t, rows, time.perf_counter() - t0, seeds, quick, results_dir, command, tag=tag, extra=extra
+            )
             out[t] = rows
     return out

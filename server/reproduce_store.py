@@ -2,7 +2,7 @@
 
 :class:`ReproduceStore` is the ``store`` :func:`april.reproduce.run_table` takes (the core never
 imports this module; the CLI does, unless ``--no-db``). Per (row, seed) it makes one run in group
-``reproduce-table<N>`` (``-quick`` appended for ``--quick``), created ``running`` with executor
+``reproduce-table<N>`` (``-<tag>`` for a variant, ``-quick`` for ``--quick``), created ``running`` with executor
 ``reproduce`` and never queued, so no dispatcher picks it up (nor re-queues it at a restart, see
 :func:`server.crud.interrupt_orphans`). Its folder is ``<artifacts_dir>/<id>``, the server's own
 layout, so the run page, artifacts and the 3-D viewer work as for a dashboard run.
@@ -49,9 +49,10 @@ SHARED_ARTIFACTS = ("policy.pt", "gp.pt")  # a derived row's, from the base run'
 ERROR_CHARS = 8000
 
 
-def group_name(table: int, quick: bool) -> str:
-    """The Compare group of one table's runs: ``reproduce-table2``, ``reproduce-table3-quick``."""
-    return f"reproduce-table{table}{'-quick' if quick else ''}"
+def group_name(table: int, quick: bool, tag: str = "") -> str:
+    """The Compare group of one table's runs: ``reproduce-table2``, ``reproduce-table3-quick``,
+    ``reproduce-table3-twoview`` (``april reproduce --tag twoview``)."""
+    return f"reproduce-table{table}{'-' + tag if tag else ''}{'-quick' if quick else ''}"
 
 
 def database_url(db: str | Path | None) -> str:
@@ -62,14 +63,14 @@ def database_url(db: str | Path | None) -> str:
     return text if "://" in text else f"sqlite:///{Path(text).expanduser().resolve()}"
 
 
-def stored_config(row: Row, cfg: RunConfig, quick: bool) -> RunConfig:
+def stored_config(row: Row, cfg: RunConfig, quick: bool, tag: str = "") -> RunConfig:
     """The RunConfig a row's run is stored with: ``cfg`` (the one trained, for a derived row its
     own row config) with the row's RL input, a readable name and the table's group (unless
     ``cfg.group`` was set through the overrides)."""
     tree = cfg.model_dump(mode="json")
     tree.update(
         name=f"t{row.table} {row.env} {row.label}",
-        group=cfg.group or group_name(row.table, quick),
+        group=cfg.group or group_name(row.table, quick, tag),
         input=row.input,
     )
     return RunConfig.model_validate(tree)
@@ -171,9 +172,12 @@ class ReproduceStore:
         init_db(self.engine)
         self.run_ids: list[int] = []
 
-    def start(self, row: Row, cfg: RunConfig, *, quick: bool, base: StoredRun | None = None) -> StoredRun:
-        """A new ``running`` run for ``row`` (``base``: the run whose policy a derived row evaluates)."""
-        stored = stored_config(row, cfg, quick)
+    def start(
+        self, row: Row, cfg: RunConfig, *, quick: bool, base: StoredRun | None = None, tag: str = ""
+    ) -> StoredRun:
+        """A new ``running`` run for ``row`` (``base``: the run whose policy a derived row evaluates;
+        ``tag``: the variant, which names the group)."""
+        stored = stored_config(row, cfg, quick, tag)
         now = utcnow()
         message = (
             "april reproduce"

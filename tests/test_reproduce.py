@@ -1,5 +1,6 @@
 """`april reproduce`: both tables end to end on a tiny budget, well-formed results files, and the
-runs it records in the dashboard's database (table 2 with a store, table 3 without: ``--no-db``)."""
+runs it records in the dashboard's database (table 2 with a store, table 3 without: ``--no-db``, and
+as a tagged variant); variant overrides refused before anything runs."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
 from april.cli import app, reproduce_store
-from april.reproduce import COLUMNS, ROWS, main, row_config
+from april.config import ConfigError
+from april.reproduce import COLUMNS, LATENT, ROWS, check_overrides, main, row_config
 from server import crud
 from server.db import make_engine, read_session, write_session
 from server.main import create_app
@@ -32,12 +34,13 @@ TINY = {
     "budget.iterations": 2,
 }
 GROUP = "reproduce-table2-quick"
+TAG = "tiny"  # table 3 runs as a variant: results/table3_tiny_quick.*
 
 
 @dataclass
 class Quick:
-    """One tiny reproduce of both tables: table 3 with no store, then table 2 into a database that a
-    dashboard (dispatcher on) serves meanwhile."""
+    """One tiny reproduce of both tables: table 3 with no store (as the variant ``TAG``), then table 2
+    into a database that a dashboard (dispatcher on) serves meanwhile."""
 
     out: dict[int, list[dict[str, Any]]]
     results: Path
@@ -58,7 +61,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Quick]:
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("APRIL_DATABASE_URL", f"sqlite:///{db}")  # what the store and the dashboard default to
         mp.setenv("APRIL_ARTIFACTS_DIR", str(arts))
-        t3 = main([3], work_dir=tmp / "work", **kw)[3]  # store=None: what `--no-db` runs
+        t3 = main([3], work_dir=tmp / "work", tag=TAG, **kw)[3]  # store=None: what `--no-db` runs
         wrote = [p for p in (db.parent, arts) if p.exists()]
         settings = Settings(viewer=False, poll_s=0.1, web_dist=tmp / "no-web")
         with TestClient(create_app(settings)) as client, ReproduceStore() as store:
@@ -82,8 +85,8 @@ def test_row_configs_follow_the_paper_rows() -> None:
 def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
     out, tmp_path = quick.out, quick.results
     assert set(out) == {2, 3}
-    for table, n_rows in ((2, 4), (3, 5)):
-        with (tmp_path / f"table{table}_quick.csv").open() as fh:
+    for table, n_rows, stem in ((2, 4, "table2_quick"), (3, 5, f"table3_{TAG}_quick")):
+        with (tmp_path / f"{stem}.csv").open() as fh:
             rows = list(csv.DictReader(fh))
         assert len(rows) == n_rows
         assert list(rows[0]) == COLUMNS
@@ -97,10 +100,14 @@ def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
                 "gt+perceived",
             )
             assert float(r["sim_episodes"]) >= 3 and float(r["wall_s"]) > 0
-        md = (tmp_path / f"table{table}_quick.md").read_text()
+        md = (tmp_path / f"{stem}.md").read_text()
         assert "april reproduce --quick (test)" in md and "## Targets" in md and "QUICK" in md
-        meta = json.loads((tmp_path / f"table{table}_quick.json").read_text())["meta"]
-        assert set(meta) >= {"command", "date", "machine"}
+        assert "Overrides on every row: `env.max_steps=15`, `explore.episodes=3`" in md
+        assert (f"**Variant `{TAG}`**" in md) == (table == 3)
+        data = json.loads((tmp_path / f"{stem}.json").read_text())
+        assert set(data["meta"]) >= {"command", "date", "machine"}
+        assert data["overrides"] == TINY and data["tag"] == ("" if table == 2 else TAG)
+    assert not (tmp_path / "table3_quick.csv").exists()  # a variant never writes the protocol's files
     by = {(r["input"], r["m"], r["omega"]): r for r in out[2]}
     # gt skips the perception-only episodes; the rows that see images count them
     assert by[("gt", None, None)]["sim_episodes"] == 3 and by[("gt", None, None)]["renders"] == 0
@@ -190,7 +197,51 @@ def test_failed_row_keeps_its_metrics_and_is_never_requeued(tmp_path: Path) -> N
             assert failed.status == RunStatus.failed and "ValueError: boom" in (failed.error or "")
             assert running.status == RunStatus.running and running.executor == EXECUTOR
             assert failed.group == group_name(3, quick=True) == "reproduce-table3-quick"
+        with store.start(row, row_config(row, 2, quick=False), quick=False, tag="twoview") as tagged:
+            tagged.finish({"final/avg_len": 4.0})
+        with read_session(store.engine) as s:
+            run = crud.get_run(s, run_id=tagged.run_id)
+            assert (
+                run is not None
+                and run.group == "reproduce-table3-twoview"
+                and run.status == RunStatus.succeeded
+            )
         series, _ = crud.read_metrics(store.engine, run_id=rec.run_id)
         assert series["rl/loss"]["values"] == [1.5]
         assert rec.run_dir == tmp_path / "arts" / str(rec.run_id) and rec.run_dir.is_dir()
         live.finish({"final/avg_len": 3.0})
+
+
+def test_variant_overrides_refused_before_anything_runs(tmp_path: Path) -> None:
+    """`--set` needs `--tag`; a row's own fields, a section holding one, or a value some row refuses are
+    each refused with the field named, before a database or a results file is made."""
+    db = tmp_path / "e.db"
+    cases = [
+        (["--set", "budget.iterations=2"], "name the variant with --tag"),
+        (["--set", "perception.n=8", "--tag", "v"], "--set perception.n: a field each row of the table sets"),
+        (["--set", 'env={"max_steps": 20}', "--tag", "v"], "--set env: a section holding env.name"),
+        (["--set", "seed=4", "--tag", "v"], "--set seed:"),
+        (
+            ["--set", "env.camera.extra_azimuths=[999]", "--tag", "v", "--table", "3"],
+            "env.camera.extra_azimuths.0: Input should be less than or equal to 360",
+        ),
+        (["--set", "budget.iterations=2", "--tag", "Two Views"], "--tag 'Two Views'"),
+    ]
+    for args, message in cases:
+        res = CliRunner().invoke(app, ["reproduce", "--db", str(db), *args])
+        assert res.exit_code == 2 and message in res.output, (args, res.output)
+    assert not db.exists() and not list(tmp_path.iterdir())
+    with pytest.raises(ConfigError, match="perception.omega"):
+        main([2], seeds=1, quick=True, extra={"perception.omega": 0.5}, results_dir=tmp_path)
+    assert not list(tmp_path.iterdir())
+    check_overrides({"env.camera.extra_azimuths": [330], "budget.iterations": 5}, [2, 3])  # allowed
+
+
+def test_latent_cap_follows_a_variants_budgets() -> None:
+    """The latent rows' simulator cap is exploration + RL episodes under the variant's budgets (the
+    default: LATENT's), so more exploration is not refused nor eats the RL episodes."""
+    row = next(r for r in ROWS if r.table == 3 and r.n == 8)
+    assert row_config(row, 0, False).budget.max_sim_episodes == LATENT["budget.max_sim_episodes"]
+    cfg = row_config(row, 0, False, {"explore.episodes": 40, "budget.iterations": 10})
+    assert cfg.budget.max_sim_episodes == 40 + cfg.explore.perception_episodes + 10 * cfg.budget.sim_per_iter
+    assert row_config(row, 0, False, {"budget.max_sim_episodes": 300}).budget.max_sim_episodes == 300
