@@ -14,6 +14,7 @@ from april.config import CameraConfig, ConfigError, EnvConfig, PerceptionConfig,
 from april.envs import make
 from april.envs.dataset import collect_random
 from april.envs.render import tile_views
+from april.envs.visibility import goal_pixels
 from april.metrics import MemorySink
 from april.perception import ARTIFACT_MODEL, ARTIFACT_RECONSTRUCTIONS, PerceptionModel, train_perception
 from server.viewer.playback import UPSCALE, upscale
@@ -50,6 +51,29 @@ def test_each_view_is_the_one_view_render_of_its_camera(name: str) -> None:
         assert img.shape == (64, 64, 6) and two.renders == 4
     finally:
         for e in (two, one, turned):
+            e.close()
+
+
+def test_goal_pixels_sum_over_the_views() -> None:
+    """A two-view env's goal pixel counts are the sum of the two one-view cameras' counts (a second
+    view from the same place counts every pixel twice, not once)."""
+    az = CameraConfig().azimuth
+    two = make(EnvConfig(name="reach", **TWO))
+    same = make(EnvConfig(name="reach", camera={"extra_azimuths": [az]}))
+    one = make(EnvConfig(name="reach"))
+    turned = make(EnvConfig(name="reach", camera={"azimuth": 330.0}))
+    envs = (two, same, one, turned)
+    try:
+        seen = 0
+        for seed in range(6):
+            for e in envs:
+                e.reset(seed=seed)
+            a, d, b, c = (goal_pixels(e) for e in envs)
+            assert a == (b[0] + c[0], b[1] + c[1]) and d == (2 * b[0], 2 * b[1]), seed
+            seen += min(b[1], c[1]) > 0
+        assert seen >= 3  # the sphere shows in both views on most resets: the sums are not trivial
+    finally:
+        for e in envs:
             e.close()
 
 

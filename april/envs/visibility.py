@@ -31,7 +31,8 @@ def goal_pixels(env: ReachEnv) -> tuple[int, int]:
     """(visible, unoccluded) pixel counts of the goal sphere in the current state's image.
 
     ``unoccluded`` renders with the robot's geoms hidden, so it is the sphere's own size on screen;
-    ``visible`` is what the observation actually shows.
+    ``visible`` is what the observation actually shows. With several views
+    (``env.camera.extra_azimuths``) both are summed over the views.
     """
     m = env.model
     target = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "target0")]
@@ -46,7 +47,9 @@ def goal_pixels(env: ReachEnv) -> tuple[int, int]:
         with_goal = env.render().astype(np.int16)
         with _alpha(m, "site", target, 0.0):
             without = env.render().astype(np.int16)
-        return int((np.abs(with_goal - without).max(axis=-1) > PIXEL_DELTA).sum())
+        diff = np.abs(with_goal - without)
+        per_view = diff.reshape(*diff.shape[:-1], -1, 3).max(axis=-1)  # H × W × views
+        return int((per_view > PIXEL_DELTA).sum())
 
     visible = count()
     with _alpha(m, "geom", robot, 0.0):

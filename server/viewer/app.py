@@ -261,7 +261,10 @@ class Session:
         mujoco.mj_kinematics(model, self.data)
         size = run.config.env.image_size
         blank = np.full((size, size, 3), BLANK_GREY, np.uint8)
-        self.scene = build_scene(self.api, model, self.data, run.config.env.camera, image=blank)
+        cam = run.config.env.camera
+        self.scene = build_scene(  # every view's frustum starts grey
+            self.api, model, self.data, cam, image=np.full((size, size, cam.channels), BLANK_GREY, np.uint8)
+        )
         decoder, why = self.app.models.decoder(run)
         self.decoder = decoder
         self.gp = self.app.models.gp(run)

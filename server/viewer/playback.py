@@ -228,7 +228,7 @@ class Playback:
         )
         self._obs: list[Encoded] | None = None
         self._recon: list[Encoded] | None = None
-        self._cam: list[Encoded] | None = None
+        self._cam: list[list[Encoded]] | None = None  # per step, per view
         self._moving: set[str] | None = None
         self.timestep.on_update(self._on_timestep)
         self.buttons.on_click(self._on_button)
@@ -282,7 +282,10 @@ class Playback:
             self._obs = self._recon = self._cam = None
             if view.frames is not None:
                 self._obs = [encode_png(upscale(f)) for f in view.frames]
-                self._cam = [encode_png(f[..., :3]) for f in view.frames]  # the frustum is view 0
+                views = len(self.scene.cameras)  # a frustum per view, its image from its 3 channels
+                self._cam = [
+                    [encode_png(f[..., 3 * i : 3 * i + 3]) for i in range(views)] for f in view.frames
+                ]
             if view.recon is not None:
                 self._recon = [encode_png(upscale(f)) for f in view.recon]
             # static bodies (world, table, obstacle) are posed once here, not every step
@@ -324,7 +327,8 @@ class Playback:
                 if view.imagined is not None:
                     self.imagined_now.position = view.imagined[t]
                 if self._obs is not None and self._cam is not None:
-                    show_frustum_image(self.scene.camera, self._cam[t])
+                    for handle, enc in zip(self.scene.cameras, self._cam[t], strict=True):
+                        show_frustum_image(handle, enc)
                     show_gui_image(self.obs_image, self._obs[t])
                 if self._recon is not None:
                     show_gui_image(self.recon_image, self._recon[t])

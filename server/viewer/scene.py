@@ -189,7 +189,7 @@ class MujocoScene:
     gripper: Any = None
     perceived_gripper: Any = None
     perceived_goal: Any = None
-    camera: Any = None
+    cameras: list[Any] = field(default_factory=list)  # one frustum per view (CameraConfig.views)
     root: Any = None  # the "/world" frame: removing it removes the whole scene
     obstacle_body: str | None = None
 
@@ -225,8 +225,15 @@ class MujocoScene:
         if m >= 6:
             self.perceived_goal.position = np.asarray(semantic[3:6], dtype=np.float64)
 
+    @property
+    def camera(self) -> Any:
+        """View 0's frustum (the env's own camera)."""
+        return self.cameras[0]
+
     def set_camera_image(self, image: np.ndarray) -> None:
-        self.camera.image = image
+        """An observation (H × W × 3·views) onto the frustums, view ``i`` from channels 3i to 3i + 3."""
+        for i, handle in enumerate(self.cameras):
+            handle.image = image[..., 3 * i : 3 * i + 3]
 
 
 def build_scene(
@@ -272,18 +279,21 @@ def build_scene(
         opacity=0.45,
         visible=False,
     )
-    wxyz, position = camera_pose(camera)
-    scene.camera = api.add_camera_frustum(
-        f"{ROOT}/camera",
-        fov=float(np.radians(model.vis.global_.fovy)),
-        aspect=1.0,
-        scale=frustum_scale,
-        image=image,
-        wxyz=wxyz,
-        position=position,
-        color=(40, 40, 40),
-        thickness=0.003,
-    )
+    for i in range(camera.views):  # one frustum per view, at the pose that view renders from
+        wxyz, position = camera_pose(camera.view(i))
+        scene.cameras.append(
+            api.add_camera_frustum(
+                f"{ROOT}/camera" + (str(i) if i else ""),
+                fov=float(np.radians(model.vis.global_.fovy)),
+                aspect=1.0,
+                scale=frustum_scale,
+                image=None if image is None else image[..., 3 * i : 3 * i + 3],
+                wxyz=wxyz,
+                position=position,
+                color=(40, 40, 40),
+                thickness=0.003,
+            )
+        )
     log.debug("viewer scene: %d geoms under %d bodies", len(scene.geoms), len(scene.bodies))
     return scene
 

@@ -3,6 +3,8 @@ decoder, a fitted GP, and viser servers on free ports."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 import viser
@@ -14,13 +16,14 @@ from april.metrics import EpisodeRecord
 
 
 def drive_oracle(
-    name: str, seed: int, *, frames: bool = True, phase: str = "eval", noise: float = 0.0
+    name: str, seed: int, *, frames: bool = True, phase: str = "eval", noise: float = 0.0, **env_kw: Any
 ) -> tuple[EpisodeRecord, list[np.ndarray], list[np.ndarray]]:
-    """One episode of the scripted oracle (plus optional action noise) in the real simulator.
+    """One episode of the scripted oracle (plus optional action noise) in the real simulator
+    (``env_kw``: env config fields, e.g. ``camera``).
 
     Returns the record and MuJoCo's own body poses (xpos, xquat) after every step, to compare with.
     """
-    env = make(name, render=frames)
+    env = make(name, render=frames, **env_kw)
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
     states, qpos, imgs = [obs["state"].tolist()], [info["qpos"].tolist()], []

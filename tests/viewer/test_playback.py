@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 
+from april.config import CameraConfig
 from april.envs import make
 from server.viewer.frames import EpisodeRenderer
 from server.viewer.playback import Playback, imagine, no_atomic, prepare_episode, upscale
@@ -27,6 +28,28 @@ def _setup(server, record, **kw):
     pb = Playback(scene, server.gui, no_atomic, np.zeros((64, 64, 3), np.uint8))
     pb.load(view)
     return env, scene, view, pb
+
+
+def test_each_views_frustum_shows_its_own_frame(viser_server) -> None:
+    """A two-view episode (env.camera.extra_azimuths): step t puts each view's rendered frame on its
+    frustum, and the GUI image shows both views side by side."""
+    cam = CameraConfig(extra_azimuths=(330.0,))
+    record, _, _ = drive_oracle("reach", seed=2, camera=cam)
+    assert record.frames is not None and record.frames.shape[-1] == 6
+    env = make("reach", render=False, camera=cam)
+    env.reset(seed=2)
+    scene = build_scene(viser_server.scene, env.model, env.data, cam, image=np.zeros((64, 64, 6), np.uint8))
+    pb = Playback(scene, viser_server.gui, no_atomic, np.zeros((64, 64, 3), np.uint8))
+    pb.load(prepare_episode(record, env.model, env.data))
+    try:
+        for t in [record.length, 0, 1]:
+            pb.show(t)
+            np.testing.assert_array_equal(scene.cameras[0].image, record.frames[t][..., :3])
+            np.testing.assert_array_equal(scene.cameras[1].image, record.frames[t][..., 3:])
+            np.testing.assert_array_equal(pb.obs_image.image, upscale(record.frames[t]))
+        assert not np.array_equal(record.frames[0][..., :3], record.frames[0][..., 3:])
+    finally:
+        env.close()
 
 
 def test_step_t_sets_the_poses_recorded_at_step_t(viser_server, obstacle_episode) -> None:

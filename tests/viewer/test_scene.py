@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import viser.transforms as vtf
 
+from april.config import CameraConfig
 from april.envs import make
 from april.envs.render import make_camera
 from server.viewer.scene import build_scene, camera_pose, geom_rgba, kinematics, visual_geoms
@@ -110,6 +111,32 @@ def test_camera_frustum_sits_where_mujoco_renders_from(viser_server) -> None:
     half = scn.camera[0].frustum_top / scn.camera[0].frustum_near
     np.testing.assert_allclose(np.tan(scene.camera.fov / 2), half, rtol=1e-5)
     np.testing.assert_allclose(scene.camera.position, eye, atol=1e-6)
+
+
+def test_every_view_has_a_frustum_where_mujoco_renders_it(viser_server) -> None:
+    """With extra views (env.camera.extra_azimuths) each view gets a frustum at its own camera's pose,
+    showing its own three channels of the observation."""
+    env = make("reach", render=False, camera=CameraConfig(extra_azimuths=(330.0, 240.0)))
+    env.reset(seed=0)
+    m, cam = env.model, env.cfg.camera
+    image = np.arange(64 * 64 * 9, dtype=np.uint8).reshape(64, 64, 9)
+    scene = build_scene(viser_server.scene, m, env.data, cam, image=image)
+    assert len(scene.cameras) == 3 and scene.camera is scene.cameras[0]
+    eyes = []
+    for i, handle in enumerate(scene.cameras):
+        scn = mujoco.MjvScene(m, maxgeom=2000)
+        mujoco.mjv_updateScene(
+            m, env.data, mujoco.MjvOption(), mujoco.MjvPerturb(), make_camera(cam.view(i)),
+            mujoco.mjtCatBit.mjCAT_ALL, scn,
+        )  # fmt: skip
+        eye = (np.array(scn.camera[0].pos) + np.array(scn.camera[1].pos)) / 2
+        np.testing.assert_allclose(handle.position, eye, atol=1e-6)
+        np.testing.assert_allclose(vtf.SO3(handle.wxyz).as_matrix()[:, 2], scn.camera[0].forward, atol=1e-6)
+        np.testing.assert_array_equal(handle.image, image[..., 3 * i : 3 * i + 3])
+        eyes.append(eye)
+    assert min(np.linalg.norm(eyes[i] - eyes[j]) for i, j in ((0, 1), (0, 2), (1, 2))) > 0.1
+    scene.set_camera_image(image[..., ::-1])
+    np.testing.assert_array_equal(scene.cameras[2].image, image[..., 2::-1])
 
 
 def test_markers_follow_gripper_goal_and_perceived_state(viser_server) -> None:
