@@ -79,13 +79,18 @@ class Renderer:
             self._r.close()
 
 
+def split_views(image: np.ndarray) -> list[np.ndarray]:
+    """An observation of k views, (..., H, W, 3k), as its k RGB views (..., H, W, 3)."""
+    img = np.asarray(image)
+    k = img.shape[-1] // 3
+    if img.shape[-1] != 3 * k or k == 0:
+        raise ValueError(f"an observation's last axis must hold 3 channels per view, got shape {img.shape}")
+    return [img[..., 3 * i : 3 * i + 3] for i in range(k)]
+
+
 def tile_views(image: np.ndarray) -> np.ndarray:
     """An observation of k views, (..., H, W, 3k), as one RGB picture: the views side by side,
     (..., H, k·W, 3). A one-view image comes back unchanged."""
     img = np.asarray(image)
-    k = img.shape[-1] // 3
-    if img.shape[-1] != 3 * k or k == 0:
-        raise ValueError(f"tile_views: the last axis must hold 3 channels per view, got shape {img.shape}")
-    if k == 1:
-        return img
-    return np.concatenate([img[..., 3 * i : 3 * i + 3] for i in range(k)], axis=-2)
+    views = split_views(img)
+    return img if len(views) == 1 else np.concatenate(views, axis=-2)

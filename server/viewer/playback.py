@@ -31,7 +31,7 @@ import trimesh
 import viser
 from PIL import Image
 
-from april.envs.render import tile_views
+from april.envs.render import split_views, tile_views
 from april.metrics import EpisodeRecord
 from server.viewer.scene import ROOT, MujocoScene, kinematics
 
@@ -282,10 +282,7 @@ class Playback:
             self._obs = self._recon = self._cam = None
             if view.frames is not None:
                 self._obs = [encode_png(upscale(f)) for f in view.frames]
-                views = len(self.scene.cameras)  # a frustum per view, its image from its 3 channels
-                self._cam = [
-                    [encode_png(f[..., 3 * i : 3 * i + 3]) for i in range(views)] for f in view.frames
-                ]
+                self._cam = [[encode_png(v) for v in split_views(f)] for f in view.frames]  # per view
             if view.recon is not None:
                 self._recon = [encode_png(upscale(f)) for f in view.recon]
             # static bodies (world, table, obstacle) are posed once here, not every step

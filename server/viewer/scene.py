@@ -30,6 +30,7 @@ import viser
 import viser.transforms as vtf
 
 from april.config import CameraConfig
+from april.envs.render import split_views
 
 log = logging.getLogger(__name__)
 
@@ -232,8 +233,8 @@ class MujocoScene:
 
     def set_camera_image(self, image: np.ndarray) -> None:
         """An observation (H × W × 3·views) onto the frustums, view ``i`` from channels 3i to 3i + 3."""
-        for i, handle in enumerate(self.cameras):
-            handle.image = image[..., 3 * i : 3 * i + 3]
+        for handle, view in zip(self.cameras, split_views(image), strict=True):
+            handle.image = view
 
 
 def build_scene(
@@ -287,7 +288,7 @@ def build_scene(
                 fov=float(np.radians(model.vis.global_.fovy)),
                 aspect=1.0,
                 scale=frustum_scale,
-                image=None if image is None else image[..., 3 * i : 3 * i + 3],
+                image=None if image is None else split_views(image)[i],
                 wxyz=wxyz,
                 position=position,
                 color=(40, 40, 40),
