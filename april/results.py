@@ -20,8 +20,26 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS_DIR = REPO_ROOT / "results"
 
 
+def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The CPU's model name (``AMD EPYC``), or ``platform.processor()`` where /proc has none.
+
+    In the machine line because figures move with it: float sums differ between CPUs, so a seeded
+    run reproduces its figures to the digit on the same model only (measured: one (8,6) seed
+    10.16 on one 2-core box, 9.23 on an AMD EPYC one, the same commit and seed).
+    """
+    try:
+        with open(cpuinfo, encoding="utf-8") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def machine() -> str:
-    """`Linux x86_64, 2 cores, 23.4 GiB, Python 3.11.7, torch 2.x (cpu)`."""
+    """`Linux x86_64, AMD EPYC, 2 cores, 23.4 GiB, Python 3.11.7, torch 2.x (cpu)`."""
     mem = ""
     try:
         pages = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
@@ -33,7 +51,7 @@ def machine() -> str:
         t = sys.modules["torch"]
         torch_v = f", torch {t.__version__} ({'cuda' if t.cuda.is_available() else 'cpu'})"
     return (
-        f"{platform.system()} {platform.machine()}, {os.cpu_count()} cores{mem}, "
+        f"{platform.system()} {platform.machine()}, {cpu_model()}, {os.cpu_count()} cores{mem}, "
         f"Python {platform.python_version()}{torch_v}"
     )
 
