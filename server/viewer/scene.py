@@ -280,6 +280,7 @@ def build_scene(
         opacity=0.45,
         visible=False,
     )
+    views = [None] * camera.views if image is None else split_views(image)
     for i in range(camera.views):  # one frustum per view, at the pose that view renders from
         wxyz, position = camera_pose(camera.view(i))
         scene.cameras.append(
@@ -288,7 +289,7 @@ def build_scene(
                 fov=float(np.radians(model.vis.global_.fovy)),
                 aspect=1.0,
                 scale=frustum_scale,
-                image=None if image is None else split_views(image)[i],
+                image=views[i],
                 wxyz=wxyz,
                 position=position,
                 color=(40, 40, 40),
