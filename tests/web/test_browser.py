@@ -122,7 +122,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     row.locator("td.name a").click()
     page.wait_for_url(f"**/#/runs/{run_id}")
     page.wait_for_selector("figure.chart canvas")
-    page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
+    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     keys = live.client.get(f"/api/runs/{run_id}/metric-keys").json()
     wanted = {k for k in keys if not k.startswith("final/")}
     page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length >= {len(wanted)}")
@@ -141,7 +141,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     # smoothing and the wall-time axis redraw every chart
     page.select_option("select.xaxis", "wall")
     page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
-    page.wait_for_function("Number(document.getElementById('app').dataset.points || 0) > 0")
+    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     shot(page, "run")
 
 
@@ -189,7 +189,7 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     assert page.get_attribute('th[data-sort="ratio"]', "aria-sort") == "descending"
     # overlaid learning curves of both rows (mean ± std band)
     page.wait_for_selector(".curve-chart figure.chart canvas")
-    page.wait_for_function("Number(document.getElementById('app').dataset.curvePoints || 0) > 0")
+    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.curvePoints || 0) > 0")
     shot(page, "compare")
 
     # the groups picker lists both groups from GET /api/groups
@@ -331,3 +331,29 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.goto(f"{live.url}/#/runs")
     page.wait_for_selector("table.runs tr.run")
     shot(page, "runs-all")
+
+
+def test_leaving_a_page_while_its_replies_and_refreshes_are_in_flight(live: Any, page: Any) -> None:
+    """A reply or throttled refresh that lands after its page was left writes nowhere.
+
+    The Runs page re-reads its list at most once a second: two new runs within that second leave one
+    re-read pending, and the page is left before it fires. The Run page asks for its run, metrics,
+    episodes, artifacts, log and viewer on mounting, and is left before any reply. Either used to
+    throw ``Cannot set properties of null`` into the next page (a CI run failed on it)."""
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{live.url}/#/runs")
+    page.wait_for_function("document.querySelector('.runs-page .count')?.textContent !== ''")  # listed
+    ids = [post_run(live, name=f"in-flight-{i}", group="in-flight", budget={"iterations": 500})["id"] for i in range(2)]
+    page.wait_for_selector(f'tr[data-id="{ids[1]}"]')  # the first re-read landed; the second waits
+    page.evaluate("location.hash = '#/launch'")
+    page.wait_for_selector("form.launch")
+    page.evaluate(
+        "async (id) => { location.hash = `#/runs/${id}`;"
+        " await new Promise((r) => setTimeout(r, 0)); location.hash = '#/launch'; }",
+        ids[0],
+    )
+    page.wait_for_timeout(2_500)  # past the Runs page's one-second re-read and every reply
+    assert page.locator("form.launch").count() == 1
+    assert not errors, errors
+    cancel_all(live, "in-flight")

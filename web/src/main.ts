@@ -1,6 +1,7 @@
 /**
  * The dashboard's entry: a hash router over four pages (Runs, Launch, Run, Compare). Each page
- * module mounts into <main> and returns a cleanup that closes its streams and charts.
+ * module mounts into a fresh element in <main> and returns a cleanup that closes its streams and
+ * charts.
  */
 
 import "./style.css";
@@ -16,14 +17,19 @@ function render(): void {
   const app = document.getElementById("app") as HTMLElement;
   const route = parseHash(location.hash);
   cleanup?.();
-  app.replaceChildren();
+  // Each page mounts into an element of its own. A reply or throttled refresh that lands after the
+  // page was left (its cleanup closes streams and timers, not fetches in flight) then writes into
+  // the detached old element: never into the page now shown, and never a lookup that finds null.
+  const host = document.createElement("div");
+  host.className = "page-host"; // where a page keeps its data-* marks (tests and `april bench web` read them)
+  app.replaceChildren(host);
   for (const a of document.querySelectorAll<HTMLAnchorElement>("[data-nav]")) {
     const on = a.dataset.nav === route.page || (a.dataset.nav === "runs" && route.page === "run");
     if (on) a.setAttribute("aria-current", "page");
     else a.removeAttribute("aria-current");
   }
   const mount = { runs: mountRuns, launch: mountLaunch, run: mountRun, compare: mountCompare }[route.page];
-  cleanup = mount(app, route);
+  cleanup = mount(host, route);
 }
 
 window.addEventListener("hashchange", render);
