@@ -282,8 +282,8 @@ def measure_streaming(browser: Any, srv: ServerProcess, ids: list[int], seconds:
     time.sleep(1.5)  # let the last events arrive and draw
     probe = page.evaluate(
         "(() => { window.__stop = true; const g = window.__gaps.slice(1).sort((a,b)=>a-b);"
-        " return {gaps: g, long: window.__long, points: Number(document.querySelector('.run-page')"
-        ".parentElement.dataset.points || 0), charts: document.querySelectorAll('figure.chart').length}; })()"
+        " return {gaps: g, long: window.__long, points: Number(document.querySelector('#app > .page-host')"
+        ".dataset.points || 0), charts: document.querySelectorAll('figure.chart').length}; })()"
     )
     runs_row = runs_page.evaluate(
         f"document.querySelector('tr[data-id=\"{ids[1]}\"] .progress')?.getAttribute('aria-valuenow')"

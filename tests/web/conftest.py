@@ -96,6 +96,7 @@ def page(browser: Any, request: pytest.FixtureRequest) -> Iterator[Any]:
     pg = ctx.new_page()
     errors: list[str] = []
     pg.on("pageerror", lambda e: errors.append(str(e)))
+    pg.page_errors = errors  # a test may assert on them itself, before teardown does
     pg.set_default_timeout(20_000)
     yield pg
     ctx.close()

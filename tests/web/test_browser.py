@@ -340,8 +340,6 @@ def test_leaving_a_page_while_its_replies_and_refreshes_are_in_flight(live: Any,
     re-read pending, and the page is left before it fires. The Run page asks for its run, metrics,
     episodes, artifacts, log and viewer on mounting, and is left before any reply. Either used to
     throw ``Cannot set properties of null`` into the next page (a CI run failed on it)."""
-    errors: list[str] = []
-    page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"{live.url}/#/runs")
     page.wait_for_function("document.querySelector('.runs-page .count')?.textContent !== ''")  # listed
     ids = [post_run(live, name=f"in-flight-{i}", group="in-flight", budget={"iterations": 500})["id"] for i in range(2)]
@@ -355,5 +353,5 @@ def test_leaving_a_page_while_its_replies_and_refreshes_are_in_flight(live: Any,
     )
     page.wait_for_timeout(2_500)  # past the Runs page's one-second re-read and every reply
     assert page.locator("form.launch").count() == 1
-    assert not errors, errors
+    assert not page.page_errors, page.page_errors
     cancel_all(live, "in-flight")
