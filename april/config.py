@@ -27,9 +27,9 @@ from pydantic import (
 
 
 class Section(BaseModel):
-    """Base of every config section: frozen, no unknown keys."""
+    """Base of every config section: frozen, no unknown keys, no NaN or infinity (JSON has neither)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class EnvName(StrEnum):
