@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
@@ -311,19 +311,32 @@ def retry_run(session: Session, *, run: Run) -> Run:
     return run
 
 
-def interrupt_orphans(session: Session) -> list[int]:
-    """Runs left ``running`` by a dead server become ``interrupted``, then ``queued`` (resume).
+def interrupt_orphans(
+    session: Session,
+    *,
+    worker_alive: Callable[[int], bool] | None = None,
+    only: Iterable[int] | None = None,
+    alive_out: list[int] | None = None,
+) -> list[int]:
+    """Runs left ``running`` by a dead server become ``interrupted``, then ``queued`` (resume);
+    returns their ids. A run for which ``worker_alive(id)`` holds (its worker still runs) is left
+    alone and its id appended to ``alive_out``.
 
     Runs another process executes outside the queue (executor ``reproduce``: ``april reproduce``
     writes them itself, see :mod:`server.reproduce_store`) are not the server's and stay as they are.
+    ``only`` limits the pass to these ids.
     """
     ids: list[int] = []
-    for run in session.exec(
-        select(Run).where(
-            col(Run.status).in_([RunStatus.running, RunStatus.interrupted]),
-            Run.executor != EXTERNAL_EXECUTOR,
-        )
-    ):
+    alive = alive_out if alive_out is not None else []
+    q = select(Run).where(
+        col(Run.status).in_([RunStatus.running, RunStatus.interrupted]), Run.executor != EXTERNAL_EXECUTOR
+    )
+    if only is not None:
+        q = q.where(col(Run.id).in_(list(only)))
+    for run in session.exec(q):
+        if worker_alive is not None and worker_alive(int(run.id or 0)):
+            alive.append(int(run.id or 0))
+            continue
         if run.status == RunStatus.running:
             run.status = RunStatus.interrupted
             _status_event(session, run)

@@ -20,6 +20,7 @@ from typing import Any
 
 from sqlalchemy import Engine, event, inspect, text
 from sqlalchemy.engine import Connection
+from sqlalchemy.schema import CreateIndex, CreateTable
 from sqlmodel import Session, SQLModel, create_engine
 
 from server import models  # noqa: F401  (registers the tables)
@@ -27,7 +28,7 @@ from server import models  # noqa: F401  (registers the tables)
 log = logging.getLogger(__name__)
 
 BUSY_TIMEOUT_MS = 30_000
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 
 def make_engine(url: str) -> Engine:
@@ -106,11 +107,70 @@ def _v3_nullable_value_covering_index(conn: Connection) -> None:
     conn.exec_driver_sql("CREATE INDEX ix_metric_cover ON metric (run_id, key, step, value, wall_time)")
 
 
+AUTOINCREMENT_TABLES = ("run", "episode", "event")
+
+
+def _v4_autoincrement_ids(conn: Connection) -> None:
+    """v4: run, episode and event ids are AUTOINCREMENT (never reused after a delete). SQLite cannot
+    add it in place, so each table is rebuilt from the current model (rows, ids and indexes kept) and
+    its sequence starts past every id already handed out, the deleted ones an event still names
+    included. Runs with foreign keys off (:func:`init_db`), so rebuilding ``run`` cascades nothing."""
+    dialect = conn.dialect
+    present = [name for name in AUTOINCREMENT_TABLES if inspect(conn).has_table(name)]
+    for name in present:  # a missing one is made by create_all, AUTOINCREMENT already
+        table = SQLModel.metadata.tables[name]
+        columns = ", ".join(f'"{c.name}"' for c in table.columns)
+        ddl = str(CreateTable(table).compile(dialect=dialect)).strip()
+        conn.exec_driver_sql(ddl.replace(f"CREATE TABLE {name} ", f"CREATE TABLE {name}_v4 ", 1))
+        conn.exec_driver_sql(f"INSERT INTO {name}_v4 ({columns}) SELECT {columns} FROM {name}")
+        conn.exec_driver_sql(f"DROP TABLE {name}")
+        conn.exec_driver_sql(f"ALTER TABLE {name}_v4 RENAME TO {name}")
+        for index in table.indexes:
+            conn.exec_driver_sql(str(CreateIndex(index).compile(dialect=dialect)))
+    seen = {
+        "run": "SELECT max(id) FROM run",
+        "episode": "SELECT max(id) FROM episode",
+        "event": "SELECT max(id) FROM event",
+    }
+    if "event" in present:  # a deleted run is still named by its events
+        seen["run"] = (
+            "SELECT max(m) FROM (SELECT max(id) AS m FROM run UNION ALL SELECT max(run_id) FROM event "
+            "UNION ALL SELECT max(CAST(json_extract(data, '$.run_id') AS INTEGER)) FROM event "
+            "WHERE json_valid(data))"
+        )
+    for name, sql in seen.items():
+        if name not in present:
+            continue
+        top = conn.exec_driver_sql(sql).scalar() or 0
+        conn.exec_driver_sql("DELETE FROM sqlite_sequence WHERE name = ?", (name,))
+        conn.exec_driver_sql("INSERT INTO sqlite_sequence (name, seq) VALUES (?, ?)", (name, int(top)))
+    broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
+    if broken:
+        raise RuntimeError(f"v4 migration: foreign keys broken after the rebuild: {broken[:5]}")
+
+
 # version → the step that brings a database from version-1 to version.
 MIGRATIONS: dict[int, Callable[[Connection], None]] = {
     2: _v2_run_heartbeat_and_episode_frames,
     3: _v3_nullable_value_covering_index,
+    4: _v4_autoincrement_ids,
 }
+
+
+@contextmanager
+def _foreign_keys_off(engine: Engine) -> Iterator[Connection]:
+    """A connection (IMMEDIATE transactions) with foreign keys off: a table rebuild's DROP TABLE must
+    not cascade to the rows that reference it. The pragma only takes effect outside a transaction, so
+    it is set on the driver connection before SQLAlchemy begins one, and set back after."""
+    with writer(engine).connect() as conn:
+        driver = conn.connection.driver_connection
+        driver.execute("PRAGMA foreign_keys=OFF")  # type: ignore[union-attr]
+        try:
+            yield conn
+        finally:
+            if conn.in_transaction():
+                conn.rollback()
+            driver.execute("PRAGMA foreign_keys=ON")  # type: ignore[union-attr]
 
 
 def schema_version(engine: Engine) -> int | None:
@@ -142,7 +202,7 @@ def init_db(engine: Engine) -> int:
         SQLModel.metadata.create_all(engine)
     else:
         for version in range(found + 1, SCHEMA_VERSION + 1):
-            with writer(engine).begin() as conn:
+            with _foreign_keys_off(engine) as conn, conn.begin():
                 MIGRATIONS[version](conn)
             log.info("migrated database schema %d → %d", version - 1, version)
         SQLModel.metadata.create_all(engine)  # tables new since `found`; existing ones are kept

@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import weakref
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -17,17 +18,21 @@ from typing import Any
 import anyio
 import uvicorn
 from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import viewer_proxy
 from server.api.main import api_router
-from server.auth import TokenMiddleware
+from server.auth import TokenMiddleware, install_log_redaction
 from server.db import init_db, make_engine
 from server.events import EventHub
+from server.guard import GuardMiddleware
+from server.lock import LockHeld, acquire_server_lock
 from server.settings import Settings
-from server.web import mount_web
+from server.web import mount_web, page_csp
 
 log = logging.getLogger(__name__)
 
@@ -76,24 +81,57 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
             await anyio.to_thread.run_sync(app.state.dispatcher.stop)
         await app.state.hub.stop()
         engine.dispose()
+        if app.state.db_lock is not None:
+            app.state.db_lock.release()
+
+
+MAX_ECHOED_ERRORS = 20  # a body of a million unknown keys gets 20 errors back, not a million
+MAX_ECHOED_CHARS = 200  # of each key and message echoed
+
+
+def _short(v: Any) -> Any:
+    return v if not isinstance(v, str) or len(v) <= MAX_ECHOED_CHARS else v[:MAX_ECHOED_CHARS] + "…"
 
 
 async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
-    """422 with FastAPI's usual ``detail`` plus ``field`` (dotted) and ``reason`` on every error."""
+    """422 with FastAPI's usual ``detail`` plus ``field`` (dotted) and ``reason`` on every error;
+    at most :data:`MAX_ECHOED_ERRORS` of them (a last item says how many more), keys and messages cut."""
     assert isinstance(exc, RequestValidationError)
+    errors = list(exc.errors())
     detail: list[dict[str, Any]] = []
-    for e in exc.errors():
-        loc = [str(p) for p in e.get("loc", ()) if p not in ("body", "query", "path", "header")]
-        reason = str(e.get("msg", "")).removeprefix("Value error, ")
-        item = {k: v for k, v in e.items() if k in ("type", "loc", "msg")}
-        detail.append({**item, "field": ".".join(loc) or "body", "reason": reason})
+    for e in errors[:MAX_ECHOED_ERRORS]:
+        loc = [_short(p if isinstance(p, int) else str(p)) for p in e.get("loc", ())]
+        field = [str(p) for p in loc if p not in ("body", "query", "path", "header")]
+        reason = _short(str(e.get("msg", "")).removeprefix("Value error, "))
+        detail.append({"type": str(e.get("type", "value_error")), "loc": loc, "msg": _short(str(e.get("msg", ""))),
+                       "field": ".".join(field) or "body", "reason": reason})  # fmt: skip
+    if len(errors) > MAX_ECHOED_ERRORS:
+        more = f"{len(errors) - MAX_ECHOED_ERRORS} more errors not shown"
+        detail.append({"type": "too_many_errors", "loc": [], "msg": more, "field": "body", "reason": more})
     return JSONResponse(status_code=422, content={"detail": detail})
+
+
+async def _http_error(request: Request, exc: Exception) -> Response:
+    """HTTPException as FastAPI answers it, except a 422 always carries the documented list shape
+    (``detail: [{type, loc, msg, field, reason}]``), also when the route gave one message."""
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code != 422 or isinstance(exc.detail, list):
+        return await http_exception_handler(request, exc)
+    field = getattr(exc, "field", None) or "request"
+    msg = str(exc.detail) if len(str(exc.detail)) <= 2000 else str(exc.detail)[:2000] + "…"
+    item = {"type": "value_error", "loc": field.split("."), "msg": msg, "field": field, "reason": msg}
+    return JSONResponse(status_code=422, content={"detail": [item]}, headers=exc.headers)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The app for these settings (read from ``APRIL_*`` when not given)."""
     settings = settings or Settings()
     settings.check()
+    install_log_redaction()
+    # One server per database file, taken before anything opens it; held until the lifespan ends.
+    db_lock = None
+    if settings.db_path is not None:
+        db_lock = acquire_server_lock(settings.db_path, f"APRiL Lab server, port {settings.port}")
     app = FastAPI(
         title="APRiL Lab",
         summary="Queue, run, watch and compare Auto-Perceptive RL experiments.",
@@ -104,8 +142,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.state.settings = settings
+    app.state.db_lock = db_lock
+    if db_lock is not None:  # an app that is never served releases the lock when collected
+        weakref.finalize(app, db_lock.release)
     app.state.engine = make_engine(settings.database_url)
     app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
     app.include_router(api_router)
     app.include_router(viewer_proxy.router)  # before the web UI's catch-all mount at /
     if settings.token:
@@ -115,6 +157,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
                            allow_headers=["*"], allow_credentials=True)  # fmt: skip
     app.state.web = mount_web(app, settings.web_dist)
+    # Outermost: foreign clients, hosts and origins and oversize bodies never reach a route.
+    app.add_middleware(GuardMiddleware, settings=settings, page_csp=page_csp(settings.web_dist))
     return app
 
 
@@ -153,7 +197,11 @@ def serve(host: str | None = None, port: int | None = None, **overrides: Any) ->
     if not logging.getLogger().handlers:  # `python -m server`: no CLI set logging up
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("server").setLevel(logging.INFO)
-    app = create_app(settings)
+    try:
+        app = create_app(settings)
+    except LockHeld as e:
+        log.error("%s", e)
+        raise SystemExit(1) from None
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info", lifespan="on")
     AprilServer(config).run()
 

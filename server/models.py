@@ -53,7 +53,12 @@ class RunBase(SQLModel):
 
 
 class Run(RunBase, table=True):
-    """One run: its config, where it stands in the queue, its progress and final metrics."""
+    """One run: its config, where it stands in the queue, its progress and final metrics.
+
+    Ids are AUTOINCREMENT (never reused after a delete: a link, a client or an event naming run 7
+    never means a later run)."""
+
+    __table_args__ = {"sqlite_autoincrement": True}
 
     id: int | None = Field(default=None, primary_key=True)
     config: str = Field(sa_column=Column(Text, nullable=False))  # RunConfig JSON
@@ -125,8 +130,14 @@ class MetricSeries(BaseModel):
     """Columnar points of one key: ``steps[i]`` goes with ``values[i]`` and ``wall_time[i]``."""
 
     steps: list[int]
-    values: list[float]
+    values: list[float | None] = Field(description="null: the core reported NaN or inf at that step.")
     wall_time: list[float]
+
+
+class Message(BaseModel):
+    """An error other than a validation error: what went wrong, in one sentence."""
+
+    detail: str
 
 
 class MetricsPublic(BaseModel):
@@ -141,7 +152,7 @@ class MetricsPublic(BaseModel):
 class Episode(SQLModel, table=True):
     """One reported episode: its summary columns plus the full trajectory as JSON."""
 
-    __table_args__ = (Index("ix_episode_run_phase_index", "run_id", "phase", "index"),)
+    __table_args__ = (Index("ix_episode_run_phase_index", "run_id", "phase", "index"), {"sqlite_autoincrement": True})
 
     id: int | None = Field(default=None, primary_key=True)
     run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")
@@ -191,7 +202,10 @@ class ArtifactPublic(BaseModel):
 
 
 class Event(SQLModel, table=True):
-    """The event log behind SSE: status changes, progress, metric batches. ``id`` is the SSE id."""
+    """The event log behind SSE: status changes, progress, metric batches. ``id`` is the SSE id,
+    AUTOINCREMENT: never reused, so a client resuming after id N never misses a newer event."""
+
+    __table_args__ = {"sqlite_autoincrement": True}
 
     id: int | None = Field(default=None, primary_key=True)
     run_id: int | None = Field(default=None, index=True)

@@ -11,11 +11,13 @@ import ipaddress
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 WEB_DIST = REPO_ROOT / "web" / "dist"
+MIN_TOKEN_LENGTH = 16
+LOOPBACK_NAMES = frozenset({"localhost", "127.0.0.1", "::1", "[::1]"})
 
 
 class Settings(BaseSettings):
@@ -40,10 +42,31 @@ class Settings(BaseSettings):
     dispatcher: bool = Field(True, description="Run the job dispatcher in this server process.")
     poll_s: float = Field(0.25, gt=0.0, le=10.0, description="Dispatcher poll interval in seconds.")
     cancel_grace_s: float = Field(3.0, ge=0.0, le=60.0, description="SIGTERM→SIGKILL grace on cancel.")
-    token: str | None = Field(None, description="API token; required for every route but /api/health.")
+    token: str | None = Field(
+        None, description=f"API token (at least {MIN_TOKEN_LENGTH} characters); required for every route but "
+        "/api/health.",
+    )
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins (none: off).")
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Host header names answered besides the loopback ones (`*`: any). Empty: loopback names "
+        "only when bound to loopback; any host when bound elsewhere (a token is required there).",
+    )
+    max_body_bytes: int = Field(
+        1 << 20, ge=1024, le=1 << 30, description="Largest request body accepted (bigger: 413)."
+    )
     web_dist: Path = Field(WEB_DIST, description="Built web UI served at / when the folder exists.")
     log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
+
+    @field_validator("token")
+    @classmethod
+    def _token_long_enough(cls, v: str | None) -> str | None:
+        if v is not None and len(v) < MIN_TOKEN_LENGTH:
+            raise ValueError(
+                f"APRIL_TOKEN is {len(v)} characters: use at least {MIN_TOKEN_LENGTH} "
+                "(e.g. `python -c 'import secrets; print(secrets.token_urlsafe(24))'`)"
+            )
+        return v
 
     @property
     def db_path(self) -> Path | None:
@@ -71,6 +94,21 @@ class Settings(BaseSettings):
                 "route but /api/health requires it, or bind 127.0.0.1"
             )
 
+    def host_allowed(self, host: str) -> bool:
+        """Whether a request's ``Host`` name (port stripped) is one this server answers."""
+        if host in LOOPBACK_NAMES or host.endswith(".localhost") or _is_loopback_ip(host):
+            return True
+        if "*" in self.allowed_hosts or host in self.allowed_hosts:
+            return True
+        return not self.allowed_hosts and not self.loopback  # bound elsewhere: the token guards
+
     def run_dir(self, run_id: int) -> Path:
         """The artifacts folder of one run: ``<artifacts_dir>/<run_id>``."""
         return Path(self.artifacts_dir) / str(run_id)
+
+
+def _is_loopback_ip(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False

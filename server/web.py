@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import re
 from pathlib import Path
 
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -28,3 +31,24 @@ def mount_web(app: object, dist: Path) -> bool:
         return False
     app.mount("/", SPAStaticFiles(directory=dist, html=True), name="web")  # type: ignore[attr-defined]
     return True
+
+
+_INLINE_SCRIPT = re.compile(r"<script(?![^>]*\bsrc=)[^>]*>(.*?)</script>", re.DOTALL | re.IGNORECASE)
+
+
+def page_csp(dist: Path) -> str | None:
+    """The Content-Security-Policy of the web UI's pages: its own scripts (and the inline ones of
+    ``index.html`` by hash), styles, images, SSE and fetches from this origin only; framed only by
+    itself; None when the UI is not built."""
+    index = Path(dist) / "index.html"
+    if not index.is_file():
+        return None
+    hashes = [
+        "'sha256-" + base64.b64encode(hashlib.sha256(m.group(1).encode()).digest()).decode() + "'"
+        for m in _INLINE_SCRIPT.finditer(index.read_text(encoding="utf-8", errors="replace"))
+    ]
+    return "; ".join([
+        "default-src 'self'", " ".join(["script-src 'self'", *hashes]), "style-src 'self' 'unsafe-inline'",
+        "img-src 'self' data: blob:", "connect-src 'self'", "frame-src 'self'", "worker-src 'self' blob:",
+        "frame-ancestors 'self'", "base-uri 'self'", "form-action 'self'", "object-src 'none'",
+    ])  # fmt: skip

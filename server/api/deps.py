@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy import Engine
 from sqlmodel import Session
 
@@ -13,6 +13,20 @@ from server import crud
 from server.events import EventHub
 from server.models import Run
 from server.settings import Settings
+
+INT64_MAX = 2**63 - 1  # SQLite's INTEGER: a larger id, offset or step is refused (422), not sent to it
+
+
+class FieldError(HTTPException):
+    """422 about one request field: answered as ``detail: [{type, loc, msg, field, reason}]`` like a
+    validation error (``server.main._http_error``)."""
+
+    def __init__(self, field: str, reason: str) -> None:
+        super().__init__(status_code=422, detail=reason)
+        self.field = field
+
+
+RunId = Annotated[int, Path(ge=1, le=INT64_MAX, description="A run id.")]
 
 
 def get_db(request: Request) -> Iterator[Session]:
@@ -39,7 +53,7 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 HubDep = Annotated[EventHub, Depends(get_hub)]
 
 
-def get_run_or_404(run_id: int, session: SessionDep) -> Run:
+def get_run_or_404(run_id: RunId, session: SessionDep) -> Run:
     """The run with this id, or 404 naming it."""
     run = crud.get_run(session, run_id=run_id)
     if run is None:

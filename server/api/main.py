@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter
 
 from server.api.routes import artifacts, compare, episodes, events, groups, meta, metrics, runs, sweeps
+from server.models import Message
 
-api_router = APIRouter(prefix="/api")
+# Answers any route may give besides its own (the guard's, the token's, a missing run's, a conflict).
+ERRORS: dict[int | str, dict[str, Any]] = {
+    code: {"model": Message, "description": why}
+    for code, why in {
+        400: "Bad request (a Host or header refused)", 401: "API token missing or wrong",
+        403: "Refused (foreign origin or client, or a path outside the artifacts folder)",
+        404: "Not found", 409: "Conflict with the run's state", 410: "Recorded but gone",
+        413: "Request body too large", 503: "Service unavailable",
+    }.items()
+}  # fmt: skip
+
+api_router = APIRouter(prefix="/api", responses=ERRORS)
 for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups, events):
     api_router.include_router(module.router)

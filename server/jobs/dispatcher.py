@@ -18,7 +18,8 @@ from sqlmodel import col, select
 from server import crud
 from server.db import read_session, write_session
 from server.jobs.executor import Executor, JobExit
-from server.jobs.worker import Job, log_tail
+from server.jobs.worker import EXIT_LOCKED, Job, log_tail
+from server.lock import is_locked, run_lock_path
 from server.models import Run, RunStatus
 from server.settings import Settings
 
@@ -36,6 +37,7 @@ class Dispatcher:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._ticks = 0
+        self._orphans: set[int] = set()  # runs left running whose old worker still holds its lock
 
     def job(self, run_id: int) -> Job:
         """The job description of a run under these settings."""
@@ -48,12 +50,24 @@ class Dispatcher:
             handle_sigterm=self.executor.name == "local",
         )
 
-    def recover(self) -> list[int]:
-        """Re-queue the runs a dead server left running (or interrupted); return their ids."""
+    def worker_alive(self, run_id: int) -> bool:
+        """Whether a process still holds the run's worker lock (a worker of a dead server, flushing)."""
+        return is_locked(run_lock_path(self.settings.run_dir(run_id)))
+
+    def recover(self, only: set[int] | None = None) -> list[int]:
+        """Re-queue the runs a dead server left running (or interrupted) whose worker is provably gone
+        (its lock free); runs whose worker still holds the lock are watched and re-queued once it is
+        gone. Returns the re-queued ids."""
+        if only is not None and not only:
+            return []
+        alive: list[int] = []
         with write_session(self.engine) as session:
-            ids = crud.interrupt_orphans(session)
+            ids = crud.interrupt_orphans(session, worker_alive=self.worker_alive, only=only, alive_out=alive)
+        self._orphans = (self._orphans - only if only is not None else set()) | set(alive)
         if ids:
             log.warning("re-queued interrupted runs %s (they resume from their last checkpoint)", ids)
+        if alive and only is None:
+            log.warning("runs %s still have a live worker; re-queued once it exits", alive)
         return ids
 
     def start(self) -> None:
@@ -95,9 +109,11 @@ class Dispatcher:
             self._wake.clear()
 
     def tick(self) -> None:
-        """One pass: reap, forward cancels, claim."""
+        """One pass: reap, forward cancels, re-queue orphans whose worker is gone, claim."""
         for exit_ in self.executor.poll():
             self._settle(exit_)
+        if self._orphans:
+            self.recover(only=self._orphans - self.executor.active())
         active = self.executor.active()
         if active:
             with read_session(self.engine) as session:
@@ -137,6 +153,10 @@ class Dispatcher:
             run = crud.get_run(session, run_id=exit_.run_id)
             if run is None or run.status != RunStatus.running:
                 return  # the worker wrote succeeded/failed itself, or the run was deleted
+            if exit_.exit_code == EXIT_LOCKED:  # another worker still executes it: watch, re-queue when gone
+                log.warning("run %d: an earlier worker still holds it; re-queued once that exits", exit_.run_id)
+                self._orphans.add(exit_.run_id)
+                return
             if run.cancel_requested:
                 crud.set_status(
                     session, run_id=run.id or 0, status=RunStatus.cancelled, error="cancelled by request"

@@ -23,9 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 log = logging.getLogger(__name__)
 
 EXIT_CANCELLED = 143  # 128 + SIGTERM, as a shell would report it
+EXIT_LOCKED = 75  # EX_TEMPFAIL: another worker still holds the run's lock
+RUN_LOCK_WAIT_S = 15.0  # a worker whose server died flushes and exits within about a second
 
 
 @dataclass(frozen=True)
@@ -127,22 +131,79 @@ def run_job(job: Job) -> int:
 
 
 def _run(job: Job) -> int:
-    from april.config import RunConfig
+    """Hold the run's worker lock, then :func:`_execute`; a failure before the core starts (a config
+    that no longer validates, a corrupt checkpoint, a database that cannot be opened) is written to
+    ``run.log`` and to the run's error like one inside the core."""
+    from server.lock import LockHeld, acquire_run_lock
+
+    try:
+        # A worker of an earlier attempt may still be flushing (its server was killed): wait for it,
+        # so the two never write at once and the resume below sees everything it reported.
+        lock = acquire_run_lock(job.run_dir, f"worker of run {job.run_id}", wait_s=RUN_LOCK_WAIT_S)
+    except LockHeld as e:
+        log.error("run %d not started: %s", job.run_id, e)
+        return EXIT_LOCKED  # the run is someone else's: its state is left to that worker
+    try:
+        return _execute(job)
+    except BaseException as e:  # noqa: BLE001 - reported below, then the process ends
+        log.error("run %d could not start:\n%s", job.run_id, traceback.format_exc())
+        _report_failure(job, f"could not start: {type(e).__name__}: {e}")
+        return 1
+    finally:
+        lock.release()
+
+
+def _report_failure(job: Job, reason: str) -> None:
+    """Mark the run failed with ``reason`` and the log tail (best effort: the database may be why)."""
     from server import crud
-    from server.db import make_engine, read_session, write_session
+    from server.db import make_engine, write_session
+    from server.models import RunStatus
+
+    for h in logging.getLogger().handlers:
+        h.flush()
+    error = f"{reason}\n--- log tail ---\n{log_tail(job.log_path, job.log_tail_lines)}"
+    try:
+        engine = make_engine(job.database_url)
+        try:
+            with write_session(engine) as session:
+                crud.set_status(session, run_id=job.run_id, status=RunStatus.failed, error=error,
+                                only_from=[RunStatus.running])  # fmt: skip
+        finally:
+            engine.dispose()
+    except Exception:
+        log.exception("run %d: could not record the failure", job.run_id)
+
+
+def _execute(job: Job) -> int:
+    from april.config import RunConfig, format_validation_error
+    from server import crud
+    from server.db import make_engine, read_session
+
+    engine = make_engine(job.database_url)
+    try:
+        with read_session(engine) as session:
+            run = crud.get_run(session, run_id=job.run_id)
+            if run is None:
+                log.error("run %d does not exist", job.run_id)
+                return 1
+            try:
+                cfg = RunConfig.model_validate_json(run.config)
+            except ValidationError as e:
+                raise ValueError(f"the stored config no longer validates:\n{format_validation_error(e)}") from None
+        log.info("run %d (%s) starting, attempt %d, pid %d", job.run_id, cfg.name, run.attempts, os.getpid())
+        if run.attempts > 1:
+            _forget_after_checkpoint(engine, job, cfg)
+        return _core(job, engine, cfg)
+    finally:
+        engine.dispose()
+
+
+def _core(job: Job, engine: Any, cfg: Any) -> int:
+    from server import crud
+    from server.db import write_session
     from server.jobs.sink import DBSink
     from server.models import RunStatus
 
-    engine = make_engine(job.database_url)
-    with read_session(engine) as session:
-        run = crud.get_run(session, run_id=job.run_id)
-        if run is None:
-            log.error("run %d does not exist", job.run_id)
-            return 1
-        cfg = RunConfig.model_validate_json(run.config)
-    log.info("run %d (%s) starting, attempt %d, pid %d", job.run_id, cfg.name, run.attempts, os.getpid())
-    if run.attempts > 1:
-        _forget_after_checkpoint(engine, job, cfg)
     sink = DBSink(engine, job.run_id, job.run_dir)
     _ACTIVE_SINK.append(sink)
     try:
@@ -185,26 +246,54 @@ def _run(job: Job) -> int:
         return 1
     finally:
         _ACTIVE_SINK.clear()
-        engine.dispose()
 
 
 def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> None:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
-    iteration, the final test episodes), so the database mirrors the run folder's checkpoint."""
-    from sqlalchemy import text
-
+    iteration, the final test episodes), so the database mirrors the run folder's checkpoint; the
+    event log is cut the same way (metric points past it taken out of their events, episode events
+    removed), and a ``status`` event with ``resumed_after_step`` tells live clients to do the same."""
     from april.pipeline import load_checkpoint
     from server.db import write_session
 
     ckpt = load_checkpoint(job.run_dir, cfg)
     after = int(ckpt["iteration"]) if ckpt else -1
     with write_session(engine) as session:
-        conn = session.connection()
-        conn.execute(
-            text("DELETE FROM metric WHERE run_id = :r AND step > :s"), {"r": job.run_id, "s": after}
-        )
-        conn.execute(text("DELETE FROM episode WHERE run_id = :r"), {"r": job.run_id})
-    log.info("run %d resumes after iteration %d (later metrics and test episodes dropped)", job.run_id, after)
+        dropped = forget_after(session, run_id=job.run_id, after=after)
+    log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
+             job.run_id, after, dropped)  # fmt: skip
+
+
+def forget_after(session: Any, *, run_id: int, after: int) -> int:
+    """In the caller's write transaction: delete a run's metric rows with step > ``after`` and its
+    episodes, and make the event log agree; return how many metric rows went."""
+    import json
+
+    from sqlalchemy import text
+
+    from server import crud
+
+    conn = session.connection()
+    gone = conn.execute(text("DELETE FROM metric WHERE run_id = :r AND step > :s"), {"r": run_id, "s": after})
+    conn.execute(text("DELETE FROM episode WHERE run_id = :r"), {"r": run_id})
+    conn.execute(text("DELETE FROM event WHERE run_id = :r AND kind = 'episode'"), {"r": run_id})
+    stale = conn.execute(
+        text(
+            "SELECT id, data FROM event WHERE run_id = :r AND kind = 'metrics' AND EXISTS "
+            "(SELECT 1 FROM json_each(event.data, '$.points') WHERE json_extract(value, '$[1]') > :s)"
+        ),
+        {"r": run_id, "s": after},
+    ).fetchall()
+    for event_id, raw in stale:
+        data = json.loads(raw)
+        data["points"] = [p for p in data.get("points", []) if int(p[1]) <= after]
+        if data["points"]:
+            conn.execute(text("UPDATE event SET data = :d WHERE id = :i"), {"d": json.dumps(data), "i": event_id})
+        else:
+            conn.execute(text("DELETE FROM event WHERE id = :i"), {"i": event_id})
+    crud.add_event(session, run_id=run_id, kind="status",
+                   data={"run_id": run_id, "status": "running", "resumed_after_step": after})  # fmt: skip
+    return int(gone.rowcount or 0)
 
 
 def main(job: Job) -> None:

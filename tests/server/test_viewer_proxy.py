@@ -47,14 +47,14 @@ def test_viewer_page_and_websocket_through_the_dashboard(make_settings: Callable
 def test_viewer_proxy_needs_the_token_and_says_when_the_viewer_is_off(
     make_settings: Callable[..., Settings],
 ) -> None:
-    settings = make_settings(dispatcher=False, viewer=True, viser_port=free_port(), token="s3cret")
+    settings = make_settings(dispatcher=False, viewer=True, viser_port=free_port(), token="s3cret-token-0123456789")
     with ThreadServer(settings) as lv, httpx.Client(base_url=lv.url, timeout=10) as anon:
         assert anon.get("/viewer/").status_code == 401
         assert lv.client.get("/viewer/").status_code == 200  # with the token
         ws_url = lv.url.replace("http://", "ws://") + "/viewer"
         with pytest.raises(websockets.exceptions.WebSocketException):
             asyncio.run(_first_messages(ws_url, {}))
-        assert asyncio.run(_first_messages(ws_url, {"Authorization": "Bearer s3cret"}))
+        assert asyncio.run(_first_messages(ws_url, {"Authorization": "Bearer s3cret-token-0123456789"}))
     with ThreadServer(make_settings(dispatcher=False)) as lv:  # viewer off: 503 with the reason
         r = lv.client.get("/viewer/")
         assert r.status_code == 503 and "APRIL_VIEWER=false" in r.json()["detail"]

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, Query
 from fastapi.responses import PlainTextResponse, Response
 
 from server import crud
-from server.api.deps import SessionDep
+from server.api.deps import INT64_MAX, FieldError, SessionDep
 from server.compare import CompareTable, compare, to_csv
 
 router = APIRouter(prefix="/compare", tags=["compare"])
@@ -27,7 +27,9 @@ def read_compare(
     try:
         wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
     except ValueError:
-        raise HTTPException(422, detail=f"ids {ids!r}: expected run ids, e.g. ids=3,4") from None
+        raise FieldError("ids", f"{','.join(ids)[:100]!r}: expected run ids, e.g. ids=3,4") from None
+    if any(not 1 <= i <= INT64_MAX for i in wanted):
+        raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
     groups = crud.split_groups(session, group)
     table = compare(session, groups=groups, ids=wanted)
     if format == "csv":

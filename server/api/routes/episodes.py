@@ -7,13 +7,16 @@ from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query
+from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
 from server import crud
-from server.api.deps import RunDep, SessionDep, SettingsDep
+from server.api.deps import INT64_MAX, RunDep, SessionDep, SettingsDep
 from server.models import Episode, EpisodePublic
 
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
+
+EpisodeId = Annotated[int, PathParam(ge=1, le=INT64_MAX, description="An episode id.")]
 
 
 def _public(e: Episode, trajectory: bool) -> EpisodePublic:
@@ -29,7 +32,7 @@ def list_episodes(
     session: SessionDep,
     phase: str | None = None,
     trajectory: Annotated[bool, Query(description="Include each episode's full trajectory.")] = False,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> list[EpisodePublic]:
     """A run's episodes in report order."""
@@ -45,13 +48,13 @@ def _episode(session: SessionDep, run_id: int, episode_id: int) -> Episode:
 
 
 @router.get("/{episode_id}")
-def read_episode(run: RunDep, episode_id: int, session: SessionDep) -> EpisodePublic:
+def read_episode(run: RunDep, episode_id: EpisodeId, session: SessionDep) -> EpisodePublic:
     """One episode with its trajectory."""
     return _public(_episode(session, run.id or 0, episode_id), True)
 
 
 @router.get("/{episode_id}/frames", response_class=FileResponse)
-def read_frames(run: RunDep, episode_id: int, session: SessionDep, settings: SettingsDep) -> FileResponse:
+def read_frames(run: RunDep, episode_id: EpisodeId, session: SessionDep, settings: SettingsDep) -> FileResponse:
     """The episode's observation frames as an .npz (array ``frames``, (T+1, H, W, 3 · views) uint8)."""
     e = _episode(session, run.id or 0, episode_id)
     if not e.frames_path or not Path(e.frames_path).is_file():

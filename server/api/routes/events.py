@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Header, HTTPException, Query
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from server.api.deps import HubDep, RunDep
+from server.api.deps import INT64_MAX, HubDep, RunDep
 
 router = APIRouter(tags=["events"])
 
@@ -17,17 +17,22 @@ KINDS = "status, progress, metrics, episode, artifact, deleted"
 
 def resume_from(
     last_event_id: Annotated[str | None, Header()] = None,
-    since: Annotated[int | None, Query(description="Replay after this event id (as Last-Event-ID).")] = None,
+    since: Annotated[
+        int | None, Query(ge=0, le=INT64_MAX, description="Replay after this event id (as Last-Event-ID).")
+    ] = None,
 ) -> int | None:
     """The event id to replay after: the ``Last-Event-ID`` header, else ``?since=``, else none."""
     if last_event_id is None:
         return since
     try:
-        return int(last_event_id)
+        value = int(last_event_id)
     except ValueError:
+        value = -1
+    if not 0 <= value <= INT64_MAX:
         raise HTTPException(
-            400, detail=f"Last-Event-ID {last_event_id!r}: expected an integer event id"
-        ) from None
+            400, detail=f"Last-Event-ID {last_event_id[:40]!r}: expected an event id (0 to {INT64_MAX})"
+        )
+    return value
 
 
 def event_kinds(

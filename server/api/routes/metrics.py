@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from server import crud
-from server.api.deps import EngineDep, RunDep, SessionDep
+from server.api.deps import INT64_MAX, EngineDep, RunDep, SessionDep
 from server.models import MetricsPublic
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["metrics"])
@@ -22,7 +22,9 @@ def read_metrics(
     keys: Annotated[
         list[str], Query(description="Keys to return (repeat or comma-separate); all if none.")
     ] = [],  # noqa: B006
-    since_step: Annotated[int | None, Query(description="Only points with step > since_step.")] = None,
+    since_step: Annotated[
+        int | None, Query(ge=-INT64_MAX, le=INT64_MAX, description="Only points with step > since_step.")
+    ] = None,
     max_points: Annotated[
         int | None, Query(ge=2, le=1_000_000, description="Stride each series down to this.")
     ] = None,

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import json
+import math
+import re
 import shutil
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 
 from april.config import RunConfig
 from server import crud
-from server.api.deps import EngineDep, RunDep, SessionDep, SettingsDep, wake_dispatcher
+from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, SessionDep, SettingsDep, wake_dispatcher
 from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
 
@@ -34,37 +36,53 @@ def list_runs(
     env: str | None = None,
     input: str | None = None,
     group: str | None = None,
-    n: int | None = None,
-    m: int | None = None,
-    omega: float | None = None,
+    n: Annotated[int | None, Query(ge=-INT64_MAX, le=INT64_MAX)] = None,
+    m: Annotated[int | None, Query(ge=-INT64_MAX, le=INT64_MAX)] = None,
+    omega: Annotated[float | None, Query(allow_inf_nan=False)] = None,
     name: Annotated[str | None, Query(description="Substring of the run name.")] = None,
     param: Annotated[
         list[str], Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).")
     ] = [],  # noqa: B006
     sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]
     order: Literal["asc", "desc"] = "desc",
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
     config: Annotated[
         bool, Query(description="Include each run's config (false: null, a much smaller list).")
     ] = True,
 ) -> Response:
     """A filtered, sorted page of runs and the total matching."""
-    params = {}
-    for item in param:
-        if "=" not in item:
-            raise HTTPException(422, detail=f"param {item!r}: expected path=value, e.g. perception.omega=0.5")
-        path, raw = item.split("=", 1)
-        try:
-            params[path.strip()] = json.loads(raw)
-        except json.JSONDecodeError:
-            params[path.strip()] = raw
+    params = dict(parse_param(item) for item in param)
     body = crud.list_runs_json(
         session, status=[str(s) for s in status], env=env, input=input, group=group, n=n, m=m,
         omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
         offset=offset, limit=limit, config=config,
     )  # fmt: skip
     return Response(body, media_type="application/json")  # RunsPublic, built as text in crud
+
+
+PARAM_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\[[0-9]{1,4}\])*")
+
+
+def parse_param(item: str) -> tuple[str, Any]:
+    """``a2c.lr=0.001`` → ("a2c.lr", 0.001): a dotted config path (list items as ``[i]``) and a JSON
+    scalar (a string when it is not JSON); 422 naming the problem otherwise."""
+    if "=" not in item:
+        raise FieldError("param", f"{item[:100]!r}: expected path=value, e.g. perception.omega=0.5")
+    path, raw = (p.strip() for p in item.split("=", 1))
+    if not PARAM_PATH.fullmatch(path):
+        raise FieldError("param", f"{path[:100]!r}: expected a dotted config field, e.g. a2c.lr")
+    try:
+        value = json.loads(raw)
+    except (json.JSONDecodeError, RecursionError):
+        value = raw
+    if isinstance(value, dict | list):
+        raise FieldError("param", f"{path}: compare with a number, string, true, false or null, not {raw[:60]}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise FieldError("param", f"{path}: {raw[:40]} is not a finite number")
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT64_MAX:
+        value = float(value)  # SQLite compares it as a REAL (an integer this large cannot be stored)
+    return path, value
 
 
 @router.get("/{run_id}")

@@ -6,12 +6,12 @@ import itertools
 import time
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
-from april.config import RunConfig, _set_path, format_validation_error
+from april.config import ConfigError, RunConfig, _set_path, format_validation_error
 from server import crud
-from server.api.deps import EngineDep, wake_dispatcher
+from server.api.deps import EngineDep, FieldError, wake_dispatcher
 from server.db import write_session
 from server.models import SweepCreate, SweepPublic
 from server.presets import table_presets
@@ -29,7 +29,7 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
         try:
             rows = table_presets(sweep.preset)
         except ValueError as e:
-            raise HTTPException(422, detail=str(e)) from None
+            raise FieldError("preset", str(e)) from None
         for row in rows:
             for seed in sweep.seeds or [0]:
                 tree = row.config.model_dump(mode="json")
@@ -37,36 +37,35 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
                 trees.append(tree)
     else:
         if not sweep.grid:
-            raise HTTPException(
-                422, detail="sweep: give a grid (e.g. {'perception.omega': [0, 0.5, 1]}) or a preset"
-            )
+            raise FieldError("grid", "give a grid (e.g. {'perception.omega': [0, 0.5, 1]}) or a preset")
         for path, values in sweep.grid.items():
             if not values:
-                raise HTTPException(422, detail=f"grid.{path}: needs at least one value")
+                raise FieldError(f"grid.{path[:100]}", "needs at least one value")
         total = 1
         for values in sweep.grid.values():
             total *= len(values)
         if total > MAX_SWEEP_RUNS:
-            raise HTTPException(422, detail=f"grid: {total} runs exceed the cap of {MAX_SWEEP_RUNS}")
+            raise FieldError("grid", f"{total} runs exceed the cap of {MAX_SWEEP_RUNS}")
         paths = list(sweep.grid)
         for point in itertools.product(*sweep.grid.values()):
             tree = sweep.base.model_dump(mode="json")
             for path, value in zip(paths, point, strict=True):
-                _set_path(tree, path, value)
+                try:
+                    _set_path(tree, path, value)
+                except ConfigError as e:  # a path through a leaf field: perception.omega.x
+                    raise FieldError(f"grid.{path[:100]}", str(e)[:300]) from None
             label = ",".join(f"{p.split('.')[-1]}={v}" for p, v in zip(paths, point, strict=True))
             tree["name"] = f"{sweep.base.name} {label}"[:200]
             trees.append(tree)
     if len(trees) > MAX_SWEEP_RUNS:
-        raise HTTPException(422, detail=f"sweep: {len(trees)} runs exceed the cap of {MAX_SWEEP_RUNS}")
+        raise FieldError("seeds", f"{len(trees)} runs exceed the cap of {MAX_SWEEP_RUNS}")
     configs = []
     for i, tree in enumerate(trees):
         tree["group"] = group
         try:
             configs.append(RunConfig.model_validate(tree))
         except ValidationError as e:
-            raise HTTPException(
-                422, detail=f"sweep point {i} ({tree['name']}): {format_validation_error(e)}"
-            ) from None
+            raise FieldError("grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}") from None
     return group, configs
 
 

@@ -31,7 +31,7 @@ def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None
 def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
     body = {"base": {"input": "perceived"}, "grid": {"perception.m": [2, 7], "perception.n": [6]}}
     r = live.client.post("/api/sweeps", json=body)
-    assert r.status_code == 422 and "perception.m" in r.json()["detail"], r.text
+    assert r.status_code == 422 and "perception.m" in r.json()["detail"][0]["msg"], r.text
     assert live.client.post("/api/sweeps", json={"grid": {}}).status_code == 422
     assert live.client.post("/api/sweeps", json={"preset": "table9"}).status_code == 422
     assert live.client.post("/api/sweeps", json={"grid": {"seed": list(range(1001))}}).status_code == 422

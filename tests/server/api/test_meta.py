@@ -50,7 +50,7 @@ def test_web_dist_is_served_with_index_fallback(
 
 
 def test_token_required_everywhere_but_health(make_settings: Callable[..., Settings]) -> None:
-    settings = make_settings(dispatcher=False, token="s3cret")
+    settings = make_settings(dispatcher=False, token="s3cret-token-0123456789")
     with ThreadServer(settings) as lv, httpx.Client(base_url=lv.url, timeout=10) as anon:
         assert anon.get("/api/health").status_code == 200
         for path in ["/api/runs", "/api/compare", "/api/presets", "/api/openapi.json", "/api/events", "/"]:
@@ -60,9 +60,9 @@ def test_token_required_everywhere_but_health(make_settings: Callable[..., Setti
         assert anon.post("/api/runs", json={}).status_code == 401
         assert anon.get("/api/runs", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert lv.client.get("/api/runs").status_code == 200  # Bearer header
-        assert anon.get("/api/runs", headers={"X-April-Token": "s3cret"}).status_code == 200
-        r = anon.get("/api/runs", params={"token": "s3cret"})
-        assert r.status_code == 200 and "april_token=s3cret" in r.headers["set-cookie"]
+        assert anon.get("/api/runs", headers={"X-April-Token": "s3cret-token-0123456789"}).status_code == 200
+        r = anon.get("/api/runs", params={"token": "s3cret-token-0123456789"})
+        assert r.status_code == 200 and "april_token=s3cret-token-0123456789" in r.headers["set-cookie"]
         assert anon.get("/api/runs").status_code == 200  # the cookie now rides along
         assert anon.get("/api/runs", params={"token": "nope"}).status_code == 401
 
@@ -70,7 +70,7 @@ def test_token_required_everywhere_but_health(make_settings: Callable[..., Setti
 def test_non_loopback_host_without_token_is_refused(make_settings: Callable[..., Settings]) -> None:
     with pytest.raises(ValueError, match="APRIL_TOKEN"):
         create_app(make_settings(host="0.0.0.0"))
-    assert make_settings(host="0.0.0.0", token="t").loopback is False
+    assert make_settings(host="0.0.0.0", token="t" * 16).loopback is False
     assert make_settings(host="::1").loopback and make_settings(host="localhost").loopback
 
 
