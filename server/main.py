@@ -10,10 +10,11 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import sys
 import weakref
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import Any
+from typing import Any, NoReturn
 
 import anyio
 import uvicorn
@@ -22,6 +23,7 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
+from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from server import viewer_proxy
@@ -188,22 +190,39 @@ class AprilServer(uvicorn.Server):
         await super().shutdown(sockets)
 
 
+def _refuse_to_start(e: Exception) -> NoReturn:
+    """Settings that cannot be served: one ``error:`` line on stderr and exit status 1."""
+    reason = str(e)
+    if isinstance(e, ValidationError):
+        reason = "; ".join(f"APRIL_{'_'.join(map(str, x['loc'])).upper()}: {x['msg']}" for x in e.errors())
+    print(f"error: {reason.replace('Value error, ', '')}", file=sys.stderr, flush=True)  # noqa: T201
+    raise SystemExit(1)
+
+
 def serve(host: str | None = None, port: int | None = None, **overrides: Any) -> None:
-    """``april serve``: uvicorn with the API, the dispatcher and the viewer; logs the URLs."""
-    settings = Settings(
-        **{k: v for k, v in {"host": host, "port": port, **overrides}.items() if v is not None}
-    )
-    settings.check()
+    """``april serve``: uvicorn with the API, the dispatcher and the viewer; logs the URLs.
+
+    Settings that cannot be served (a short token, a non-loopback host without one, a database
+    another server owns) end the process with status 1 and one ``error:`` line, not a traceback."""
     if not logging.getLogger().handlers:  # `python -m server`: no CLI set logging up
         logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("server").setLevel(logging.INFO)
     try:
+        settings = Settings(
+            **{k: v for k, v in {"host": host, "port": port, **overrides}.items() if v is not None}
+        )
         app = create_app(settings)
-    except LockHeld as e:
-        log.error("%s", e)
-        raise SystemExit(1) from None
+    except (ValidationError, LockHeld, ValueError) as e:
+        _refuse_to_start(e)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level="info", lifespan="on")
     AprilServer(config).run()
 
 
-app_factory = create_app  # `uvicorn --factory server.main:app_factory`
+def app_factory() -> FastAPI:
+    """``uvicorn --factory server.main:app_factory``: :func:`create_app` from ``APRIL_*``, refusing
+    what cannot be served in one line like ``april serve`` (the guard in the app answers loopback
+    clients only when no token is set, whatever ``--host`` uvicorn binds)."""
+    try:
+        return create_app()
+    except (ValidationError, LockHeld, ValueError) as e:
+        _refuse_to_start(e)

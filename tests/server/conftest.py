@@ -121,18 +121,31 @@ def live_jobs(make_settings: Callable[..., Settings]) -> Iterator[Live]:
 class ProcessServer:
     """``python -m server`` as a child process (so a test can SIGKILL it)."""
 
-    def __init__(self, settings: Settings, log_path: Path) -> None:
+    def __init__(self, settings: Settings, log_path: Path, argv: list[str] | None = None) -> None:
         self.settings, self.log_path = settings, log_path
+        self.argv = argv or [sys.executable, "-m", "server"]
         self.proc: subprocess.Popen[bytes] | None = None
 
-    def start(self) -> httpx.Client:
+    def env(self) -> dict[str, str]:
         env = {**os.environ, "APRIL_DATABASE_URL": self.settings.database_url,
                "APRIL_ARTIFACTS_DIR": str(self.settings.artifacts_dir), "APRIL_PORT": str(self.settings.port),
                "APRIL_VIEWER": "false", "APRIL_POLL_S": "0.1", "APRIL_WEB_DIST": str(self.settings.web_dist)}  # fmt: skip
+        if self.settings.token:
+            env["APRIL_TOKEN"] = self.settings.token
+        return env
+
+    def spawn(self) -> subprocess.Popen[bytes]:
+        """Start the process (not waiting for it to answer)."""
         log = open(self.log_path, "ab")
-        self.proc = subprocess.Popen([sys.executable, "-m", "server"], cwd=REPO_ROOT, env=env, stdout=log,
+        self.proc = subprocess.Popen(self.argv, cwd=REPO_ROOT, env=self.env(), stdout=log,
                                      stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-        client = httpx.Client(base_url=f"http://127.0.0.1:{self.settings.port}", timeout=30)
+        return self.proc
+
+    def start(self) -> httpx.Client:
+        self.spawn()
+        assert self.proc is not None
+        headers = {"Authorization": f"Bearer {self.settings.token}"} if self.settings.token else {}
+        client = httpx.Client(base_url=f"http://127.0.0.1:{self.settings.port}", timeout=30, headers=headers)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             try:
