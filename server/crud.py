@@ -372,13 +372,25 @@ def update_progress(session: Session, *, run_id: int, phase: str, fraction: floa
 
 
 # --- metrics ----------------------------------------------------------------------------------
-def add_metrics(session: Session, *, run_id: int, points: Sequence[tuple[str, float, int, float]]) -> None:
+def add_metrics(
+    session: Session,
+    *,
+    run_id: int,
+    points: Sequence[tuple[str, float, int, float]],
+    replace_upto: int | None = None,
+) -> None:
     """Insert (key, value, step, wall_time) points in one statement and announce them as one event.
 
-    A non-finite value (a diverged loss) is stored and streamed as null: JSON has no NaN or inf."""
+    A non-finite value (a diverged loss) is stored and streamed as null: JSON has no NaN or inf.
+    With ``replace_upto`` (a resumed attempt), a point at a step <= it replaces a stored point of the
+    same key and step, which also leaves the event that announced the old one."""
     if not points:
         return
     rows = [(k, int(s), float(v) if math.isfinite(v) else None, float(t)) for k, v, s, t in points]
+    if replace_upto is not None:
+        redone = sorted({(k, s) for k, s, _v, _t in rows if s <= replace_upto})
+        if redone:
+            forget_points(session, run_id=run_id, points=redone)
     session.connection().exec_driver_sql(
         "INSERT INTO metric (run_id, key, step, value, wall_time) VALUES (?, ?, ?, ?, ?)",
         [(run_id, k, s, v, t) for k, s, v, t in rows],
@@ -386,6 +398,36 @@ def add_metrics(session: Session, *, run_id: int, points: Sequence[tuple[str, fl
     add_event(
         session, run_id=run_id, kind="metrics", data={"run_id": run_id, "points": [list(r) for r in rows]}
     )
+
+
+def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, int]]) -> int:
+    """Delete a run's metric rows at these (key, step) and take them out of the events that
+    announced them (an event left empty goes); return how many rows went."""
+    conn = session.connection()
+    gone = 0
+    for key, step in points:
+        result = conn.exec_driver_sql(
+            "DELETE FROM metric WHERE run_id = ? AND key = ? AND step = ?", (run_id, key, int(step))
+        )
+        gone += int(result.rowcount or 0)
+    wanted = {(k, int(s)) for k, s in points}
+    steps = sorted({s for _k, s in wanted})
+    stale = conn.exec_driver_sql(
+        "SELECT id, data FROM event WHERE run_id = ? AND kind = 'metrics' AND EXISTS (SELECT 1 FROM "
+        f"json_each(event.data, '$.points') WHERE json_extract(value, '$[1]') IN ({','.join('?' * len(steps))}))",
+        (run_id, *steps),
+    ).fetchall()
+    for event_id, raw in stale:
+        data = json.loads(raw)
+        kept = [p for p in data.get("points", []) if (p[0], int(p[1])) not in wanted]
+        if len(kept) == len(data.get("points", [])):
+            continue
+        if kept:
+            data["points"] = kept
+            conn.exec_driver_sql("UPDATE event SET data = ? WHERE id = ?", (json.dumps(data), event_id))
+        else:
+            conn.exec_driver_sql("DELETE FROM event WHERE id = ?", (event_id,))
+    return gone
 
 
 def read_metrics_json(

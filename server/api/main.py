@@ -11,7 +11,8 @@ from server.models import Message
 
 # Answers any route may give besides its own (the guard's, the token's, a missing run's, a conflict).
 ERRORS: dict[int | str, dict[str, Any]] = {
-    code: {"model": Message, "description": why}
+    code: {"model": Message, "description": why,  # JSON also where the route answers text or files
+           "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Message"}}}}
     for code, why in {
         400: "Bad request (a Host or header refused)", 401: "API token missing or wrong",
         403: "Refused (foreign origin or client, or a path outside the artifacts folder)",

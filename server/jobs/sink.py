@@ -64,8 +64,12 @@ class DBSink:
         flush_s: float = 0.1,
         max_batch: int = 2000,
         background: bool = True,
+        replace_upto: int | None = None,
     ) -> None:
         self.engine, self.run_id, self.run_dir = engine, run_id, Path(run_dir)
+        # A resumed attempt: a point at a step <= this (the evaluate phase redone at the checkpoint's
+        # last iteration) replaces the one an earlier attempt stored, in the table and in the event log.
+        self.replace_upto = replace_upto
         self.flush_s, self.max_batch = flush_s, max_batch
         self.locked_errors = 0
         self.points_written = 0
@@ -181,7 +185,7 @@ class DBSink:
         progress: list[tuple[str, float, str]],
     ) -> None:
         with write_session(self.engine) as session:
-            crud.add_metrics(session, run_id=self.run_id, points=metrics)
+            crud.add_metrics(session, run_id=self.run_id, points=metrics, replace_upto=self.replace_upto)
             for row in episodes:
                 session.add(Episode(run_id=self.run_id, **row))
             if episodes:

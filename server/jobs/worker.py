@@ -191,20 +191,19 @@ def _execute(job: Job) -> int:
             except ValidationError as e:
                 raise ValueError(f"the stored config no longer validates:\n{format_validation_error(e)}") from None
         log.info("run %d (%s) starting, attempt %d, pid %d", job.run_id, cfg.name, run.attempts, os.getpid())
-        if run.attempts > 1:
-            _forget_after_checkpoint(engine, job, cfg)
-        return _core(job, engine, cfg)
+        after = _forget_after_checkpoint(engine, job, cfg) if run.attempts > 1 else None
+        return _core(job, engine, cfg, after)
     finally:
         engine.dispose()
 
 
-def _core(job: Job, engine: Any, cfg: Any) -> int:
+def _core(job: Job, engine: Any, cfg: Any, resumed_after: int | None) -> int:
     from server import crud
     from server.db import write_session
     from server.jobs.sink import DBSink
     from server.models import RunStatus
 
-    sink = DBSink(engine, job.run_id, job.run_dir)
+    sink = DBSink(engine, job.run_id, job.run_dir, replace_upto=resumed_after)
     _ACTIVE_SINK.append(sink)
     try:
         from april.pipeline import run as pipeline_run
@@ -248,7 +247,7 @@ def _core(job: Job, engine: Any, cfg: Any) -> int:
         _ACTIVE_SINK.clear()
 
 
-def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> None:
+def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the database mirrors the run folder's checkpoint; the
     event log is cut the same way (metric points past it taken out of their events, episode events
@@ -262,6 +261,7 @@ def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> None:
         dropped = forget_after(session, run_id=job.run_id, after=after)
     log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
              job.run_id, after, dropped)  # fmt: skip
+    return after
 
 
 def forget_after(session: Any, *, run_id: int, after: int) -> int:

@@ -185,3 +185,24 @@ def test_orphans_are_requeued_only_once_their_worker_is_gone(make_settings: Call
     finally:
         if holder.poll() is None:
             holder.kill()
+
+
+def test_a_resumed_attempt_replaces_a_redone_point_instead_of_adding_one(tmp_path: Path) -> None:
+    """The evaluate phase runs again after a checkpoint at the last iteration: its points at that
+    step replace the first attempt's, in the table and in the event log (final.json then agrees)."""
+    engine = make_engine(f"sqlite:///{tmp_path / 'x.db'}")
+    init_db(engine)
+    with write_session(engine) as s:
+        run = crud.create_run(s, cfg=crud.RunConfig(name="r"))
+        crud.add_metrics(s, run_id=run.id, points=[("loop", 1.0, 24, 0.0), ("final/avg_len", 2.33, 24, 0.0)])
+    with write_session(engine) as s:
+        crud.add_metrics(s, run_id=run.id, points=[("final/avg_len", 1.33, 24, 1.0), ("x", 5.0, 25, 1.0)],
+                         replace_upto=24)  # fmt: skip
+    with read_session(engine) as s:
+        conn = s.connection()
+        rows = sorted(conn.exec_driver_sql("SELECT key, step, value FROM metric").fetchall())
+        events = [json.loads(d) for (d,) in conn.exec_driver_sql("SELECT data FROM event WHERE kind='metrics'")]
+    assert rows == [("final/avg_len", 24, 1.33), ("loop", 24, 1.0), ("x", 25, 5.0)]
+    points = sorted((p[0], p[1], p[2]) for e in events for p in e["points"])
+    assert points == rows
+    engine.dispose()

@@ -14,7 +14,12 @@ from server.compare import CompareTable, compare, to_csv
 router = APIRouter(prefix="/compare", tags=["compare"])
 
 
-@router.get("", response_model=CompareTable)
+@router.get(
+    "",
+    response_model=CompareTable,
+    responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
+                     "description": "The table as JSON, or as CSV with format=csv."}},
+)  # fmt: skip
 def read_compare(
     session: SessionDep,
     group: Annotated[
