@@ -61,6 +61,10 @@ def _start_viewer(app: FastAPI, settings: Settings) -> None:
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     settings: Settings = app.state.settings
     engine = app.state.engine
+    # Sync routes run in anyio's thread pool (40 threads by default): past a few, threads only
+    # contend for the GIL and the connection pool, so under many clients throughput fell and p95
+    # rose; a small pool keeps the queue on the event loop instead (issue 23, results/load.json).
+    anyio.to_thread.current_default_thread_limiter().total_tokens = settings.threads
     await anyio.to_thread.run_sync(init_db, engine)
     app.state.hub = EventHub(engine)
     await app.state.hub.start()

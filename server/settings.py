@@ -56,6 +56,10 @@ class Settings(BaseSettings):
         1 << 20, ge=1024, le=1 << 30, description="Largest request body accepted (bigger: 413)."
     )
     web_dist: Path = Field(WEB_DIST, description="Built web UI served at / when the folder exists.")
+    threads: int = Field(
+        4, ge=1, le=256,
+        description="Threads serving blocking routes (database reads) at once; more only contend.",
+    )
     log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
 
     @field_validator("token")
