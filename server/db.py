@@ -35,9 +35,14 @@ def make_engine(url: str) -> Engine:
     """An engine whose connections use WAL, a 30 s busy timeout and foreign keys."""
     if url.startswith("sqlite:///") and not url.endswith(":memory:"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    # No cap on connections beyond the 20 kept: a sync route's session keeps its connection until its
+    # response is serialised, which FastAPI does in the same thread pool; a capped pool let a burst of
+    # more clients than connections hold every connection while every thread waited for one, and all
+    # requests hung (issue 23). SQLite connections are cheap; those past 20 close when returned.
     engine = create_engine(
-        url, connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_MS / 1000}, pool_size=20
-    )
+        url, connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_MS / 1000}, pool_size=20,
+        max_overflow=-1,
+    )  # fmt: skip
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn: Any, _record: Any) -> None:

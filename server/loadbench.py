@@ -114,13 +114,18 @@ async def _measure(base: str, clients: int, duration_s: float, ids: list[int]) -
         ]
     lat: list[float] = []
     errors: list[str] = []
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=base, timeout=30, limits=limits) as http:
-        await http.get("/api/health")
+    # One client, one connection of its own (a shared pool of 50 costs the load generator more per
+    # request than the server spends answering it).
+    https = [httpx.AsyncClient(base_url=base, timeout=30, limits=httpx.Limits(max_connections=1))
+             for _ in range(clients)]  # fmt: skip
+    try:
+        await asyncio.gather(*[h.get("/api/health") for h in https])
         t0 = time.perf_counter()
         deadline = t0 + duration_s
-        await asyncio.gather(*[_client(http, urls, deadline, lat, errors, k * 7) for k in range(clients)])
+        await asyncio.gather(*[_client(h, urls, deadline, lat, errors, k * 7) for k, h in enumerate(https)])
         wall = time.perf_counter() - t0
+    finally:
+        await asyncio.gather(*[h.aclose() for h in https])
     return {
         "clients": clients, "duration_s": round(wall, 2), "requests": len(lat), "errors": len(errors),
         "read_p50_ms": round(_pct(lat, 0.50), 2), "read_p95_ms": round(_pct(lat, 0.95), 2),
@@ -193,6 +198,7 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
     if quick:
         kw = {"duration_s": 3.0, "jobs": 0, **kw}
     results_dir = kw.pop("results_dir", None)
+    command = kw.pop("command", None) or "april bench load" + (" --quick" if quick else "")
     data = measure(**kw)
     lo, hi = data["by_clients"][str(min(data["by_clients"], key=int))], data["by_clients"][str(data["clients"])]
     data["targets"] = {
@@ -209,7 +215,6 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
         + "\n## Targets\n\n"
         + markdown_table([{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()])
     )
-    command = "python -m server.loadbench" + (" --quick" if quick else "")
     write_results("load_quick" if quick else "load", data, body, title="Load (issue 23)", command=command,
                   results_dir=results_dir)  # fmt: skip
     return data
@@ -222,7 +227,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--jobs", type=int, help="runs executing meanwhile (default 2)")
     p.add_argument("--clients", type=str, help="comma-separated client counts (default 1,10,50)")
     a = p.parse_args(argv)
-    kw: dict[str, Any] = {}
+    kw: dict[str, Any] = {"command": " ".join(["python -m server.loadbench", *(argv or sys.argv[1:])])}
     if a.duration is not None:
         kw["duration_s"] = a.duration
     if a.jobs is not None:

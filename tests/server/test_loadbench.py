@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 from pathlib import Path
 
+import httpx
+
 from server.loadbench import run
+from tests.server.conftest import Live
 
 
 def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
@@ -20,3 +24,21 @@ def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
     assert data["errors"] == 0 and data["requests"] > 10, data
     assert data["read_p50_ms"] <= data["read_p95_ms"] <= data["read_p99_ms"]
     assert "| clients |" in (tmp_path / "load.md").read_text()
+
+
+def test_a_burst_of_more_clients_than_threads_and_connections_is_answered(live: Live) -> None:
+    """200 requests at once (more than the 4 route threads and the 20 pooled connections): each sync
+    route's session holds a connection until FastAPI serialises its response in the same pool, so a
+    capped connection pool deadlocked here and every request timed out."""
+    run_id = live.client.post("/api/runs", json={"name": "r"}).json()["id"]
+
+    async def burst() -> list[int]:
+        clients = [httpx.AsyncClient(base_url=live.url, timeout=20) for _ in range(200)]
+        try:
+            paths = ["/api/health", "/api/runs", f"/api/runs/{run_id}", f"/api/runs/{run_id}/metrics"]
+            rs = await asyncio.gather(*[c.get(paths[i % 4]) for i, c in enumerate(clients)])
+            return [r.status_code for r in rs]
+        finally:
+            await asyncio.gather(*[c.aclose() for c in clients])
+
+    assert asyncio.run(burst()) == [200] * 200
