@@ -7,6 +7,7 @@ never imports the server (``april serve`` imports ``server`` only when run, as `
 from __future__ import annotations
 
 import importlib
+import inspect
 import json
 import logging
 import sys
@@ -30,10 +31,18 @@ BENCHES: dict[str, str] = {
     "gp": "april.bench.gp:run",
     "agent": "april.bench.agent:run",
     "perception": "april.bench.perception:run",
+    "speed": "april.bench.speed:run",
     "server": "server.bench:run",
+    "load": "server.loadbench:run",
     "viewer": "server.viewer.bench:run",
     "web": "server.webbench:run",
 }
+
+
+PRESET_HELP = (
+    "A named recipe under the file and --set: quick (a perceived run in about a minute), v1 (the recipe "
+    "of the results up to 2026-12-16), default."
+)
 
 
 def _fail(msg: str) -> None:
@@ -41,9 +50,9 @@ def _fail(msg: str) -> None:
     raise typer.Exit(2)
 
 
-def _config(config: Path | None, overrides: list[str] | None) -> RunConfig:
+def _config(config: Path | None, overrides: list[str] | None, preset: str | None = None) -> RunConfig:
     try:
-        return load_config(config, overrides or [])
+        return load_config(config, overrides or [], preset=preset)
     except ConfigError as e:
         _fail(str(e))
         raise  # unreachable
@@ -64,9 +73,10 @@ def train(
     ] = None,
     out: Annotated[Path, typer.Option(help="Run folder (metrics, checkpoints, evaluation).")] = Path("runs"),
     resume: Annotated[bool, typer.Option(help="Resume from the run folder's last checkpoint.")] = True,
+    preset: Annotated[str | None, typer.Option(help=PRESET_HELP)] = None,
 ) -> None:
     """Train one APRiL run with a progress bar; write metrics, checkpoints and the evaluation."""
-    cfg = _config(config, set_)
+    cfg = _config(config, set_, preset)
     from april.metrics import ConsoleSink, FileSink, TeeSink
     from april.pipeline import run
 
@@ -164,12 +174,27 @@ def reproduce_store(db: str | None, no_db: bool) -> Any:
 def bench(
     name: Annotated[str, typer.Argument(help=f"One of: {', '.join(BENCHES)}.")],
     quick: Annotated[bool, typer.Option(help="Smaller sizes (smoke test of the benchmark itself).")] = False,
+    seeds: Annotated[int | None, typer.Option(min=1, max=20, help="speed: seeds of Table 2 per recipe.")] = None,
+    device: Annotated[str | None, typer.Option(help="speed: auto, cpu or cuda.")] = None,
+    table3: Annotated[bool, typer.Option(help="speed: also time Table 3's seed on the new recipe.")] = False,
 ) -> None:
     """Run a benchmark; print its table and write results/NAME.json and results/NAME.md."""
     if name not in BENCHES:
         _fail(f"bench: unknown benchmark {name!r}; allowed: {', '.join(BENCHES)}")
     module, func = BENCHES[name].split(":")
-    getattr(importlib.import_module(module), func)(quick=quick)
+    fn = getattr(importlib.import_module(module), func)
+    given = {"seeds": seeds, "device": device, "table3": table3 or None}
+    takes = inspect.signature(fn).parameters
+    extra = {k: v for k, v in given.items() if v is not None}
+    refused = [k for k in extra if k not in takes]
+    if refused:
+        _fail(f"bench {name}: --{refused[0]} is for `april bench speed` only")
+    if device is not None and device not in ("auto", "cpu", "cuda"):
+        _fail(f"--device: one of auto, cpu, cuda; got {device!r}")
+    try:
+        fn(quick=quick, **extra)
+    except ValueError as e:  # e.g. --device cuda on a machine without a GPU
+        _fail(str(e))
 
 
 @app.command()
@@ -188,14 +213,15 @@ def config_cmd(
     markdown: Annotated[bool, typer.Option(help="Print every field with its default as markdown.")] = False,
     config: Annotated[Path | None, typer.Option(help="Validate this file and print it resolved.")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override a field.")] = None,
+    preset: Annotated[str | None, typer.Option(help=PRESET_HELP)] = None,
 ) -> None:
-    """Print the resolved RunConfig (defaults + file + --set), or the field reference."""
+    """Print the resolved RunConfig (defaults + preset + file + --set), or the field reference."""
     if markdown:
         from april.docs import config_markdown
 
         typer.echo(config_markdown())
         return
-    typer.echo(_config(config, set_).model_dump_json(indent=2))
+    typer.echo(_config(config, set_, preset).model_dump_json(indent=2))
 
 
 def main() -> None:  # pragma: no cover - console entry

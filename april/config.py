@@ -327,11 +327,12 @@ class PerceptionConfig(Section):
         description="Encoder layer (0-based) whose map the soft-argmax reads (1: 16×16 at 64 px).",
     )
     epochs: int = Field(
-        30,
+        6,
         ge=0,
         le=10_000,
-        description="Training epochs over the frames (30: the perceived gripper settles; 12 left test "
-        "episodes 2-3 steps longer on average, 60 gained nothing; docs/design.md).",
+        description="Training epochs over the frames. 6 (issue 20; the recipe `v1` had 30): on the "
+        "validation frames the goal error goes 2.06 → 1.97 → 1.85 cm at 6, 8 and 30 epochs, for 5× the "
+        "time; the policy's validation avg_len: `april bench speed` (docs/design.md, Speed).",
     )
     batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
     lr: float = Field(3e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
@@ -512,6 +513,17 @@ def _set_path(tree: dict[str, Any], dotted: str, value: Any) -> None:
     node[keys[-1]] = value
 
 
+def _merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    """``top`` over ``base``, section by section (a file over a recipe)."""
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def parse_override(item: str) -> tuple[str, Any]:
     """`a2c.lr=3e-4` → ("a2c.lr", 0.0003). Values are parsed as JSON when they can be."""
     if "=" not in item:
@@ -525,10 +537,21 @@ def parse_override(item: str) -> tuple[str, Any]:
 
 
 def load_config(
-    path: str | Path | None = None, overrides: list[str] | dict[str, Any] | None = None
+    path: str | Path | None = None,
+    overrides: list[str] | dict[str, Any] | None = None,
+    preset: str | None = None,
 ) -> RunConfig:
-    """Read a JSON (or TOML) file, apply dotted overrides, validate once."""
+    """Lay a named recipe (``preset``, :mod:`april.recipes`) under a JSON (or TOML) file, apply dotted
+    overrides on top, validate once."""
     tree: dict[str, Any] = {}
+    if preset is not None:
+        from april.recipes import recipe
+
+        try:
+            for key, value in recipe(preset).items():
+                _set_path(tree, key, value)
+        except ValueError as err:
+            raise ConfigError(f"--preset: {err}") from None
     if path is not None:
         p = Path(path)
         if not p.exists():
@@ -536,9 +559,12 @@ def load_config(
         if p.suffix == ".toml":
             import tomllib
 
-            tree = tomllib.loads(p.read_text())
+            loaded = tomllib.loads(p.read_text())
         else:
-            tree = json.loads(p.read_text())
+            loaded = json.loads(p.read_text())
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}")
+        tree = _merge(tree, loaded)
     items = overrides.items() if isinstance(overrides, dict) else map(parse_override, overrides or [])
     for key, value in items:
         _set_path(tree, key, value)

@@ -257,6 +257,20 @@ class _PhaseTimer(NullSink):
             self._shown = phase
 
 
+@dataclass(frozen=True)
+class RowReport:
+    """One finished (row, seed), for :func:`run_table`'s ``on_row``: its final metrics, the seconds
+    it spent per phase (a derived row: its own fit and test only; ``base`` names the shared run it
+    re-used), and its run folder."""
+
+    row: Row
+    seed: int
+    final: dict[str, float]
+    phases: dict[str, float]
+    run_dir: Path
+    base: Row | None
+
+
 class StoredRow(Protocol):
     """One (row, seed) recorded as a run (``server.reproduce_store.StoredRun``): a context manager
     that records the run as failed when its block raises."""
@@ -307,7 +321,7 @@ def _evaluate_semantic(
     from april.envs import make
     from april.envs.dataset import Dataset
     from april.evaluate import evaluate, observe_gt
-    from april.pipeline import EXPLORE_DATA, load_policy
+    from april.pipeline import EXPLORE_DATA, load_policy, resolve_device
     from april.variants import fit_perception_phase
 
     t = time.perf_counter()
@@ -319,8 +333,10 @@ def _evaluate_semantic(
         rcfg = cfg.model_copy(update={"perception": cfg.perception.model_copy(update={"omega": row.omega})})
         own = out_dir or base_dir / f"omega{row.omega}"
         ds = Dataset.load(base_dir / EXPLORE_DATA)
-        _, observe = fit_perception_phase(rcfg, ds, sink or NullSink(), own)
+        timer.progress(PHASE_FIT_PERCEPTION, 0.0)
+        _, observe = fit_perception_phase(rcfg, ds, sink or NullSink(), own, resolve_device(cfg.device))
         env = make(cfg.env, render=True)
+    timer.progress(PHASE_EVALUATE, 0.0)
     try:
         res = evaluate(
             env,
@@ -363,8 +379,11 @@ def run_table(
     keep_dir: Path | None = None,
     store: RowStore | None = None,
     tag: str = "",
+    seed_ids: list[int] | None = None,
+    on_row: Callable[[RowReport], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Every row of one table for ``seeds`` seeds; returns the result rows (see COLUMNS).
+    """Every row of one table for ``seeds`` seeds (0..seeds-1, or ``seed_ids``); returns the result
+    rows (see COLUMNS). ``on_row`` hears of every finished (row, seed) with its phase seconds.
 
     ``on_update`` gets the rows so far after every finished run (rows not run yet have ``seeds`` 0),
     so a run that is stopped early still leaves its figures behind. With a ``store`` every (row, seed)
@@ -380,7 +399,7 @@ def run_table(
     latent = sorted((r for r in rows if not r.semantic), key=lambda r: (r.input != "perceived", -(r.m or 0)))
     order = [base_row, *latent]
     with _workdir(work_dir) as work:
-        for seed in range(seeds):
+        for seed in seed_ids if seed_ids is not None else range(seeds):
             explore_s, explore_file = 0.0, None
             for row in order:
                 cfg = row_config(row, seed, quick, extra)
@@ -404,6 +423,8 @@ def run_table(
                         final[FINAL_WALL_S] += explore_s  # the exploration it reused
                     if rec is not None:
                         rec.finish(final)
+                if on_row is not None:
+                    on_row(RowReport(row, seed, dict(final), dict(timer.seconds), run_dir, None))
                 per[row].append(final)
                 if bar is not None:
                     bar.update(1)
@@ -422,9 +443,11 @@ def run_table(
                         own_cfg = row_config(other, seed, quick, extra)
                         with _stored(store, other, own_cfg, quick, base=rec, tag=tag) as orec:
                             own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
+                            otimer = _PhaseTimer(bar, f"table {table} seed {seed} {other.label}")
                             res, own = _evaluate_semantic(
-                                other, cfg, run_dir, timer, orec.sink if orec is not None else None, own_dir
+                                other, cfg, run_dir, otimer, orec.sink if orec is not None else None, own_dir
                             )
+                            otimer.progress("done", 1.0)
                             if keep_dir is not None and seed == 0 and other.input != "gt":
                                 _keep_reconstructions(own_dir, keep_dir, table, other, tag)
                             res[FINAL_WALL_S] = shared + own
@@ -436,6 +459,8 @@ def run_table(
                             res["renders"] = final["renders"] if other.input != "gt" else 0
                             if orec is not None:
                                 orec.finish(res)
+                        if on_row is not None:
+                            on_row(RowReport(other, seed, dict(res), dict(otimer.seconds), own_dir, row))
                         per[other].append(res)
                         if bar is not None:
                             bar.update(1)

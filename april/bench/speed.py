@@ -1,0 +1,289 @@
+"""`april bench speed`: one seed of Table 2 under the old recipe and the new, timed side by side.
+
+For each seed, Table 2's four rows run twice in this one process, first with the recipe ``v1`` (the
+results up to 2026-12-16, :mod:`april.recipes`) and then with the defaults, exactly as
+``april reproduce --table 2`` runs them (the s̄ policy trained once and shared by the gt and
+ω > 0 rows), except that every final evaluation uses the **validation** resets
+(:data:`april.splits.VALIDATION_SEED`), never the test ones. Then the ``quick`` preset's perceived
+run, and, with ``--table3``, Table 3's rows once under the new recipe.
+
+Keys (a contract, issue 20): ``rows.<row>.old_s`` / ``new_s`` (the row's wall seconds as the table
+reports them: a derived row's own fit and test plus the shared run), ``rows.<row>.phases``
+(``old`` / ``new``: seconds per phase — explore, fit_gp, fit_perception, rl, evaluate — that the
+row itself spent; a derived row's shared phases are its base row's), ``fit_perception_speedup``
+(all auto-encoder fits of a seed, old / new), ``seed_speedup`` (the seed's wall time, old / new),
+``quality`` (per recipe and row, per seed: avg_len, success, and for rows with semantic dims the
+perceived gripper and goal error in cm on frames along the oracle's paths of the validation resets),
+``seed_s`` (per recipe, per seed), ``quick_preset`` and ``table3_new_s``.
+
+With ``--device cuda`` (or ``auto`` on a machine with a GPU) both recipes train there and the results
+go to ``results/speed_cuda.*``; ``--quick`` is a smoke run of this benchmark (``speed_quick.*``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from april.metrics import (
+    FINAL_LEN,
+    FINAL_SUCCESS,
+    FINAL_WALL_S,
+    PHASE_EVALUATE,
+    PHASE_EXPLORE,
+    PHASE_FIT_GP,
+    PHASE_FIT_PERCEPTION,
+    PHASE_IMAGINE,
+    PHASE_RELABEL,
+    PHASE_UPDATE,
+)
+from april.results import markdown_table, write_results
+from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
+
+log = logging.getLogger(__name__)
+RECIPES = ("v1", "default")  # old, new
+PHASES = ("explore", "fit_gp", "fit_perception", "rl", "evaluate")
+_RL = (PHASE_IMAGINE, PHASE_RELABEL, PHASE_UPDATE)
+TARGETS = {"fit_perception_speedup": 4.0, "seed_speedup": 3.0, "table2_seed_s": 300.0, "table3_seed_s": 420.0}
+QUICK_TARGET_S, QUICK_TARGET_SUCCESS = 90.0, 0.9
+ORACLE_EPISODES = 30  # validation resets whose oracle frames measure the perceived error
+
+
+def row_key(row: Any) -> str:
+    """``gt``, ``perceived_n6_m6_w1.0``, ...: a results key per Table 2 row."""
+    return row.input if row.n is None else f"{row.input}_n{row.n}_m{row.m}_w{row.omega}".replace("+", "_")
+
+
+def phase_seconds(seconds: dict[str, float]) -> dict[str, float]:
+    """A _PhaseTimer's seconds grouped into the bench's phases (imagine + relabel + update = rl)."""
+    return {
+        "explore": seconds.get(PHASE_EXPLORE, 0.0),
+        "fit_gp": seconds.get(PHASE_FIT_GP, 0.0),
+        "fit_perception": seconds.get(PHASE_FIT_PERCEPTION, 0.0),
+        "rl": sum(seconds.get(p, 0.0) for p in _RL),
+        "evaluate": seconds.get(PHASE_EVALUATE, 0.0),
+    }
+
+
+def recipe_overrides(name: str, quick: bool, device: str) -> dict[str, Any]:
+    """A recipe as reproduce overrides, on the validation resets; under ``quick`` the smoke budget's
+    own sizes win over the recipe's."""
+    from april.recipes import recipe
+    from april.reproduce import QUICK
+
+    extra = {k: v for k, v in recipe(name).items() if not (quick and k in QUICK)}
+    extra.update({"budget.eval_seed": VALIDATION_SEED, "device": device})
+    if not quick:
+        extra["budget.eval_episodes"] = VALIDATION_EPISODES
+    return extra
+
+
+def perceived_error_cm(run_dir: Path, frames: np.ndarray, states: np.ndarray) -> dict[str, float] | None:
+    """Mean gripper and goal error (cm, over axes and frames) of the run folder's auto-encoder."""
+    from april.perception import ARTIFACT_MODEL, PerceptionModel
+
+    path = run_dir / ARTIFACT_MODEL
+    if not path.exists():
+        return None
+    model = PerceptionModel.load(path)
+    if model.m < 6:
+        return None
+    err = np.abs(model.encode(frames)[:, :6] - states[:, :6]).mean(axis=0) * 100
+    return {"grip_cm": float(err[:3].mean()), "goal_cm": float(err[3:].mean())}
+
+
+def table_seed(
+    table: int, seed: int, recipe_name: str, quick: bool, device: str, work: Path, oracle: tuple
+) -> dict[str, Any]:
+    """One seed of ``table`` under one recipe: wall seconds, and per row its seconds, phases, quality."""
+    from april.reproduce import run_table
+
+    rows: dict[str, Any] = {}
+
+    def on_row(rep: Any) -> None:
+        phases = phase_seconds(rep.phases)
+        q = {"avg_len": rep.final[FINAL_LEN], "success": rep.final[FINAL_SUCCESS]}
+        if rep.row.input != "gt":
+            q.update(perceived_error_cm(rep.run_dir, *oracle) or {})
+        rows[row_key(rep.row)] = {"wall_s": rep.final[FINAL_WALL_S], "phases": phases, "quality": q,
+                                  "base": None if rep.base is None else row_key(rep.base)}  # fmt: skip
+
+    t0 = time.perf_counter()
+    run_table(
+        table, 1, quick, extra=recipe_overrides(recipe_name, quick, device),
+        work_dir=work / f"t{table}-{recipe_name}-seed{seed}", seed_ids=[seed], on_row=on_row,
+    )  # fmt: skip
+    total = time.perf_counter() - t0
+    for r in rows.values():  # a derived row's shared phases are its base's
+        if r["base"] is not None:
+            base = rows[r["base"]]["phases"]
+            r["phases"] = {
+                p: r["phases"][p] if p in ("fit_perception", "evaluate") else base[p] for p in PHASES
+            }
+    return {"total_s": total, "rows": rows}
+
+
+def quick_preset_run(device: str, quick: bool, work: Path) -> dict[str, Any]:
+    """The ``quick`` preset's perceived reach run, evaluated on the validation resets."""
+    from april.config import load_config
+    from april.metrics import NullSink
+    from april.pipeline import run
+
+    over: dict[str, Any] = {"budget.eval_seed": VALIDATION_SEED, "device": device}
+    if quick:
+        over.update({"budget.iterations": 2, "perception.epochs": 1, "budget.eval_episodes": 5})
+    cfg = load_config(overrides=over, preset="quick")
+    t0 = time.perf_counter()
+    final = run(cfg, NullSink(), work / "quick-preset", resume=False)
+    return {"wall_s": time.perf_counter() - t0, "avg_len": final[FINAL_LEN], "success": final[FINAL_SUCCESS],
+            "eval_episodes": cfg.budget.eval_episodes}  # fmt: skip
+
+
+def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool = False) -> dict[str, Any]:
+    """Time both recipes on ``seeds`` seeds of Table 2; write results/speed{_cuda,_quick}.{json,md}."""
+    import torch
+
+    from april.bench.perception import oracle_frames
+    from april.config import EnvConfig
+    from april.pipeline import resolve_device
+
+    dev = resolve_device(device)
+    load = os.getloadavg()[0]
+    oracle = oracle_frames(EnvConfig(), 3 if quick else ORACLE_EPISODES, VALIDATION_SEED)
+    per: dict[str, list[dict[str, Any]]] = {r: [] for r in RECIPES}
+    with tempfile.TemporaryDirectory(prefix="april-bench-speed-") as tmp:
+        work = Path(tmp)
+        for seed in range(seeds):
+            for name in RECIPES:  # old and new in the same process, one after the other
+                typer.echo(f"table 2 seed {seed}, recipe {name} …", err=True)
+                per[name].append(table_seed(2, seed, name, quick, dev, work, oracle))
+        typer.echo("the quick preset …", err=True)
+        quick_run = quick_preset_run(dev, quick, work)
+        t3 = None
+        if table3:
+            typer.echo("table 3 seed 0, new recipe …", err=True)
+            t3 = table_seed(3, 0, "default", quick, dev, work, oracle)
+    data = summarise(per, quick_run, t3)
+    data.update(device=dev, seeds=seeds, quick=quick, load_avg_1m=load, threads=torch.get_num_threads(),
+                validation_seed=VALIDATION_SEED)  # fmt: skip
+    name = "speed" + ("_cuda" if dev == "cuda" else "") + ("_quick" if quick else "")
+    write_results(name, data, report(data), title="Speed: old and new recipe, side by side")
+    typer.echo(report(data))
+    return data
+
+
+def _mean(xs: list[float]) -> float:
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+def summarise(per: dict[str, list[dict[str, Any]]], quick_run: dict[str, Any], t3: dict | None) -> dict:
+    """The contract keys from the per-seed measurements (module doc)."""
+    old, new = RECIPES
+    keys = list(per[new][0]["rows"])
+    rows = {}
+    for k in keys:
+        rows[k] = {
+            "old_s": _mean([s["rows"][k]["wall_s"] for s in per[old]]),
+            "new_s": _mean([s["rows"][k]["wall_s"] for s in per[new]]),
+            "phases": {
+                r: {p: _mean([s["rows"][k]["phases"][p] for s in per[r]]) for p in PHASES} for r in RECIPES
+            },
+        }
+        rows[k]["speedup"] = rows[k]["old_s"] / max(rows[k]["new_s"], 1e-9)
+
+    def fit_s(r: str) -> float:
+        return _mean([sum(row["phases"]["fit_perception"] for row in s["rows"].values()) for s in per[r]])
+
+    seed_s = {r: [s["total_s"] for s in per[r]] for r in RECIPES}
+    quality = {
+        r: {k: {q: [s["rows"][k]["quality"].get(q, float("nan")) for s in per[r]]
+                for q in ("avg_len", "success", "grip_cm", "goal_cm")} for k in keys}
+        for r in RECIPES
+    }  # fmt: skip
+    return {
+        "rows": rows,
+        "fit_perception_s": {r: fit_s(r) for r in RECIPES},
+        "fit_perception_speedup": fit_s(old) / max(fit_s(new), 1e-9),
+        "seed_s": seed_s,
+        "seed_speedup": _mean(seed_s[old]) / max(_mean(seed_s[new]), 1e-9),
+        "quality": quality,
+        "quick_preset": quick_run,
+        "table3_new_s": None if t3 is None else t3["total_s"],
+        "table3_new": t3,
+        "targets": TARGETS,
+    }
+
+
+def _spread(xs: list[float]) -> str:
+    xs = [x for x in xs if x == x]
+    if not xs:
+        return "–"
+    return f"{np.mean(xs):.2f}" if len(xs) == 1 else f"{np.mean(xs):.2f} [{min(xs):.2f}, {max(xs):.2f}]"
+
+
+def report(d: dict[str, Any]) -> str:
+    """The markdown body: per-row times, phases, quality, and each target with its gap."""
+    old, new = RECIPES
+    time_rows = [
+        {"row": k, "old s": r["old_s"], "new s": r["new_s"], "speedup": r["speedup"],
+         **{f"new {p}": r["phases"][new][p] for p in PHASES}}
+        for k, r in d["rows"].items()
+    ]  # fmt: skip
+    qual_rows = [
+        {"row": k, "recipe": rec, **{q: _spread(d["quality"][rec][k][q]) for q in ("avg_len", "success", "grip_cm", "goal_cm")}}
+        for k in d["rows"] for rec in RECIPES
+    ]  # fmt: skip
+    seed_new = _mean(d["seed_s"][new])
+    qp = d["quick_preset"]
+
+    def line(ok: bool, text: str) -> str:
+        return f"- [{'x' if ok else ' '}] {text}"
+
+    lines = [
+        line(d["fit_perception_speedup"] >= TARGETS["fit_perception_speedup"],
+             f"fit_perception_speedup {d['fit_perception_speedup']:.2f}× ≥ 4× "
+             f"({d['fit_perception_s'][old]:.0f} s → {d['fit_perception_s'][new]:.0f} s per seed)"),
+        line(d["seed_speedup"] >= TARGETS["seed_speedup"],
+             f"seed_speedup {d['seed_speedup']:.2f}× ≥ 3× ({_mean(d['seed_s'][old]):.0f} s → {seed_new:.0f} s)"),
+        line(seed_new <= TARGETS["table2_seed_s"],
+             f"Table 2 seed {seed_new / 60:.1f} min ≤ 5 min (gap {(seed_new - TARGETS['table2_seed_s']) / 60:+.1f} min)"),
+        line(qp["wall_s"] <= QUICK_TARGET_S and qp["success"] >= QUICK_TARGET_SUCCESS,
+             f"quick preset {qp['wall_s']:.0f} s ≤ 90 s, success {qp['success']:.0%} ≥ 90% "
+             f"(avg_len {qp['avg_len']:.2f} on {qp['eval_episodes']} validation resets)"),
+    ]  # fmt: skip
+    if d["table3_new_s"] is not None:
+        t3 = d["table3_new_s"]
+        lines.append(
+            line(t3 <= TARGETS["table3_seed_s"], f"Table 3 seed {t3 / 60:.1f} min ≤ 7 min (new recipe)")
+        )
+    else:
+        lines.append("- [ ] Table 3 seed ≤ 7 min: not measured in this run (`--table3`)")
+    return "\n".join(
+        [
+            f"Table 2, {d['seeds']} seed(s), each row under the old recipe (`--preset v1`) and the new "
+            f"(the defaults) in the same process on `{d['device']}`; final evaluations on the "
+            f"{VALIDATION_EPISODES} validation resets from {d['validation_seed']}. 1-minute load average at "
+            f"the start: {d['load_avg_1m']:.1f}{' — QUICK smoke budget, not a result' if d['quick'] else ''}.",
+            "",
+            "## Seconds per row (mean over seeds) and the new recipe's phases",
+            "",
+            markdown_table(time_rows),
+            "## Quality on the validation resets (mean [min, max] over seeds)",
+            "",
+            "avg_len and success of the final evaluation; grip_cm / goal_cm: the perceived gripper and goal "
+            f"error along the oracle's paths of {ORACLE_EPISODES} validation resets (rows with six semantic dims).",
+            "",
+            markdown_table(qual_rows),
+            "## Targets",
+            "",
+            *lines,
+            "",
+        ]
+    )

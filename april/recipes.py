@@ -1,0 +1,49 @@
+"""Named recipes (``--preset NAME``): dotted overrides laid under a config's own.
+
+A recipe is a base, not a config: ``load_config(preset="quick", overrides=[...])`` applies the recipe,
+then the file, then ``--set``, and validates once. Three are named here, for the CLI
+(``april train --preset quick``), the API (``preset`` beside ``config`` in ``POST /api/runs``) and the
+benchmarks:
+
+- ``default``: the defaults themselves (no overrides): the recipe every results file since issue 20 uses.
+- ``v1``: the recipe the results up to 2026-12-16 were made with (issue 20's "old recipe"): the
+  auto-encoder fitted for 30 epochs. ``april bench speed`` times it beside ``default`` in the same run.
+- ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
+  (the quick preset of issue 20; ``april bench speed`` measures it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+V1: dict[str, Any] = {
+    "perception.epochs": 30,
+}
+
+QUICK: dict[str, Any] = {
+    "name": "quick",
+    "input": "perceived",
+    "explore.perception_episodes": 5,
+    "explore.goal_resamples": 2,
+    "perception.epochs": 6,
+    "budget.iterations": 15,
+    "budget.imagined_per_iter": 128,
+    "budget.updates_per_iter": 30,
+    "budget.eval_episodes": 30,
+    "budget.eval_every": 0,
+}
+
+RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK}
+
+DESCRIPTIONS: dict[str, str] = {
+    "default": "The defaults: every results file since issue 20.",
+    "v1": "The recipe of the results up to 2026-12-16: 30-epoch auto-encoder fit.",
+    "quick": "A perceived reach run in about a minute here, smaller but still learning.",
+}
+
+
+def recipe(name: str) -> dict[str, Any]:
+    """The dotted overrides of recipe ``name`` (a copy); a ValueError naming the known ones otherwise."""
+    if name not in RECIPES:
+        raise ValueError(f"preset {name!r}: unknown; use one of {', '.join(RECIPES)}")
+    return dict(RECIPES[name])
