@@ -25,6 +25,8 @@ from pydantic import (
     model_validator,
 )
 
+from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED
+
 
 class Section(BaseModel):
     """Base of every config section: frozen, no unknown keys, no NaN or infinity (JSON has neither)."""
@@ -59,9 +61,8 @@ class CameraConfig(Section):
         max_length=3,
         description="Further views: this camera turned to each of these azimuths (degrees), same distance, "
         "elevation and look-at point. o_t stacks the views' RGB images on the channel axis (3 channels "
-        "per view) and every view counts as a render. Empty: one view, the paper's. One view hides the "
-        "goal entirely at 12% of the test resets; [330] cut Table 3's first-frame goal error from 4.2 "
-        "to 1.2-1.5 cm and (6,6) from 10.79 to 7.23 steps over three seeds (docs/results.md, Table 3).",
+        "per view) and every view counts as a render. Empty: one view, the paper's. A second view shows "
+        "goals the first hides (the two-view variant: docs/results.md, appendix).",
     )
 
     @property
@@ -94,7 +95,7 @@ class ObstacleConfig(Section):
         description="Probability that a placement draw centres the box on the gripper→goal segment (at "
         "a uniform fraction `between_range` of it); otherwise uniform in the goal box. Draws too close "
         "to the start or goal are redrawn, coin included, and 'between' ones are refused more often, "
-        "so fewer boxes end between: 17% of the test resets at the defaults (`april bench envs`).",
+        "so fewer boxes end between than the probability says (`april bench envs`: `obstacle_between`).",
     )
     between_range: tuple[float, float] = Field(
         (0.35, 0.65), description="Range of the fraction along gripper→goal where a 'between' box sits."
@@ -131,8 +132,8 @@ class ExploreConfig(Section):
         "train the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an "
         "s̄-trained policy see only the first `episodes`; a latent-input policy sees them all with "
         "perception.latent_replay_all. They count as simulator episodes and renders. "
-        "15: the arm's test paths leave the region 15 random walks cover, and the perceived gripper "
-        "stops following there; 15 more lifted Table 3 (6,6) from 13.4 to 10.2 steps (docs/results.md).",
+        "15: the arm's paths leave the region 15 random walks cover, and the perceived gripper stops "
+        "following there (docs/results.md, appendix).",
     )
     goal_resamples: int = Field(
         4,
@@ -245,8 +246,9 @@ class A2CConfig(Section):
         True,
         description="Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with "
         "replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay "
-        "data pushes μ away from every worse-than-expected old action, without bound, and the policy "
-        "collapses after it first succeeds (results/gt_agent.md, ablation `signed_advantage`).",
+        "data pushes μ away from every worse-than-expected old action, without bound; under the "
+        "clamped version's hyper-parameters it collapsed after it first succeeded. The fair comparison "
+        "(both tuned on validation): `april bench agent --signed-tuning` (results/gt_agent.md).",
     )
 
 
@@ -374,7 +376,7 @@ class PerceptionConfig(Section):
         "six semantic ones (gt+perceived: the whole latent) hold the encoding of the episode's first "
         "frame at every step, in simulator, imagined and test episodes alike. The GP cannot move "
         "them, so imagined episodes always held them; moving in the simulator only, they misled the "
-        "policy (n=8, m=6, seed 0: 19.93 → 13.40 steps; docs/results.md).",
+        "policy (docs/results.md, appendix).",
     )
 
     @field_validator("m")
@@ -387,7 +389,7 @@ class PerceptionConfig(Section):
 
 
 class BudgetConfig(Section):
-    """How much of everything a run may use."""
+    """How much of everything a run may use, and which resets evaluate it (`april.splits`)."""
 
     iterations: int = Field(
         40, ge=0, le=100_000, description="Outer RL iterations (imagine → relabel → update)."
@@ -411,18 +413,38 @@ class BudgetConfig(Section):
     updates_per_iter: int = Field(
         40, ge=0, le=100_000, description="Gradient updates per iteration (40 × 40 = 1,600 in a default run)."
     )
-    eval_episodes: int = Field(100, ge=1, le=10_000, description="Fixed, seeded test episodes.")
-    eval_seed: int = Field(10_000, ge=0, description="Seed of the first test episode.")
+    eval_episodes: int = Field(
+        TEST_EPISODES, ge=1, le=10_000, description="Fixed, seeded test episodes (the final evaluation)."
+    )
+    eval_seed: int = Field(
+        TEST_SEED,
+        ge=0,
+        le=TRAIN_SEED_BASE - 1,
+        description="Reset seed of the first test episode: the test split (`april.splits`), used by the "
+        "final evaluation only; the range must end below the training resets (1,000,000 up). Set it to "
+        "the validation range (50000) to tune on validation.",
+    )
     eval_deterministic: bool = Field(True, description="Test with the policy mean (not samples).")
     checkpoint_every: int = Field(10, ge=1, le=100_000, description="Iterations between checkpoints.")
     eval_every: int = Field(
-        10, ge=0, le=100_000, description="Iterations between monitoring evaluations (0: final only)."
+        10,
+        ge=0,
+        le=100_000,
+        description="Iterations between monitoring evaluations (0: final only). They act on the run's "
+        "test-time input (a perceived run: render → encode → act) on the validation resets.",
     )
     eval_every_episodes: int = Field(
         20,
         ge=1,
         le=10_000,
-        description="Test episodes (the first of the fixed set) per monitoring evaluation.",
+        description="Episodes per monitoring evaluation, from `monitor_seed` on (validation resets).",
+    )
+    monitor_seed: int = Field(
+        VALIDATION_SEED,
+        ge=0,
+        le=TRAIN_SEED_BASE - 1,
+        description="Reset seed of the first monitoring-evaluation episode: the validation split "
+        "(`april.splits`), never the test one.",
     )
     record_frames: int = Field(
         2,
@@ -430,6 +452,21 @@ class BudgetConfig(Section):
         le=10_000,
         description="Final-evaluation episodes whose RGB frames are kept in their records.",
     )
+
+    @model_validator(mode="after")
+    def _eval_below_training(self) -> BudgetConfig:
+        for field, first, count in (
+            ("eval_seed", self.eval_seed, self.eval_episodes),
+            ("monitor_seed", self.monitor_seed, self.eval_every_episodes),
+        ):
+            if first + count > TRAIN_SEED_BASE:
+                raise _field_error(
+                    (field,),
+                    f"evaluation resets {first}..{first + count - 1} reach the training resets "
+                    f"({TRAIN_SEED_BASE} up): start them lower",
+                    first,
+                )
+        return self
 
 
 class RunConfig(Section):

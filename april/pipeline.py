@@ -12,7 +12,8 @@ Read top to bottom; the phases are the names the dashboard shows (``april.metric
      plus ``budget.sim_per_iter`` simulator episodes while ``budget.max_sim_episodes`` allows;
    - **relabel**  ``her.k`` HER copies of every new episode; all of them go into Ω;
    - **update**   ``budget.updates_per_iter`` A2C steps on batches from Ω (eq. 2-5, value warm-up);
-   - a monitoring evaluation every ``budget.eval_every`` iterations; a checkpoint every
+   - a monitoring evaluation every ``budget.eval_every`` iterations (:func:`monitor`: the
+     validation resets, on the run's test-time input); a checkpoint every
      ``budget.checkpoint_every`` (``policy.pt`` in the run folder).
 5. **evaluate**        the fixed test set (``budget.eval_episodes``) for the policy and the oracle.
 
@@ -78,6 +79,7 @@ from april.metrics import (
     Sink,
 )
 from april.replay import ReplayBuffer, her_relabel
+from april.splits import TRAIN_SEED_BASE
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +87,7 @@ CHECKPOINT = "policy.pt"
 EXPLORE_DATA = "explore.npz"
 GP_FILE = "gp.pt"
 FINAL = "final.json"
-EXPLORE_SEED_BASE = 1_000_000  # reset seeds of training episodes stay clear of the test seeds
+EXPLORE_SEED_BASE = TRAIN_SEED_BASE  # training resets (april.splits): clear of validation and test
 # share of the whole run's progress bar per phase (the loop takes the rest)
 _SHARE = {PHASE_EXPLORE: 0.05, PHASE_FIT_GP: 0.05, PHASE_FIT_PERCEPTION: 0.0, PHASE_EVALUATE: 0.05}
 _LOOP_SHARE = 1.0 - sum(_SHARE.values())
@@ -205,15 +207,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
         update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
-            quick = evaluate(
-                env,
-                agent.policy(deterministic=cfg.budget.eval_deterministic),
-                cfg.budget.eval_every_episodes,
-                cfg.budget.eval_seed,
-                observe,
-            )
-            sink.metric(EVAL_LEN, quick.avg_len, step)
-            sink.metric(EVAL_SUCCESS, quick.success_rate, step)
+            monitor(env, agent, cfg, test_observe, sink, step)
         if step % cfg.budget.checkpoint_every == 0 or step == iters:
             save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
 
@@ -242,6 +236,23 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     env.close()
     wall = wall_before + time.perf_counter() - t0
     return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
+
+
+def monitor(env: Any, agent: A2C, cfg: RunConfig, observe: Observe, sink: Sink, step: int) -> Any:
+    """A monitoring evaluation (``budget.eval_every``): ``budget.eval_every_episodes`` episodes from
+    ``budget.monitor_seed`` (the validation resets, never the test ones), acting on ``observe``, the
+    run's test-time input (a perceived run: render → encode → act), so the ``eval/*`` curve shows
+    what the final test measures. Reports ``eval/avg_len`` and ``eval/success`` at ``step``."""
+    result = evaluate(
+        env,
+        agent.policy(deterministic=cfg.budget.eval_deterministic),
+        cfg.budget.eval_every_episodes,
+        cfg.budget.monitor_seed,
+        observe,
+    )
+    sink.metric(EVAL_LEN, result.avg_len, step)
+    sink.metric(EVAL_SUCCESS, result.success_rate, step)
+    return result
 
 
 def sim_phase(

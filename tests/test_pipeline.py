@@ -146,3 +146,58 @@ def test_simulator_episodes_respect_the_cap_and_no_gp_skips_the_model(tmp_path: 
     assert "gp.pt" not in sink.artifacts and not (tmp_path / "gp.pt").exists()
     assert not [k for k, _, _ in sink.metrics if k == M.RL_IMAGINED_LEN]
     assert len([k for k, _, _ in sink.metrics if k == M.RL_SIM_LEN]) == 2
+
+
+
+class KeepsStepOnePolicy(MemorySink):
+    """Copies the run's step-1 checkpoint aside when the first report of step 2 arrives."""
+
+    def __init__(self, run_dir: Path) -> None:
+        super().__init__()
+        self.run_dir, self.kept = run_dir, run_dir / "step1.pt"
+
+    def metric(self, key: str, value: float, step: int) -> None:
+        if step == 2 and not self.kept.exists():
+            self.kept.write_bytes((self.run_dir / CHECKPOINT).read_bytes())
+        super().metric(key, value, step)
+
+
+def test_monitoring_of_a_perceived_run_renders_encodes_and_acts_on_validation(tmp_path: Path) -> None:
+    """The eval/* curve of a perceived run is what its test measures: the encoder's output on the
+    validation resets. Re-evaluating the step-1 policy with the run's encoder reproduces the
+    monitored figure; on s̄ (what the curve used to act on) or on the test resets it reads otherwise."""
+    from april.envs import make
+    from april.evaluate import evaluate, observe_gt
+    from april.perception import ARTIFACT_MODEL, PerceptionModel
+    from april.splits import VALIDATION_SEED
+    from april.variants import PerceivedObserver
+
+    episodes = 8
+    budget = {"updates_per_iter": 30, "eval_every": 1, "eval_every_episodes": episodes, "checkpoint_every": 1}
+    cfg = load_config(
+        None,
+        {
+            **TINY,
+            "input": "perceived",
+            "budget": {**TINY["budget"], **budget},
+            "a2c": {"warmup_iters": 0},  # the policy moves from the first update
+            "env": {"distance_threshold": 0.1},  # a 10 cm radius: a few successes to tell inputs apart
+            "explore": {"episodes": 2, "perception_episodes": 1, "goal_resamples": 1},
+            "perception": {"epochs": 1, "channels": [8, 8, 8, 8], "hidden": 32},
+        },
+    )
+    sink = KeepsStepOnePolicy(tmp_path)
+    run(cfg, sink, tmp_path)
+    monitored = [(v, s) for k, v, s in sink.metrics if k == M.EVAL_LEN]
+    assert [s for _, s in monitored] == [1, 2]  # the monitoring point at 1, the final test at 2
+    policy = load_policy(sink.kept).policy(deterministic=True)
+    observer = PerceivedObserver(PerceptionModel.load(tmp_path / ARTIFACT_MODEL), with_gt=False)
+    env = make(cfg.env, render=True)
+    try:
+        perceived = evaluate(env, policy, episodes, VALIDATION_SEED, observer).avg_len
+        on_gt = evaluate(env, policy, episodes, VALIDATION_SEED, observe_gt).avg_len
+        on_test = evaluate(env, policy, episodes, cfg.budget.eval_seed, observer).avg_len
+    finally:
+        env.close()
+    assert monitored[0][0] == perceived
+    assert on_gt != perceived and on_test != perceived  # the test tells the observers and resets apart
