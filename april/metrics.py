@@ -27,6 +27,7 @@ PHASE_IMAGINE = "imagine"
 PHASE_RELABEL = "relabel"
 PHASE_UPDATE = "update"
 PHASE_EVALUATE = "evaluate"
+PHASE_DONE = "done"  # the run's last report: fraction 1, the final message
 PHASES = (
     PHASE_EXPLORE,
     PHASE_FIT_GP,
@@ -36,6 +37,95 @@ PHASES = (
     PHASE_UPDATE,
     PHASE_EVALUATE,
 )
+
+# --- the run's progress: one mapping (phase, fraction of that phase) → fraction of the run --------
+# Shares are the measured cost of each phase (issue 22: a perceived run spends about a quarter of its
+# time exploring — rendering — and a third fitting the auto-encoder; a gt run is mostly its loop).
+# ``PHASE_LOOP`` is the RL loop: imagine, relabel and update (and any fine-tune inside it) share it.
+PHASE_LOOP = "loop"
+LOOP_PHASES = frozenset({PHASE_IMAGINE, PHASE_RELABEL, PHASE_UPDATE})
+Shares = tuple[tuple[str, float], ...]  # the phases in the order the run visits them, with their share
+SHARES_PERCEIVED: Shares = (
+    (PHASE_EXPLORE, 0.25), (PHASE_FIT_GP, 0.02), (PHASE_FIT_PERCEPTION, 0.35), (PHASE_LOOP, 0.30),
+    (PHASE_EVALUATE, 0.08),
+)  # fmt: skip
+SHARES_GT: Shares = (
+    (PHASE_EXPLORE, 0.05), (PHASE_FIT_GP, 0.05), (PHASE_FIT_PERCEPTION, 0.0), (PHASE_LOOP, 0.85),
+    (PHASE_EVALUATE, 0.05),
+)  # fmt: skip
+# april.variants.run_latent fits the auto-encoder before the GP
+SHARES_LATENT: Shares = (
+    (PHASE_EXPLORE, 0.25), (PHASE_FIT_PERCEPTION, 0.35), (PHASE_FIT_GP, 0.02), (PHASE_LOOP, 0.30),
+    (PHASE_EVALUATE, 0.08),
+)  # fmt: skip
+
+
+def run_fraction(shares: Shares, phase: str, fraction: float) -> float:
+    """The run's fraction done when ``phase`` is ``fraction`` (0-1) done: the shares of the phases
+    before it plus its own share times ``fraction``. ``done`` is 1; an unknown phase adds nothing."""
+    if phase == PHASE_DONE:
+        return 1.0
+    key = PHASE_LOOP if phase in LOOP_PHASES else phase
+    f = min(max(float(fraction), 0.0), 1.0) if fraction == fraction else 0.0  # NaN → 0
+    before = 0.0
+    for name, share in shares:
+        if name == key:
+            return min(before + share * f, 1.0)
+        before += share
+    return min(before, 1.0) if key == PHASE_EVALUATE else 0.0
+
+
+@dataclass
+class _Track:
+    shares: Shares
+    floor: float = 0.0
+
+
+def begin_progress(sink: Sink, shares: Shares, message: str = "") -> None:
+    """A run's first report (explore, 0): remember its phase shares and start its floor at 0."""
+    track = _Track(shares)
+    try:
+        sink._april_progress = track  # type: ignore[attr-defined]
+    except AttributeError:  # a sink with __slots__: mapped, not clamped
+        pass
+    sink.progress(PHASE_EXPLORE, 0.0, message)
+
+
+def report_progress(sink: Sink, phase: str, fraction: float, message: str = "") -> None:
+    """Report ``phase`` as ``fraction`` (0-1) done, as the run's fraction (:func:`run_fraction`),
+    never below what this sink was last told for the run: the bar only moves forward (a fine-tune
+    of the auto-encoder inside the loop, or a resumed phase, holds it where it is)."""
+    track = getattr(sink, "_april_progress", None)
+    if not isinstance(track, _Track):
+        track = _Track(SHARES_PERCEIVED)  # a phase run on its own (a benchmark): never clamped before
+        try:
+            sink._april_progress = track  # type: ignore[attr-defined]
+        except AttributeError:
+            pass
+    f = max(run_fraction(track.shares, phase, fraction), track.floor)
+    track.floor = f
+    sink.progress(phase, f, message)
+
+
+def eta_seconds(elapsed_s: float, fraction: float) -> float | None:
+    """Seconds left if the rest goes at the pace so far (elapsed × (1 − f) / f); None before 1%."""
+    if not (fraction == fraction) or fraction < 0.01 or elapsed_s < 0:
+        return None
+    return max(elapsed_s * (1.0 - min(fraction, 1.0)) / fraction, 0.0)
+
+
+def fmt_duration(seconds: float | None) -> str:
+    """Seconds → "42 s", "3 m 05 s", "2 h 04 m" (the dashboard's format); "–" when unknown."""
+    if seconds is None or not (seconds == seconds) or seconds < 0 or seconds == float("inf"):
+        return "–"
+    s = int(round(seconds))
+    if s < 60:
+        return f"{s} s"
+    m = s // 60
+    if m < 60:
+        return f"{m} m {s % 60:02d} s"
+    return f"{m // 60} h {m % 60:02d} m"
+
 
 # --- metric keys ------------------------------------------------------------------------------
 # GP dynamics
@@ -201,24 +291,38 @@ class FileSink(NullSink):
 
 
 class ConsoleSink(NullSink):
-    """A tqdm progress bar over the run, with the phase and the latest key metrics."""
+    """A tqdm progress bar over the run, with the phase, the time left and the latest key metrics.
+
+    The bar only moves forward (a lower fraction than the last keeps it where it is); the time left
+    is elapsed × (1 − f) / f (:func:`eta_seconds`); the last report (``done``) reads "done"."""
 
     SHOWN = (EVAL_LEN, EVAL_SUCCESS, RL_IMAGINED_LEN, RL_LOSS_VALUE, PERC_LOSS)
+    FORMAT = "{desc}{percentage:3.0f}%|{bar}| {elapsed}{postfix}"
 
     def __init__(self, desc: str = "april") -> None:
         from tqdm.auto import tqdm
 
-        self._bar = tqdm(total=1000, desc=desc, unit="‰", dynamic_ncols=True)
+        self._bar = tqdm(total=1000, desc=desc, unit="‰", dynamic_ncols=True, bar_format=self.FORMAT)
         self._latest: dict[str, float] = {}
+        self._t0 = time.monotonic()
+        self.fraction = 0.0
+        self.left = ""
 
     def metric(self, key: str, value: float, step: int) -> None:
         if key in self.SHOWN:
             self._latest[key.split("/")[-1]] = float(value)
 
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
-        done = int(round(1000 * min(max(fraction, 0.0), 1.0)))
+        f = min(max(float(fraction), 0.0), 1.0) if fraction == fraction else 0.0
+        self.fraction = max(self.fraction, f)
+        done = int(round(1000 * self.fraction))
+        if phase == PHASE_DONE:
+            self.left = "done"
+        else:
+            self.left = f"{fmt_duration(eta_seconds(time.monotonic() - self._t0, self.fraction))} left"
         self._bar.set_description(f"{phase:>14}")
-        self._bar.set_postfix({k: f"{v:.3g}" for k, v in self._latest.items()}, refresh=False)
+        shown = ", ".join([self.left, *(f"{k}={v:.3g}" for k, v in self._latest.items())])
+        self._bar.set_postfix_str(shown, refresh=False)
         self._bar.update(max(done - self._bar.n, 0))
 
     def close(self) -> None:

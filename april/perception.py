@@ -50,6 +50,7 @@ from april.metrics import (
     SEMANTIC_NAMES,
     NullSink,
     Sink,
+    report_progress,
 )
 
 log = logging.getLogger(__name__)
@@ -451,8 +452,8 @@ def train_perception(
         sink.metric(PERC_LOSS_RECON, l_r_ep, step_offset + epoch)
         sink.metric(PERC_LOSS_COND, l_c_ep, step_offset + epoch)
         frac = (epoch + 1) / n_epochs
-        sink.progress(
-            PHASE_FIT_PERCEPTION, frac, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}"
+        report_progress(  # the run's fraction: this fit's share of it (a fine-tune's is held)
+            sink, PHASE_FIT_PERCEPTION, frac, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}"
         )
         if progress is not None:
             progress(frac)

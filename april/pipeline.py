@@ -55,6 +55,7 @@ from april.metrics import (
     GP_FIT_S,
     GP_NLL,
     IMAGINED_STEPS,
+    PHASE_DONE,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
     PHASE_FIT_GP,
@@ -72,11 +73,15 @@ from april.metrics import (
     RL_LOSS_POLICY,
     RL_LOSS_VALUE,
     RL_SIM_LEN,
+    SHARES_GT,
+    SHARES_PERCEIVED,
     SIM_EPISODES,
     SIM_RENDERS,
     SIM_STEPS,
     EpisodeRecord,
     Sink,
+    begin_progress,
+    report_progress,
 )
 from april.replay import ReplayBuffer, her_relabel
 from april.splits import TRAIN_SEED_BASE
@@ -88,9 +93,6 @@ EXPLORE_DATA = "explore.npz"
 GP_FILE = "gp.pt"
 FINAL = "final.json"
 EXPLORE_SEED_BASE = TRAIN_SEED_BASE  # training resets (april.splits): clear of validation and test
-# share of the whole run's progress bar per phase (the loop takes the rest)
-_SHARE = {PHASE_EXPLORE: 0.05, PHASE_FIT_GP: 0.05, PHASE_FIT_PERCEPTION: 0.0, PHASE_EVALUATE: 0.05}
-_LOOP_SHARE = 1.0 - sum(_SHARE.values())
 _UPDATE_LOG = {
     "loss": RL_LOSS,
     "loss_value": RL_LOSS_VALUE,
@@ -126,7 +128,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     counts = {"sim_episodes": 0, "sim_steps": 0, "imagined_steps": 0, "renders": 0}
 
     # --- 1. explore: random-policy simulator episodes (paper §4.1) -------------------------------
-    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore_total} random episodes")
+    # the progress bar: each phase's share of the run is its measured cost (april.metrics.SHARES_*)
+    begin_progress(sink, SHARES_GT if cfg.input == RLInput.gt else SHARES_PERCEIVED,
+                   f"{cfg.explore_total} random episodes")  # fmt: skip
     if ckpt and (run_dir / EXPLORE_DATA).exists():
         ds = Dataset.load(run_dir / EXPLORE_DATA)
     else:
@@ -134,7 +138,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             cfg.env.model_copy(update={"render": cfg.input != RLInput.gt}),
             cfg.explore_total,
             seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
-            progress=lambda f: sink.progress(PHASE_EXPLORE, _SHARE[PHASE_EXPLORE] * f),
+            progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
             **(explore_options(cfg.explore) if cfg.input != RLInput.gt else {}),  # gt: no images
         )
         ds.save(run_dir / EXPLORE_DATA)
@@ -143,15 +147,13 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     counts.update(sim_episodes=ds.n_episodes, sim_steps=len(ds), renders=ds.renders)
 
     # --- 2. fit_gp: D̂ on the exploration transitions (eq. 6-8) ---------------------------------
-    at = _SHARE[PHASE_EXPLORE]
-    sink.progress(
-        PHASE_FIT_GP, at, f"GP on {len(rl_ds)} transitions" if cfg.use_gp else "skipped (use_gp=false)"
+    report_progress(
+        sink, PHASE_FIT_GP, 0.0, f"GP on {len(rl_ds)} transitions" if cfg.use_gp else "skipped (use_gp=false)"
     )
     model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None) if cfg.use_gp else None
 
     # --- 3. fit_perception: the auto-encoder (eq. 9-11); nothing to do for ground-truth input ---
-    at += _SHARE[PHASE_FIT_GP]
-    sink.progress(PHASE_FIT_PERCEPTION, at, "not needed for input=gt" if cfg.input == RLInput.gt else "")
+    report_progress(sink, PHASE_FIT_PERCEPTION, 0.0, "not needed for input=gt" if cfg.input == RLInput.gt else "")
     observe = test_observe = observe_gt
     perception = None
     if cfg.input != RLInput.gt:  # perceived, m = n: trained on s̄, tested on φ_enc(o_t) (april.variants)
@@ -178,13 +180,12 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         agent.net.set_normalizer(buffer_inputs(buffer, rng))
 
     # --- 4. the loop: imagine → relabel → update -------------------------------------------------
-    at += _SHARE[PHASE_FIT_PERCEPTION]
     iters = cfg.budget.iterations
     for it in range(start, iters):
-        frac = at + _LOOP_SHARE * it / max(iters, 1)
+        frac = it / max(iters, 1)  # of the loop
         step = it + 1
         # imagine: GP episodes with the current stochastic policy, plus any simulator episodes
-        sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
+        report_progress(sink, PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
         new: list[EpisodeBatch] = []
         if model_env is not None and cfg.budget.imagined_per_iter > 0:
             imagined = model_env.rollout(agent.policy(deterministic=False), cfg.budget.imagined_per_iter, rng)
@@ -200,11 +201,11 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             kept.add(recs)
             new.append(sim)
         # relabel: HER copies of every new episode; everything enters Ω
-        sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
+        report_progress(sink, PHASE_RELABEL, frac, f"iteration {step}/{iters}")
         for batch in new:
             add_with_her(buffer, batch, cfg, env, rng)
         # update: A2C steps on batches drawn uniformly over the stored steps
-        sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
+        report_progress(sink, PHASE_UPDATE, (it + 0.5) / max(iters, 1), f"iteration {step}/{iters}")
         update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
             monitor(env, agent, cfg, test_observe, sink, step)
@@ -213,12 +214,12 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
 
     # §3.2's fine-tuning: the policy never saw φ_enc, so the RL frames are used once, before the test
     if finetune and kept.frames:
-        sink.progress(PHASE_FIT_PERCEPTION, at + _LOOP_SHARE, f"fine-tune on {len(kept.frames)} RL episodes")
+        report_progress(sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune on {len(kept.frames)} RL episodes")
         perception = finetune_perception(cfg, perception, ds, kept, sink, run_dir, device, 1)
         test_observe = PerceivedObserver(perception, with_gt=False)
 
     # --- 5. evaluate: the fixed test set, the policy beside the scripted oracle -----------------
-    sink.progress(PHASE_EVALUATE, at + _LOOP_SHARE, f"{cfg.budget.eval_episodes} test episodes")
+    report_progress(sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
     test_env = make(cfg.env, render=cfg.input != RLInput.gt)
     result = evaluate(
         test_env,
@@ -346,7 +347,7 @@ def report_final(
     summary = {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), **(extra_json or {})}
     _write_json(run_dir / FINAL, summary)
     sink.artifact(FINAL, run_dir / FINAL)
-    sink.progress(PHASE_EVALUATE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
+    report_progress(sink, PHASE_DONE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
     return final
 
 

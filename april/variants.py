@@ -65,8 +65,11 @@ from april.metrics import (
     PHASE_UPDATE,
     RL_IMAGINED_LEN,
     RL_IMAGINED_SUCCESS,
+    SHARES_LATENT,
     EpisodeRecord,
     Sink,
+    begin_progress,
+    report_progress,
 )
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
 
@@ -407,13 +410,13 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     run_cfg = cfg if her_on else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
 
     # --- explore: random episodes, rendered, with goal-diverse extra frames -----------------------
-    sink.progress(PHASE_EXPLORE, 0.0, f"{cfg.explore_total} random episodes (rendered)")
+    begin_progress(sink, SHARES_LATENT, f"{cfg.explore_total} random episodes (rendered)")
     ds = _reuse_explore(run_dir / EXPLORE_DATA, cfg) if resume else None
     ds = ds or collect_random(
         cfg.env.model_copy(update={"render": True}),
         cfg.explore_total,
         seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
-        progress=lambda f: sink.progress(PHASE_EXPLORE, 0.05 * f),
+        progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
         **explore_options(cfg.explore),
     )
     ds.save(run_dir / EXPLORE_DATA)
@@ -422,7 +425,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
 
     # --- fit_perception (frozen between fine-tunes) -----------------------------------------------
-    sink.progress(PHASE_FIT_PERCEPTION, 0.05, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}")
+    report_progress(sink, PHASE_FIT_PERCEPTION, 0.0, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}")
     if ckpt and (run_dir / ARTIFACT_MODEL).exists():
         model = PerceptionModel.load(run_dir / ARTIFACT_MODEL, device=device)
         sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
@@ -456,7 +459,7 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     buffer, starts = refill()
     model_env = None
     if latent_gp(cfg):
-        sink.progress(PHASE_FIT_GP, 0.25, f"GP on {len(rl_ds)} transitions")
+        report_progress(sink, PHASE_FIT_GP, 0.0, f"GP on {len(rl_ds)} transitions")
         model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None)
     agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
     start_it, rounds = 0, 0
@@ -471,12 +474,11 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         agent.net.set_normalizer(buffer_inputs(buffer, rng))
 
     # --- the loop: simulator episodes (render → encode → act) → relabel → update ----------------
-    at, share = 0.3, 0.6
     iters = cfg.budget.iterations
     for it in range(start_it, iters):
         step = it + 1
-        frac = at + share * it / max(iters, 1)
-        sink.progress(PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
+        frac = it / max(iters, 1)  # of the loop (a fine-tune inside it holds the bar)
+        report_progress(sink, PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
         if model_env is not None:
             pool = np.concatenate(starts)
             pick = pool[rng.integers(0, len(pool), size=cfg.budget.imagined_per_iter)]
@@ -494,20 +496,20 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
             if finetune:
                 sims.append((first, sim))
             starts.append(sim.states[:, 0])
-            sink.progress(PHASE_RELABEL, frac, f"iteration {step}/{iters}")
+            report_progress(sink, PHASE_RELABEL, frac, f"iteration {step}/{iters}")
             add_with_her(buffer, sim, run_cfg, env, rng)
-        sink.progress(PHASE_UPDATE, frac, f"iteration {step}/{iters}")
+        report_progress(sink, PHASE_UPDATE, (it + 0.5) / max(iters, 1), f"iteration {step}/{iters}")
         update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if finetune and kept.frames and step % cfg.perception.finetune_every == 0 and step < iters:
             rounds += 1
-            sink.progress(PHASE_FIT_PERCEPTION, frac, f"fine-tune {rounds} on {len(kept.frames)} RL episodes")
+            report_progress(sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {rounds} on {len(kept.frames)} RL episodes")
             observe.model = finetune_perception(cfg, observe.model, ds, kept, sink, run_dir, device, rounds)
             buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
         if step % cfg.budget.checkpoint_every == 0:
             save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
 
     # --- evaluate: render → encode → act on the fixed test set -----------------------------------
-    sink.progress(PHASE_EVALUATE, at + share, f"{cfg.budget.eval_episodes} test episodes")
+    report_progress(sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
     test_env = make(cfg.env, render=True)
     result = evaluate(
         test_env,
