@@ -1,5 +1,7 @@
 """Token check: when a token is configured, every route but ``/api/health`` needs it (else 401).
 
+``/api/ingest/…`` (workers reporting a run) takes the run's own token instead, checked by its routes.
+
 The token may come as ``Authorization: Bearer <token>``, an ``X-April-Token`` header, a ``token``
 query parameter (for ``EventSource``, which cannot set headers) or the ``april_token`` cookie, which
 a page load with ``?token=`` sets so the page's own requests carry it. A pure ASGI middleware, so
@@ -18,6 +20,9 @@ from urllib.parse import parse_qs
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 OPEN_PATHS = frozenset({"/api/health"})
+# The ingestion API checks its own credential, the per-run token (server/api/routes/ingest.py): a
+# worker never holds the user token.
+RUN_TOKEN_PREFIX = "/api/ingest/"
 COOKIE = "april_token"
 
 
@@ -43,7 +48,10 @@ class TokenMiddleware:
         return None, False
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] not in ("http", "websocket") or scope["path"] in OPEN_PATHS:
+        path = scope.get("path", "")
+        if scope["type"] not in ("http", "websocket") or path in OPEN_PATHS or (
+            scope["type"] == "http" and path.startswith(RUN_TOKEN_PREFIX)
+        ):
             await self.app(scope, receive, send)
             return
         given, from_query = self._given(scope)

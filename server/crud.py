@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, NamedTuple
 
 from sqlalchemy import Engine, func, text, update
 from sqlmodel import Session, col, delete, select
@@ -23,6 +23,7 @@ from server.models import (
     Episode,
     Event,
     Metric,
+    MetricPoint,
     Run,
     RunPublic,
     RunStatus,
@@ -39,14 +40,45 @@ def add_event(session: Session, *, run_id: int | None, kind: str, data: dict[str
     session.add(Event(run_id=run_id, kind=kind, data=json.dumps(data), created_at=time.time()))
 
 
+class StoredEvent(NamedTuple):
+    """An event as streamed: id, run, kind and its JSON payload (a ``metrics`` event's points are
+    read from the metric rows that name it: ``{"run_id", "points": [[key, step, value, t], …]}``)."""
+
+    id: int
+    run_id: int | None
+    kind: str
+    data: str | None  # None: a `metrics` event none of whose points is left (skip it, keep its id)
+
+
 def events_after(
     session: Session, *, after_id: int, run_id: int | None = None, limit: int = 1000
-) -> list[Event]:
-    """Events with id > ``after_id`` (optionally of one run), oldest first."""
-    q = select(Event).where(Event.id > after_id)
+) -> list[StoredEvent]:
+    """Events with id > ``after_id`` (optionally of one run), oldest first; a ``metrics`` event whose
+    points have all been forgotten has ``data`` None."""
+    where, args = "id > ?", [after_id]
     if run_id is not None:
-        q = q.where(Event.run_id == run_id)
-    return list(session.exec(q.order_by(col(Event.id)).limit(limit)))
+        where += " AND run_id = ?"
+        args.append(run_id)
+    conn = session.connection()
+    rows = conn.exec_driver_sql(
+        f"SELECT id, run_id, kind, data FROM event WHERE {where} ORDER BY id LIMIT ?", (*args, limit)
+    ).fetchall()
+    metric_ids = [r[0] for r in rows if r[2] == "metrics"]
+    points: dict[int, str] = {}
+    for i in range(0, len(metric_ids), 500):
+        chunk = metric_ids[i : i + 500]
+        points.update(conn.exec_driver_sql(
+            "SELECT event_id, json_group_array(json_array(key, step, value, wall_time)) FROM metric "
+            f"INDEXED BY ix_metric_event_id WHERE event_id IN ({','.join('?' * len(chunk))}) GROUP BY event_id",
+            tuple(chunk),
+        ).fetchall())  # fmt: skip
+    out: list[StoredEvent] = []
+    for event_id, rid, kind, data in rows:
+        if kind == "metrics":
+            got = points.get(event_id)
+            data = None if got is None else f'{{"run_id":{json.dumps(rid)},"points":{got}}}'
+        out.append(StoredEvent(int(event_id), rid, kind, data))
+    return out
 
 
 def last_event_id(session: Session) -> int:
@@ -274,6 +306,30 @@ def set_status(
     return run
 
 
+def cancel_flagged(session: Session, *, run_ids: Iterable[int]) -> list[int]:
+    """Of these runs, the ones a cancel was requested for."""
+    q = select(Run.id).where(col(Run.id).in_(list(run_ids)), Run.cancel_requested == True)  # noqa: E712
+    return [int(i) for i in session.exec(q).all() if i is not None]
+
+
+def set_run_token(session: Session, *, run: Run, token_hash: str) -> None:
+    """Give a claimed run's attempt its ingestion token (only the hash is stored) and restart the
+    batch sequence: the attempt's worker numbers its batches from 1."""
+    run.token_hash = token_hash
+    run.ingest_seq = 0
+    session.add(run)
+
+
+def take_batch_seq(session: Session, *, run: Run, seq: int) -> bool:
+    """In the caller's write transaction: True (and ``seq`` recorded) when this batch is the next
+    one of the run's attempt; False when it was stored before (a retry after a lost reply)."""
+    if seq <= run.ingest_seq:
+        return False
+    run.ingest_seq = seq
+    session.add(run)
+    return True
+
+
 def set_worker(session: Session, *, run_id: int, worker: str) -> None:
     """Record which process or task executes a run (a pid, ``ray:<task id>``)."""
     session.exec(update(Run).where(col(Run.id) == run_id).values(worker=worker))  # type: ignore[call-overload]
@@ -376,33 +432,50 @@ def add_metrics(
     session: Session,
     *,
     run_id: int,
-    points: Sequence[tuple[str, float, int, float]],
+    points: Sequence[MetricPoint],
     replace_upto: int | None = None,
-) -> None:
-    """Insert (key, value, step, wall_time) points in one statement and announce them as one event.
+) -> int:
+    """Insert :class:`~server.models.MetricPoint` s (key, step, value, t) in one statement and
+    announce them as one ``metrics`` event; return the event's id (0 when there were no points).
 
-    A non-finite value (a diverged loss) is stored and streamed as null: JSON has no NaN or inf.
-    With ``replace_upto`` (a resumed attempt), a point at a step <= it replaces a stored point of the
-    same key and step, which also leaves the event that announced the old one."""
+    A point is stored once: the event holds ``{"run_id", "count"}`` and each row names the event
+    (``metric.event_id``); :func:`events_after` reads the points back from the rows. A non-finite
+    value (a diverged loss) is stored and streamed as null: JSON has no NaN or inf. With
+    ``replace_upto`` (a resumed attempt), a point at a step <= it replaces a stored point of the same
+    key and step, which also leaves the event that announced the old one."""
     if not points:
-        return
-    rows = [(k, int(s), float(v) if math.isfinite(v) else None, float(t)) for k, v, s, t in points]
+        return 0
+    rows = [
+        MetricPoint(str(k), int(s), float(v) if v is not None and math.isfinite(v) else None, float(t))
+        for k, s, v, t in points
+    ]
     if replace_upto is not None:
-        redone = sorted({(k, s) for k, s, _v, _t in rows if s <= replace_upto})
+        redone = sorted({(p.key, p.step) for p in rows if p.step <= replace_upto})
         if redone:
             forget_points(session, run_id=run_id, points=redone)
+    event = Event(run_id=run_id, kind="metrics", data=json.dumps({"run_id": run_id, "count": len(rows)}),
+                  created_at=time.time())  # fmt: skip
+    session.add(event)
+    session.flush()
     session.connection().exec_driver_sql(
-        "INSERT INTO metric (run_id, key, step, value, wall_time) VALUES (?, ?, ?, ?, ?)",
-        [(run_id, k, s, v, t) for k, s, v, t in rows],
+        "INSERT INTO metric (run_id, key, step, value, wall_time, event_id) VALUES (?, ?, ?, ?, ?, ?)",
+        [(run_id, p.key, p.step, p.value, p.t, event.id) for p in rows],
     )
-    add_event(
-        session, run_id=run_id, kind="metrics", data={"run_id": run_id, "points": [list(r) for r in rows]}
+    return int(event.id or 0)
+
+
+def _drop_empty_metric_events(session: Session, *, run_id: int) -> None:
+    """Delete a run's ``metrics`` events none of whose points is left in the table."""
+    session.connection().exec_driver_sql(
+        "DELETE FROM event WHERE run_id = ? AND kind = 'metrics' AND NOT EXISTS "
+        "(SELECT 1 FROM metric WHERE metric.event_id = event.id)",
+        (run_id,),
     )
 
 
 def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, int]]) -> int:
-    """Delete a run's metric rows at these (key, step) and take them out of the events that
-    announced them (an event left empty goes); return how many rows went."""
+    """Delete a run's metric rows at these (key, step); the events that announced them no longer
+    carry them (an event left empty goes). Return how many rows went."""
     conn = session.connection()
     gone = 0
     for key, step in points:
@@ -410,24 +483,24 @@ def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, 
             "DELETE FROM metric WHERE run_id = ? AND key = ? AND step = ?", (run_id, key, int(step))
         )
         gone += int(result.rowcount or 0)
-    wanted = {(k, int(s)) for k, s in points}
-    steps = sorted({s for _k, s in wanted})
-    stale = conn.exec_driver_sql(
-        "SELECT id, data FROM event WHERE run_id = ? AND kind = 'metrics' AND EXISTS (SELECT 1 FROM "
-        f"json_each(event.data, '$.points') WHERE json_extract(value, '$[1]') IN ({','.join('?' * len(steps))}))",
-        (run_id, *steps),
-    ).fetchall()
-    for event_id, raw in stale:
-        data = json.loads(raw)
-        kept = [p for p in data.get("points", []) if (p[0], int(p[1])) not in wanted]
-        if len(kept) == len(data.get("points", [])):
-            continue
-        if kept:
-            data["points"] = kept
-            conn.exec_driver_sql("UPDATE event SET data = ? WHERE id = ?", (json.dumps(data), event_id))
-        else:
-            conn.exec_driver_sql("DELETE FROM event WHERE id = ?", (event_id,))
+    if gone:
+        _drop_empty_metric_events(session, run_id=run_id)
     return gone
+
+
+def forget_after(session: Session, *, run_id: int, after: int) -> int:
+    """Before a resumed attempt, in the caller's write transaction: delete a run's metric rows with
+    step > ``after`` and its episodes, make the event log agree (emptied ``metrics`` events and the
+    ``episode`` events go), and append a ``status`` event with ``resumed_after_step`` telling live
+    clients to cut their series the same way. Return how many metric rows went."""
+    conn = session.connection()
+    gone = conn.exec_driver_sql("DELETE FROM metric WHERE run_id = ? AND step > ?", (run_id, int(after)))
+    conn.exec_driver_sql("DELETE FROM episode WHERE run_id = ?", (run_id,))
+    conn.exec_driver_sql("DELETE FROM event WHERE run_id = ? AND kind = 'episode'", (run_id,))
+    _drop_empty_metric_events(session, run_id=run_id)
+    add_event(session, run_id=run_id, kind="status",
+              data={"run_id": run_id, "status": "running", "resumed_after_step": int(after)})  # fmt: skip
+    return int(gone.rowcount or 0)
 
 
 def read_metrics_json(
@@ -494,6 +567,23 @@ def metric_keys(session: Session, *, run_id: int) -> list[str]:
 
 
 # --- episodes and artifacts -------------------------------------------------------------------
+def add_episodes(session: Session, *, run_id: int, rows: Sequence[dict[str, Any]]) -> None:
+    """Insert reported episodes (``phase, index, length, success, data`` JSON text, ``frames_path``)
+    and announce them as one ``episode`` event."""
+    if not rows:
+        return
+    for row in rows:
+        session.add(Episode(run_id=run_id, **row))
+    phases = sorted({str(r["phase"]) for r in rows})
+    add_event(session, run_id=run_id, kind="episode", data={"run_id": run_id, "count": len(rows), "phases": phases})
+
+
+def get_episode(session: Session, *, run_id: int, episode_id: int) -> Episode | None:
+    """One episode of a run, or None."""
+    e = session.get(Episode, episode_id)
+    return e if e is not None and e.run_id == run_id else None
+
+
 def list_episodes(
     session: Session, *, run_id: int, phase: str | None = None, offset: int = 0, limit: int = 100
 ) -> list[Episode]:

@@ -12,6 +12,7 @@ file without losing anything.
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -28,7 +29,7 @@ from server import models  # noqa: F401  (registers the tables)
 log = logging.getLogger(__name__)
 
 BUSY_TIMEOUT_MS = 30_000
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 
 def make_engine(url: str) -> Engine:
@@ -124,7 +125,8 @@ def _v4_autoincrement_ids(conn: Connection) -> None:
     present = [name for name in AUTOINCREMENT_TABLES if inspect(conn).has_table(name)]
     for name in present:  # a missing one is made by create_all, AUTOINCREMENT already
         table = SQLModel.metadata.tables[name]
-        columns = ", ".join(f'"{c.name}"' for c in table.columns)
+        old = {c["name"] for c in inspect(conn).get_columns(name)}  # later versions' columns: defaults
+        columns = ", ".join(f'"{c.name}"' for c in table.columns if c.name in old)
         ddl = str(CreateTable(table).compile(dialect=dialect)).strip()
         conn.exec_driver_sql(ddl.replace(f"CREATE TABLE {name} ", f"CREATE TABLE {name}_v4 ", 1))
         conn.exec_driver_sql(f"INSERT INTO {name}_v4 ({columns}) SELECT {columns} FROM {name}")
@@ -154,11 +156,45 @@ def _v4_autoincrement_ids(conn: Connection) -> None:
         raise RuntimeError(f"v4 migration: foreign keys broken after the rebuild: {broken[:5]}")
 
 
+def _v5_metrics_stored_once_and_run_tokens(conn: Connection) -> None:
+    """v5: a metric point is stored once. Each ``metric`` row names the ``metrics`` event that
+    announced it (``event_id``) and the event keeps only ``{"run_id", "count"}``; the event stream
+    reads the points from the table. Runs get ``token_hash`` and ``ingest_seq`` (the ingestion API).
+    Existing events are linked to their rows (by run, key and step) and their copies dropped."""
+    cols = {c["name"] for c in inspect(conn).get_columns("run")}
+    if "token_hash" not in cols:
+        conn.exec_driver_sql("ALTER TABLE run ADD COLUMN token_hash VARCHAR")
+    if "ingest_seq" not in cols:
+        conn.exec_driver_sql("ALTER TABLE run ADD COLUMN ingest_seq INTEGER NOT NULL DEFAULT 0")
+    if "event_id" not in {c["name"] for c in inspect(conn).get_columns("metric")}:
+        conn.exec_driver_sql("ALTER TABLE metric ADD COLUMN event_id INTEGER")
+    conn.exec_driver_sql("CREATE INDEX IF NOT EXISTS ix_metric_event_id ON metric (event_id)")
+    if not inspect(conn).has_table("event"):
+        return
+    rows = conn.exec_driver_sql("SELECT id, run_id, data FROM event WHERE kind = 'metrics'").fetchall()
+    for event_id, run_id, raw in rows:
+        try:
+            data = json.loads(raw)
+        except ValueError:
+            continue
+        points = data.get("points") if isinstance(data, dict) else None
+        if not isinstance(points, list):
+            continue
+        if points:
+            conn.exec_driver_sql(
+                "UPDATE metric SET event_id = ? WHERE run_id = ? AND key = ? AND step = ? AND event_id IS NULL",
+                [(event_id, run_id, p[0], int(p[1])) for p in points],
+            )
+        slim = {"run_id": data.get("run_id", run_id), "count": len(points)}
+        conn.exec_driver_sql("UPDATE event SET data = ? WHERE id = ?", (json.dumps(slim), event_id))
+
+
 # version → the step that brings a database from version-1 to version.
 MIGRATIONS: dict[int, Callable[[Connection], None]] = {
     2: _v2_run_heartbeat_and_episode_frames,
     3: _v3_nullable_value_covering_index,
     4: _v4_autoincrement_ids,
+    5: _v5_metrics_stored_once_and_run_tokens,
 }
 
 

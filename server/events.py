@@ -1,7 +1,7 @@
 """Server-sent events: one poller reads the event table and fans new rows out to every client.
 
 Workers write events (metric batches, progress, status) in other processes, so the database is the
-bus: :class:`EventHub` polls ``event`` for rows past the last id every ``poll_s`` seconds (one
+bus (a metric point is stored once, in ``metric``; its event names it and is filled from there): :class:`EventHub` polls ``event`` for rows past the last id every ``poll_s`` seconds (one
 cheap indexed query however many clients listen) and puts them on each subscriber's queue. A
 client that reconnects with ``Last-Event-ID`` first gets the rows it missed from the table, then
 the live ones, with duplicates dropped by id.
@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Item:
-    """One event as streamed: id, run, kind and its JSON payload as stored (never re-encoded)."""
+    """One event as streamed: id, run, kind and its JSON payload (as stored; a ``metrics`` event's
+    points as SQLite assembles them from the rows, :func:`server.crud.events_after`)."""
 
     id: int
     run_id: int | None
@@ -53,9 +54,11 @@ class EventHub:
         return self._last
 
     def _fetch(self, after: int, run_id: int | None = None, limit: int = 2000) -> list[Item]:
+        """Up to ``limit`` events after ``after``; an emptied ``metrics`` event comes as kind ``""``
+        (its id still moves the cursor, nothing is sent for it)."""
         with read_session(self.engine) as session:
             rows = crud.events_after(session, after_id=after, run_id=run_id, limit=limit)
-        return [Item(int(r.id or 0), r.run_id, r.kind, r.data) for r in rows]
+        return [Item(r.id, r.run_id, r.kind if r.data is not None else "", r.data or "") for r in rows]
 
     def _newest(self) -> int:
         with read_session(self.engine) as session:
@@ -87,6 +90,7 @@ class EventHub:
                 items = []
             if items:
                 self._last = items[-1].id
+                items = [it for it in items if it.kind]
                 for q in list(self._subs):
                     for it in items:
                         if q.qsize() >= self.queue_size - 1:  # a stalled client: end its stream
@@ -113,7 +117,7 @@ class EventHub:
                 while True:  # replay from the table, in pages
                     backlog = await anyio.to_thread.run_sync(self._fetch, seen, run_id)
                     for it in backlog:
-                        if kinds is None or it.kind in kinds:
+                        if it.kind and (kinds is None or it.kind in kinds):
                             yield it.sse()
                         seen = it.id
                     if len(backlog) < 2000:

@@ -13,7 +13,8 @@ Every HTTP request and websocket passes these checks before routing (and before 
   a browser sends from another site carries that site's ``Origin``; it must be this server's own
   origin or one of ``APRIL_CORS_ORIGINS``. No ``Origin`` (curl, scripts) passes; ``Origin: null``
   does not. Else 403 (a websocket is closed before it is accepted: HTTP 403).
-- **Body limit**: a body over ``APRIL_MAX_BODY_BYTES`` (1 MiB) is refused with 413, by its
+- **Body limit**: a body over ``APRIL_MAX_BODY_BYTES`` (1 MiB; a worker's file upload:
+  ``APRIL_MAX_UPLOAD_BYTES``) is refused with 413, by its
   ``Content-Length`` or, for a chunked body, as soon as the bytes read pass the limit.
 - **Headers** on every response: ``X-Content-Type-Options: nosniff``, ``X-Frame-Options:
   SAMEORIGIN`` and a ``Content-Security-Policy`` (the web UI's full policy on its pages,
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import re
 from urllib.parse import urlsplit
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -32,6 +34,7 @@ from server.settings import Settings
 
 UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 FRAME_ONLY_CSP = "frame-ancestors 'self'"
+UPLOAD = re.compile(r"/api/ingest/runs/[0-9]+/files/.+")
 
 
 def _is_loopback_client(host: str) -> bool:
@@ -95,14 +98,23 @@ class GuardMiddleware:
             length = headers.get("content-length")
             if length is not None:
                 try:
-                    too_big = int(length) > self.settings.max_body_bytes
+                    too_big = int(length) > self._limit(scope)
                 except ValueError:
                     return 400, f"Content-Length {length[:40]!r} is not a number"
                 if too_big:
-                    return 413, self._too_big()
+                    return 413, self._too_big(scope)
         return None
 
-    def _too_big(self) -> str:
+    def _limit(self, scope: Scope) -> int:
+        """A worker's file upload (``PUT /api/ingest/runs/{id}/files/…``) may be a checkpoint:
+        ``APRIL_MAX_UPLOAD_BYTES``; every other body ``APRIL_MAX_BODY_BYTES``."""
+        if scope.get("method") == "PUT" and UPLOAD.fullmatch(scope.get("path", "")):
+            return self.settings.max_upload_bytes
+        return self.settings.max_body_bytes
+
+    def _too_big(self, scope: Scope | None = None) -> str:
+        if scope is not None and self._limit(scope) != self.settings.max_body_bytes:
+            return f"upload over {self.settings.max_upload_bytes} bytes refused (APRIL_MAX_UPLOAD_BYTES)"
         return f"request body over {self.settings.max_body_bytes} bytes refused (APRIL_MAX_BODY_BYTES)"
 
     def _headers(self, scope: Scope, message: Message) -> Message:
@@ -129,7 +141,7 @@ class GuardMiddleware:
             await self.app(scope, receive, send)
             return
         state = {"read": 0, "started": False, "refused": False}
-        limit = self.settings.max_body_bytes
+        limit = self._limit(scope)
 
         async def guarded_receive() -> Message:
             message = await receive()
@@ -138,7 +150,7 @@ class GuardMiddleware:
                 if state["read"] > limit:  # a chunked body past the limit: answer 413, stop the app
                     state["refused"] = True
                     if not state["started"]:
-                        await self._refuse(scope, send, 413, self._too_big())
+                        await self._refuse(scope, send, 413, self._too_big(scope))
                     return {"type": "http.disconnect"}
             return message
 

@@ -78,7 +78,7 @@ def seed(db_url: str, runs: int = 200, with_metrics: int = 20, points: int = 500
     keys = 10
     for run_id in ids[:with_metrics]:
         with write_session(engine) as s:
-            pts = [(f"k{k}", rng.random(), step, 0.0) for k in range(keys) for step in range(points // keys)]
+            pts = [(f"k{k}", step, rng.random(), 0.0) for k in range(keys) for step in range(points // keys)]
             crud.add_metrics(s, run_id=run_id, points=pts)
     engine.dispose()
     return ids

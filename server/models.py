@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 from datetime import UTC, datetime
 from enum import StrEnum
-from typing import Any
+from typing import Any, Literal, NamedTuple
 
 from pydantic import BaseModel, field_validator
+from pydantic import Field as PField
 from sqlalchemy import Column, Index, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
@@ -76,6 +77,10 @@ class Run(RunBase, table=True):
     cancel_requested: bool = False
     final: str | None = Field(default=None, sa_column=Column(Text))  # JSON dict of final metrics
     heartbeat_at: datetime | None = None
+    # The ingestion API (server/api/routes/ingest.py): sha256 of the current attempt's run token (the
+    # token itself is only ever in the worker's job), and the last batch sequence number stored.
+    token_hash: str | None = None
+    ingest_seq: int = Field(default=0, sa_column_kwargs={"server_default": "0"})
 
 
 class RunPublic(RunBase):
@@ -112,8 +117,20 @@ class RunsPublic(SQLModel):
     count: int
 
 
+class MetricPoint(NamedTuple):
+    """One metric point, the same order everywhere: sink → store → table → SSE → page."""
+
+    key: str
+    step: int
+    value: float | None  # None: NaN or inf (JSON has neither)
+    t: float  # wall time (unix seconds)
+
+
 class Metric(SQLModel, table=True):
-    """One metric point (key, step, value) of a run; keys are the names in april/metrics.py."""
+    """One metric point (key, step, value) of a run; keys are the names in april/metrics.py.
+
+    Stored once: the ``metrics`` event that announced it holds no copy, the row names the event
+    (``event_id``) and the event stream reads the points from here (:func:`server.crud.events_after`)."""
 
     # Covering: a run's series are read straight off the index, in key, step order.
     __table_args__ = (Index("ix_metric_cover", "run_id", "key", "step", "value", "wall_time"),)
@@ -124,6 +141,7 @@ class Metric(SQLModel, table=True):
     step: int
     value: float | None  # None: the core reported NaN or inf
     wall_time: float
+    event_id: int | None = Field(default=None, index=True)  # the `metrics` event announcing it
 
 
 class MetricSeries(BaseModel):
@@ -244,3 +262,82 @@ class SweepPublic(BaseModel):
     group: str
     count: int
     runs: list[RunPublic]
+
+
+# --- the ingestion API (workers anywhere report over HTTP) --------------------------------------
+class EpisodeIn(BaseModel):
+    """One reported episode: summary columns, the trajectory JSON, its frames file (a name under the
+    run folder, uploaded first through ``PUT …/files/{name}``)."""
+
+    phase: str = PField(max_length=100)
+    index: int = PField(ge=0, le=2**62)
+    length: int = PField(ge=0, le=2**62)
+    success: bool
+    data: dict[str, Any]
+    frames: str | None = PField(default=None, max_length=300)
+
+
+class ProgressIn(BaseModel):
+    """A phase update: phase, fraction done (0-1) and a message."""
+
+    phase: str = PField(max_length=100)
+    fraction: float = PField(ge=0.0, le=1.0, allow_inf_nan=False)
+    message: str = PField(default="", max_length=2000)
+
+
+class ArtifactIn(BaseModel):
+    """An artifact to record; its bytes were uploaded to ``PUT …/files/{name}`` first."""
+
+    name: str = PField(min_length=1, max_length=300)
+    size: int = PField(ge=0)
+    sha256: str = PField(min_length=64, max_length=64)
+
+
+class IngestBatch(BaseModel):
+    """What a worker reports in one request. ``seq`` counts the attempt's batches from 1; a batch
+    whose ``seq`` was already stored (a retry after a lost reply) is acknowledged and not stored
+    again. ``resume_after`` (first batch of a resumed attempt): drop what the run reported past the
+    checkpoint's step first. ``replace_upto``: a point at a step <= it replaces a stored one."""
+
+    seq: int = PField(ge=1, le=2**62)
+    metrics: list[tuple[str, int, float | None, float]] = PField(
+        default=[], max_length=100_000, description="MetricPoints: [key, step, value, wall_time]."
+    )
+    episodes: list[EpisodeIn] = PField(default=[], max_length=1000)
+    progress: list[ProgressIn] = PField(default=[], max_length=1000)
+    artifacts: list[ArtifactIn] = PField(default=[], max_length=1000)
+    resume_after: int | None = PField(default=None, ge=-1, le=2**62)
+    replace_upto: int | None = PField(default=None, ge=-1, le=2**62)
+
+
+class IngestReply(BaseModel):
+    """``stored`` false: this seq was stored before (a retry); ``cancel_requested``: stop the run."""
+
+    seq: int
+    stored: bool
+    cancel_requested: bool
+    dropped: int = 0  # metric points a `resume_after` dropped
+
+
+class RunStart(BaseModel):
+    """What a worker reads first: the run's config and which attempt it executes."""
+
+    run_id: int
+    attempt: int
+    config: dict[str, Any]
+    ingest_seq: int
+
+
+class RunFile(BaseModel):
+    """A file of a run's folder on the dashboard (a worker's resume downloads them)."""
+
+    name: str
+    size: int
+
+
+class FinishIn(BaseModel):
+    """A worker's outcome: ``succeeded`` with the final metrics, or ``failed`` with why."""
+
+    status: Literal["succeeded", "failed"]
+    final: dict[str, float | None] | None = None
+    error: str | None = PField(default=None, max_length=200_000)

@@ -61,6 +61,29 @@ class Settings(BaseSettings):
         description="Threads serving blocking routes (database reads) at once; more only contend.",
     )
     log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
+    # --- workers on other machines (the ingestion API, docs/server.md "Workers anywhere") ---------
+    public_url: str | None = Field(
+        None, description="The dashboard's URL as workers reach it (`http://dashboard:8000`); none: "
+        "`http://127.0.0.1:<port>` (workers on this machine).",
+    )
+    worker_reports: Literal["auto", "direct", "http"] = Field(
+        "auto", description="How workers report: `direct` writes the database file (the local executor's "
+        "default), `http` the ingestion API with a run token (the ray executor's workers always do).",
+    )
+    worker_give_up_s: float = Field(
+        60.0, gt=0.0, le=86_400.0, description="How long an HTTP worker retries while the dashboard is away "
+        "before failing its run.",
+    )
+    max_upload_bytes: int = Field(
+        1 << 30, ge=1024, le=1 << 40, description="Largest file a worker may upload (checkpoints, frames).",
+    )
+    ray_cpus_per_thread: float = Field(
+        1.0, gt=0.0, le=64.0, description="Ray CPUs a run asks for per torch thread (`threads` in its config).",
+    )
+    ray_gpus_per_run: float = Field(
+        0.0, ge=0.0, le=16.0, description="Ray GPUs a run with `device` auto asks for (fractional allowed; "
+        "`device=cuda` asks for at least 1; `cpu`: none).",
+    )
 
     @field_validator("token")
     @classmethod
@@ -105,6 +128,17 @@ class Settings(BaseSettings):
         if "*" in self.allowed_hosts or host in self.allowed_hosts:
             return True
         return not self.allowed_hosts and not self.loopback  # bound elsewhere: the token guards
+
+    def dashboard_url(self) -> str:
+        """Where workers send their reports."""
+        if self.public_url:
+            return self.public_url.rstrip("/")
+        host = self.host if self.loopback and self.host != "localhost" else "127.0.0.1"
+        return f"http://{'[' + host + ']' if ':' in host else host}:{self.port}"
+
+    def reports_over_http(self) -> bool:
+        """Whether this server's workers use the ingestion API (the ray executor's always do)."""
+        return self.executor == "ray" or self.worker_reports == "http"
 
     def run_dir(self, run_id: int) -> Path:
         """The artifacts folder of one run: ``<artifacts_dir>/<run_id>``."""

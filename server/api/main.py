@@ -6,7 +6,18 @@ from typing import Any
 
 from fastapi import APIRouter
 
-from server.api.routes import artifacts, compare, episodes, events, groups, meta, metrics, runs, sweeps
+from server.api.routes import (
+    artifacts,
+    compare,
+    episodes,
+    events,
+    groups,
+    ingest,
+    meta,
+    metrics,
+    runs,
+    sweeps,
+)
 from server.models import Message
 
 # Answers any route may give besides its own (the guard's, the token's, a missing run's, a conflict).
@@ -14,7 +25,7 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     code: {"model": Message, "description": why,  # JSON also where the route answers text or files
            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Message"}}}}
     for code, why in {
-        400: "Bad request (a Host or header refused)", 401: "API token missing or wrong",
+        400: "Bad request (a Host or header refused)", 401: "API token (or a worker's run token) missing or wrong",
         403: "Refused (foreign origin or client, or a path outside the artifacts folder)",
         404: "Not found", 409: "Conflict with the run's state", 410: "Recorded but gone",
         413: "Request body too large", 503: "Service unavailable",
@@ -22,5 +33,5 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 }  # fmt: skip
 
 api_router = APIRouter(prefix="/api", responses=ERRORS)
-for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups, events):
+for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups, events, ingest):
     api_router.include_router(module.router)

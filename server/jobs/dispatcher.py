@@ -9,23 +9,39 @@ the run folder. At stop, executing runs are stopped and left ``interrupted`` for
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 
 from sqlalchemy import Engine
-from sqlmodel import col, select
 
 from server import crud
 from server.db import read_session, write_session
 from server.jobs.executor import Executor, JobExit
 from server.jobs.worker import EXIT_LOCKED, Job, log_tail
 from server.lock import is_locked, run_lock_path
-from server.models import Run, RunStatus
+from server.models import RunStatus
 from server.settings import Settings
+from server.store import hash_token, make_run_token
 
 log = logging.getLogger(__name__)
 
 EVENTS_KEPT = 200_000  # newest events kept for SSE replay (Last-Event-ID)
+
+
+def run_resources(config: str | None, settings: Settings) -> tuple[float, float]:
+    """(CPUs, GPUs) a run asks of its executor, from its config: ``threads`` × ``APRIL_RAY_CPUS_PER_THREAD``
+    CPUs; ``APRIL_RAY_GPUS_PER_RUN`` GPUs for ``device=auto`` (fractional allowed), at least 1 for
+    ``cuda``, none for ``cpu``."""
+    try:
+        cfg = json.loads(config) if config else {}
+    except ValueError:
+        cfg = {}
+    threads = cfg.get("threads", 1) if isinstance(cfg, dict) else 1
+    device = cfg.get("device", "auto") if isinstance(cfg, dict) else "auto"
+    cpus = float(threads if isinstance(threads, int) and threads > 0 else 1) * settings.ray_cpus_per_thread
+    gpus = {"cpu": 0.0, "cuda": max(settings.ray_gpus_per_run, 1.0)}.get(device, settings.ray_gpus_per_run)
+    return cpus, gpus
 
 
 class Dispatcher:
@@ -39,16 +55,18 @@ class Dispatcher:
         self._ticks = 0
         self._orphans: set[int] = set()  # runs left running whose old worker still holds its lock
 
-    def job(self, run_id: int) -> Job:
-        """The job description of a run under these settings."""
-        return Job(
-            run_id=run_id,
-            database_url=self.settings.database_url,
-            artifacts_dir=str(self.settings.artifacts_dir),
-            log_tail_lines=self.settings.log_tail_lines,
-            watch_parent=self.executor.name == "local",
-            handle_sigterm=self.executor.name == "local",
-        )
+    def job(self, run_id: int, token: str | None = None, config: str | None = None) -> Job:
+        """The job description of a run's attempt under these settings: the database and artifacts
+        folder for a worker that writes them directly, else only the dashboard's URL and the run
+        token (a Ray worker: no path, no database URL); the resources its config asks for."""
+        cpus, gpus = run_resources(config, self.settings)
+        common = {"run_id": run_id, "log_tail_lines": self.settings.log_tail_lines,
+                  "watch_parent": self.executor.name == "local", "handle_sigterm": self.executor.name == "local",
+                  "num_cpus": cpus, "num_gpus": gpus}  # fmt: skip
+        if self.settings.reports_over_http():
+            return Job(**common, dashboard_url=self.settings.dashboard_url(), run_token=token,
+                       give_up_s=self.settings.worker_give_up_s)  # fmt: skip
+        return Job(**common, database_url=self.settings.database_url, artifacts_dir=str(self.settings.artifacts_dir))
 
     def worker_alive(self, run_id: int) -> bool:
         """Whether a process still holds the run's worker lock (a worker of a dead server, flushing)."""
@@ -117,19 +135,23 @@ class Dispatcher:
         active = self.executor.active()
         if active:
             with read_session(self.engine) as session:
-                flagged = session.exec(
-                    select(Run.id).where(col(Run.id).in_(active), Run.cancel_requested == True)  # noqa: E712
-                ).all()
+                flagged = crud.cancel_flagged(session, run_ids=active)
             for run_id in flagged:
                 self.executor.cancel(int(run_id), self.settings.cancel_grace_s)
         while not self._stop.is_set() and len(self.executor.active()) < self.settings.concurrency:
+            token: str | None = None
+            config: str | None = None
             with write_session(self.engine) as session:
                 run = crud.claim_next_run(session, executor=self.executor.name)
                 run_id = run.id if run else None
+                if run is not None:  # the attempt's run token: only its hash is stored
+                    token = make_run_token(int(run.id or 0), run.attempts)
+                    crud.set_run_token(session, run=run, token_hash=hash_token(token))
+                    config = run.config
             if run_id is None:
                 break
             try:
-                worker = self.executor.submit(self.job(run_id))
+                worker = self.executor.submit(self.job(run_id, token, config))
             except Exception as e:
                 log.exception("run %d: could not start", run_id)
                 with write_session(self.engine) as session:

@@ -1,10 +1,13 @@
 """The ``ray`` executor: each run is a Ray task (``ray.remote``) running :func:`run_job`.
 
-``APRIL_RAY_ADDRESS`` names an existing cluster (``ray://…`` or ``auto``); without it
-``ray.init()`` starts a local one. Workers write to the same SQLite file and artifacts folder as
-the server, so on a multi-machine cluster both must be on a shared filesystem (the docker-compose
-setup mounts one volume into every container). Cancel is ``ray.cancel`` (a KeyboardInterrupt in the
-task, which flushes and exits as a local worker does on SIGTERM), forced after the grace period.
+``APRIL_RAY_ADDRESS`` names an existing cluster (``host:6379``, ``ray://…`` or ``auto``); without it
+``ray.init()`` starts a local one. A task's job carries the dashboard's URL (``APRIL_PUBLIC_URL``)
+and the attempt's run token, no database URL and no path: the worker reports over the ingestion API
+from any machine, into a scratch folder of its own (:class:`~server.jobs.http_store.HTTPStore`).
+Each task reserves the CPUs and GPUs its run's config asks for (``Job.num_cpus``/``num_gpus``,
+fractional allowed; :func:`server.jobs.dispatcher.run_resources`). Cancel reaches the worker two
+ways: the dashboard's reply to its next batch (it stops at the core's next report) and
+``ray.cancel`` (a KeyboardInterrupt in the task); forced after the grace period.
 """
 
 from __future__ import annotations
@@ -42,7 +45,9 @@ class RayExecutor:
         self._force_at: dict[int, float] = {}
 
     def submit(self, job: Job) -> str:
-        ref = self._remote.remote(job)
+        if job.database_url or job.artifacts_dir or not job.dashboard_url:
+            raise ValueError(f"run {job.run_id}: a Ray job reports over HTTP (dashboard URL + run token only)")
+        ref = self._remote.options(num_cpus=job.num_cpus, num_gpus=job.num_gpus).remote(job)
         self._refs[job.run_id] = ref
         return f"ray:{ref.task_id().hex()}"
 

@@ -1,9 +1,11 @@
-"""The job itself, run in a worker process: load the run's config, call the core, report to SQLite.
+"""The job itself, run in a worker process: load the run's config, call the core, report to its store.
 
 :func:`run_job` is what every executor runs (a spawned process for ``local``, a task for ``ray``):
-``april.pipeline.run(cfg, DBSink(...), run_dir, resume=True)``. It writes the run's own outcome
-(``succeeded`` with the final metrics, or ``failed`` with the exception and the log tail). Killed
-from outside (cancel, SIGKILL, a dying server) it writes nothing more; the dispatcher decides.
+``april.pipeline.run(cfg, StoreSink(store), run_dir, resume=True)`` where ``store`` is a
+:class:`~server.store.RunStore`: the dashboard's SQLite file for a local worker, its ingestion API
+(URL + run token, no path) for a worker anywhere. It writes the run's own outcome (``succeeded``
+with the final metrics, or ``failed`` with the exception and the log tail). Killed from outside
+(cancel, SIGKILL, a dying server) it writes nothing more; the dispatcher decides.
 
 Everything the process prints, C-level crashes included, goes to ``<run_dir>/run.log``.
 """
@@ -12,18 +14,22 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
+
+from server.jobs.sink import RunStopped
 
 log = logging.getLogger(__name__)
 
@@ -34,26 +40,65 @@ RUN_LOCK_WAIT_S = 15.0  # a worker whose server died flushes and exits within ab
 
 @dataclass(frozen=True)
 class Job:
-    """What a worker needs to run one run: the run id and where the database and artifacts are."""
+    """What a worker needs to run one run, and nothing more.
+
+    A local worker (``direct``) gets the dashboard's database URL and artifacts folder and writes
+    them itself. A worker anywhere (``remote``: every Ray worker) gets only the dashboard's URL and
+    the attempt's run token; its run folder is a scratch folder of its own machine
+    (``$APRIL_WORKER_DIR`` or the temp dir), filled from the dashboard for a resume and mirrored
+    back to it. ``num_cpus``/``num_gpus`` are the resources an executor reserves for it."""
 
     run_id: int
-    database_url: str
-    artifacts_dir: str
+    database_url: str | None = None
+    artifacts_dir: str | None = None
+    dashboard_url: str | None = None
+    run_token: str | None = field(default=None, repr=False)  # never logged
     log_tail_lines: int = 40
     watch_parent: bool = True  # exit when the server process that spawned us is gone
     handle_sigterm: bool = True  # SIGTERM stops the run cleanly (off inside a Ray worker)
+    give_up_s: float = 60.0  # a remote worker fails its run after the dashboard was away this long
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+
+    @property
+    def remote(self) -> bool:
+        return self.dashboard_url is not None
+
+    @property
+    def attempt(self) -> int:
+        """The attempt a remote job's token was issued for (0 for a direct job)."""
+        from server.store import parse_run_token
+
+        parsed = parse_run_token(self.run_token or "")
+        return parsed[1] if parsed else 0
 
     @property
     def run_dir(self) -> Path:
-        return Path(self.artifacts_dir) / str(self.run_id)
+        if self.remote:
+            base = Path(os.environ.get("APRIL_WORKER_DIR") or Path(tempfile.gettempdir()) / "april-worker")
+            return base / f"run-{self.run_id}-attempt-{self.attempt}"
+        return Path(self.artifacts_dir or ".") / str(self.run_id)
 
     @property
     def log_path(self) -> Path:
         return self.run_dir / "run.log"
 
+    def open_store(self) -> Any:
+        """The :class:`~server.store.RunStore` this job reports to."""
+        if self.remote:
+            from server.jobs.http_store import HTTPStore
 
-class Stopped(BaseException):
-    """Raised in the worker's main thread by SIGTERM: stop now, flush what was reported."""
+            assert self.dashboard_url is not None and self.run_token is not None
+            return HTTPStore(self.dashboard_url, self.run_id, self.run_token, self.run_dir, give_up_s=self.give_up_s)
+        from server.db import make_engine
+        from server.store import SQLStore
+
+        if not self.database_url:
+            raise ValueError(f"job of run {self.run_id} names neither a database nor a dashboard URL")
+        return SQLStore(make_engine(self.database_url), self.run_id, self.run_dir, owns_engine=True)
+
+
+Stopped = RunStopped  # SIGTERM in the worker's main thread, or a cancel the store reported
 
 
 def log_tail(path: Path, lines: int = 40) -> str:
@@ -117,183 +162,136 @@ def _watch_parent(ppid: int) -> None:
 
 
 def _on_sigterm(_signum: int, _frame: Any) -> None:
-    raise Stopped("stopped by SIGTERM (cancel or server shutdown)")
+    raise RunStopped("stopped by SIGTERM (cancel or server shutdown)")
 
 
 def run_job(job: Job) -> int:
     """Run one run to its end; return the process exit code (0 done, 1 failed, 143 stopped)."""
-    with _logs_to(job.log_path):
-        if job.watch_parent:
-            threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
-        if job.handle_sigterm and threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, _on_sigterm)
-        return _run(job)
+    if job.remote:  # a fresh scratch folder: the dashboard's copy is the run's truth
+        shutil.rmtree(job.run_dir, ignore_errors=True)
+        job.run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        with _logs_to(job.log_path):
+            if job.watch_parent:
+                threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+            if job.handle_sigterm and threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, _on_sigterm)
+            return _run(job)
+    finally:
+        if job.remote:
+            shutil.rmtree(job.run_dir, ignore_errors=True)
 
 
 def _run(job: Job) -> int:
     """Hold the run's worker lock, then :func:`_execute`; a failure before the core starts (a config
-    that no longer validates, a corrupt checkpoint, a database that cannot be opened) is written to
-    ``run.log`` and to the run's error like one inside the core."""
+    that no longer validates, a corrupt checkpoint, a database or dashboard that cannot be reached)
+    is written to ``run.log`` and to the run's error like one inside the core."""
     from server.lock import LockHeld, acquire_run_lock
 
     try:
         # A worker of an earlier attempt may still be flushing (its server was killed): wait for it,
-        # so the two never write at once and the resume below sees everything it reported.
+        # so the two never write at once and the resume below sees everything it reported. (A remote
+        # worker's folder is its own; the dashboard fences earlier attempts by their tokens.)
         lock = acquire_run_lock(job.run_dir, f"worker of run {job.run_id}", wait_s=RUN_LOCK_WAIT_S)
     except LockHeld as e:
         log.error("run %d not started: %s", job.run_id, e)
         return EXIT_LOCKED  # the run is someone else's: its state is left to that worker
+    store = None
     try:
-        return _execute(job)
+        store = job.open_store()
+        return _execute(job, store)
     except BaseException as e:  # noqa: BLE001 - reported below, then the process ends
         log.error("run %d could not start:\n%s", job.run_id, traceback.format_exc())
-        _report_failure(job, f"could not start: {type(e).__name__}: {e}")
+        _report_failure(job, store, f"could not start: {type(e).__name__}: {e}")
         return 1
     finally:
+        if store is not None:
+            store.close()
         lock.release()
 
 
-def _report_failure(job: Job, reason: str) -> None:
-    """Mark the run failed with ``reason`` and the log tail (best effort: the database may be why)."""
-    from server import crud
-    from server.db import make_engine, write_session
-    from server.models import RunStatus
-
+def _report_failure(job: Job, store: Any, reason: str) -> None:
+    """Mark the run failed with ``reason`` and the log tail (best effort: the store may be why)."""
     for h in logging.getLogger().handlers:
         h.flush()
     error = f"{reason}\n--- log tail ---\n{log_tail(job.log_path, job.log_tail_lines)}"
     try:
-        engine = make_engine(job.database_url)
-        try:
-            with write_session(engine) as session:
-                crud.set_status(session, run_id=job.run_id, status=RunStatus.failed, error=error,
-                                only_from=[RunStatus.running])  # fmt: skip
-        finally:
-            engine.dispose()
-    except Exception:
+        (store or job.open_store()).finish(error=error)
+    except BaseException:  # noqa: BLE001
         log.exception("run %d: could not record the failure", job.run_id)
 
 
-def _execute(job: Job) -> int:
+def _execute(job: Job, store: Any) -> int:
     from april.config import RunConfig, format_validation_error
-    from server import crud
-    from server.db import make_engine, read_session
 
-    engine = make_engine(job.database_url)
+    start = store.start()
+    if job.remote and start.attempt > 1:
+        names = store.fetch_files(job.run_dir)
+        log.info("run %d: fetched %d files of the run folder from %s: %s", job.run_id, len(names),
+                 job.dashboard_url, ", ".join(names))  # fmt: skip
     try:
-        with read_session(engine) as session:
-            run = crud.get_run(session, run_id=job.run_id)
-            if run is None:
-                log.error("run %d does not exist", job.run_id)
-                return 1
-            try:
-                cfg = RunConfig.model_validate_json(run.config)
-            except ValidationError as e:
-                raise ValueError(f"the stored config no longer validates:\n{format_validation_error(e)}") from None
-        log.info("run %d (%s) starting, attempt %d, pid %d", job.run_id, cfg.name, run.attempts, os.getpid())
-        after = _forget_after_checkpoint(engine, job, cfg) if run.attempts > 1 else None
-        return _core(job, engine, cfg, after)
-    finally:
-        engine.dispose()
+        cfg = RunConfig.model_validate(start.config)
+    except ValidationError as e:
+        raise ValueError(f"the stored config no longer validates:\n{format_validation_error(e)}") from None
+    where = f"reports to {job.dashboard_url}" if job.remote else "writes the database"
+    log.info("run %d (%s) starting, attempt %d, pid %d, %s", job.run_id, cfg.name, start.attempt, os.getpid(), where)
+    after = _forget_after_checkpoint(store, job, cfg) if start.attempt > 1 else None
+    return _core(job, store, cfg, after)
 
 
-def _core(job: Job, engine: Any, cfg: Any, resumed_after: int | None) -> int:
-    from server import crud
-    from server.db import write_session
-    from server.jobs.sink import DBSink
-    from server.models import RunStatus
+def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
+    from server.jobs.sink import StoreSink
 
-    sink = DBSink(engine, job.run_id, job.run_dir, replace_upto=resumed_after)
+    sink = StoreSink(store, job.run_dir, replace_upto=resumed_after, stop_on_cancel=job.remote)
     _ACTIVE_SINK.append(sink)
     try:
         from april.pipeline import run as pipeline_run
 
         final = pipeline_run(cfg, sink, job.run_dir, resume=True)
         sink.close()
-        with write_session(engine) as session:
-            crud.set_status(
-                session,
-                run_id=job.run_id,
-                status=RunStatus.succeeded,
-                final={k: float(v) for k, v in (final or {}).items()},
-                only_from=[RunStatus.running],
-            )
+        store.finish(final={k: float(v) for k, v in (final or {}).items()})
         log.info("run %d succeeded: %s", job.run_id, final)
         return 0
-    except (Stopped, KeyboardInterrupt) as e:  # SIGTERM here, ray.cancel in a Ray worker
+    except (RunStopped, KeyboardInterrupt) as e:  # SIGTERM here, ray.cancel in a Ray worker, a cancel
         log.warning("run %d: %s", job.run_id, e or type(e).__name__)
-        sink.close()
+        try:
+            sink.close()
+            if job.remote:
+                store.sync_log()
+        except Exception:
+            log.exception("run %d: final flush failed", job.run_id)
         log.info("run %d: reports flushed; worker exits", job.run_id)
         return EXIT_CANCELLED
     except BaseException as e:  # noqa: BLE001 - every failure is reported, then the process ends
         log.error("run %d failed:\n%s", job.run_id, traceback.format_exc())
         try:
             sink.close()
-        except Exception:
+        except BaseException:  # noqa: BLE001
             log.exception("run %d: final flush failed", job.run_id)
         for h in logging.getLogger().handlers:
             h.flush()
         error = f"{type(e).__name__}: {e}\n--- log tail ---\n{log_tail(job.log_path, job.log_tail_lines)}"
-        with write_session(engine) as session:
-            crud.set_status(
-                session,
-                run_id=job.run_id,
-                status=RunStatus.failed,
-                error=error,
-                only_from=[RunStatus.running],
-            )
+        try:
+            store.finish(error=error)
+        except BaseException:  # noqa: BLE001
+            log.exception("run %d: could not record the failure", job.run_id)
         return 1
     finally:
         _ACTIVE_SINK.clear()
 
 
-def _forget_after_checkpoint(engine: Any, job: Job, cfg: Any) -> int:
+def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
-    iteration, the final test episodes), so the database mirrors the run folder's checkpoint; the
-    event log is cut the same way (metric points past it taken out of their events, episode events
-    removed), and a ``status`` event with ``resumed_after_step`` tells live clients to do the same."""
+    iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
+    dashboard's copy, for a remote worker); see :func:`server.crud.forget_after`."""
     from april.pipeline import load_checkpoint
-    from server.db import write_session
 
     ckpt = load_checkpoint(job.run_dir, cfg)
     after = int(ckpt["iteration"]) if ckpt else -1
-    with write_session(engine) as session:
-        dropped = forget_after(session, run_id=job.run_id, after=after)
+    dropped = store.resume(after)
     log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
              job.run_id, after, dropped)  # fmt: skip
     return after
-
-
-def forget_after(session: Any, *, run_id: int, after: int) -> int:
-    """In the caller's write transaction: delete a run's metric rows with step > ``after`` and its
-    episodes, and make the event log agree; return how many metric rows went."""
-    import json
-
-    from sqlalchemy import text
-
-    from server import crud
-
-    conn = session.connection()
-    gone = conn.execute(text("DELETE FROM metric WHERE run_id = :r AND step > :s"), {"r": run_id, "s": after})
-    conn.execute(text("DELETE FROM episode WHERE run_id = :r"), {"r": run_id})
-    conn.execute(text("DELETE FROM event WHERE run_id = :r AND kind = 'episode'"), {"r": run_id})
-    stale = conn.execute(
-        text(
-            "SELECT id, data FROM event WHERE run_id = :r AND kind = 'metrics' AND EXISTS "
-            "(SELECT 1 FROM json_each(event.data, '$.points') WHERE json_extract(value, '$[1]') > :s)"
-        ),
-        {"r": run_id, "s": after},
-    ).fetchall()
-    for event_id, raw in stale:
-        data = json.loads(raw)
-        data["points"] = [p for p in data.get("points", []) if int(p[1]) <= after]
-        if data["points"]:
-            conn.execute(text("UPDATE event SET data = :d WHERE id = :i"), {"d": json.dumps(data), "i": event_id})
-        else:
-            conn.execute(text("DELETE FROM event WHERE id = :i"), {"i": event_id})
-    crud.add_event(session, run_id=run_id, kind="status",
-                   data={"run_id": run_id, "status": "running", "resumed_after_step": after})  # fmt: skip
-    return int(gone.rowcount or 0)
 
 
 def main(job: Job) -> None:

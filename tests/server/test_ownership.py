@@ -19,7 +19,6 @@ from sqlmodel import SQLModel
 
 from server import crud
 from server.db import SCHEMA_VERSION, init_db, make_engine, read_session, write_session
-from server.jobs.worker import forget_after
 from server.lock import LockHeld, acquire_run_lock, acquire_server_lock, is_locked, run_lock_path
 from server.main import create_app
 from server.models import Run
@@ -75,7 +74,7 @@ def test_ids_are_never_reused_and_the_v4_migration_keeps_every_row(tmp_path: Pat
     engine = make_engine(f"sqlite:///{path}")
     with write_session(engine) as s:  # three runs; the newest is deleted (its id survives in an event)
         runs = [crud.create_run(s, cfg=crud.RunConfig(name=f"r{i}")) for i in range(3)]
-        crud.add_metrics(s, run_id=runs[0].id, points=[("k", 1.0, 1, 0.0), ("k", 2.0, 2, 0.0)])
+        crud.add_metrics(s, run_id=runs[0].id, points=[("k", 1, 1.0, 0.0), ("k", 2, 2.0, 0.0)])
     with write_session(engine) as s:
         crud.delete_run(s, run=s.get(Run, runs[2].id))
     with read_session(engine) as s:
@@ -133,14 +132,17 @@ def test_a_resume_cuts_the_event_log_like_the_metric_rows(tmp_path: Path) -> Non
         run = crud.create_run(s, cfg=crud.RunConfig(name="r"))
     for lo in range(0, 10, 3):  # batches straddling the checkpoint at step 4
         with write_session(engine) as s:
-            crud.add_metrics(s, run_id=run.id, points=[(k, float(i), i, 0.0) for i in range(lo, lo + 3) for k in "ab"])
+            crud.add_metrics(s, run_id=run.id, points=[(k, i, float(i), 0.0) for i in range(lo, lo + 3) for k in "ab"])
             crud.add_event(s, run_id=run.id, kind="episode", data={"run_id": run.id, "count": 1})
     with write_session(engine) as s:
-        assert forget_after(s, run_id=run.id, after=4) == 2 * 7  # steps 5..11 of a and b
+        assert crud.forget_after(s, run_id=run.id, after=4) == 2 * 7  # steps 5..11 of a and b
     with read_session(engine) as s:
         conn = s.connection()
         rows = sorted(conn.exec_driver_sql("SELECT key, step FROM metric").fetchall())
-        events = conn.exec_driver_sql("SELECT kind, data FROM event WHERE run_id = ? ORDER BY id", (run.id,)).fetchall()
+        events = [(e.kind, e.data) for e in crud.events_after(s, after_id=0, run_id=run.id) if e.data is not None]
+        # stored once: the metrics events hold no copy of a point, the stream reads them from the rows
+        copies = conn.exec_driver_sql("SELECT count(*) FROM event WHERE data LIKE '%points%'").scalar()
+    assert copies == 0
     points = [(p[0], p[1]) for kind, data in events if kind == "metrics" for p in json.loads(data)["points"]]
     assert rows == sorted(points) == [(k, i) for k in "ab" for i in range(5)]
     assert not [k for k, _ in events if k == "episode"]
@@ -194,14 +196,14 @@ def test_a_resumed_attempt_replaces_a_redone_point_instead_of_adding_one(tmp_pat
     init_db(engine)
     with write_session(engine) as s:
         run = crud.create_run(s, cfg=crud.RunConfig(name="r"))
-        crud.add_metrics(s, run_id=run.id, points=[("loop", 1.0, 24, 0.0), ("final/avg_len", 2.33, 24, 0.0)])
+        crud.add_metrics(s, run_id=run.id, points=[("loop", 24, 1.0, 0.0), ("final/avg_len", 24, 2.33, 0.0)])
     with write_session(engine) as s:
-        crud.add_metrics(s, run_id=run.id, points=[("final/avg_len", 1.33, 24, 1.0), ("x", 5.0, 25, 1.0)],
+        crud.add_metrics(s, run_id=run.id, points=[("final/avg_len", 24, 1.33, 1.0), ("x", 25, 5.0, 1.0)],
                          replace_upto=24)  # fmt: skip
     with read_session(engine) as s:
         conn = s.connection()
         rows = sorted(conn.exec_driver_sql("SELECT key, step, value FROM metric").fetchall())
-        events = [json.loads(d) for (d,) in conn.exec_driver_sql("SELECT data FROM event WHERE kind='metrics'")]
+        events = [json.loads(e.data) for e in crud.events_after(s, after_id=0) if e.kind == "metrics" and e.data]
     assert rows == [("final/avg_len", 24, 1.33), ("loop", 24, 1.0), ("x", 25, 5.0)]
     points = sorted((p[0], p[1], p[2]) for e in events for p in e["points"])
     assert points == rows
