@@ -10,22 +10,66 @@ for ground-truth input, the key :mod:`server.compare` groups runs by.
 
 from __future__ import annotations
 
-from pydantic import BaseModel
+from typing import Literal
 
-from april.config import RunConfig
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, Field, ValidationError
+
+from april.config import RunConfig, _merge, _set_path, load_config
+from april.recipes import DESCRIPTIONS, RECIPES, recipe
 from april.reproduce import ROWS, Row, row_config
 
 RowKey = tuple[str, str, int | None, int | None, float | None]
 
 
 class Preset(BaseModel):
-    """One paper row as a launchable config."""
+    """A launchable config: a paper row (``kind`` ``table_row``, with its table and the paper's
+    number) or a named recipe of :mod:`april.recipes` laid under the defaults (``kind`` ``recipe``)."""
 
     id: str
-    table: int
+    kind: Literal["table_row", "recipe"] = "table_row"
+    table: int | None = None
     label: str
-    paper_avg_len: float
+    description: str = ""
+    paper_avg_len: float | None = None
     config: RunConfig
+
+
+RecipeName = Literal[tuple(RECIPES)]  # type: ignore[valid-type]
+
+
+class RunRequest(RunConfig):
+    """``POST /api/runs`` and ``POST /api/estimate``: a RunConfig, optionally with ``preset``, a named
+    recipe (:mod:`april.recipes`) laid under the fields given (``{"preset": "quick", "seed": 3}``)."""
+
+    preset: RecipeName | None = Field(  # type: ignore[valid-type]
+        None, description=f"A named recipe laid under the fields given: {', '.join(RECIPES)}."
+    )
+
+    def resolve(self) -> RunConfig:
+        """The RunConfig: the recipe, then the fields set in the request, validated once (422 at the
+        field when the two together are refused)."""
+        given = self.model_dump(mode="json", exclude_unset=True)
+        given.pop("preset", None)
+        if self.preset is None:
+            return RunConfig.model_validate(given)
+        tree: dict = {}
+        for key, value in recipe(self.preset).items():
+            _set_path(tree, key, value)
+        try:
+            return RunConfig.model_validate(_merge(tree, given))
+        except ValidationError as e:
+            errors = [{**err, "loc": ("body", *err["loc"])} for err in e.errors(include_url=False)]
+            raise RequestValidationError(errors) from None
+
+
+def recipe_presets() -> list[Preset]:
+    """Every named recipe of :mod:`april.recipes`, laid under the defaults."""
+    return [
+        Preset(id=name, kind="recipe", label=f"Recipe {name}", description=DESCRIPTIONS.get(name, ""),
+               config=load_config(preset=name))  # fmt: skip
+        for name in RECIPES
+    ]
 
 
 def row_key(env: str, input: str, n: int | None, m: int | None, omega: float | None) -> RowKey:
@@ -52,6 +96,7 @@ def presets() -> list[Preset]:
     return [
         Preset(
             id=f"table{r.table}-row{i + 1}",
+            kind="table_row",
             table=r.table,
             label=f"Table {r.table}: {r.env}, {r.label}",
             paper_avg_len=r.paper,

@@ -1,4 +1,5 @@
-"""Health, the RunConfig schema, the paper presets and the viewer's address."""
+"""Health, the RunConfig schema, the presets (paper rows and recipes), a run's time estimate and the
+viewer's address."""
 
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from pydantic import BaseModel
 from april.config import RunConfig
 from server.api.deps import SessionDep
 from server.db import SCHEMA_VERSION
-from server.presets import Preset, presets
+from server.estimate import Estimate, estimate
+from server.presets import Preset, RecipeName, RunRequest, presets, recipe_presets
 
 router = APIRouter(tags=["meta"])
 
@@ -61,8 +63,22 @@ def config_defaults() -> RunConfig:
 
 @router.get("/presets")
 def list_presets() -> list[Preset]:
-    """One RunConfig per row of the paper's Tables 2 and 3, with the paper's number."""
-    return presets()
+    """The named recipes (``kind`` ``recipe``: default, v1, quick, laid under the defaults), then one
+    RunConfig per row of the paper's Tables 2 and 3 (``kind`` ``table_row``, with the paper's number)."""
+    return recipe_presets() + presets()
+
+
+@router.post("/estimate")
+def estimate_run(body: RunRequest, session: SessionDep) -> Estimate:
+    """How long this config (the body of ``POST /api/runs``) will take: the median wall time and
+    phase seconds of the newest earlier finished runs of the same kind, with the basis."""
+    return estimate(session, body.resolve())
+
+
+@router.get("/estimate")
+def estimate_preset(session: SessionDep, preset: RecipeName = "default") -> Estimate:  # type: ignore[valid-type]
+    """The estimate of a named recipe as it stands (``?preset=quick``)."""
+    return estimate(session, RunRequest(preset=preset).resolve())
 
 
 @router.get("/viewer")

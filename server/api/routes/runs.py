@@ -10,18 +10,20 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 
-from april.config import RunConfig
 from server import crud
 from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, SessionDep, SettingsDep, wake_dispatcher
 from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
+from server.presets import RunRequest
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 
 
 @router.post("", status_code=201)
-def create_run(cfg: RunConfig, engine: EngineDep, request: Request) -> RunPublic:
-    """Validate a RunConfig, store it and queue it."""
+def create_run(body: RunRequest, engine: EngineDep, request: Request) -> RunPublic:
+    """Validate a RunConfig, store it and queue it. ``preset`` (default, v1, quick) lays a named
+    recipe under the fields given; an unknown one is refused (422 at ``preset``)."""
+    cfg = body.resolve()
     with write_session(engine) as session:
         run = crud.create_run(session, cfg=cfg)
         public = crud.to_public(run)

@@ -39,7 +39,7 @@ def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
 
 
 def test_presets_cover_both_tables_and_launch_as_a_sweep(live: Live) -> None:
-    presets = live.client.get("/api/presets").json()
+    presets = [p for p in live.client.get("/api/presets").json() if p["kind"] == "table_row"]
     assert [p["table"] for p in presets] == [2] * 4 + [3] * 5
     row = next(p for p in presets if p["table"] == 3 and p["config"]["perception"]["n"] == 8)
     assert row["paper_avg_len"] == 20.83 and row["config"]["env"]["name"] == "reach_obstacle"
