@@ -116,6 +116,13 @@ class EnvConfig(Section):
         0.05, gt=0.0, le=0.5, description="Success radius in metres (the env's own default)."
     )
     render: bool = Field(True, description="Render an RGB observation each step.")
+    antialias: Literal["msaa", "supersample", "none"] = Field(
+        "supersample",
+        description="Anti-aliasing of the rendered observation: 'supersample' renders at twice the size "
+        "and averages 2×2 blocks (four samples a pixel, as 'msaa', MuJoCo's 4× multisampling, which the "
+        "recipe `v1` used); on Mesa's software renderer it is 2.1× faster than 'msaa'. 'none': one sample "
+        "a pixel, 2.8× faster, aliased edges that place the few-pixel goal less finely.",
+    )
     camera: CameraConfig = CameraConfig()
     obstacle: ObstacleConfig = ObstacleConfig()
 

@@ -234,7 +234,7 @@ class PerceptionModel:
         z[:, : self.m] = (z[:, : self.m] - self.s_mean) / self.s_std
         return z
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def encode(self, images: np.ndarray, batch: int = 256) -> np.ndarray:
         """φ_enc: (B, H, W, C) uint8 → (B, n); first m dims in metres (s̄ units). C = 3 per view."""
         imgs = np.asarray(images)
@@ -245,14 +245,15 @@ class PerceptionModel:
                 f"encode: images must be (B, {self.image_size}, {self.image_size}, {self.channels}) uint8, "
                 f"got {imgs.shape}"
             )
-        self.net.eval()
+        if self.net.training:
+            self.net.eval()
         out = [
             self.net.encode(to_tensor(imgs[i : i + batch], self.device)).cpu().numpy()
             for i in range(0, len(imgs), batch)
         ]
         return self._to_metres(np.concatenate(out) if out else np.zeros((0, self.n)))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def decode(self, latents: np.ndarray, batch: int = 256) -> np.ndarray:
         """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, C) uint8."""
         lat = np.asarray(latents, dtype=np.float64)

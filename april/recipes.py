@@ -7,7 +7,7 @@ benchmarks:
 
 - ``default``: the defaults themselves (no overrides): the recipe every results file since issue 20 uses.
 - ``v1``: the recipe the results up to 2026-12-16 were made with (issue 20's "old recipe"): the
-  auto-encoder fitted for 30 epochs. ``april bench speed`` times it beside ``default`` in the same run.
+  auto-encoder fitted for 30 epochs, on frames MuJoCo multisampled (``env.antialias``). ``april bench speed`` times it beside ``default`` in the same run.
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
 """
@@ -17,6 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 V1: dict[str, Any] = {
+    "env.antialias": "msaa",
     "perception.epochs": 30,
 }
 
@@ -24,11 +25,9 @@ QUICK: dict[str, Any] = {
     "name": "quick",
     "input": "perceived",
     "explore.perception_episodes": 5,
-    "explore.goal_resamples": 2,
-    "perception.epochs": 6,
-    "budget.iterations": 15,
-    "budget.imagined_per_iter": 128,
-    "budget.updates_per_iter": 30,
+    "explore.goal_resamples": 3,
+    "perception.epochs": 8,
+    "budget.iterations": 25,
     "budget.eval_episodes": 30,
     "budget.eval_every": 0,
 }

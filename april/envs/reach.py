@@ -147,7 +147,8 @@ class ReachEnv(gym.Env):
         cam = self.cfg.camera
         if not self._renderers:
             self._renderers = [
-                Renderer(self.model, self.cfg.image_size, cam.view(i)) for i in range(cam.views)
+                Renderer(self.model, self.cfg.image_size, cam.view(i), self.cfg.antialias)
+                for i in range(cam.views)
             ]
         self._fetch._render_callback()  # moves the target site to the goal
         self.renders += len(self._renderers)

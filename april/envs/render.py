@@ -52,17 +52,34 @@ def make_camera(cfg: CameraConfig) -> mujoco.MjvCamera:
 
 
 class Renderer:
-    """An RGB renderer bound to one model and one camera."""
+    """An RGB renderer bound to one model and one camera.
 
-    def __init__(self, model: mujoco.MjModel, size: int, camera: CameraConfig) -> None:
+    ``antialias`` (``env.antialias``): ``"msaa"`` is MuJoCo's own 4× multisampling; ``"supersample"``
+    renders at twice the size without multisampling and averages each 2×2 block (the same four
+    samples per pixel; on Mesa's software renderer 2.1× faster, 1.8 grey levels from msaa on
+    average); ``"none"`` is one sample per pixel (2.8× faster, aliased edges).
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, size: int, camera: CameraConfig, antialias: str = "msaa"
+    ) -> None:
         _load_torch_llvm_first()
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        if antialias not in ("msaa", "supersample", "none"):
+            raise ValueError(f"env.antialias: unknown {antialias!r}; allowed: msaa, supersample, none")
+        self.factor = 2 if antialias == "supersample" else 1
+        side = size * self.factor
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, side)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, side)
         self.size = size
         self.camera_cfg = camera
         self.camera = make_camera(camera)
         self.option = mujoco.MjvOption()
-        self._r = mujoco.Renderer(model, height=size, width=size)
+        samples = model.vis.quality.offsamples  # read when the GL context is made: set it for ours only
+        model.vis.quality.offsamples = samples if antialias == "msaa" else 0
+        try:
+            self._r = mujoco.Renderer(model, height=side, width=side)
+        finally:
+            model.vis.quality.offsamples = samples
         self._closed = False
         if not _live:  # after mujoco.egl registered its own exit hook, so ours runs first
             atexit.register(_close_all)
@@ -71,7 +88,12 @@ class Renderer:
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """(size, size, 3) uint8."""
         self._r.update_scene(data, camera=self.camera, scene_option=self.option)
-        return self._r.render().copy()
+        img = self._r.render()
+        if self.factor == 1:
+            return img.copy()
+        f, s = self.factor, self.size
+        blocks = img.reshape(s, f, s, f, 3).sum(axis=(1, 3), dtype=np.uint16)
+        return ((blocks + f * f // 2) // (f * f)).astype(np.uint8)
 
     def close(self) -> None:
         if not self._closed:

@@ -1,0 +1,119 @@
+"""Issue 20's speed pieces: named recipes, supersampled rendering, the speed bench's bookkeeping."""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from april.config import ConfigError, EnvConfig, RunConfig, load_config
+from april.envs import make
+from april.envs.render import Renderer, make_camera
+from april.recipes import RECIPES, recipe
+
+
+def test_a_recipe_lies_under_the_file_and_the_overrides(tmp_path):
+    cfg = load_config(preset="quick")
+    for key, value in recipe("quick").items():
+        node = cfg
+        for part in key.split("."):
+            node = getattr(node, part)
+        assert (node.value if hasattr(node, "value") else node) == value, key
+    f = tmp_path / "c.json"
+    f.write_text(json.dumps({"perception": {"epochs": 2}, "budget": {"eval_episodes": 7}}))
+    layered = load_config(f, ["budget.eval_episodes=9"], preset="quick")
+    assert layered.perception.epochs == 2  # the file over the recipe
+    assert layered.budget.eval_episodes == 9  # --set over the file
+    assert (
+        layered.budget.iterations == recipe("quick")["budget.iterations"]
+    )  # the recipe where nothing else speaks
+    assert layered.explore.goal_resamples == recipe("quick")["explore.goal_resamples"]
+
+
+def test_default_is_the_defaults_and_v1_is_the_old_recipe():
+    assert load_config(preset="default") == RunConfig()
+    v1 = load_config(preset="v1")
+    assert v1.perception.epochs == 30 and v1.env.antialias == "msaa"
+    assert RunConfig().perception.epochs < v1.perception.epochs
+    assert set(RECIPES) >= {"default", "v1", "quick"}
+
+
+def test_unknown_preset_and_non_object_file_are_refused(tmp_path):
+    with pytest.raises(ConfigError, match="preset 'fast'.*default, v1, quick"):
+        load_config(preset="fast")
+    f = tmp_path / "list.json"
+    f.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="must hold one object"):
+        load_config(f)
+
+
+def test_supersampling_is_the_mean_of_a_twice_as_large_render():
+    env = make(EnvConfig(antialias="supersample"))
+    try:
+        env.reset(seed=3)
+        img = env.render()
+        model, data = env.model, env.data
+        model.vis.quality.offsamples = 0
+        big = mujoco.Renderer(model, height=128, width=128)
+        try:
+            big.update_scene(data, camera=make_camera(env.cfg.camera))
+            full = big.render().astype(np.float64)
+        finally:
+            big.close()
+        expect = np.floor(full.reshape(64, 2, 64, 2, 3).sum(axis=(1, 3)) / 4 + 0.5)
+        assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+        assert np.abs(img.astype(np.float64) - expect).max() <= 1
+    finally:
+        env.close()
+
+
+def test_the_antialias_modes_differ_only_at_edges():
+    images = {}
+    for mode in ("msaa", "supersample", "none"):
+        env = make(EnvConfig(antialias=mode))
+        try:
+            env.reset(seed=5)
+            images[mode] = env.render().astype(np.float64)
+        finally:
+            env.close()
+    ss, ms, none = images["supersample"], images["msaa"], images["none"]
+    assert 0 < np.abs(ss - ms).mean() < 4  # four samples a pixel either way
+    assert np.abs(none - ms).mean() > np.abs(ss - ms).mean()  # one sample: further off
+    assert np.median(np.abs(ss - ms)) == 0  # flat regions are the same
+
+
+def test_unknown_antialias_is_refused_at_the_field():
+    with pytest.raises(ConfigError, match="env.antialias"):
+        load_config(overrides={"env.antialias": "fxaa"})
+    env = make(EnvConfig())
+    with pytest.raises(ValueError, match="antialias"):
+        Renderer(env.model, 64, env.cfg.camera, "fxaa")
+    env.close()
+
+
+def test_speed_bench_phase_grouping_and_summary():
+    from april.bench.speed import PHASES, phase_seconds, report, summarise
+
+    secs = {"explore": 3.0, "fit_gp": 1.0, "fit_perception": 5.0, "imagine": 2.0, "relabel": 0.5,
+            "update": 1.5, "evaluate": 4.0, "done": 9.0}  # fmt: skip
+    grouped = phase_seconds(secs)
+    assert grouped == {"explore": 3.0, "fit_gp": 1.0, "fit_perception": 5.0, "rl": 4.0, "evaluate": 4.0}
+
+    def seed(total: float, fit: float) -> dict:
+        row = {"wall_s": total, "phases": dict.fromkeys(PHASES, 1.0) | {"fit_perception": fit},
+               "quality": {"avg_len": 3.0, "success": 1.0}}  # fmt: skip
+        return {"total_s": total, "rows": {"gt": row, "perceived_n6_m6_w1.0": dict(row)}}
+
+    per = {"v1": [seed(1000.0, 200.0), seed(800.0, 100.0)], "default": [seed(300.0, 50.0), seed(200.0, 25.0)]}
+    quick = {"wall_s": 60.0, "avg_len": 3.0, "success": 0.95, "eval_episodes": 30}
+    d = summarise(per, quick, None)
+    assert d["seed_speedup"] == pytest.approx(900 / 250)
+    assert d["fit_perception_speedup"] == pytest.approx(300 / 75)  # two rows per seed, mean over seeds
+    assert d["rows"]["gt"]["old_s"] == 900 and d["rows"]["gt"]["new_s"] == 250
+    assert d["quality"]["v1"]["gt"]["avg_len"] == [3.0, 3.0]
+    d.update(device="cpu", seeds=2, quick=False, load_avg_1m=0.0, validation_seed=50_000)
+    text = report(d)
+    assert "[x] fit_perception_speedup 4.00×" in text and "[x] seed_speedup 3.60×" in text
+    assert "[x] quick preset 60 s" in text
