@@ -9,6 +9,11 @@
   new points with ``since_step``, 10 list runs); points in the database / wall time. Target ≥ 5,000.
   ``lost_points`` = points written − points stored; ``locked_errors`` = "database is locked" seen by
   writers (retried) plus reader responses that failed. Both targets 0.
+- ``http_ingest_points_per_s``: one spawned worker-like process reports metrics as fast as it can
+  through the HTTP sink (``StoreSink`` over ``HTTPStore``, the ingestion API with a run token,
+  batches of 2,000); points stored / its time. Target ≥ 5,000. ``http_lost_points``: a second one
+  does the same while the dashboard is restarted in the middle (terminated, started again on the
+  same port and file); points reported − points stored (also checked: none stored twice). Target 0.
 - ``sse_latency_ms``: a writer process reports one metric every 100 ms through its sink's
   background flush; a client on ``/api/runs/{id}/events`` measures arrival − the ``sink.metric``
   call (same clock); the p95 (also measured under the ingest load). Target < 1,000 ms.
@@ -49,6 +54,8 @@ TARGETS = {
     "lost_points": ("==", 0),
     "locked_errors": ("==", 0),
     "sse_latency_ms": ("<", 1000.0),
+    "http_ingest_points_per_s": (">=", 5000.0),
+    "http_lost_points": ("==", 0),
 }
 
 
@@ -93,6 +100,50 @@ class _Server:
         assert self.proc is not None
         self.proc.terminate()
         self.proc.wait(timeout=30)
+
+    def restart(self, away_s: float) -> float:
+        """Stop the server, wait ``away_s``, start it again on the same port; return the outage (s)."""
+        t = time.perf_counter()
+        self.__exit__()
+        time.sleep(away_s)
+        self.__enter__()
+        return time.perf_counter() - t
+
+
+def _claimed_run(db_url: str, name: str) -> tuple[int, str]:
+    """A run claimed as the dispatcher claims one, with its attempt's run token."""
+    from server import crud
+    from server.db import make_engine, write_session
+    from server.store import hash_token, make_run_token
+
+    run_id = _new_run(db_url, name)
+    engine = make_engine(db_url)
+    with write_session(engine) as s:
+        run = crud.get_run(s, run_id=run_id)
+        assert run is not None
+        run.status, run.attempts = "running", 1
+        token = make_run_token(run_id, 1)
+        crud.set_run_token(s, run=run, token_hash=hash_token(token))
+    engine.dispose()
+    return run_id, token
+
+
+def _http_writer(url: str, run_id: int, token: str, points: int, out: Any) -> None:
+    """A worker-like process reporting ``points`` metric calls through the HTTP sink."""
+    from server.jobs.http_store import HTTPStore
+    from server.jobs.sink import StoreSink
+
+    folder = Path(tempfile.mkdtemp(prefix="april-bench-worker-"))
+    store = HTTPStore(url, run_id, token, folder, give_up_s=60)
+    sink = StoreSink(store, folder, max_batch=2000)
+    t0 = time.perf_counter()
+    for i in range(points):
+        sink.metric("k", float(i), i)
+        if i % 5000 == 4999:
+            time.sleep(0.05)  # a core computes between reports; lets the restart land mid-stream
+    sink.close()
+    out.put({"run_id": run_id, "points": points, "seconds": time.perf_counter() - t0,
+             "written": sink.points_written, "retries": store.retries})  # fmt: skip
 
 
 def _seed_runs(db_url: str, count: int) -> None:
@@ -310,6 +361,34 @@ def run(quick: bool = False) -> dict[str, Any]:
             reader_requests=stats["requests"], reader_errors=stats["errors"],
             reader_p95_ms=_pct(stats["latency_ms"], 0.95) if stats["latency_ms"] else None,
             sse_latency_under_load_ms=_pct(load_lat, 0.95) if load_lat else None,
+        )  # fmt: skip
+        # 5. HTTP ingestion (the ingestion API), then again with a dashboard restart in the middle
+        http_points = ingest_points // 2
+        run_a, token_a = _claimed_run(srv.db_url, "http-writer")
+        out = ctx.Queue()
+        p = ctx.Process(target=_http_writer, args=(srv.url, run_a, token_a, http_points, out))
+        p.start()
+        rep_a = out.get(timeout=600)
+        p.join(timeout=60)
+        run_b, token_b = _claimed_run(srv.db_url, "http-writer-restart")
+        p = ctx.Process(target=_http_writer, args=(srv.url, run_b, token_b, http_points, out))
+        p.start()
+        time.sleep(3.0)  # the worker is importing, then reporting
+        outage = srv.restart(1.0)
+        client.close()
+        client = httpx.Client(base_url=srv.url, timeout=30)
+        rep_b = out.get(timeout=600)
+        p.join(timeout=60)
+
+        def stored_steps(run_id: int) -> list[int]:
+            return client.get(f"/api/runs/{run_id}/metrics").json()["series"].get("k", {}).get("steps", [])
+
+        steps_a, steps_b = stored_steps(run_a), stored_steps(run_b)
+        data.update(
+            http_ingest_points=http_points, http_ingest_points_stored=len(steps_a),
+            http_ingest_points_per_s=len(steps_a) / rep_a["seconds"], http_lost_points=http_points - len(set(steps_b)),
+            http_duplicated_points=len(steps_b) - len(set(steps_b)), http_restart_outage_s=outage,
+            http_restart_retries=rep_b["retries"], http_restart_writer_s=rep_b["seconds"],
         )  # fmt: skip
         client.close()
 

@@ -32,6 +32,7 @@ from server.models import IngestBatch, IngestReply, RunFile, RunStart
 from server.store import ArtifactRow, Batch, run_files
 
 log = logging.getLogger(__name__)
+logging.getLogger("httpx").setLevel(logging.WARNING)  # one INFO line per request would drown run.log
 
 RETRIED = frozenset({408, 429, 500, 502, 503, 504})
 CHUNK = 1 << 20
@@ -123,7 +124,17 @@ class HTTPStore:
                     if time.monotonic() > deadline:
                         raise ReportError(f"run {self.run_id}: download of {name!r} failed: {e}") from None
                     time.sleep(1.0)
-            os.replace(part, dest)
+            if name == LOG_NAME and dest.exists():
+                # this worker already logs into run.log (its fds append to it): put the earlier
+                # attempts' log before what it wrote so far, in the same file
+                with open(dest, "r+b") as f:
+                    mine = f.read()
+                    f.seek(0)
+                    f.truncate()
+                    f.write(part.read_bytes() + mine)
+                part.unlink()
+            else:
+                os.replace(part, dest)
             st = dest.stat()
             self._synced[name] = (st.st_mtime_ns, st.st_size)
         return names

@@ -86,6 +86,8 @@ class StoreSink:
         self.stop_on_cancel = stop_on_cancel
         self.locked_errors = 0
         self.points_written = 0
+        self.episodes_written = 0
+        self.artifact_names: set[str] = set()  # distinct artifacts recorded
         self.cancel_requested = False
         self.error: BaseException | None = None  # a ReportError from a background flush, raised next
         self._lock = threading.Lock()
@@ -194,6 +196,8 @@ class StoreSink:
                         self._put_back(metrics, episodes, artifacts, progress)
                         raise
                     self.points_written += len(metrics)
+                    self.episodes_written += len(batch.episodes)
+                    self.artifact_names.update(a.name for a in batch.artifacts)
                 if prepared is not None:
                     self.store.finish_sync(prepared)  # type: ignore[attr-defined]
                     prepared = None

@@ -249,6 +249,8 @@ def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
 
         final = pipeline_run(cfg, sink, job.run_dir, resume=True)
         sink.close()
+        log.info("run %d reported %d metric points, %d episodes, %d artifacts", job.run_id,
+                 sink.points_written, sink.episodes_written, len(sink.artifact_names))  # fmt: skip
         store.finish(final={k: float(v) for k, v in (final or {}).items()})
         log.info("run %d succeeded: %s", job.run_id, final)
         return 0
