@@ -97,7 +97,7 @@ def reproduce(
     table: Annotated[
         int | None, typer.Option(help="2 (reach) or 3 (reach_obstacle); both if omitted.")
     ] = None,
-    seeds: Annotated[int, typer.Option(min=1, max=20, help="Seeds per row.")] = 3,
+    seeds: Annotated[int, typer.Option(min=1, max=20, help="Seeds per row (intervals need ≥ 2).")] = 5,
     quick: Annotated[bool, typer.Option(help="A small budget for a smoke run.")] = False,
     db: Annotated[
         str | None,

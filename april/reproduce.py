@@ -12,7 +12,16 @@ Rows are the table in ``shared/DESIGN.md``. Per env and seed:
 - **Latent-input rows** (m < n, ω = 0, gt+perceived) each train their own policy on φ_enc of
   simulator frames (:func:`april.variants.run_latent`), with the budget in :data:`LATENT`.
 
-Figures are the mean ± std over seeds of each seed's average over the fixed test episodes.
+- **The budget-matched row** (Table 3, ``budget`` = ``latent``): (6,6) trained as the s̄ row but
+  with the latent rows' simulator budget (:data:`LATENT`: its RL loop adds ``sim_per_iter``
+  simulator episodes per iteration), so the paper's (8,6) < (6,6) claim is judged at equal
+  simulator episodes and renders; the table shows both (6,6) rows with their ``sim_episodes`` and
+  ``renders``.
+
+Figures are each seed's average over the fixed **test** resets (:mod:`april.splits`: nothing is
+tuned there), summarised over seeds by :mod:`april.stats`: the mean, the sample std (ddof = 1, blank
+with one seed) and a 95% bootstrap interval ``[ci_low, ci_high]`` over seeds × test episodes; each
+ordering the paper's table states is a claim, judged on the paired difference (:data:`CLAIMS`).
 Writes ``results/table{2,3}.csv``, ``.json`` and ``.md``, with the command line and the machine
 (``--quick`` writes ``table{2,3}_quick.*`` instead, so a smoke run never overwrites a result).
 Given a ``store`` (``april reproduce`` unless ``--no-db``), every (row, seed) is also a run in the
@@ -44,6 +53,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from april import stats
 from april.config import ConfigError, ExploreConfig, RunConfig
 from april.metrics import (
     FINAL_LEN,
@@ -59,6 +69,7 @@ from april.metrics import (
     TeeSink,
 )
 from april.results import RESULTS_DIR, markdown_table, write_results
+from april.splits import split_meta
 
 log = logging.getLogger(__name__)
 
@@ -68,9 +79,12 @@ COLUMNS = [
     "n",
     "m",
     "omega",
+    "budget",
     "seeds",
     "mean_len",
     "std_len",
+    "ci_low",
+    "ci_high",
     "success",
     "sim_episodes",
     "renders",
@@ -93,6 +107,7 @@ class Row:
     m: int | None
     omega: float | None
     paper: float
+    budget: str = ""  # "latent": the latent rows' simulator budget (LATENT) on a row that has its own
 
     @property
     def semantic(self) -> bool:
@@ -102,8 +117,19 @@ class Row:
         )
 
     @property
+    def shares_base(self) -> bool:
+        """Evaluated from the shared s̄ base run (a semantic row at the paper's budget)."""
+        return self.semantic and not self.budget
+
+    @property
+    def budget_name(self) -> str:
+        """The budget column: ``latent`` (LATENT's simulator episodes) or ``paper`` (exploration only)."""
+        return "latent" if self.budget or not self.semantic else "paper"
+
+    @property
     def label(self) -> str:
-        return self.input if self.n is None else f"{self.input} n={self.n} m={self.m} ω={self.omega}"
+        base = self.input if self.n is None else f"{self.input} n={self.n} m={self.m} ω={self.omega}"
+        return base + (f" ({self.budget} budget)" if self.budget else "")
 
 
 ROWS: tuple[Row, ...] = (
@@ -117,6 +143,33 @@ ROWS: tuple[Row, ...] = (
     Row(3, "reach_obstacle", "perceived", 6, 6, 1.0, 28.55),
     Row(3, "reach_obstacle", "perceived", 8, 6, 1.0, 20.83),
 )
+# Rows of our own beside the paper's: (6,6) at the latent rows' budget, for the (8,6) < (6,6) claim
+# at equal simulator episodes and renders (not a dashboard preset: the paper has no such row).
+MATCHED: tuple[Row, ...] = (Row(3, "reach_obstacle", "perceived", 6, 6, 1.0, 28.55, budget="latent"),)
+
+
+def table_rows(table: int) -> list[Row]:
+    """The rows ``april reproduce --table N`` runs: the paper's, then ours (:data:`MATCHED`)."""
+    return [r for r in (*ROWS, *MATCHED) if r.table == table]
+
+
+# The orderings the paper's tables state, each judged on the paired difference (april.stats):
+# adjacent rows in the paper's order, "A < B" (shorter episodes). Rows named (input, n, m, ω, budget).
+RowId = tuple[str, int | None, int | None, float | None, str]
+CLAIMS: dict[int, tuple[tuple[RowId, RowId], ...]] = {
+    2: (
+        (("gt", None, None, None, ""), ("perceived", 6, 6, 1.0, "")),
+        (("perceived", 6, 6, 1.0, ""), ("perceived", 6, 6, 0.5, "")),
+        (("perceived", 6, 6, 0.5, ""), ("perceived", 6, 0, 0.0, "")),
+    ),
+    3: (
+        (("gt+perceived", 6, 0, 0.0, ""), ("gt", None, None, None, "")),
+        (("gt", None, None, None, ""), ("perceived", 8, 6, 1.0, "")),
+        # the auxiliary-dims claim at equal budgets: (8,6) against (6,6) with the latent budget
+        (("perceived", 8, 6, 1.0, ""), ("perceived", 6, 6, 1.0, "latent")),
+        (("perceived", 6, 6, 1.0, ""), ("perceived", 16, 0, 0.0, "")),
+    ),
+}
 
 # Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows need simulator
 # episodes (the GP imagines only the semantic dims, and nothing at all for ω = 0; see
@@ -128,6 +181,7 @@ LATENT: dict[str, Any] = {
     # exploration + RL: every episode the loop may roll out
     "budget.max_sim_episodes": ExploreConfig().total(images=True) + _LATENT_SIM_PER_ITER * _LATENT_ITERATIONS,
 }
+SEEDS = 5  # `april reproduce --seeds` default: the committed tables' seeds 0-4
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,
     "explore.perception_episodes": 2,
@@ -176,7 +230,7 @@ def check_overrides(extra: dict[str, Any], tables: list[int], quick: bool = Fals
             )
     if problems:
         raise ConfigError("\n".join(problems))
-    for row in ROWS:
+    for row in (*ROWS, *MATCHED):
         if row.table in tables:
             try:
                 row_config(row, 0, quick, extra)
@@ -220,6 +274,8 @@ def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = 
                 "perception.omega": row.omega if row.omega else 1.0,
             }
         )
+        if row.budget:
+            ov.update(LATENT)
     else:
         ov.update(
             {"input": row.input, "perception.n": row.n, "perception.m": row.m, "perception.omega": row.omega}
@@ -227,10 +283,10 @@ def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = 
         ov.update(LATENT)
     if quick:
         ov.update(QUICK)
-        if not row.semantic:
+        if row.budget_name == "latent":
             ov.update(QUICK_LATENT)
     ov.update(extra or {})
-    if not row.semantic and not quick and "budget.max_sim_episodes" not in (extra or {}):
+    if row.budget_name == "latent" and not quick and "budget.max_sim_episodes" not in (extra or {}):
         # LATENT's cap, under the variant's own exploration and RL budgets (the default: LATENT's)
         c = load_config(overrides=ov)
         ov["budget.max_sim_episodes"] = (
@@ -240,12 +296,21 @@ def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = 
 
 
 class _PhaseTimer(NullSink):
-    """Seconds spent per phase (from the progress calls), and a tqdm postfix."""
+    """Seconds spent per phase (from the progress calls), a tqdm postfix, and the length of every
+    final-evaluation episode reported (``eval_lengths``, by episode index: what april.stats resamples)."""
 
     def __init__(self, bar: Any, label: str) -> None:
         self.bar, self.label = bar, label
         self.seconds: dict[str, float] = {}
+        self.eval_lengths: dict[int, float] = {}
         self._phase, self._since, self._shown = "", time.perf_counter(), ""
+
+    def episode(self, record: Any) -> None:
+        if record.phase == "eval":
+            self.eval_lengths[int(record.index)] = float(record.length)
+
+    def lengths(self) -> list[float]:
+        return [self.eval_lengths[i] for i in sorted(self.eval_lengths)]
 
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
         now = time.perf_counter()
@@ -313,8 +378,9 @@ def _evaluate_semantic(
     timer: _PhaseTimer,
     sink: Sink | None = None,
     out_dir: Path | None = None,
-) -> tuple[dict[str, float], float]:
-    """A gt or further-ω row from the shared base run: its own (fit +) test; returns final, own secs.
+) -> tuple[dict[str, float], float, list[float]]:
+    """A gt or further-ω row from the shared base run: its own (fit +) test; returns final, own secs
+    and the test episodes' lengths.
 
     With a ``sink`` (the row's stored run) the fit and the recorded test episodes are reported to it;
     a further ω's auto-encoder goes to ``out_dir`` (default: ``omega<ω>`` in the base folder)."""
@@ -351,7 +417,8 @@ def _evaluate_semantic(
         env.close()
     for record in res.records if sink is not None else []:
         sink.episode(record)
-    return {FINAL_LEN: res.avg_len, FINAL_SUCCESS: res.success_rate}, time.perf_counter() - t
+    final = {FINAL_LEN: res.avg_len, FINAL_SUCCESS: res.success_rate}
+    return final, time.perf_counter() - t, [float(v) for v in res.lengths]
 
 
 @contextmanager
@@ -392,12 +459,13 @@ def run_table(
     """
     from april.pipeline import EXPLORE_DATA, run
 
-    rows = [r for r in ROWS if r.table == table]
+    rows = table_rows(table)
     per: dict[Row, list[dict[str, float]]] = {r: [] for r in rows}
-    base_row = next(r for r in rows if r.semantic and r.input == "perceived")
-    # The base run first (its exploration data is reused), then the partially semantic rows.
+    base_row = next(r for r in rows if r.shares_base and r.input == "perceived")
+    # The base run first (its exploration data is reused), then the partially semantic rows, then
+    # the budget-matched ones (trained runs of their own).
     latent = sorted((r for r in rows if not r.semantic), key=lambda r: (r.input != "perceived", -(r.m or 0)))
-    order = [base_row, *latent]
+    order = [base_row, *latent, *(r for r in rows if r.semantic and not r.shares_base)]
     with _workdir(work_dir) as work:
         for seed in seed_ids if seed_ids is not None else range(seeds):
             explore_s, explore_file = 0.0, None
@@ -407,7 +475,8 @@ def run_table(
                     run_dir = (
                         rec.run_dir
                         if rec is not None
-                        else work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}"
+                        else work
+                        / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}{row.budget}"
                     )
                     run_dir.mkdir(parents=True, exist_ok=True)
                     if explore_file is not None:  # same env, seed and explore config: same random episodes
@@ -416,16 +485,16 @@ def run_table(
                     sink = timer if rec is None else TeeSink(timer, rec.sink)
                     final = run(cfg, sink, run_dir, resume=row is not base_row)
                     timer.progress("done", 1.0)
-                    if keep_dir is not None and seed == 0:
+                    if keep_dir is not None and seed == 0 and not row.budget:
                         _keep_reconstructions(run_dir, keep_dir, table, row, tag)
                     final["renders"] = _renders(run_dir)
-                    if row is not base_row:
-                        final[FINAL_WALL_S] += explore_s  # the exploration it reused
+                    if not row.semantic:
+                        final[FINAL_WALL_S] += explore_s  # the exploration it reused (run_latent)
                     if rec is not None:
                         rec.finish(final)
                 if on_row is not None:
                     on_row(RowReport(row, seed, dict(final), dict(timer.seconds), run_dir, None))
-                per[row].append(final)
+                per[row].append({**final, EPISODES: timer.lengths()})
                 if bar is not None:
                     bar.update(1)
                 if row is not base_row:
@@ -439,12 +508,12 @@ def run_table(
                     - timer.seconds.get(PHASE_EVALUATE, 0.0)
                 )
                 for other in rows:
-                    if other.semantic and other is not base_row:
+                    if other.shares_base and other is not base_row:
                         own_cfg = row_config(other, seed, quick, extra)
                         with _stored(store, other, own_cfg, quick, base=rec, tag=tag) as orec:
                             own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
                             otimer = _PhaseTimer(bar, f"table {table} seed {seed} {other.label}")
-                            res, own = _evaluate_semantic(
+                            res, own, lengths = _evaluate_semantic(
                                 other, cfg, run_dir, otimer, orec.sink if orec is not None else None, own_dir
                             )
                             otimer.progress("done", 1.0)
@@ -461,7 +530,7 @@ def run_table(
                                 orec.finish(res)
                         if on_row is not None:
                             on_row(RowReport(other, seed, dict(res), dict(otimer.seconds), own_dir, row))
-                        per[other].append(res)
+                        per[other].append({**res, EPISODES: lengths})
                         if bar is not None:
                             bar.update(1)
                 if on_update is not None:
@@ -485,7 +554,11 @@ def _renders(run_dir: Path) -> int:
     return int(json.loads(p.read_text()).get("counts", {}).get("renders", 0)) if p.exists() else 0
 
 
-def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
+EPISODES = "episode_lengths"  # per (row, seed): the test episodes' lengths, in reset order
+
+
+def _summarise(row: Row, finals: list[dict[str, Any]]) -> dict[str, Any]:
+    """One result row: the seeds' figures summarised by :mod:`april.stats` (rows not run yet: NaN)."""
     if not finals:  # not run yet
         finals = [
             {
@@ -499,16 +572,21 @@ def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
     else:
         empty = False
     lens = np.array([f[FINAL_LEN] for f in finals])
-    mean = float(lens.mean())
+    episodes = [list(f.get(EPISODES) or []) for f in finals]
+    summary = stats.summarise(lens, episodes if all(episodes) else None)
+    mean = float(np.mean(lens)) if empty else summary.mean
     return {
         "env": row.env,
         "input": row.input,
         "n": row.n,
         "m": row.m,
         "omega": row.omega,
+        "budget": row.budget_name,
         "seeds": 0 if empty else len(finals),
         "mean_len": mean,
-        "std_len": float(lens.std()),
+        "std_len": None if empty else summary.std,
+        "ci_low": None if empty else summary.ci_low,
+        "ci_high": None if empty else summary.ci_high,
         "success": float(np.mean([f[FINAL_SUCCESS] for f in finals])),
         "sim_episodes": float(np.mean([f[FINAL_SIM_EPISODES] for f in finals])),
         "renders": float(np.mean([f.get("renders", 0) for f in finals])),
@@ -517,7 +595,50 @@ def _summarise(row: Row, finals: list[dict[str, float]]) -> dict[str, Any]:
         "ratio": mean / row.paper,
         "oracle_len": float(np.mean([f.get(FINAL_ORACLE_LEN, math.nan) for f in finals])),
         "per_seed": " ".join(f"{v:.2f}" for v in lens),
+        EPISODES: [] if empty else episodes,
     }
+
+
+def _row_name(rid: RowId) -> str:
+    """A row in a claim's text: ``gt``, ``gt+perceived``, ``(8,6) ω=1.0``, ``(6,6) ω=1.0 [latent budget]``."""
+    inp, n, m, omega, budget = rid
+    name = inp if inp != "perceived" else f"({n},{m}) ω={omega}"
+    return name + (f" [{budget} budget]" if budget else "")
+
+
+def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each ordering of the paper's table (:data:`CLAIMS`) judged on our rows (:func:`april.stats.compare_claim`):
+    ``claim``, ``diff`` (A − B, steps), ``ci_low``, ``ci_high``, ``p_improve``, ``verdict``, with the
+    two rows' means. A claim whose rows have not run on the same seeds yet is left out."""
+    out = []
+    for a_id, b_id in CLAIMS.get(table, ()):
+        a, b = _find_row(rows, a_id), _find_row(rows, b_id)
+        if a is None or b is None or not a["seeds"] or a["seeds"] != b["seeds"]:
+            continue
+        text = f"{_row_name(a_id)} < {_row_name(b_id)}"
+        c = stats.compare_claim(
+            text, _per_seed(a), _per_seed(b), a.get(EPISODES) or None, b.get(EPISODES) or None
+        )
+        out.append({**c.as_dict(), "a_mean": a["mean_len"], "b_mean": b["mean_len"],
+                    "paper": [a["paper"], b["paper"]]})  # fmt: skip
+    return out
+
+
+def _per_seed(row: dict[str, Any]) -> list[float]:
+    """The seeds' figures of a result row: from its episodes when it has them, else ``per_seed``."""
+    eps = row.get(EPISODES) or []
+    if eps and all(eps):
+        return [float(np.mean(e)) for e in eps]
+    return [float(v) for v in str(row["per_seed"]).split()]
+
+
+def _find_row(rows: list[dict[str, Any]], rid: RowId) -> dict[str, Any] | None:
+    inp, n, m, omega, budget = rid
+    want = budget or Row(0, "", inp, n, m, omega, 0.0).budget_name
+    key = (inp, n, m, omega, want)
+    return next(
+        (r for r in rows if (r["input"], r["n"], r["m"], r["omega"], r.get("budget", want)) == key), None
+    )
 
 
 def _find(
@@ -526,11 +647,27 @@ def _find(
     return next(r for r in rows if (r["input"], r["n"], r["m"], r["omega"]) == (inp, n, m, omega))
 
 
-def targets(table: int, rows: list[dict[str, Any]], total_s: float, seeds: int) -> list[str]:
-    """The issue's targets, each as a `- [x]`/`- [ ]` line with its gap."""
+def targets(
+    table: int,
+    rows: list[dict[str, Any]],
+    total_s: float,
+    seeds: int,
+    judged: list[dict[str, Any]] | None = None,
+) -> list[str]:
+    """The issue's targets, each as a `- [x]`/`- [ ]` line with its gap; an ordering is met when
+    every claim of it (``judged``, :func:`claims`) holds, not when the means are in order."""
 
     def line(ok: bool, text: str) -> str:
         return f"- [{'x' if ok else ' '}] {text}"
+
+    judged = claims(table, rows) if judged is None else judged
+    verdicts = {c["claim"]: c["verdict"] for c in judged}
+
+    def ordering(names: list[str]) -> tuple[bool, str]:
+        got = [verdicts.get(n, "not run") for n in names]
+        return all(v == stats.HOLDS for v in got), "; ".join(
+            f"{n}: {v}" for n, v in zip(names, got, strict=True)
+        )
 
     out: list[str] = []
     if table == 2:
@@ -553,11 +690,12 @@ def targets(table: int, rows: list[dict[str, Any]], total_s: float, seeds: int) 
                 f"perceived ω=1.0: {w1['mean_len']:.2f} ≤ our goal 6 (gap {w1['mean_len'] - 6.0:+.2f})",
             )
         )
+        ok, said = ordering(["(6,6) ω=1.0 < (6,6) ω=0.5", "(6,6) ω=0.5 < (6,0) ω=0.0"])
         out.append(
             line(
-                w1["mean_len"] < w05["mean_len"] < w0["mean_len"],
-                f"ordering ω=1.0 < ω=0.5 < ω=0.0: {w1['mean_len']:.2f}, {w05['mean_len']:.2f}, "
-                f"{w0['mean_len']:.2f}",
+                ok,
+                f"ordering ω=1.0 < ω=0.5 < ω=0.0 (means {w1['mean_len']:.2f}, {w05['mean_len']:.2f}, "
+                f"{w0['mean_len']:.2f}) — {said}",
             )
         )
         minutes = total_s / 60
@@ -566,19 +704,23 @@ def targets(table: int, rows: list[dict[str, Any]], total_s: float, seeds: int) 
     else:
         a, b, c = (
             _find(rows, "perceived", 8, 6, 1.0),
-            _find(rows, "perceived", 6, 6, 1.0),
+            _find_row(rows, ("perceived", 6, 6, 1.0, "latent")) or _find(rows, "perceived", 6, 6, 1.0),
             _find(rows, "perceived", 16, 0, 0.0),
         )
+        ok, said = ordering(["(8,6) ω=1.0 < (6,6) ω=1.0 [latent budget]", "(6,6) ω=1.0 < (16,0) ω=0.0"])
         out.append(
             line(
-                a["mean_len"] < b["mean_len"] < c["mean_len"],
-                f"ordering (8,6) < (6,6) < (16,0): {a['mean_len']:.2f}, {b['mean_len']:.2f}, "
-                f"{c['mean_len']:.2f}",
+                ok,
+                f"ordering (8,6) < (6,6) < (16,0), (8,6) against (6,6) at its budget (means "
+                f"{a['mean_len']:.2f}, {b['mean_len']:.2f}, {c['mean_len']:.2f}) — {said}",
             )
         )
         gain = 1.0 - a["mean_len"] / b["mean_len"] if b["mean_len"] else math.nan
         out.append(
-            line(gain >= 0.2, f"(8,6) at least 20% better than (6,6): {100 * gain:.0f}% (paper ≈ 27%)")
+            line(
+                gain >= 0.2,
+                f"(8,6) at least 20% better than (6,6) at the same budget: {100 * gain:.0f}% (paper ≈ 27%)",
+            )
         )
         out.append(f"- wall time {total_s / 60:.1f} min for {seeds} seed(s)")
     return out
@@ -608,6 +750,9 @@ def write_table(
             w.writerow({k: ("" if r[k] is None else r[k]) for k in COLUMNS})
     env = "reach" if table == 2 else "reach_obstacle"
     done = sum(r["seeds"] for r in rows)
+    judged = claims(table, rows)
+    first = row_config(table_rows(table)[0], 0, quick, extra).budget
+    split = split_meta(first.eval_seed, first.eval_episodes)
     overrides = ", ".join(f"`{k}={json.dumps(v)}`" for k, v in (extra or {}).items())
     body = [
         *(
@@ -621,18 +766,33 @@ def write_table(
             if done < len(rows) * seeds
             else []
         ),
-        f"Average episode length on `{env}` (actions to success, 50 on failure; lower is better), "
-        f"mean ± std over {seeds} seed(s){' — QUICK smoke budget, not a result' if quick else ''}.",
+        f"Average episode length on `{env}` (actions to success, 50 on failure; lower is better) over "
+        f"the **{split['split']}** resets {_seed_range(split['eval_seeds'])}, {seeds} seed(s): each cell is "
+        "the mean over seeds `[95% interval]` (a bootstrap over seeds × test episodes, `april.stats`; "
+        "none with one seed), `std` the sample std of the seeds' figures (ddof = 1, blank with one seed)"
+        f"{' — QUICK smoke budget, not a result' if quick else ''}. Validation resets (tuning, "
+        f"monitoring): {_seed_range(split['validation_seeds'])}.",
         "",
         markdown_table(
-            [{**r, "mean ± std": f"{r['mean_len']:.2f} ± {r['std_len']:.2f}"} for r in rows],
+            [
+                {
+                    **r,
+                    "mean_len [ci_low, ci_high]": stats.format_interval(
+                        r["mean_len"], r["ci_low"], r["ci_high"]
+                    ),
+                    "std_len": "" if r["std_len"] is None else f"{r['std_len']:.2f}",
+                }
+                for r in rows
+            ],
             [
                 "env",
                 "input",
                 "n",
                 "m",
                 "omega",
-                "mean ± std",
+                "budget",
+                "mean_len [ci_low, ci_high]",
+                "std_len",
                 "success",
                 "paper",
                 "ratio",
@@ -643,9 +803,28 @@ def write_table(
                 "per_seed",
             ],
         ),
+        "## Claims",
+        "",
+        "Each ordering of the paper's table, judged on the paired difference A − B (seed by seed, "
+        "episode by episode), its 95% interval and P(A beats B) over pairs of seeds: **holds** (the "
+        "interval lies below 0), **reversed** (above 0), **not resolved** (it spans 0, or one seed).",
+        "",
+        markdown_table(
+            [
+                {
+                    "claim": c["claim"],
+                    "paper": f"{c['paper'][0]:.2f} < {c['paper'][1]:.2f}",
+                    "ours (means)": f"{c['a_mean']:.2f}, {c['b_mean']:.2f}",
+                    "diff [ci_low, ci_high]": stats.format_interval(c["diff"], c["ci_low"], c["ci_high"]),
+                    "p_improve": f"{c['p_improve']:.2f}",
+                    "verdict": c["verdict"],
+                }
+                for c in judged
+            ]
+        ),
         "## Targets",
         "",
-        *targets(table, rows, total_s, seeds),
+        *targets(table, rows, total_s, seeds, judged),
         "",
         "## How the rows were made",
         "",
@@ -664,6 +843,7 @@ def write_table(
         name,
         {
             "rows": rows,
+            "claims": judged,
             "total_s": total_s,
             "seeds": seeds,
             "quick": quick,
@@ -674,13 +854,18 @@ def write_table(
         title=f"Table {table}: {env}",
         command=command,
         results_dir=out,
+        meta_extra=split,
     )
     return csv_path, jpath, mpath
 
 
+def _seed_range(r: dict[str, int]) -> str:
+    return f"{r['first']}-{r['first'] + r['count'] - 1}"
+
+
 def main(
     tables: list[int],
-    seeds: int = 3,
+    seeds: int = SEEDS,
     quick: bool = False,
     *,
     extra: dict[str, Any] | None = None,
@@ -704,7 +889,7 @@ def main(
     if tag:
         check_tag(tag)
     check_overrides(extra or {}, tables, quick)
-    total = sum(1 for r in ROWS if r.table in tables) * seeds
+    total = sum(len(table_rows(t)) for t in tables) * seeds
     out: dict[int, list[dict[str, Any]]] = {}
     with tqdm(total=total, desc="reproduce", unit="row-seed", dynamic_ncols=True) as bar:
         for t in tables:

@@ -99,11 +99,13 @@ def write_results(
     title: str | None = None,
     command: str | None = None,
     results_dir: Path | None = None,
+    meta_extra: dict[str, Any] | None = None,
 ) -> tuple[Path, Path]:
-    """Write ``NAME.json`` (``{"meta": ..., **data}``) and ``NAME.md``; return both paths."""
+    """Write ``NAME.json`` (``{"meta": ..., **data}``) and ``NAME.md``; return both paths.
+    ``meta_extra`` joins the meta (e.g. ``april reproduce``'s split and seed ranges)."""
     out = Path(results_dir or RESULTS_DIR)
     out.mkdir(parents=True, exist_ok=True)
-    m = meta(command)
+    m: dict[str, Any] = {**meta(command), **(meta_extra or {})}
     jpath, mpath = out / f"{name}.json", out / f"{name}.md"
     jpath.write_text(json.dumps({"meta": m, **data}, indent=2, default=float) + "\n")
     header = (

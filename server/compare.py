@@ -6,8 +6,13 @@ group, every row carries that group; asked for ids or everything, rows span grou
 
 Each row holds mean, std and count of every final metric (the dict ``april.pipeline.run``
 returned), plus the paper's number where the row is one of the paper's
-(:data:`server.presets.PAPER`). The std is the sample standard deviation (ddof=1) over seeds, 0 for
-a single seed.
+(:data:`server.presets.PAPER`). The figures come from :mod:`april.stats`, as ``april reproduce``'s
+tables do, so the same runs read the same on the page, in the CSV and in ``results/``: the std is the
+sample standard deviation (ddof = 1) over seeds, **null with one seed** (no spread measured); the
+average episode length and the success rate also carry a 95% bootstrap interval (``ci_low``,
+``ci_high``; null with one seed). For the episode length it resamples seeds × test episodes when
+every run of the row has the same final-evaluation episodes stored (phase ``eval``, their mean the
+run's figure), else the seeds' figures; ``ci_episodes`` says which (E, or null).
 """
 
 from __future__ import annotations
@@ -15,24 +20,28 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 from collections.abc import Sequence
 from typing import Any
 
 from pydantic import BaseModel
 from sqlmodel import Session, col, select
 
+from april import stats
 from april.metrics import FINAL_LEN, FINAL_SUCCESS
-from server.models import Run, RunStatus
+from server.models import Episode, Run, RunStatus
 from server.presets import PAPER, RowKey, row_key
 
 
 class Stat(BaseModel):
-    """Mean, sample std and count of one metric over a row's runs."""
+    """Mean, sample std (ddof = 1; null with one run) and count of one metric over a row's runs, and
+    for the headline metrics a 95% bootstrap interval (null with one run; module doc)."""
 
     mean: float
-    std: float
+    std: float | None
     count: int
+    ci_low: float | None = None
+    ci_high: float | None = None
+    ci_episodes: int | None = None
 
 
 class CompareRow(BaseModel):
@@ -58,11 +67,47 @@ class CompareTable(BaseModel):
     metrics: list[str]
 
 
-def _stat(values: list[float]) -> Stat:
-    n = len(values)
-    mean = sum(values) / n
-    std = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else 0.0
-    return Stat(mean=mean, std=std, count=n)
+INTERVAL_METRICS = (FINAL_LEN, FINAL_SUCCESS)  # the others: mean, std and count only
+
+
+def _stat(values: list[float], episodes: list[list[float]] | None = None, interval: bool = False) -> Stat:
+    if not interval:
+        n = len(values)
+        return Stat(mean=sum(values) / n, std=stats.sample_std(values), count=n)
+    s = stats.summarise(values, episodes)
+    return Stat(
+        mean=s.mean, std=s.std, count=s.seeds, ci_low=s.ci_low, ci_high=s.ci_high, ci_episodes=s.episodes
+    )
+
+
+def _eval_lengths(session: Session, run_ids: list[int]) -> dict[int, dict[int, float]]:
+    """The final-evaluation episode lengths stored per run, by episode index."""
+    out: dict[int, dict[int, float]] = {}
+    if not run_ids:
+        return out
+    q = select(Episode.run_id, Episode.index, Episode.length).where(
+        col(Episode.run_id).in_(run_ids), Episode.phase == "eval"
+    )
+    for run_id, index, length in session.exec(q):
+        out.setdefault(int(run_id), {})[int(index)] = float(length)
+    return out
+
+
+def _episode_matrix(
+    runs: list[Run], finals: list[dict[str, Any]], lengths: dict[int, dict[int, float]]
+) -> list[list[float]] | None:
+    """The runs' test episodes (seed order) when every run has the same ones and they make its figure."""
+    rows, indices = [], None
+    for run, final in zip(runs, finals, strict=True):
+        eps = lengths.get(int(run.id or 0), {})
+        if not eps or final.get(FINAL_LEN) is None or (indices is not None and set(eps) != indices):
+            return None
+        indices = set(eps)
+        row = [eps[i] for i in sorted(eps)]
+        if abs(sum(row) / len(row) - float(final[FINAL_LEN])) > 1e-9:
+            return None  # not the episodes behind the run's figure (e.g. a partly stored evaluation)
+        rows.append(row)
+    return rows
 
 
 def compare(
@@ -91,20 +136,27 @@ def compare(
     )
     rows: list[CompareRow] = []
     names: set[str] = set()
+    lengths = _eval_lengths(session, [int(r.id or 0) for runs in grouped.values() for r in runs])
     for tag, key in keys:
-        runs = grouped[(tag, key)]
+        # seed order (then id): the order april reproduce resamples a row's seeds in
+        runs = sorted(grouped[(tag, key)], key=lambda r: (r.seed, r.id or 0))
         finals = [json.loads(r.final) if r.final else {} for r in runs]
         metric_names = sorted({k for f in finals for k in f})
         names.update(metric_names)
         values = {k: [float(f[k]) for f in finals if f.get(k) is not None] for k in metric_names}
-        stats = {k: _stat(v) for k, v in values.items() if v}  # null (non-finite) finals are skipped
+        episodes = _episode_matrix(runs, finals, lengths)
+        figures = {
+            k: _stat(v, episodes if k == FINAL_LEN else None, k in INTERVAL_METRICS)
+            for k, v in values.items()
+            if v
+        }  # null (non-finite) finals are skipped
         table, paper = PAPER.get(key, (None, None))
         env, inp, n, m, w = key
         rows.append(
             CompareRow(
                 group=tag, env=env, input=inp, n=n, m=m, omega=w,
-                runs=[int(r.id or 0) for r in runs], seeds=sorted(r.seed for r in runs),
-                metrics=stats, paper_table=table, paper_avg_len=paper,
+                runs=sorted(int(r.id or 0) for r in runs), seeds=sorted(r.seed for r in runs),
+                metrics=figures, paper_table=table, paper_avg_len=paper,
             )
         )  # fmt: skip
     first = [k for k in (FINAL_LEN, FINAL_SUCCESS) if k in names]
@@ -112,18 +164,19 @@ def compare(
 
 
 def to_csv(table: CompareTable) -> str:
-    """The same table as CSV (``group`` first): one column per metric's mean, std and count."""
+    """The same table as CSV (``group`` first): per metric its mean, std (blank with one run), count
+    and 95% interval (``_ci_low``, ``_ci_high``: blank where none was measured)."""
     out = io.StringIO()
     w = csv.writer(out)
     head = ["group", "env", "input", "n", "m", "omega", "runs", "seeds", "paper_table", "paper_avg_len"]
     for k in table.metrics:
-        head += [f"{k}_mean", f"{k}_std", f"{k}_count"]
+        head += [f"{k}_mean", f"{k}_std", f"{k}_count", f"{k}_ci_low", f"{k}_ci_high"]
     w.writerow(head)
     for r in table.rows:
         line: list[Any] = [r.group, r.env, r.input, r.n, r.m, r.omega, " ".join(map(str, r.runs)),
                            " ".join(map(str, r.seeds)), r.paper_table, r.paper_avg_len]  # fmt: skip
         for k in table.metrics:
             s = r.metrics.get(k)
-            line += [s.mean, s.std, s.count] if s else ["", "", 0]
+            line += [s.mean, s.std, s.count, s.ci_low, s.ci_high] if s else ["", "", 0, "", ""]
         w.writerow(["" if v is None else v for v in line])
     return out.getvalue()

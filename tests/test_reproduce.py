@@ -16,9 +16,11 @@ import torch
 from fastapi.testclient import TestClient
 from typer.testing import CliRunner
 
+from april import stats
 from april.cli import app, reproduce_store
 from april.config import ConfigError
-from april.reproduce import COLUMNS, LATENT, ROWS, check_overrides, main, row_config
+from april.reproduce import CLAIMS, COLUMNS, LATENT, ROWS, check_overrides, claims, main, row_config
+from april.splits import TEST_SEED, VALIDATION_EPISODES, VALIDATION_SEED
 from server import crud
 from server.db import make_engine, read_session, write_session
 from server.main import create_app
@@ -85,7 +87,7 @@ def test_row_configs_follow_the_paper_rows() -> None:
 def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
     out, tmp_path = quick.out, quick.results
     assert set(out) == {2, 3}
-    for table, n_rows, stem in ((2, 4, "table2_quick"), (3, 5, f"table3_{TAG}_quick")):
+    for table, n_rows, stem in ((2, 4, "table2_quick"), (3, 6, f"table3_{TAG}_quick")):
         with (tmp_path / f"{stem}.csv").open() as fh:
             rows = list(csv.DictReader(fh))
         assert len(rows) == n_rows
@@ -107,6 +109,28 @@ def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
         data = json.loads((tmp_path / f"{stem}.json").read_text())
         assert set(data["meta"]) >= {"command", "date", "machine"}
         assert data["overrides"] == TINY and data["tag"] == ("" if table == 2 else TAG)
+        # the split and seeds it was measured on (april.splits), intervals and claims (april.stats)
+        assert data["meta"]["split"] == "test" and data["seeds"] == 1
+        assert data["meta"]["test_seeds"] == {"first": TEST_SEED, "count": TINY["budget.eval_episodes"]}
+        assert data["meta"]["validation_seeds"] == {"first": VALIDATION_SEED, "count": VALIDATION_EPISODES}
+        assert "the **test** resets 10000-10002" in md
+        for r in data["rows"]:
+            assert {"ci_low", "ci_high", "std_len", "budget"} <= set(r)
+            assert r["std_len"] is None and r["ci_low"] is None  # one seed: no spread, no interval
+            assert len(r["episode_lengths"]) == 1 and len(r["episode_lengths"][0]) == TINY["budget.eval_episodes"]
+            assert sum(r["episode_lengths"][0]) / TINY["budget.eval_episodes"] == pytest.approx(r["mean_len"])
+            assert f"{r['mean_len']:.2f} [1 seed]" in md
+        assert [c["claim"] for c in data["claims"]] == [c["claim"] for c in claims(table, data["rows"])]
+        assert len(data["claims"]) == len(CLAIMS[table])
+        for c in data["claims"]:
+            assert set(c) >= {"claim", "diff", "ci_low", "ci_high", "p_improve", "verdict"}
+            assert c["verdict"] == "not resolved" and c["ci_low"] is None and c["claim"] in md
+    t3 = json.loads((tmp_path / f"table3_{TAG}_quick.json").read_text())
+    matched = [r for r in t3["rows"] if r["budget"] == "latent" and r["m"] == r["n"] == 6]
+    eight = next(r for r in t3["rows"] if r["n"] == 8)
+    assert len(matched) == 1 and matched[0]["sim_episodes"] == eight["sim_episodes"]  # equal budgets
+    assert matched[0]["renders"] > 0
+    assert "(8,6) ω=1.0 < (6,6) ω=1.0 [latent budget]" in [c["claim"] for c in t3["claims"]]
     assert not (tmp_path / "table3_quick.csv").exists()  # a variant never writes the protocol's files
     by = {(r["input"], r["m"], r["omega"]): r for r in out[2]}
     # gt skips the perception-only episodes; the rows that see images count them
@@ -245,3 +269,34 @@ def test_latent_cap_follows_a_variants_budgets() -> None:
     cfg = row_config(row, 0, False, {"explore.episodes": 40, "budget.iterations": 10})
     assert cfg.budget.max_sim_episodes == 40 + cfg.explore.perception_episodes + 10 * cfg.budget.sim_per_iter
     assert row_config(row, 0, False, {"budget.max_sim_episodes": 300}).budget.max_sim_episodes == 300
+
+
+@pytest.mark.timeout(600)
+def test_compare_api_gives_the_intervals_of_the_results_file(tmp_path: Path) -> None:
+    """Two seeds of table 2 into a database; a real server's compare API reads the same mean, std and
+    interval per row as the results file, both from april.stats over the same test episodes."""
+    from tests.server.conftest import ThreadServer, free_port
+
+    torch.set_num_threads(1)
+    db, arts = tmp_path / "e.db", tmp_path / "arts"
+    with ReproduceStore(db, arts) as store:
+        main([2], seeds=2, quick=True, extra=TINY, results_dir=tmp_path, store=store, command="t")
+    data = json.loads((tmp_path / "table2_quick.json").read_text())
+    settings = Settings(database_url=f"sqlite:///{db}", artifacts_dir=arts, port=free_port(), viewer=False,
+                        dispatcher=False, web_dist=tmp_path / "no-web")  # fmt: skip
+    with ThreadServer(settings) as live:
+        table = live.client.get("/api/compare", params={"group": GROUP}).json()
+        csv_text = live.client.get("/api/compare", params={"group": GROUP, "format": "csv"}).text
+    got = {(x["input"], x["n"], x["m"], x["omega"]): x["metrics"]["final/avg_len"] for x in table["rows"]}
+    assert len(got) == len(data["rows"]) == 4
+    for r in data["rows"]:
+        s = got[(r["input"], r["n"], r["m"], r["omega"])]
+        assert s["count"] == 2 and s["ci_episodes"] == TINY["budget.eval_episodes"]
+        assert s["mean"] == pytest.approx(r["mean_len"]) and s["std"] == pytest.approx(r["std_len"])
+        assert (s["ci_low"], s["ci_high"]) == pytest.approx((r["ci_low"], r["ci_high"]))
+        direct = stats.summarise(
+            [sum(e) / len(e) for e in r["episode_lengths"]], r["episode_lengths"]
+        )
+        assert (direct.ci_low, direct.ci_high) == pytest.approx((r["ci_low"], r["ci_high"]))
+    head = next(csv.reader(csv_text.splitlines()))
+    assert "final/avg_len_ci_low" in head and "final/avg_len_ci_high" in head

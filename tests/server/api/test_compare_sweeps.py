@@ -86,7 +86,9 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     assert stat["count"] == 3 and abs(stat["mean"] - 5.0) < 1e-9
     assert abs(stat["std"] - statistics.stdev(lens.values())) < 1e-9
     assert (p["n"], p["m"], p["omega"], p["paper_avg_len"], p["runs"]) == (6, 6, 0.5, 17.06, [p_id])
-    assert p["metrics"][FINAL_LEN] == {"mean": 20.0, "std": 0.0, "count": 1}
+    assert p["metrics"][FINAL_LEN] == {
+        "mean": 20.0, "std": None, "count": 1, "ci_low": None, "ci_high": None, "ci_episodes": None
+    }  # one seed: no spread, no interval
     assert o["paper_avg_len"] is None and o["paper_table"] is None
     subset = live.client.get("/api/compare", params={"ids": f"{gt_ids[0]},{p_id}"}).json()
     assert [r["runs"] for r in subset["rows"]] == [[gt_ids[0]], [p_id]]
