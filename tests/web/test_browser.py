@@ -181,6 +181,7 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     text = page.locator("table.compare").inner_text()
     assert "cmp-a" in text and "cmp-b" in text
     assert "17.06" in text  # the paper's figure beside reach / perceived n=6 m=6 ω=0.5
+    assert "1 seed: no spread" in text and "± 0" not in text  # one run per row: no spread, never ± 0
     # sort by the ratio column, both ways
     header = page.locator('th[data-sort="ratio"] button')
     header.click()

@@ -5,10 +5,34 @@
 
 import { FINAL_LEN, FINAL_SUCCESS } from "./runs_model";
 
+/** One metric over a row's runs (server/compare.py, april.stats): std is the sample std (ddof = 1),
+ * null with one run; ci_low/ci_high a 95% bootstrap interval (null with one run or for other metrics). */
 export interface Stat {
   mean: number;
-  std: number;
+  std: number | null;
   count: number;
+  ci_low?: number | null;
+  ci_high?: number | null;
+  ci_episodes?: number | null;
+}
+
+/** A table cell: `mean [lo, hi]`; one run shows no spread (never "± 0"). `scale` 100 shows percents. */
+export function fmtInterval(s: Stat | undefined, digits = 2, scale = 1): string {
+  if (!s) return "–";
+  const f = (v: number) => (v * scale).toFixed(digits);
+  const unit = scale === 100 ? "%" : "";
+  if (s.count < 2 || s.ci_low === null || s.ci_low === undefined || s.ci_high === null || s.ci_high === undefined) {
+    return `${f(s.mean)}${unit} (${s.count} seed${s.count === 1 ? "" : "s"}: no spread)`;
+  }
+  return `${f(s.mean)}${unit} [${f(s.ci_low)}, ${f(s.ci_high)}]`;
+}
+
+/** The cell's tooltip: the std and how the interval was made. */
+export function intervalNote(s: Stat | undefined): string {
+  if (!s) return "";
+  if (s.std === null || s.count < 2) return "one seed: no spread or interval can be measured";
+  const over = s.ci_episodes ? `seeds × ${s.ci_episodes} test episodes` : "seeds";
+  return `std ${s.std.toFixed(3)} (sample, over ${s.count} seeds); 95% bootstrap interval over ${over}`;
 }
 
 export interface CompareRow {

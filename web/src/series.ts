@@ -107,7 +107,8 @@ export function meanStd(series: Series[]): Band {
     });
     const mean = n ? sum / n : Number.NaN;
     band.mean.push(mean);
-    band.std.push(n ? Math.sqrt(Math.max(sq / n - mean * mean, 0)) : Number.NaN);
+    // sample std (ddof = 1, as april.stats and the table); one run: no spread (NaN, not 0)
+    band.std.push(n > 1 ? Math.sqrt(Math.max((sq - n * mean * mean) / (n - 1), 0)) : Number.NaN);
     band.count.push(n);
   }
   return band;

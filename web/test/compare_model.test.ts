@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { type CompareRow, compareUrl, ratio, rowId, sortRows } from "../src/compare_model";
+import { type CompareRow, compareUrl, fmtInterval, intervalNote, ratio, rowId, sortRows } from "../src/compare_model";
 
 function row(over: Partial<CompareRow>): CompareRow {
   return {
@@ -32,5 +32,19 @@ describe("compare rows", () => {
     expect(compareUrl(["a", "b"], [], "csv")).toBe("/api/compare?group=a&group=b&format=csv");
     expect(compareUrl(["a"], [3, 4])).toBe("/api/compare?ids=3%2C4");
     expect(compareUrl([])).toBe("/api/compare");
+  });
+});
+
+describe("interval cells", () => {
+  it("reads mean [lo, hi], and one seed shows no spread, never ± 0", () => {
+    const three = { mean: 3.214, std: 0.29, count: 3, ci_low: 2.95, ci_high: 3.47, ci_episodes: 100 };
+    expect(fmtInterval(three)).toBe("3.21 [2.95, 3.47]");
+    expect(intervalNote(three)).toBe("std 0.290 (sample, over 3 seeds); 95% bootstrap interval over seeds × 100 test episodes");
+    const one = { mean: 3.53, std: null, count: 1, ci_low: null, ci_high: null };
+    expect(fmtInterval(one)).toBe("3.53 (1 seed: no spread)");
+    expect(fmtInterval(one)).not.toContain("±");
+    expect(intervalNote(one)).toContain("no spread");
+    expect(fmtInterval({ mean: 0.95, std: 0.02, count: 2, ci_low: 0.93, ci_high: 0.97 }, 0, 100)).toBe("95% [93, 97]");
+    expect(fmtInterval(undefined)).toBe("–");
   });
 });

@@ -38,9 +38,9 @@ describe("meanStd", () => {
     expect(band.x).toEqual([0, 5, 10]);
     expect(band.count).toEqual([1, 2, 2]);
     expect(band.mean).toEqual([2, 4, 6]); // step 5: a still 2, b 6
-    expect(band.std[0]).toBe(0);
-    expect(band.std[1]).toBeCloseTo(2, 12); // population std of {2, 6}
-    expect(band.std[2]).toBeCloseTo(2, 12); // of {4, 8}
+    expect(band.std[0]).toBeNaN(); // one run: no spread
+    expect(band.std[1]).toBeCloseTo(2 * Math.SQRT2, 12); // sample std (ddof = 1) of {2, 6}
+    expect(band.std[2]).toBeCloseTo(2 * Math.SQRT2, 12); // of {4, 8}
   });
 });
 

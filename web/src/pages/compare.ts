@@ -1,8 +1,9 @@
 /**
  * Compare page: one GET /api/compare for the chosen groups (from GET /api/groups) or for the ids
- * selected on the Runs page: rows by (group, env, RL input, n, m, ω) with mean ± std over seeds and
- * count, the paper's figure and our/paper ratio; sortable; the server's CSV; overlaid curves of the selected
- * rows (mean over the row's runs with a ±1 std band).
+ * selected on the Runs page: rows by (group, env, RL input, n, m, ω) with the mean over seeds and its 95%
+ * interval (`mean [lo, hi]`, april.stats via the API; one seed shows no spread), count, the paper's figure
+ * and our/paper ratio; sortable; the server's CSV; overlaid curves of the selected rows (mean over the
+ * row's runs with a ±1 sample-std band, none for a single run).
  */
 
 import { type ApiError, get, withQuery } from "../api";
@@ -11,13 +12,15 @@ import {
   type CompareKey,
   type CompareTable,
   compareUrl,
+  fmtInterval,
+  intervalNote,
   ratio,
   rowId,
   rowLabel,
   sortRows,
 } from "../compare_model";
 import { esc } from "../dom";
-import { fmtMeanStd, fmtNum } from "../format";
+import { fmtNum } from "../format";
 import { type Route, setQuery } from "../router";
 import { FINAL_LEN, FINAL_SUCCESS } from "../runs_model";
 import { align, meanStd, type Series } from "../series";
@@ -47,7 +50,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       </form>
       <div class="compare-error"></div>
       <div class="table-wrap"><table class="compare"><thead></thead><tbody></tbody></table></div>
-      <p class="sub">Average episode length: actions to success, 50 on failure (lower is better). Ratio = ours / paper. Std over seeds (sample).</p>
+      <p class="sub">Average episode length: actions to success, 50 on failure (lower is better). Each cell: the mean over seeds [its 95% bootstrap interval] (over seeds × test episodes where the runs stored them; hover for the sample std); one seed shows no spread. Ratio = ours / paper. Monitoring curves (eval/*) act on each run's test-time input on the validation resets.</p>
       <section class="curves" aria-labelledby="h-curves">
         <div class="section-head"><h2 id="h-curves">Learning curves</h2>
           <label>metric <select class="curve-key"></select></label>
@@ -99,8 +102,8 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
               `<td>${esc(r.env)}</td><td>${esc(r.input)}</td><td class="num">${fmtNum(r.n)}</td><td class="num">${fmtNum(r.m)}</td>` +
               `<td class="num">${fmtNum(r.omega)}</td>` +
               `<td class="num" title="seeds ${esc(r.seeds.join(", "))}">${r.runs.length}</td>` +
-              `<td class="num">${len ? fmtMeanStd(len.mean, len.std, 4) : "–"}</td>` +
-              `<td class="num">${suc ? `${Math.round(suc.mean * 100)}% ± ${Math.round(suc.std * 100)}` : "–"}</td>` +
+              `<td class="num" title="${esc(intervalNote(len))}">${esc(fmtInterval(len, 2))}</td>` +
+              `<td class="num" title="${esc(intervalNote(suc))}">${esc(fmtInterval(suc, 0, 100))}</td>` +
               `<td class="num">${r.paper_avg_len === null ? "–" : `${fmtNum(r.paper_avg_len, 4)} <span class="sub">T${r.paper_table}</span>`}</td>` +
               `<td class="num ${q === null ? "" : q <= 1 ? "good" : "bad"}">${q === null ? "–" : fmtNum(q, 3)}</td></tr>`
             );
@@ -185,7 +188,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       bands.forEach((b, j) => {
         const color = PALETTE[j % PALETTE.length];
         const label = rowLabel(rows[j]);
-        xs.push(b.x, b.x, b.x);
+        xs.push(b.x, b.x, b.x); // a single run's band is NaN (no spread): nothing is drawn
         ys.push(b.mean, b.mean.map((m, i) => m + b.std[i]), b.mean.map((m, i) => m - b.std[i]));
         lines.push({ label, color }, { label: `${label} +std`, color, edge: true }, { label: `${label} −std`, color, edge: true });
         fills.push([3 * j + 2, 3 * j + 3]);
@@ -199,7 +202,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       }
       $(".curve-chart").querySelector(".empty")?.remove();
       chart?.destroy();
-      chart = new Chart($(".curve-chart"), { title: `${curveKey}: mean ± std over seeds`, xLabel: "step", lines, bands: fills, height: 320 });
+      chart = new Chart($(".curve-chart"), { title: `${curveKey}: mean ± sample std over seeds`, xLabel: "step", lines, bands: fills, height: 320 });
       chart.setData(data);
       root.dataset.curvePoints = String(data[0].length);
     } catch (e) {
