@@ -117,3 +117,60 @@ def test_speed_bench_phase_grouping_and_summary():
     text = report(d)
     assert "[x] fit_perception_speedup 4.00×" in text and "[x] seed_speedup 3.60×" in text
     assert "[x] quick preset 60 s" in text
+
+
+@pytest.mark.parametrize(
+    "device",
+    ["cpu", pytest.param("cuda", marks=pytest.mark.skipif("not __import__('torch').cuda.is_available()"))],
+)
+def test_the_auto_encoder_the_actor_critic_and_the_gp_train_on_the_device(device):
+    import torch
+
+    from april.a2c import A2C
+    from april.config import A2CConfig, GPConfig, PerceptionConfig
+    from april.dynamics import GPDynamics
+    from april.envs.dataset import collect_random
+    from april.episodes import EpisodeBatch
+    from april.perception import train_perception
+    from april.pipeline import resolve_device
+
+    dev = torch.device(resolve_device(device))
+    ds = collect_random(EnvConfig(max_steps=10), 2, seed=1_000_000, goal_resamples=1)
+    frames, states = ds.perception_frames()
+    cfg = PerceptionConfig(epochs=1, channels=(8, 8, 8, 8), hidden=16)
+    model, _ = train_perception(frames, states, cfg, seed=0, device=device)
+    assert model.device.type == dev.type
+    gp = GPDynamics.from_dataset(ds, GPConfig(train_iters=2), device=device)
+    assert gp.device.type == dev.type and next(gp.model.parameters()).device.type == dev.type
+    agent = A2C(obs_dim=6, cfg=A2CConfig(hidden=8, batch_size=4), device=device, seed=0)
+    assert next(agent.net.parameters()).device.type == dev.type
+    n, h = 2, 3
+    batch = EpisodeBatch(np.zeros((n, h + 1, 6)), np.zeros((n, h, 3)), -np.ones((n, h)),
+                         np.full(n, h), np.zeros(n, bool), "sim")  # fmt: skip
+    from april.replay import ReplayBuffer
+
+    buf = ReplayBuffer(10, h, 6, 3, 0.95)
+    buf.add(batch)
+    stats = agent.update(buf.sample(4, np.random.default_rng(0)))
+    assert np.isfinite(stats["loss"])
+
+
+def test_bench_flags_are_for_the_speed_bench_only():
+    from typer.testing import CliRunner
+
+    from april.cli import app
+
+    res = CliRunner().invoke(app, ["bench", "envs", "--seeds", "2"])
+    assert res.exit_code == 2 and "--seeds is for `april bench speed` only" in res.output
+    res = CliRunner().invoke(app, ["bench", "speed", "--device", "tpu"])
+    assert res.exit_code == 2 and "--device: one of auto, cpu, cuda" in res.output
+
+
+def test_train_refuses_an_unknown_preset_before_anything_runs(tmp_path):
+    from typer.testing import CliRunner
+
+    from april.cli import app
+
+    res = CliRunner().invoke(app, ["train", "--preset", "turbo", "--out", str(tmp_path)])
+    assert res.exit_code == 2 and "preset 'turbo'" in res.output
+    assert not any(tmp_path.iterdir())
