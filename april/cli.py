@@ -177,18 +177,22 @@ def bench(
     seeds: Annotated[int | None, typer.Option(min=1, max=20, help="speed: seeds of Table 2 per recipe.")] = None,
     device: Annotated[str | None, typer.Option(help="speed: auto, cpu or cuda.")] = None,
     table3: Annotated[bool, typer.Option(help="speed: also time Table 3's seed on the new recipe.")] = False,
+    signed_tuning: Annotated[
+        bool, typer.Option(help="agent: tune the signed and clamped advantage alike on validation, then test both.")
+    ] = False,
 ) -> None:
     """Run a benchmark; print its table and write results/NAME.json and results/NAME.md."""
     if name not in BENCHES:
         _fail(f"bench: unknown benchmark {name!r}; allowed: {', '.join(BENCHES)}")
     module, func = BENCHES[name].split(":")
     fn = getattr(importlib.import_module(module), func)
-    given = {"seeds": seeds, "device": device, "table3": table3 or None}
+    given = {"seeds": seeds, "device": device, "table3": table3 or None, "signed_tuning": signed_tuning or None}
     takes = inspect.signature(fn).parameters
     extra = {k: v for k, v in given.items() if v is not None}
     refused = [k for k in extra if k not in takes]
     if refused:
-        _fail(f"bench {name}: --{refused[0]} is for `april bench speed` only")
+        owner = "agent" if refused[0] == "signed_tuning" else "speed"
+        _fail(f"bench {name}: --{refused[0].replace('_', '-')} is for `april bench {owner}` only")
     if device is not None and device not in ("auto", "cpu", "cuda"):
         _fail(f"--device: one of auto, cpu, cuda; got {device!r}")
     try:

@@ -16,7 +16,16 @@ Writes results/gt_agent.json and results/gt_agent.md. Keys (a contract): per env
 
 Ablations: ``no_gp`` trains on the same 15 simulator episodes (their HER copies included) and no
 imagined ones; ``no_her`` sets ``her.enabled=false``; ``no_warmup`` sets ``a2c.warmup_iters=0``;
-``signed_advantage`` uses the signed A of eq. (4) (``a2c.positive_advantage=false``).
+``signed_advantage`` uses the signed A of eq. (4) (``a2c.positive_advantage=false``) with the
+hyper-parameters tuned for the clamped version, so it is not a fair fight on its own.
+
+**The fair signed-advantage comparison** (``april bench agent --signed-tuning``, :func:`run_signed_tuning`):
+the clamped default and the signed variant each get the same small tuning budget, :data:`TUNING_GRID`
+(learning rate × policy-loss weight × entropy weight, 8 points) on one training seed that no reported
+row uses (:data:`TUNING_SEED`), scored on the **validation** resets (:mod:`april.splits`); each
+variant's best point then runs on seeds 0, 1, 2 on the test resets. Writes
+``results/gt_agent_signed.json`` and ``.md``: the grid's validation scores per variant, the chosen
+points, and the test rows with their intervals and the claim "clamped < signed" (:mod:`april.stats`).
 """
 
 from __future__ import annotations
@@ -46,6 +55,13 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "no_her": {"her": {"enabled": False}},
     "no_warmup": {"a2c": {"warmup_iters": 0}},
     "signed_advantage": {"a2c": {"positive_advantage": False}},
+}
+# The signed-advantage tuning (module doc): the same grid for both variants, on validation.
+TUNING_GRID: dict[str, list[float]] = {"lr": [3e-4, 1e-3], "beta": [0.3, 1.0], "entropy": [0.0, 1e-3]}
+TUNING_SEED = 100  # a training seed no reported row uses
+VARIANTS: dict[str, dict[str, Any]] = {
+    "clamped": {"a2c": {"positive_advantage": True}},
+    "signed": {"a2c": {"positive_advantage": False}},
 }
 QUICK: dict[str, Any] = {
     "budget": {"iterations": 4, "imagined_per_iter": 64, "updates_per_iter": 20, "eval_episodes": 20},
@@ -96,8 +112,11 @@ def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]
     }
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """Run every row (3 seeds each; 1 seed and a tiny budget with ``quick``), write the results."""
+def run(quick: bool = False, signed_tuning: bool = False) -> dict[str, Any]:
+    """Run every row (3 seeds each; 1 seed and a tiny budget with ``quick``), write the results;
+    with ``signed_tuning``, only the fair signed-advantage comparison (:func:`run_signed_tuning`)."""
+    if signed_tuning:
+        return run_signed_tuning(quick)
     seeds = [0] if quick else [0, 1, 2]
     base: dict[str, Any] = {"threads": 1, **(QUICK if quick else {})}
     rows: dict[str, dict[str, Any]] = {
@@ -220,3 +239,100 @@ def _markdown(out: dict[str, Any]) -> str:
         + "\n"
         + markdown_table(tgt)
     )
+
+
+def grid_points() -> list[dict[str, float]]:
+    """Every point of :data:`TUNING_GRID` (a2c fields), in a fixed order."""
+    from itertools import product
+
+    keys = list(TUNING_GRID)
+    return [dict(zip(keys, values, strict=True)) for values in product(*(TUNING_GRID[k] for k in keys))]
+
+
+def tuning_jobs(quick: bool = False) -> list[tuple[str, dict[str, Any]]]:
+    """The tuning runs: each variant × each grid point, training seed :data:`TUNING_SEED`, scored on
+    the validation resets (never the test ones)."""
+    from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
+
+    base: dict[str, Any] = {"threads": 1, "env": {"name": "reach"}, **(QUICK if quick else {})}
+    episodes = QUICK["budget"]["eval_episodes"] if quick else VALIDATION_EPISODES
+    jobs = []
+    for variant, extra in VARIANTS.items():
+        for i, point in enumerate(grid_points()):
+            cfg = _merge(
+                _merge(base, extra), {"a2c": point, "seed": TUNING_SEED, "name": f"tune-{variant}-{i}"}
+            )
+            cfg = _merge(cfg, {"budget": {"eval_seed": VALIDATION_SEED, "eval_episodes": episodes}})
+            jobs.append((f"{variant}#{i}", cfg))
+    return jobs
+
+
+def best_points(scores: dict[str, float]) -> dict[str, dict[str, float]]:
+    """Each variant's grid point with the shortest validation episodes (``scores``: ``variant#i`` → avg_len;
+    ties: the earlier point)."""
+    points = grid_points()
+    out = {}
+    for variant in VARIANTS:
+        i = min(range(len(points)), key=lambda j: (scores[f"{variant}#{j}"], j))
+        out[variant] = points[i]
+    return out
+
+
+def run_signed_tuning(quick: bool = False) -> dict[str, Any]:
+    """Tune both variants alike on validation, then test each one's best point (module doc)."""
+    from april import metrics as M
+    from april import stats
+
+    jobs = tuning_jobs(quick)
+    seeds = [0] if quick else [0, 1, 2]
+    log.info("bench agent --signed-tuning: %d tuning runs, then %d test runs", len(jobs), 2 * len(seeds))
+    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context("spawn")) as pool:
+        tuned = dict(pool.map(_one, jobs))
+        scores = {label: final[M.FINAL_LEN] for label, final in tuned.items()}
+        best = best_points(scores)
+        base: dict[str, Any] = {"threads": 1, "env": {"name": "reach"}, **(QUICK if quick else {})}
+        tests = [
+            (f"{v}#{s}", _merge(_merge(base, VARIANTS[v]), {"a2c": best[v], "seed": s, "name": f"test-{v}"}))
+            for v in VARIANTS
+            for s in seeds
+        ]
+        finals = dict(pool.map(_one, tests))
+    rows = {}
+    for v in VARIANTS:
+        lens = [finals[f"{v}#{s}"][M.FINAL_LEN] for s in seeds]
+        summary = stats.summarise(lens)
+        rows[v] = {**summary.as_dict(), "per_seed": lens, "point": best[v],
+                   "success": float(np.mean([finals[f"{v}#{s}"][M.FINAL_SUCCESS] for s in seeds]))}  # fmt: skip
+    claim = stats.compare_claim("clamped < signed", rows["clamped"]["per_seed"], rows["signed"]["per_seed"])
+    points = grid_points()
+    out: dict[str, Any] = {
+        "quick": quick,
+        "grid": TUNING_GRID,
+        "tuning_seed": TUNING_SEED,
+        "validation": {
+            v: [{"point": p, "avg_len": scores[f"{v}#{i}"]} for i, p in enumerate(points)] for v in VARIANTS
+        },
+        "test": rows,
+        "claims": [claim.as_dict()],
+    }
+    table = [
+        {"variant": v, "a2c": ", ".join(f"{k}={x:g}" for k, x in r["point"].items()),
+         "test avg length [95%]": stats.format_interval(r["mean"], r["ci_low"], r["ci_high"]),
+         "success": f"{r['success']:.1%}",
+         "best validation": f"{min(e['avg_len'] for e in out['validation'][v]):.3f}"}
+        for v, r in rows.items()
+    ]  # fmt: skip
+    body = (
+        f"Both variants tuned alike: {len(points)} a2c points ({', '.join(TUNING_GRID)}) on training seed "
+        f"{TUNING_SEED}, scored on the validation resets; each best point tested on seeds "
+        f"{', '.join(map(str, seeds))} (test resets).\n\n"
+        + markdown_table(table)
+        + f"\nClaim {claim.claim}: diff {stats.format_interval(claim.diff, claim.ci_low, claim.ci_high)}, "
+        f"p_improve {claim.p_improve:.2f}: **{claim.verdict}**.\n"
+    )
+    import torch  # noqa: F401  (so that the results' machine line names the torch build)
+
+    write_results("gt_agent_signed" + ("_quick" if quick else ""), out, body,
+                  title="Signed vs clamped advantage, both tuned on validation")  # fmt: skip
+    typer.echo(body)
+    return out
