@@ -3,8 +3,10 @@
 The metric: the number of actions until success, T (= 50) when the episode fails, averaged over a
 fixed, seeded set of test episodes (reset seeds ``eval_seed, eval_seed+1, ...``; default 100),
 with the success rate beside it. The policy acts **deterministically** by default (clip(μ),
-``BudgetConfig.eval_deterministic``); that is the figure reported. The scripted oracle
-(``april.envs.policies.oracle_action``) runs on the same test set and is reported beside it.
+``BudgetConfig.eval_deterministic``); that is the figure reported. The scripted straight-line
+reference (``april.envs.policies.oracle_action``, reported as ``oracle_len``) runs on the same test set
+and is reported beside it. It is a reference, not a floor: it saturates only its largest action
+component, so a learned policy that moves diagonally can be shorter.
 
 What the policy sees is a seam: ``observe(obs) -> input`` maps the env's observation dict to the
 policy input. Ground truth is ``obs["state"]`` (:func:`observe_gt`); the perceived variants pass
@@ -37,7 +39,7 @@ def observe_gt(obs: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def oracle_policy(states: np.ndarray) -> np.ndarray:
-    """The scripted straight-line controller as a batched policy of s̄."""
+    """The scripted straight-line reference controller as a batched policy of s̄ (not a floor)."""
     return oracle_action(states)
 
 

@@ -1,4 +1,5 @@
-"""Reference controllers: the scripted oracle (the physical floor) and the random policy."""
+"""Reference controllers: the scripted straight-line reference (`oracle_action`: not a floor; a learned
+policy that saturates all three action components moves diagonally and beats it) and the random policy."""
 
 from __future__ import annotations
 
