@@ -54,3 +54,52 @@ export function fmtMeanStd(mean: number | null | undefined, std: number | null |
   if (mean === null || mean === undefined) return "–";
   return std === null || std === undefined ? fmtNum(mean, digits) : `${fmtNum(mean, digits)} ± ${fmtNum(std, 2)}`;
 }
+
+/** Seconds left if the rest goes at the pace so far: elapsed × (1 − f) / f; null before 1% (april.metrics.eta_seconds). */
+export function etaSeconds(elapsedS: number, fraction: number): number | null {
+  if (!Number.isFinite(elapsedS) || !Number.isFinite(fraction) || fraction < 0.01 || elapsedS < 0) return null;
+  return Math.max((elapsedS * (1 - Math.min(fraction, 1))) / fraction, 0);
+}
+
+/** What a progress bar reads: "done" for a finished run, "loop 42% · 1 m 05 s left" while it runs. */
+export function progressLabel(
+  r: { progress: number; phase: string; status: string; started_at?: string | null },
+  nowMs: number = Date.now(),
+): string {
+  if (r.status === "succeeded" || r.phase === "done") return "done";
+  const p = Math.max(0, Math.min(1, r.progress || 0));
+  if (r.status !== "running" && !r.phase) return "";
+  const phase = r.phase === "imagine" || r.phase === "relabel" || r.phase === "update" ? "RL loop" : r.phase.replace("_", " ");
+  const base = `${phase || r.status} ${fmtPct(p)}`;
+  if (r.status !== "running") return base;
+  const started = toDate(r.started_at ?? null);
+  const eta = started ? etaSeconds((nowMs - started.getTime()) / 1000, p) : null;
+  return eta === null ? base : `${base} · ${fmtDuration(eta)} left`;
+}
+
+/** GET/POST /api/estimate's answer (server/estimate.py). */
+export interface Estimate {
+  seconds: number | null;
+  phases: Record<string, number>;
+  runs: number;
+  run_ids: number[];
+  match: "same" | "budget" | "none";
+  basis: string;
+}
+
+/** "about 1 m 20 s (median of 3 earlier runs of this kind)"; × runs for a sweep; "–" with the basis when none. */
+export function fmtEstimate(e: Estimate, runs = 1): string {
+  if (e.seconds === null) return `– (${e.basis})`;
+  const one = `about ${fmtDuration(e.seconds)}`;
+  const total = runs > 1 ? ` per run, ${runs} runs ≈ ${fmtDuration(e.seconds * runs)}` : "";
+  return `${one}${total} (${e.basis})`;
+}
+
+/** "explore 20 s · fit perception 30 s · RL loop 25 s" — the phases that took at least half a second. */
+export function fmtPhases(phases: Record<string, number>): string {
+  const names: Record<string, string> = { rl: "RL loop", fit_gp: "fit GP", fit_perception: "fit perception" };
+  return Object.entries(phases)
+    .filter(([, s]) => s >= 0.5)
+    .map(([p, s]) => `${names[p] ?? p} ${fmtDuration(s)}`)
+    .join(" · ");
+}

@@ -2,7 +2,7 @@
 
 import { get } from "./api";
 import { esc } from "./dom";
-import { fmtPct } from "./format";
+import { progressLabel } from "./format";
 import type { JsonSchema } from "./schema";
 import type { Run } from "./types";
 
@@ -26,9 +26,13 @@ export function statusBadge(status: string): string {
   return `<span class="badge s-${esc(status)}">${esc(status)}</span>`;
 }
 
-export function progressBar(r: Pick<Run, "progress" | "phase" | "status" | "message">): string {
-  const p = Math.max(0, Math.min(1, r.progress || 0));
-  const label = r.status === "running" || r.phase ? `${r.phase || r.status} ${fmtPct(p)}` : "";
+/** The run's bar: forward-only fraction from the core; "done" once succeeded, the time left while running. */
+export function progressBar(
+  r: Pick<Run, "progress" | "phase" | "status" | "message"> & { started_at?: string | null },
+  nowMs: number = Date.now(),
+): string {
+  const p = r.status === "succeeded" ? 1 : Math.max(0, Math.min(1, r.progress || 0));
+  const label = progressLabel(r, nowMs);
   return (
     `<div class="progress" role="progressbar" aria-valuemin="0" aria-valuemax="100" aria-valuenow="${Math.round(p * 100)}"` +
     ` aria-label="progress" title="${esc(r.message || r.phase)}">` +

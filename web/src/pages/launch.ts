@@ -1,12 +1,15 @@
 /**
- * Launch page: a RunConfig form built from GET /api/config/schema, filled from a paper-row preset
- * (GET /api/presets) if asked, sent as one run (POST /api/runs) or as a sweep over lists of ω, m, n
- * and seeds (POST /api/sweeps); "Reproduce Table 2 / 3" queue a paper table's rows over seeds.
- * The server's 422 messages appear under the field they name.
+ * Launch page: a RunConfig form built from GET /api/config/schema, filled from a preset (GET
+ * /api/presets: a named recipe such as "quick", or a paper row) if asked, sent as one run (POST
+ * /api/runs) or as a sweep over lists of ω, m, n and seeds (POST /api/sweeps); "Quick run" fills the
+ * form with the quick recipe; "Reproduce Table 2 / 3" queue a paper table's rows over seeds. The
+ * time estimate (POST /api/estimate, from earlier finished runs of the same kind) follows the form as
+ * it changes. The server's 422 messages appear under the field they name.
  */
 
-import { ApiError, get, post } from "../api";
+import { ApiError, get, post, request } from "../api";
 import { esc } from "../dom";
+import { type Estimate, fmtEstimate, fmtPhases } from "../format";
 import { clearErrors, formHtml, readValues, resetValues, showErrors, writeValues } from "../form";
 import type { Route } from "../router";
 import { changedPaths, type Field, flattenConfig, nestConfig, parseList, schemaToSections } from "../schema";
@@ -15,11 +18,15 @@ import type { Run } from "../types";
 
 interface Preset {
   id: string;
-  table: number;
+  kind: "recipe" | "table_row";
+  table: number | null;
   label: string;
-  paper_avg_len: number;
+  description: string;
+  paper_avg_len: number | null;
   config: Record<string, unknown>;
 }
+
+const ESTIMATE_DEBOUNCE_MS = 400;
 
 interface SweepResult {
   group: string;
@@ -41,7 +48,11 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
       <div class="page-head"><h1>Launch</h1></div>
       <div class="load-error"></div>
       <div class="launch-tools">
-        <label>Preset (paper row) <select class="preset"><option value="">— defaults —</option></select></label>
+        <div class="quick-tools">
+          <button type="button" class="quick-run primary" aria-describedby="quick-help">Quick run</button>
+          <small id="quick-help" class="help">Fills the form with the quick recipe: a perceived reach run in about a minute, smaller but still learning.</small>
+        </div>
+        <label>Preset <select class="preset"><option value="">— defaults —</option></select></label>
         <fieldset class="reproduce"><legend>Reproduce a paper table</legend>
           <label>seeds <input class="repro-seeds" value="0-2" size="8" aria-describedby="repro-help"></label>
           <button type="button" data-table="table2">Reproduce Table 2</button>
@@ -66,6 +77,8 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
         </fieldset>
         <div class="form-body"><p class="loading">loading the config schema…</p></div>
         <div class="form-errors" role="alert"></div>
+        <div class="estimate" aria-live="polite"><b>Time estimate:</b> <span class="estimate-text">…</span>
+          <div class="estimate-phases sub"></div></div>
         <div class="buttons">
           <button type="submit" class="primary">Launch</button>
           <button type="button" class="reset">Reset to defaults</button>
@@ -124,9 +137,15 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
         $(".load-error").innerHTML = errorBox(`presets: ${pr.message}`);
       } else {
         presets = pr;
+        const option = (p: Preset) =>
+          `<option value="${esc(p.id)}" title="${esc(p.description)}">${esc(p.label)}` +
+          `${p.paper_avg_len === null ? (p.description ? ` — ${esc(p.description)}` : "") : ` — paper ${p.paper_avg_len}`}</option>`;
+        const recipes = presets.filter((p) => p.kind === "recipe");
+        const rows = presets.filter((p) => p.kind !== "recipe");
         presetSel.insertAdjacentHTML(
           "beforeend",
-          presets.map((p) => `<option value="${esc(p.id)}">${esc(p.label)} — paper ${p.paper_avg_len}</option>`).join(""),
+          `<optgroup label="Recipes">${recipes.map(option).join("")}</optgroup>` +
+            `<optgroup label="Paper rows">${rows.map(option).join("")}</optgroup>`,
         );
       }
       const want = route.query.get("preset");
@@ -134,6 +153,13 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
         presetSel.value = want;
         applyPreset();
       }
+      const table = route.query.get("reproduce");
+      const reproBtn = table ? root.querySelector<HTMLButtonElement>(`.reproduce button[data-table="${CSS.escape(table)}"]`) : null;
+      if (reproBtn) {
+        reproBtn.scrollIntoView({ block: "center" });
+        reproBtn.focus();
+      }
+      refreshEstimate();
       root.dataset.ready = "1";
     })
     .catch((e: Error) => {
@@ -146,8 +172,52 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     if (p) writeValues(form, fields, flattenConfig(fields, p.config));
     clearErrors(form);
     markChanged();
+    scheduleEstimate();
   }
   presetSel.addEventListener("change", applyPreset);
+  $(".quick-run").addEventListener("click", () => {
+    if (!presets.some((p) => p.id === "quick")) return;
+    (form.elements.namedItem("__mode") as RadioNodeList).value = "single";
+    ($("fieldset.sweep") as HTMLElement).hidden = true;
+    presetSel.value = "quick";
+    applyPreset();
+    $<HTMLButtonElement>('form.launch button[type="submit"]').focus();
+  });
+
+  // --- the time estimate: the form's config as POST /api/runs would get it, debounced ----------
+  let estimateTimer: ReturnType<typeof setTimeout> | undefined;
+  let estimateSeq = 0;
+  let estimateAbort: AbortController | null = null;
+  function scheduleEstimate(): void {
+    clearTimeout(estimateTimer);
+    estimateTimer = setTimeout(refreshEstimate, ESTIMATE_DEBOUNCE_MS);
+  }
+  async function refreshEstimate(): Promise<void> {
+    if (!fields.length) return;
+    const seq = ++estimateSeq;
+    estimateAbort?.abort();
+    estimateAbort = new AbortController();
+    const box = $<HTMLElement>(".estimate");
+    box.dataset.state = "loading";
+    const body = nestConfig(fields, readValues(form, fields));
+    const { grid: g } = grid();
+    const count = mode() === "sweep" ? Object.values(g).reduce((a, v) => a * Math.max(v.length, 1), 1) : 1;
+    try {
+      const e = await request<Estimate>("POST", "/api/estimate", body, estimateAbort.signal);
+      if (seq !== estimateSeq) return;
+      $(".estimate-text").textContent = fmtEstimate(e, count);
+      $(".estimate-phases").textContent = fmtPhases(e.phases);
+      box.dataset.state = e.match;
+    } catch (err) {
+      if (seq !== estimateSeq || (err as Error).name === "AbortError") return;
+      $(".estimate-text").textContent =
+        err instanceof ApiError && err.status === 422 ? "– (the config is not valid yet)" : `– (${err instanceof Error ? err.message : String(err)})`;
+      $(".estimate-phases").textContent = "";
+      box.dataset.state = "error";
+    }
+  }
+  form.addEventListener("input", scheduleEstimate);
+  form.addEventListener("change", scheduleEstimate);
   $(".reset").addEventListener("click", () => {
     presetSel.value = "";
     applyPreset();
@@ -225,5 +295,8 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     }
   });
 
-  return () => {};
+  return () => {
+    clearTimeout(estimateTimer);
+    estimateAbort?.abort();
+  };
 }

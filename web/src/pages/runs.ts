@@ -128,6 +128,17 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
         <datalist id="groups"></datalist>
       </form>
       <div class="load-error"></div>
+      <section class="empty-state" hidden aria-labelledby="h-empty">
+        <h2 id="h-empty">No runs yet</h2>
+        <p>Launch a first run: the quick recipe trains a perceived reach run in about a minute here; a
+          paper table queues each of its rows over seeds.</p>
+        <p class="empty-actions">
+          <a class="button primary" href="#/launch?preset=quick">Quick run…</a>
+          <a class="button" href="#/launch?reproduce=table2">Reproduce Table 2…</a>
+          <a class="button" href="#/launch?reproduce=table3">Reproduce Table 3…</a>
+          <a href="#/launch">or configure a run from scratch</a>
+        </p>
+      </section>
       <div class="table-wrap">
         <table class="runs" aria-rowcount="1">
           <thead><tr>${COLUMNS.map(([k, label]) =>
@@ -169,6 +180,10 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     });
 
   function drawHead(): void {
+    // an empty database (not an empty filter): say how to start instead of showing an empty table
+    const empty = loadedOnce && !loadError && order.length === 0 && Object.keys(filterQuery(filter)).length === 0;
+    $<HTMLElement>(".empty-state").hidden = !empty;
+    $<HTMLElement>(".table-wrap").hidden = empty;
     $(".count").textContent = `(${order.length}${total > order.length ? ` of ${total}` : ""})`;
     $(".load-error").innerHTML = loadError ? errorBox(loadError) : "";
     ($(".more") as HTMLElement).hidden = total <= order.length;
