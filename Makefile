@@ -5,7 +5,11 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup web run test test-fast lint bench clean
+.PHONY: system setup web run test test-fast lint bench clean
+
+# the system packages (Mesa EGL, Chromium, docker-compose): installed as root, named otherwise
+system:
+	@bash scripts/setup-system.sh
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -20,10 +24,10 @@ setup: $(VENV)/.installed
 web: setup
 	@if [ -f web/package.json ]; then cd web && npm ci --no-audit --no-fund && npm run build; fi
 
-run: setup web
+run: system setup web
 	$(BIN)/april serve
 
-test: setup web
+test: system setup web
 	$(BIN)/ruff check april server tests
 	$(BIN)/pytest -q
 

@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.skipif(
-    shutil.which("docker-compose") is None, reason="docker-compose not installed (.ci/run installs it)"
+    shutil.which("docker-compose") is None, reason="docker-compose not installed (scripts/setup-system.sh installs it)"
 )
 def test_compose_file_is_valid_and_wires_ray():
     env = {**os.environ, "APRIL_TOKEN": "test-token"}
