@@ -67,19 +67,24 @@ def test_eta_and_the_console_bar() -> None:
     bar.close()
 
 
-@pytest.mark.parametrize("input_", ["gt", "perceived"])
+@pytest.mark.parametrize("input_", ["gt", "perceived", "latent"])
 def test_a_real_small_run_moves_only_forward_and_ends_done(input_: str, tmp_path: Path) -> None:
-    cfg = load_config(None, {**TINY, "input": input_})
+    from april.variants import uses_latent_policy
+
+    over = {"input": "perceived", "perception": {"epochs": 2, "n": 8, "m": 6}} if input_ == "latent" else {}
+    cfg = load_config(None, {**TINY, "input": input_, **over})
+    assert uses_latent_policy(cfg) == (input_ == "latent")
     sink = M.MemorySink()
     run(cfg, sink, tmp_path)
     fractions = [f for _, f, _ in sink.phases]
     assert fractions == sorted(fractions), sink.phases
     assert sink.phases[-1][0] == M.PHASE_DONE and fractions[-1] == 1.0
     assert all(p != M.PHASE_EVALUATE or f < 1.0 for p, f, _ in sink.phases)
-    shares = M.SHARES_GT if input_ == "gt" else M.SHARES_PERCEIVED
+    shares = {"gt": M.SHARES_GT, "perceived": M.SHARES_PERCEIVED, "latent": M.SHARES_LATENT}[input_]
     # the loop starts where explore, fit_gp and fit_perception's shares end
     first_loop = next(f for p, f, _ in sink.phases if p == M.PHASE_IMAGINE)
     assert first_loop == pytest.approx(sum(s for _, s in shares[:3]))
-    if input_ == "perceived":  # the auto-encoder's epochs climb through its share, not the whole bar
+    if input_ != "gt":  # the auto-encoder's epochs climb through its share, not the whole bar
+        start = 0.27 if input_ == "perceived" else 0.25
         fit = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("epoch")]
-        assert fit and max(fit) == pytest.approx(0.62) and min(fit) > 0.27
+        assert fit and max(fit) == pytest.approx(start + 0.35) and min(fit) > start
