@@ -77,11 +77,11 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
         </fieldset>
         <div class="form-body"><p class="loading">loading the config schema…</p></div>
         <div class="form-errors" role="alert"></div>
-        <div class="estimate" aria-live="polite"><b>Time estimate:</b> <span class="estimate-text">…</span>
-          <div class="estimate-phases sub"></div></div>
         <div class="buttons">
           <button type="submit" class="primary">Launch</button>
           <button type="button" class="reset">Reset to defaults</button>
+          <div class="estimate" aria-live="polite"><b>Time estimate:</b> <span class="estimate-text">…</span>
+            <div class="estimate-phases sub"></div></div>
         </div>
         <p class="launch-result" role="status" aria-live="polite"></p>
       </form>
