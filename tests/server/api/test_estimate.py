@@ -7,6 +7,8 @@ import json
 import sqlite3
 from typing import Any
 
+from april.config import load_config
+from april.recipes import recipe
 from tests.server.conftest import TINY, Live
 
 
@@ -20,8 +22,10 @@ def test_presets_list_the_recipes_and_a_run_takes_one(live: Live) -> None:
     assert set(recipes) == {"default", "v1", "quick"}
     quick = recipes["quick"]
     assert quick["table"] is None and quick["paper_avg_len"] is None and "minute" in quick["description"]
-    assert quick["config"]["input"] == "perceived" and quick["config"]["budget"]["iterations"] == 15
-    assert recipes["v1"]["config"]["perception"]["epochs"] == 30
+    assert quick["config"] == load_config(preset="quick").model_dump(mode="json")
+    assert quick["config"]["input"] == "perceived"
+    assert quick["config"]["budget"]["iterations"] == recipe("quick")["budget.iterations"]
+    assert recipes["v1"]["config"]["perception"]["epochs"] == recipe("v1")["perception.epochs"]
     assert all(p["table"] in (2, 3) for p in presets if p["kind"] == "table_row")
 
     # the recipe is laid under the fields given
@@ -29,8 +33,10 @@ def test_presets_list_the_recipes_and_a_run_takes_one(live: Live) -> None:
     assert r.status_code == 201, r.text
     cfg = r.json()["config"]
     assert cfg["seed"] == 3 and cfg["name"] == "quick" and cfg["input"] == "perceived"
-    assert cfg["budget"]["iterations"] == 4 and cfg["budget"]["imagined_per_iter"] == 128
-    assert cfg["perception"]["epochs"] == 6 and "preset" not in cfg
+    want = load_config(preset="quick").model_dump(mode="json")
+    assert cfg["budget"]["iterations"] == 4 and cfg["budget"]["eval_episodes"] == want["budget"]["eval_episodes"]
+    assert cfg["perception"]["epochs"] == want["perception"]["epochs"] and "preset" not in cfg
+    assert cfg["explore"] == want["explore"]
     # without a preset nothing changes
     plain = live.client.post("/api/runs", json={"name": "plain"}).json()["config"]
     assert plain["input"] == "gt" and plain["budget"]["iterations"] == live.client.get(
