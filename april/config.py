@@ -321,6 +321,23 @@ class PerceptionConfig(Section):
         "leave out than to draw half-right, so no free dim learns it; BCE rewards a blurred guess and the "
         "free dims start to hold it (docs/results.md, Table 3).",
     )
+    recon_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=1000.0,
+        description="Weight of the moving pixels in L_r (eq. 9, issue 26): each pixel weighs 1 + "
+        "recon_weight · min(|o − ō| / 0.1, 1) (ō the training frames' mean image: what moves weighs more) "
+        "+ goal_weight on the goal sphere's pixels, and L_r is the weighted mean. 0 and 0 (the default): "
+        "the paper's plain mean, under which the decoder never draws the 5-pixel goal sphere; the tries "
+        "so far are in docs/design.md (Perception).",
+    )
+    goal_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=10_000.0,
+        description="Extra L_r weight of the goal sphere's pixels (the scene's only red, in the input or in "
+        "the reconstruction; the mask is free on frames we render). Off by default: see recon_weight.",
+    )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
     )

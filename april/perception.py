@@ -162,6 +162,44 @@ class AutoEncoder(nn.Module):
         return z, self.decode(z)
 
 
+SALIENT_SCALE = 0.1  # |o − ō| (max over a view's channels) at which a pixel gets the whole extra weight
+GOAL_RED_MARGIN = 60 / 255  # a goal-coloured pixel: red above both other channels by this (april.decoder_checks)
+
+
+def _red(views: torch.Tensor) -> torch.Tensor:
+    """(B, V, 3, H, W) → (B, V, 1, H, W) bool: goal-coloured pixels (:mod:`april.decoder_checks`)."""
+    return views[:, :, 0:1] - torch.maximum(views[:, :, 1:2], views[:, :, 2:3]) > GOAL_RED_MARGIN
+
+
+def pixel_weights(
+    x: torch.Tensor,
+    mean_image: torch.Tensor,
+    strength: float,
+    goal_strength: float = 0.0,
+    x_hat: torch.Tensor | None = None,
+) -> torch.Tensor | None:
+    """(B, C, H, W) per-pixel weights of L_r (``perception.recon_weight`` / ``goal_weight``), None when
+    both are 0 (eq. 9's plain mean): 1, plus ``strength`` · min(|o − ō| / 0.1, 1) for pixels that
+    differ from the training frames' mean image (what moves: the arm, the goal, the box), plus
+    ``goal_strength`` on the goal sphere's pixels — the scene's only red (:mod:`april.decoder_checks`;
+    a mask that is free on frames we render) in the input, or in the reconstruction ``x_hat`` (a red
+    drawn where there is none costs as much as one left out). Each camera view is weighed on its own."""
+    if strength <= 0 and goal_strength <= 0:
+        return None
+    b, c, h, w = x.shape
+    views = x.view(b, c // 3, 3, h, w)
+    weight = torch.ones(b, c // 3, 1, h, w, dtype=x.dtype, device=x.device)
+    if strength > 0:
+        d = (views - mean_image.view(1, c // 3, 3, h, w)).abs().amax(dim=2, keepdim=True)
+        weight = weight + strength * (d / SALIENT_SCALE).clamp(max=1.0)
+    if goal_strength > 0:
+        red = _red(views)
+        if x_hat is not None:
+            red = red | _red(x_hat.detach().view(b, c // 3, 3, h, w))
+        weight = weight + goal_strength * red.to(x.dtype)
+    return weight.expand(b, c // 3, 3, h, w).reshape(b, c, h, w)
+
+
 def vp_losses(
     x: torch.Tensor,
     x_hat: torch.Tensor,
@@ -170,16 +208,23 @@ def vp_losses(
     m: int,
     omega: float,
     recon: str = "l1",
+    weight: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(L_VP, L_r, L_c): eq. (9) L_r = mean|o − ô|, eq. (10) L_c = mean|s^{1:m} − s̄|, eq. (11).
 
-    ``recon="bce"`` (``perception.recon_loss``) makes L_r the mean per-pixel binary cross-entropy."""
+    ``recon="bce"`` (``perception.recon_loss``) makes L_r the mean per-pixel binary cross-entropy.
+    ``weight`` (B, C, H, W) (:func:`pixel_weights`) makes L_r the weighted mean over pixels (the same
+    scale as the plain mean, so ω keeps its meaning)."""
     if recon == "l1":
-        l_r = (x - x_hat).abs().mean()  # eq. (9)
+        per_pixel = (x - x_hat).abs()  # eq. (9)
     elif recon == "bce":
-        l_r = nn.functional.binary_cross_entropy(x_hat.clamp(1e-4, 1.0 - 1e-4), x)
+        per_pixel = nn.functional.binary_cross_entropy(x_hat.clamp(1e-4, 1.0 - 1e-4), x, reduction="none")
     else:
         raise ValueError(f"perception.recon_loss: unknown loss {recon!r}; allowed: l1, bce")
+    if weight is None:
+        l_r = per_pixel.mean()
+    else:
+        l_r = (per_pixel * weight).sum() / weight.sum()
     l_c = (z[:, :m] - s_norm[:, :m]).abs().mean() if m > 0 else z.new_zeros(())  # eq. (10)
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
@@ -441,7 +486,8 @@ def train_perception(
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
             z, x_hat = net(x)
-            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega, cfg.recon_loss)
+            w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
+            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega, cfg.recon_loss, w)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -480,7 +526,10 @@ def train_perception(
                 zs.append(z.cpu())
                 recons.append(xh.cpu())
             z, xh = torch.cat(zs), torch.cat(recons)
-            _, vr, vc = vp_losses(xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega, cfg.recon_loss)
+            w = pixel_weights(xv, net.mean_image.cpu(), cfg.recon_weight, cfg.goal_weight, xh)
+            _, vr, vc = vp_losses(
+                xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega, cfg.recon_loss, w
+            )
         report["val_loss_recon"], report["val_loss_cond"] = float(vr), float(vc)
         err = evaluate_perception(model, frames[split.val], states[split.val])
         report["err_m"] = err

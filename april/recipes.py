@@ -7,7 +7,8 @@ benchmarks:
 
 - ``default``: the defaults themselves (no overrides): the recipe every results file since issue 20 uses.
 - ``v1``: the recipe the results up to 2026-12-16 were made with (issue 20's "old recipe"): the
-  auto-encoder fitted for 30 epochs, on frames MuJoCo multisampled (``env.antialias``). ``april bench speed`` times it beside ``default`` in the same run.
+  auto-encoder fitted for 30 epochs under eq. 9's plain L1, on frames MuJoCo multisampled
+  (``env.antialias``). ``april bench speed`` times it beside ``default`` in the same run.
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
 """
@@ -19,6 +20,8 @@ from typing import Any
 V1: dict[str, Any] = {
     "env.antialias": "msaa",
     "perception.epochs": 30,
+    "perception.recon_weight": 0.0,
+    "perception.goal_weight": 0.0,
 }
 
 QUICK: dict[str, Any] = {

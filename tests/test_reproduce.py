@@ -66,7 +66,9 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Quick]:
         t3 = main([3], work_dir=tmp / "work", tag=TAG, **kw)[3]  # store=None: what `--no-db` runs
         wrote = [p for p in (db.parent, arts) if p.exists()]
         settings = Settings(viewer=False, poll_s=0.1, web_dist=tmp / "no-web")
-        with TestClient(create_app(settings)) as client, ReproduceStore() as store:
+        # a loopback client and Host, as a browser on this machine (the guard refuses others)
+        app = create_app(settings)
+        with TestClient(app, base_url="http://127.0.0.1", client=("127.0.0.1", 50000)) as client, ReproduceStore() as store:
             t2 = main([2], store=store, **kw)[2]
             yield Quick({2: t2, 3: t3}, tmp, db, arts, wrote, client)
 

@@ -122,7 +122,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     row.locator("td.name a").click()
     page.wait_for_url(f"**/#/runs/{run_id}")
     page.wait_for_selector("figure.chart canvas")
-    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
+    page.wait_for_function("() => Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     keys = live.client.get(f"/api/runs/{run_id}/metric-keys").json()
     wanted = {k for k in keys if not k.startswith("final/")}
     page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length >= {len(wanted)}")
@@ -141,7 +141,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     # smoothing and the wall-time axis redraw every chart
     page.select_option("select.xaxis", "wall")
     page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
-    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
+    page.wait_for_function("() => Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     shot(page, "run")
 
 
@@ -190,7 +190,7 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     assert page.get_attribute('th[data-sort="ratio"]', "aria-sort") == "descending"
     # overlaid learning curves of both rows (mean ± std band)
     page.wait_for_selector(".curve-chart figure.chart canvas")
-    page.wait_for_function("Number(document.querySelector('#app > .page-host').dataset.curvePoints || 0) > 0")
+    page.wait_for_function("() => Number(document.querySelector('#app > .page-host').dataset.curvePoints || 0) > 0")
     shot(page, "compare")
 
     # the groups picker lists both groups from GET /api/groups
@@ -309,7 +309,7 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.fill('[name="budget.iterations"]', "1")
     page.click('button[type="submit"]')
     page.wait_for_url("**/#/runs?group=ui-sweep*")
-    page.wait_for_function("document.querySelectorAll('table.runs tr.run').length === 4")
+    page.wait_for_function("() => document.querySelectorAll('table.runs tr.run').length === 4")
     runs = live.client.get("/api/runs", params={"group": "ui-sweep"}).json()["data"]
     assert sorted((r["omega"], r["seed"]) for r in runs) == [(0, 0), (0, 1), (0.5, 0), (0.5, 1)]
     cancel_all(live, "ui-sweep")
@@ -325,7 +325,7 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.fill(".repro-seeds", "0")
     page.click('button[data-table="table2"]')
     page.wait_for_url("**/#/runs?group=table2*")
-    page.wait_for_function("document.querySelectorAll('table.runs tr.run').length === 4")
+    page.wait_for_function("() => document.querySelectorAll('table.runs tr.run').length === 4")
     shot(page, "runs-table2")
     cancel_all(live, "table2")
     # every run of this module, as the README's screenshot shows them
@@ -342,7 +342,7 @@ def test_leaving_a_page_while_its_replies_and_refreshes_are_in_flight(live: Any,
     episodes, artifacts, log and viewer on mounting, and is left before any reply. Either used to
     throw ``Cannot set properties of null`` into the next page (a CI run failed on it)."""
     page.goto(f"{live.url}/#/runs")
-    page.wait_for_function("document.querySelector('.runs-page .count')?.textContent !== ''")  # listed
+    page.wait_for_function("() => document.querySelector('.runs-page .count')?.textContent !== ''")  # listed
     ids = [post_run(live, name=f"in-flight-{i}", group="in-flight", budget={"iterations": 500})["id"] for i in range(2)]
     page.wait_for_selector(f'tr[data-id="{ids[1]}"]')  # the first re-read landed; the second waits
     page.evaluate("location.hash = '#/launch'")
