@@ -26,12 +26,9 @@ imagined episodes, so a resumed run is valid but not bit-identical to an uninter
 
 from __future__ import annotations
 
-import json
 import logging
-import os
 import time
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -41,21 +38,27 @@ from april.config import RLInput, RunConfig
 from april.envs import make
 from april.envs.dataset import Dataset, collect_random, explore_options
 from april.episodes import EpisodeBatch
-from april.evaluate import Observe, Policy, evaluate, observe_gt, oracle_policy, rollout_sim
+from april.evaluate import evaluate, observe_gt, oracle_policy
+from april.loop import (  # noqa: F401 (re-exported: april.pipeline is where callers look)
+    CHECKPOINT,
+    EXPLORE_DATA,
+    EXPLORE_SEED_BASE,
+    FINAL,
+    GP_FILE,
+    add_with_her,
+    buffer_inputs,
+    dataset_episodes,
+    fit_gp,
+    load_checkpoint,
+    load_policy,
+    monitor,
+    report_final,
+    resolve_device,
+    save_checkpoint,
+    sim_phase,
+    update_phase,
+)
 from april.metrics import (
-    EVAL_LEN,
-    EVAL_ORACLE_LEN,
-    EVAL_SUCCESS,
-    FINAL_LEN,
-    FINAL_LEN_STD,
-    FINAL_ORACLE_LEN,
-    FINAL_SIM_EPISODES,
-    FINAL_SUCCESS,
-    FINAL_WALL_S,
-    GP_FIT_S,
-    GP_NLL,
-    IMAGINED_STEPS,
-    PHASE_DONE,
     PHASE_EVALUATE,
     PHASE_EXPLORE,
     PHASE_FIT_GP,
@@ -63,57 +66,29 @@ from april.metrics import (
     PHASE_IMAGINE,
     PHASE_RELABEL,
     PHASE_UPDATE,
-    RL_BUFFER_EPISODES,
-    RL_ENTROPY,
-    RL_GRAD_NORM,
     RL_IMAGINED_LEN,
     RL_IMAGINED_SUCCESS,
-    RL_LOG_STD,
-    RL_LOSS,
-    RL_LOSS_POLICY,
-    RL_LOSS_VALUE,
-    RL_SIM_LEN,
     SHARES_GT,
     SHARES_PERCEIVED,
-    SIM_EPISODES,
-    SIM_RENDERS,
-    SIM_STEPS,
-    EpisodeRecord,
     Sink,
     begin_progress,
     report_progress,
 )
-from april.replay import ReplayBuffer, her_relabel
-from april.splits import TRAIN_SEED_BASE
+from april.replay import ReplayBuffer
+from april.variants import (
+    PerceivedObserver,
+    SimFrames,
+    finetune_perception,
+    fit_perception_phase,
+    run_latent,
+    uses_latent_policy,
+)
 
 log = logging.getLogger(__name__)
-
-CHECKPOINT = "policy.pt"
-EXPLORE_DATA = "explore.npz"
-GP_FILE = "gp.pt"
-FINAL = "final.json"
-EXPLORE_SEED_BASE = TRAIN_SEED_BASE  # training resets (april.splits): clear of validation and test
-_UPDATE_LOG = {
-    "loss": RL_LOSS,
-    "loss_value": RL_LOSS_VALUE,
-    "loss_policy": RL_LOSS_POLICY,
-    "entropy": RL_ENTROPY,
-    "grad_norm": RL_GRAD_NORM,
-    "log_std": RL_LOG_STD,
-}
 
 
 def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
     """Train and evaluate one APRiL run; return the FINAL_* metrics (see the module doc)."""
-    from april.variants import (
-        PerceivedObserver,
-        SimFrames,
-        finetune_perception,
-        fit_perception_phase,
-        run_latent,
-        uses_latent_policy,
-    )
-
     if uses_latent_policy(cfg):  # policy trained on φ_enc of simulator frames (april.variants)
         return run_latent(cfg, sink, run_dir, resume)
     run_dir = Path(run_dir)
@@ -153,7 +128,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None) if cfg.use_gp else None
 
     # --- 3. fit_perception: the auto-encoder (eq. 9-11); nothing to do for ground-truth input ---
-    report_progress(sink, PHASE_FIT_PERCEPTION, 0.0, "not needed for input=gt" if cfg.input == RLInput.gt else "")
+    report_progress(
+        sink, PHASE_FIT_PERCEPTION, 0.0, "not needed for input=gt" if cfg.input == RLInput.gt else ""
+    )
     observe = test_observe = observe_gt
     perception = None
     if cfg.input != RLInput.gt:  # perceived, m = n: trained on s̄, tested on φ_enc(o_t) (april.variants)
@@ -237,240 +214,3 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     env.close()
     wall = wall_before + time.perf_counter() - t0
     return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
-
-
-def monitor(env: Any, agent: A2C, cfg: RunConfig, observe: Observe, sink: Sink, step: int) -> Any:
-    """A monitoring evaluation (``budget.eval_every``): ``budget.eval_every_episodes`` episodes from
-    ``budget.monitor_seed`` (the validation resets, never the test ones), acting on ``observe``, the
-    run's test-time input (a perceived run: render → encode → act), so the ``eval/*`` curve shows
-    what the final test measures. Reports ``eval/avg_len`` and ``eval/success`` at ``step``."""
-    result = evaluate(
-        env,
-        agent.policy(deterministic=cfg.budget.eval_deterministic),
-        cfg.budget.eval_every_episodes,
-        cfg.budget.monitor_seed,
-        observe,
-    )
-    sink.metric(EVAL_LEN, result.avg_len, step)
-    sink.metric(EVAL_SUCCESS, result.success_rate, step)
-    return result
-
-
-def sim_phase(
-    env: Any,
-    policy: Policy,
-    cfg: RunConfig,
-    counts: dict[str, Any],
-    sink: Sink,
-    step: int,
-    observe: Observe,
-    record: bool,
-    inputs: bool = False,
-) -> tuple[EpisodeBatch, list[EpisodeRecord]] | None:
-    """This iteration's simulator episodes (``budget.sim_per_iter``, while ``max_sim_episodes``
-    allows; None once it is spent): rolled out with :func:`~april.evaluate.rollout_sim` (``record``:
-    frames too; ``inputs``: the batch holds the policy inputs), counted in ``counts`` (episodes,
-    steps, renders) and their mean length logged. Shared by the s̄ loop and the latent-input loop."""
-    n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
-    if n_sim <= 0:
-        return None
-    seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
-    before = env.renders
-    sim, recs = rollout_sim(env, policy, seeds, observe, record=record, record_frames=n_sim, inputs=inputs)
-    counts["renders"] += env.renders - before
-    counts["sim_episodes"] += sim.size
-    counts["sim_steps"] += int(sim.lengths.sum())
-    sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
-    return sim, recs
-
-
-def update_phase(
-    agent: A2C,
-    buffer: ReplayBuffer,
-    cfg: RunConfig,
-    rng: np.random.Generator,
-    sink: Sink,
-    step: int,
-    counts: dict[str, Any],
-) -> None:
-    """update: ``budget.updates_per_iter`` A2C steps on uniform batches from Ω, then the loss and
-    budget metrics of this iteration. Shared by the s̄ loop and the latent-input loop."""
-    stats: dict[str, float] = {}
-    for _ in range(cfg.budget.updates_per_iter):
-        stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
-    for name, value in stats.items():
-        sink.metric(_UPDATE_LOG[name], value, step)
-    sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
-    sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
-    sink.metric(SIM_STEPS, counts["sim_steps"], step)
-    sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
-
-
-def report_final(
-    sink: Sink,
-    run_dir: Path,
-    cfg: RunConfig,
-    agent: A2C,
-    rng: np.random.Generator,
-    iters: int,
-    counts: dict[str, Any],
-    wall: float,
-    result: Any,
-    oracle: Any,
-    extra_artifacts: tuple[str, ...] = (),
-    extra_json: dict[str, Any] | None = None,
-) -> dict[str, float]:
-    """The evaluate phase's bookkeeping, shared by every input variant.
-
-    Reports the FINAL_* metrics (and the last EVAL_* point), checkpoints, writes ``final.json``
-    and announces the artifacts; returns the final metrics.
-    """
-    final = {
-        FINAL_LEN: result.avg_len,
-        FINAL_LEN_STD: result.std_len,
-        FINAL_SUCCESS: result.success_rate,
-        FINAL_SIM_EPISODES: float(counts["sim_episodes"]),
-        FINAL_WALL_S: wall,
-        FINAL_ORACLE_LEN: oracle.avg_len,
-    }
-    step = max(iters, 1)
-    sink.metric(EVAL_LEN, result.avg_len, step)
-    sink.metric(EVAL_SUCCESS, result.success_rate, step)
-    sink.metric(EVAL_ORACLE_LEN, oracle.avg_len, step)
-    sink.metric(SIM_RENDERS, counts["renders"], step)
-    for key, value in final.items():
-        sink.metric(key, value, step)
-    save_checkpoint(run_dir, cfg, agent, rng, iters, counts, wall)
-    sink.artifact(CHECKPOINT, run_dir / CHECKPOINT)
-    for name in extra_artifacts:
-        sink.artifact(name, run_dir / name)
-    summary = {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), **(extra_json or {})}
-    _write_json(run_dir / FINAL, summary)
-    sink.artifact(FINAL, run_dir / FINAL)
-    report_progress(sink, PHASE_DONE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
-    return final
-
-
-# --- the pieces the loop above calls ----------------------------------------------------------
-
-
-def resolve_device(device: str) -> str:
-    """`auto` → cuda when torch sees a GPU, else cpu; `cuda` without a GPU is refused."""
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device: 'cuda' was asked for but torch sees no GPU; use device=auto or cpu")
-    return device
-
-
-def fit_gp(cfg: RunConfig, ds: Dataset, env: Any, sink: Sink, run_dir: Path, device: str, reuse: bool) -> Any:
-    """Fit (or, when resuming, load) the GP dynamics and wrap it as an imagined-rollout env."""
-    from april.dynamics import GPDynamics, ModelEnv
-
-    path = run_dir / GP_FILE
-    if reuse and path.exists():
-        gp = GPDynamics.load(path, device=device)
-    else:
-        t = time.perf_counter()
-        gp = GPDynamics.from_dataset(ds, cfg.gp, device=device)
-        sink.metric(GP_FIT_S, time.perf_counter() - t, 0)
-        if gp.train_loss:
-            sink.metric(GP_NLL, gp.train_loss[-1], 0)
-        gp.save(path)
-    sink.artifact(GP_FILE, path)
-    return ModelEnv(gp, env)
-
-
-def dataset_episodes(ds: Dataset, horizon: int) -> EpisodeBatch:
-    """The exploration transitions regrouped into whole episodes (an EpisodeBatch, source "sim")."""
-    ids = np.unique(ds.episode)
-    n = len(ids)
-    states = np.zeros((n, horizon + 1, 6))
-    actions = np.zeros((n, horizon, 3))
-    rewards = np.zeros((n, horizon))
-    lengths = np.zeros(n, dtype=np.int64)
-    success = np.zeros(n, dtype=bool)
-    for b, e in enumerate(ids):
-        rows = np.flatnonzero(ds.episode == e)
-        j = len(rows)
-        states[b, :j] = ds.states[rows]
-        states[b, j:] = ds.next_states[rows[-1]]
-        actions[b, :j] = ds.actions[rows]
-        rewards[b, :j] = ds.rewards[rows]
-        lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
-
-
-def add_with_her(
-    buffer: ReplayBuffer, batch: EpisodeBatch, cfg: RunConfig, env: Any, rng: np.random.Generator
-) -> None:
-    """Put ``batch`` and its ``her.k`` relabelled copies (when HER is enabled) into Ω."""
-    buffer.add(batch)
-    if cfg.her.enabled and cfg.her.k > 0:
-        buffer.add(her_relabel(batch, cfg.her.k, rng, env.compute_reward, env.is_success))
-
-
-def buffer_inputs(buffer: ReplayBuffer, rng: np.random.Generator, n: int = 4096) -> np.ndarray:
-    """A uniform sample of stored inputs (for the input normaliser)."""
-    return buffer.sample(n, rng).states
-
-
-def _config_key(cfg: RunConfig) -> dict[str, Any]:
-    """What must match for a checkpoint to be resumed (not name, group, device or threads)."""
-    return cfg.model_dump(mode="json", exclude={"name", "group", "device", "threads"})
-
-
-def save_checkpoint(
-    run_dir: Path,
-    cfg: RunConfig,
-    agent: A2C,
-    rng: np.random.Generator,
-    iteration: int,
-    counts: dict[str, int],
-    wall_s: float,
-) -> Path:
-    """Write ``policy.pt`` atomically: networks, optimiser, counters, generator state, config."""
-    path = run_dir / CHECKPOINT
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {
-            "iteration": iteration,
-            "a2c": agent.state_dict(),
-            "rng": json.dumps(rng.bit_generator.state),
-            "counts": dict(counts),
-            "wall_s": wall_s,
-            "config": json.dumps(_config_key(cfg), sort_keys=True),
-        },
-        tmp,
-    )
-    os.replace(tmp, path)
-    return path
-
-
-def load_checkpoint(run_dir: Path, cfg: RunConfig) -> dict[str, Any] | None:
-    """The run folder's checkpoint when it exists and was written by the same config, else None."""
-    path = Path(run_dir) / CHECKPOINT
-    if not path.exists():
-        return None
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if ckpt.get("config") != json.dumps(_config_key(cfg), sort_keys=True):
-        log.warning("%s was written by another config; starting afresh", path)
-        return None
-    ckpt["rng"] = json.loads(ckpt["rng"])
-    return ckpt
-
-
-def load_policy(path: str | Path, device: str = "cpu") -> A2C:
-    """The trained learner from a run's ``policy.pt`` (e.g. for the viewer or a re-evaluation)."""
-    from april.config import A2CConfig
-
-    state = torch.load(Path(path), map_location=device, weights_only=True)["a2c"]
-    cfg = A2CConfig.model_validate_json(state["cfg"])
-    obs_dim = state["net"]["obs_mean"].shape[0]
-    agent = A2C(obs_dim, cfg, device)
-    agent.load_state_dict(state)
-    return agent
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, default=float) + "\n")

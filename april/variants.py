@@ -54,6 +54,19 @@ from april.config import RLInput, RunConfig
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, oracle_policy
+from april.loop import (
+    EXPLORE_DATA,
+    EXPLORE_SEED_BASE,
+    add_with_her,
+    buffer_inputs,
+    fit_gp,
+    load_checkpoint,
+    report_final,
+    resolve_device,
+    save_checkpoint,
+    sim_phase,
+    update_phase,
+)
 from april.metrics import (
     PERC_FRAMES,
     PHASE_EVALUATE,
@@ -365,19 +378,6 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     from april.a2c import A2C
     from april.envs import make
     from april.envs.dataset import collect_random
-    from april.pipeline import (
-        EXPLORE_DATA,
-        EXPLORE_SEED_BASE,
-        add_with_her,
-        buffer_inputs,
-        fit_gp,
-        load_checkpoint,
-        report_final,
-        resolve_device,
-        save_checkpoint,
-        sim_phase,
-        update_phase,
-    )
     from april.replay import ReplayBuffer
 
     if not uses_latent_policy(cfg):
@@ -425,7 +425,9 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
     counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
 
     # --- fit_perception (frozen between fine-tunes) -----------------------------------------------
-    report_progress(sink, PHASE_FIT_PERCEPTION, 0.0, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}")
+    report_progress(
+        sink, PHASE_FIT_PERCEPTION, 0.0, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}"
+    )
     if ckpt and (run_dir / ARTIFACT_MODEL).exists():
         model = PerceptionModel.load(run_dir / ARTIFACT_MODEL, device=device)
         sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
@@ -502,7 +504,9 @@ def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -
         update_phase(agent, buffer, cfg, rng, sink, step, counts)
         if finetune and kept.frames and step % cfg.perception.finetune_every == 0 and step < iters:
             rounds += 1
-            report_progress(sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {rounds} on {len(kept.frames)} RL episodes")
+            report_progress(
+                sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {rounds} on {len(kept.frames)} RL episodes"
+            )
             observe.model = finetune_perception(cfg, observe.model, ds, kept, sink, run_dir, device, rounds)
             buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
         if step % cfg.budget.checkpoint_every == 0:

@@ -71,7 +71,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.dispatcher = None
     if settings.dispatcher:
         from server.jobs.dispatcher import Dispatcher
-        from server.jobs.executor import make_executor
+        from server.jobs.executors import make_executor
 
         app.state.dispatcher = Dispatcher(
             settings, engine, make_executor(settings.executor, ray_address=settings.ray_address)

@@ -48,16 +48,3 @@ class Executor(Protocol):
     def shutdown(self, grace_s: float) -> list[int]:
         """Stop every job (the server is going away); return their run ids."""
         ...
-
-
-def make_executor(name: str, *, ray_address: str | None = None) -> Executor:
-    """The executor named by ``APRIL_EXECUTOR``."""
-    if name == "local":
-        from server.jobs.local import LocalExecutor
-
-        return LocalExecutor()
-    if name == "ray":
-        from server.jobs.ray_executor import RayExecutor
-
-        return RayExecutor(address=ray_address)
-    raise ValueError(f"APRIL_EXECUTOR={name!r}: unknown executor; use 'local' or 'ray'")

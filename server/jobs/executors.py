@@ -1,0 +1,18 @@
+"""The executor named by ``APRIL_EXECUTOR`` (kept apart from :mod:`server.jobs.executor`, which the
+executors import, so that no import circle joins them)."""
+
+from __future__ import annotations
+
+from server.jobs.executor import Executor
+from server.jobs.local import LocalExecutor
+
+
+def make_executor(name: str, *, ray_address: str | None = None) -> Executor:
+    """The executor named by ``APRIL_EXECUTOR``."""
+    if name == "local":
+        return LocalExecutor()
+    if name == "ray":
+        from server.jobs.ray_executor import RayExecutor
+
+        return RayExecutor(address=ray_address)
+    raise ValueError(f"APRIL_EXECUTOR={name!r}: unknown executor; use 'local' or 'ray'")
