@@ -214,11 +214,14 @@ def fit_gp(cfg: RunConfig, ds: Dataset, env: Any, sink: Sink, run_dir: Path, dev
     return ModelEnv(gp, env)
 
 
-def dataset_episodes(ds: Dataset, horizon: int) -> EpisodeBatch:
-    """The exploration transitions regrouped into whole episodes (an EpisodeBatch, source "sim")."""
+def dataset_episodes(ds: Dataset, horizon: int, inputs: np.ndarray | None = None) -> EpisodeBatch:
+    """The exploration transitions regrouped into whole episodes (an EpisodeBatch, source "sim").
+
+    With ``inputs`` (N, D), one per transition, the episodes hold those instead of s̄; the step after
+    the last action has no input of its own (no frame), so it repeats the last one."""
     ids = np.unique(ds.episode)
     n = len(ids)
-    states = np.zeros((n, horizon + 1, 6))
+    states = np.zeros((n, horizon + 1, 6 if inputs is None else inputs.shape[1]))
     actions = np.zeros((n, horizon, 3))
     rewards = np.zeros((n, horizon))
     lengths = np.zeros(n, dtype=np.int64)
@@ -226,8 +229,8 @@ def dataset_episodes(ds: Dataset, horizon: int) -> EpisodeBatch:
     for b, e in enumerate(ids):
         rows = np.flatnonzero(ds.episode == e)
         j = len(rows)
-        states[b, :j] = ds.states[rows]
-        states[b, j:] = ds.next_states[rows[-1]]
+        states[b, :j] = ds.states[rows] if inputs is None else inputs[rows]
+        states[b, j:] = ds.next_states[rows[-1]] if inputs is None else inputs[rows[-1]]
         actions[b, :j] = ds.actions[rows]
         rewards[b, :j] = ds.rewards[rows]
         lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])

@@ -59,6 +59,7 @@ from april.loop import (
     EXPLORE_SEED_BASE,
     add_with_her,
     buffer_inputs,
+    dataset_episodes,
     fit_gp,
     load_checkpoint,
     report_final,
@@ -329,24 +330,7 @@ def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> Ep
     The dataset keeps o_t for every transition but not the frame after an episode's last action;
     that final input is never a training input (only s_0..s_{j-1} enter Ω), so it repeats the last.
     """
-    ids = np.unique(ds.episode)
-    inputs = observe_batch(ds.images, ds.states)  # (N, D)
-    d = inputs.shape[1]
-    n = len(ids)
-    states = np.zeros((n, horizon + 1, d))
-    actions = np.zeros((n, horizon, 3))
-    rewards = np.zeros((n, horizon))
-    lengths = np.zeros(n, dtype=np.int64)
-    success = np.zeros(n, dtype=bool)
-    for b, e in enumerate(ids):
-        rows = np.flatnonzero(ds.episode == e)
-        j = len(rows)
-        states[b, :j] = inputs[rows]
-        states[b, j:] = inputs[rows[-1]]
-        actions[b, :j] = ds.actions[rows]
-        rewards[b, :j] = ds.rewards[rows]
-        lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
+    return dataset_episodes(ds, horizon, observe_batch(ds.images, ds.states))
 
 
 def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:

@@ -200,3 +200,16 @@ def sse_events(response: httpx.Response) -> Iterator[SSE]:
                 data.append(value)
             elif name == "id":
                 eid = value
+
+
+def stored_counts(database_url: str, run_id: int) -> tuple[int, int, int]:
+    """(metric, episode, artifact) rows the dashboard's database holds for ``run_id``."""
+    from server.db import make_engine, read_session
+
+    engine = make_engine(database_url)
+    with read_session(engine) as s:
+        c = s.connection()
+        got = tuple(int(c.exec_driver_sql(f"SELECT count(*) FROM {t} WHERE run_id = ?", (run_id,)).scalar() or 0)
+                    for t in ("metric", "episode", "artifact"))  # fmt: skip
+    engine.dispose()
+    return got  # type: ignore[return-value]

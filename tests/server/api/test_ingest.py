@@ -13,12 +13,12 @@ import httpx
 import pytest
 
 from server import crud
-from server.db import init_db, make_engine, read_session, write_session
+from server.db import init_db, make_engine, write_session
 from server.jobs.http_store import HTTPStore
 from server.jobs.sink import ReportError, StoreSink
 from server.settings import Settings
 from server.store import hash_token, make_run_token
-from tests.server.conftest import Live, ThreadServer, sse_events
+from tests.server.conftest import Live, ThreadServer, sse_events, stored_counts
 
 USER_TOKEN = "user-token-0123456789abcdef"
 
@@ -37,13 +37,7 @@ def claim(live: Live, name: str = "r") -> tuple[int, str]:
 
 
 def counts(live: Live, run_id: int) -> tuple[int, int, int]:
-    engine = make_engine(live.settings.database_url)
-    with read_session(engine) as s:
-        c = s.connection()
-        got = tuple(int(c.exec_driver_sql(f"SELECT count(*) FROM {t} WHERE run_id = ?", (run_id,)).scalar() or 0)
-                    for t in ("metric", "episode", "artifact"))  # fmt: skip
-    engine.dispose()
-    return got  # type: ignore[return-value]
+    return stored_counts(live.settings.database_url, run_id)
 
 
 def batch(seq: int, n: int = 3, step0: int = 0) -> dict:

@@ -23,7 +23,7 @@ import pytest
 from server import crud
 from server.db import make_engine, read_session
 from server.settings import Settings
-from tests.server.conftest import TINY, ThreadServer, free_port
+from tests.server.conftest import TINY, ThreadServer, free_port, stored_counts
 from tests.server.jobs.test_faults import event_points
 from tests.server.jobs.test_local import long_run, metric_count, wait_for
 
@@ -55,13 +55,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Pat
 
 
 def counts(settings: Settings, run_id: int) -> tuple[int, int, int]:
-    engine = make_engine(settings.database_url)
-    with read_session(engine) as s:
-        c = s.connection()
-        got = tuple(int(c.exec_driver_sql(f"SELECT count(*) FROM {t} WHERE run_id = ?", (run_id,)).scalar() or 0)
-                    for t in ("metric", "episode", "artifact"))  # fmt: skip
-    engine.dispose()
-    return got  # type: ignore[return-value]
+    return stored_counts(settings.database_url, run_id)
 
 
 def test_ray_workers_report_over_http_and_resume_elsewhere(
