@@ -151,10 +151,6 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return min(self.added, self.capacity)
 
-    @property
-    def n_steps(self) -> int:
-        return int(self.lengths.sum())
-
     def add(self, batch: EpisodeBatch) -> None:
         """Store every episode of ``batch`` (returns computed now, eq. 1), forgetting the oldest."""
         if batch.horizon != self.horizon:

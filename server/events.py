@@ -49,10 +49,6 @@ class EventHub:
         self._task: asyncio.Task[None] | None = None
         self.closing = False
 
-    @property
-    def last_id(self) -> int:
-        return self._last
-
     def _fetch(self, after: int, run_id: int | None = None, limit: int = 2000) -> list[Item]:
         """Up to ``limit`` events after ``after``; an emptied ``metrics`` event comes as kind ``""``
         (its id still moves the cursor, nothing is sent for it)."""

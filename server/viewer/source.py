@@ -194,9 +194,6 @@ class MemorySource:
             self._episodes[ep_id] = (info, record)
         return ep_id
 
-    def add_artifact(self, run_id: int, name: str, path: Path) -> None:
-        self._artifacts[(run_id, name)] = Path(path)
-
     def runs(self) -> list[RunInfo]:
         return sorted(self._runs.values(), key=lambda r: -r.id)
 
