@@ -493,6 +493,20 @@ class BudgetConfig(Section):
         return self
 
 
+class ResourcesConfig(Section):
+    """What a run asks of a cluster executor (Ray); the local executor runs every job alike."""
+
+    cpus: float | None = Field(
+        None, gt=0.0, le=1024.0,
+        description="CPUs to reserve (fractional allowed); null: `threads` × APRIL_RAY_CPUS_PER_THREAD.",
+    )  # fmt: skip
+    gpus: float | None = Field(
+        None, ge=0.0, le=64.0,
+        description="GPUs to reserve (fractional allowed, e.g. 0.25 to share one); null: APRIL_RAY_GPUS_PER_RUN "
+        "for device auto, at least 1 for cuda, none for cpu.",
+    )  # fmt: skip
+
+
 class RunConfig(Section):
     """Everything one APRiL run needs. Validated once; shared by CLI, API and core."""
 
@@ -517,6 +531,7 @@ class RunConfig(Section):
     perception: PerceptionConfig = PerceptionConfig()
     budget: BudgetConfig = BudgetConfig()
     use_gp: bool = Field(True, description="Train on GP-imagined episodes (ablation `no_gp` sets False).")
+    resources: ResourcesConfig = ResourcesConfig()
 
     @property
     def explore_total(self) -> int:

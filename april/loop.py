@@ -252,8 +252,8 @@ def buffer_inputs(buffer: ReplayBuffer, rng: np.random.Generator, n: int = 4096)
 
 
 def _config_key(cfg: RunConfig) -> dict[str, Any]:
-    """What must match for a checkpoint to be resumed (not name, group, device or threads)."""
-    return cfg.model_dump(mode="json", exclude={"name", "group", "device", "threads"})
+    """What must match for a checkpoint to be resumed (not name, group, device, threads or resources)."""
+    return cfg.model_dump(mode="json", exclude={"name", "group", "device", "threads", "resources"})
 
 
 def save_checkpoint(

@@ -30,9 +30,9 @@ EVENTS_KEPT = 200_000  # newest events kept for SSE replay (Last-Event-ID)
 
 
 def run_resources(config: str | None, settings: Settings) -> tuple[float, float]:
-    """(CPUs, GPUs) a run asks of its executor, from its config: ``threads`` × ``APRIL_RAY_CPUS_PER_THREAD``
-    CPUs; ``APRIL_RAY_GPUS_PER_RUN`` GPUs for ``device=auto`` (fractional allowed), at least 1 for
-    ``cuda``, none for ``cpu``."""
+    """(CPUs, GPUs) a run asks of its executor, from its config: ``resources.cpus`` / ``resources.gpus``
+    when set (fractional allowed), else ``threads`` × ``APRIL_RAY_CPUS_PER_THREAD`` CPUs and
+    ``APRIL_RAY_GPUS_PER_RUN`` GPUs for ``device=auto``, at least 1 for ``cuda``, none for ``cpu``."""
     try:
         cfg = json.loads(config) if config else {}
     except ValueError:
@@ -41,6 +41,12 @@ def run_resources(config: str | None, settings: Settings) -> tuple[float, float]
     device = cfg.get("device", "auto") if isinstance(cfg, dict) else "auto"
     cpus = float(threads if isinstance(threads, int) and threads > 0 else 1) * settings.ray_cpus_per_thread
     gpus = {"cpu": 0.0, "cuda": max(settings.ray_gpus_per_run, 1.0)}.get(device, settings.ray_gpus_per_run)
+    asked = cfg.get("resources") if isinstance(cfg, dict) else None
+    if isinstance(asked, dict):
+        if isinstance(asked.get("cpus"), int | float) and asked["cpus"] > 0:
+            cpus = float(asked["cpus"])
+        if isinstance(asked.get("gpus"), int | float) and asked["gpus"] >= 0:
+            gpus = float(asked["gpus"])
     return cpus, gpus
 
 
