@@ -147,10 +147,8 @@ class GuardMiddleware:
             message = await receive()
             if message["type"] == "http.request" and not state["refused"]:
                 state["read"] += len(message.get("body", b""))
-                if state["read"] > limit:  # a chunked body past the limit: answer 413, stop the app
+                if state["read"] > limit:  # a chunked body past the limit: stop the app, then answer 413
                     state["refused"] = True
-                    if not state["started"]:
-                        await self._refuse(scope, send, 413, self._too_big(scope))
                     return {"type": "http.disconnect"}
             return message
 
@@ -163,3 +161,5 @@ class GuardMiddleware:
             await send(message)
 
         await self.app(scope, guarded_receive, guarded_send)
+        if state["refused"] and not state["started"]:  # after the app cleaned up (a half-written upload)
+            await self._refuse(scope, send, 413, self._too_big(scope))

@@ -17,9 +17,18 @@ router = APIRouter(prefix="/runs/{run_id}", tags=["artifacts"])
 
 
 def check_name(name: str) -> None:
-    """Refuse artifact names that could leave the run's folder (absolute, ``..``, backslashes)."""
+    """Refuse artifact names that could leave the run's folder (absolute, ``..``, backslashes) or that
+    no file system takes (control characters such as NUL, more than 255 bytes a part)."""
     p = PurePosixPath(name)
-    if not name or p.is_absolute() or "\\" in name or ".." in p.parts or name.startswith("~"):
+    if (
+        not name
+        or p.is_absolute()
+        or "\\" in name
+        or ".." in p.parts
+        or name.startswith("~")
+        or any(ord(c) < 32 or ord(c) == 127 for c in name)
+        or any(len(part.encode()) > 255 for part in p.parts)
+    ):
         raise HTTPException(
             400, detail=f"artifact name {name!r} refused: use a plain name such as 'policy.pt'"
         )

@@ -115,7 +115,7 @@ def test_wrong_other_and_ended_tokens_are_refused_and_store_nothing(secured: Liv
 
 def test_files_are_confined_size_limited_and_registered(secured: Live) -> None:
     run_id, token = claim(secured)
-    for bad in ("../escape.pt", "..%2Fescape.pt", "%2Fetc%2Fpasswd", "a\\b"):
+    for bad in ("../escape.pt", "..%2Fescape.pt", "%2Fetc%2Fpasswd", "a\\b", "nul%00.pt", "x" * 300):
         r = ingest(secured, run_id, token, f"/files/{bad}", method="PUT", content=b"x")
         assert r.status_code in (400, 403, 404), (bad, r.status_code)
     assert not (secured.settings.artifacts_dir / "escape.pt").exists()
