@@ -356,6 +356,24 @@ def request_cancel(session: Session, *, run: Run) -> Run:
     return run
 
 
+def cancel_many(session: Session, *, run_ids: Sequence[int] = (), group: str | None = None) -> tuple[list[int], list[int]]:
+    """Cancel every run not yet ended among ``run_ids`` and in ``group``, queued ones first (so
+    stopping a running one cannot hand its slot to a run about to be cancelled); (cancelled, skipped)."""
+    conds: list[Any] = []
+    if run_ids:
+        conds.append(col(Run.id).in_(list(run_ids)))
+    if group is not None:
+        conds.append(Run.group == group)
+    if not conds:
+        return [], []
+    runs = list(session.exec(select(Run).where(*conds).order_by(col(Run.id))))
+    live = [r for r in runs if r.status not in TERMINAL]
+    live.sort(key=lambda r: r.status == RunStatus.running)  # queued and interrupted first
+    for run in live:
+        request_cancel(session, run=run)
+    return [int(r.id or 0) for r in live], [int(r.id or 0) for r in runs if r not in live]
+
+
 def retry_run(session: Session, *, run: Run) -> Run:
     """Re-queue a finished run (it resumes from its last checkpoint)."""
     run.status = RunStatus.queued

@@ -321,13 +321,26 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.click('button[type="submit"]')
     assert "'x' is not a whole number" in page.locator("#ge-perception-m").inner_text()
 
-    # "Reproduce Table 2" queues each of its rows for each seed as group table2
-    page.fill(".repro-seeds", "0")
+    # "Reproduce Table 2" asks first, with the run count, then queues each row for each seed (group table2)
+    page.fill(".repro-seeds", "0-1")
     page.click('button[data-table="table2"]')
+    dialog = page.locator("dialog.confirm")
+    assert "Queue 8 runs (4 rows × 2 seeds) of Table 2?" in dialog.inner_text()
+    dialog.locator('button[value="cancel"]').click()  # nothing is queued
+    assert live.client.get("/api/runs", params={"group": "table2"}).json()["count"] == 0
+    page.click('button[data-table="table2"]')
+    page.locator('dialog.confirm button[value="ok"]').click()
     page.wait_for_url("**/#/runs?group=table2*")
-    page.wait_for_function("() => document.querySelectorAll('table.runs tr.run').length === 4")
+    page.wait_for_function("() => document.querySelectorAll('table.runs tr.run').length === 8")
     shot(page, "runs-table2")
-    cancel_all(live, "table2")
+    # one click cancels the whole group, the queued runs and the running one alike
+    page.click("button.cancel-group")
+    page.locator('dialog.confirm button[value="ok"]').click()
+    for r in live.client.get("/api/runs", params={"group": "table2", "limit": 100}).json()["data"]:
+        wait_status(live, r["id"], {"cancelled", "failed", "succeeded"}, timeout=60)
+    statuses = [r["status"] for r in live.client.get("/api/runs", params={"group": "table2"}).json()["data"]]
+    assert statuses.count("cancelled") >= 7 and "queued" not in statuses and "running" not in statuses
+    page.wait_for_function("() => document.querySelector('button.cancel-group').hidden")
     # every run of this module, as the README's screenshot shows them
     page.goto(f"{live.url}/#/runs")
     page.wait_for_selector("table.runs tr.run")

@@ -9,6 +9,7 @@ import shutil
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
+from pydantic import BaseModel, ConfigDict, Field
 
 from server import crud
 from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, SessionDep, SettingsDep, wake_dispatcher
@@ -91,6 +92,36 @@ def parse_param(item: str) -> tuple[str, Any]:
 def read_run(run: RunDep) -> RunPublic:
     """One run."""
     return crud.to_public(run)
+
+
+class CancelMany(BaseModel):
+    """Runs to cancel: by id, by group, or both (every run that matches either)."""
+
+    model_config = ConfigDict(extra="forbid")
+    ids: list[Annotated[int, Field(ge=1, le=INT64_MAX)]] = Field(default_factory=list, max_length=10_000)
+    group: str | None = Field(None, min_length=1, max_length=200)
+
+
+class CancelManyResult(BaseModel):
+    """``cancelled``: the runs cancelled now (queued) or told to stop (running); ``skipped``: those
+    that had already ended."""
+
+    cancelled: list[int]
+    skipped: list[int]
+
+
+@router.post("/cancel")
+def cancel_runs(body: CancelMany, engine: EngineDep, request: Request) -> CancelManyResult:
+    """Cancel a selection or a whole group in one call, queued runs first (a reproduce group of 12
+    runs is one click, and cancelling its running run does not start the next one of the group)."""
+    if not body.ids and body.group is None:
+        raise FieldError("ids", "give run ids, a group, or both")
+    with write_session(engine) as session:
+        cancelled, skipped = crud.cancel_many(session, run_ids=body.ids, group=body.group)
+    if not cancelled and not skipped:
+        raise HTTPException(404, detail="no run matches those ids or that group")
+    wake_dispatcher(request)
+    return CancelManyResult(cancelled=cancelled, skipped=skipped)
 
 
 @router.post("/{run_id}/cancel")

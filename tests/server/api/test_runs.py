@@ -114,3 +114,20 @@ def test_cancel_queued_then_retry_then_delete(live: Live) -> None:
     assert live.client.delete(f"/api/runs/{run['id']}").status_code == 204
     assert live.client.get(f"/api/runs/{run['id']}").status_code == 404
     assert not run_dir.exists()
+
+
+def test_cancel_many_by_ids_and_by_group(live: Live) -> None:
+    ids = [live.client.post("/api/runs", json={"name": f"b{i}", "group": "bulk" if i < 3 else "other"}).json()["id"]
+           for i in range(5)]  # fmt: skip
+    assert live.client.post(f"/api/runs/{ids[0]}/cancel").status_code == 200  # already ended: skipped below
+    r = live.client.post("/api/runs/cancel", json={"group": "bulk"})
+    assert r.status_code == 200, r.text
+    assert r.json() == {"cancelled": ids[1:3], "skipped": ids[:1]}
+    r = live.client.post("/api/runs/cancel", json={"ids": [ids[3]]})
+    assert r.json() == {"cancelled": [ids[3]], "skipped": []}
+    status = {x["id"]: x["status"] for x in live.client.get("/api/runs").json()["data"]}
+    assert [status[i] for i in ids] == ["cancelled"] * 4 + ["queued"]  # the other group's last run untouched
+    empty = live.client.post("/api/runs/cancel", json={})
+    assert empty.status_code == 422 and empty.json()["detail"][0]["field"] == "ids"
+    assert live.client.post("/api/runs/cancel", json={"group": "nobody"}).status_code == 404
+    assert live.client.post("/api/runs/cancel", json={"ids": [2**63]}).status_code == 422

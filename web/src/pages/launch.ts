@@ -9,11 +9,11 @@
 
 import { ApiError, get, post, request } from "../api";
 import { esc } from "../dom";
-import { type Estimate, fmtEstimate, fmtPhases } from "../format";
+import { type Estimate, fmtDuration, fmtEstimate, fmtPhases } from "../format";
 import { clearErrors, formHtml, readValues, resetValues, showErrors, writeValues } from "../form";
 import type { Route } from "../router";
 import { changedPaths, type Field, flattenConfig, nestConfig, parseList, schemaToSections } from "../schema";
-import { configSchema, errorBox } from "../shared";
+import { configSchema, confirmDialog, errorBox } from "../shared";
 import type { Run } from "../types";
 
 interface Preset {
@@ -274,6 +274,29 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     }
   });
 
+  /** "Queue 12 runs (4 rows × 3 seeds) of Table 2? …" with the time the earlier runs of each row took. */
+  async function confirmReproduce(table: string, seeds: number[]): Promise<boolean> {
+    const rows = presets.filter((p) => p.kind === "table_row" && `table${p.table}` === table);
+    const count = rows.length * seeds.length;
+    const estimates = await Promise.all(
+      rows.map((p) => post<Estimate>("/api/estimate", p.config).catch(() => null)),
+    );
+    const known = estimates.filter((e): e is Estimate => e !== null && e.seconds !== null);
+    const each = known.reduce((sum, e) => sum + (e.seconds ?? 0), 0);
+    const time =
+      known.length === rows.length && rows.length
+        ? `about ${fmtDuration(each * seeds.length)} of training, from earlier runs of these rows`
+        : known.length
+          ? `at least ${fmtDuration(each * seeds.length)} (earlier runs of ${known.length} of the ${rows.length} rows)`
+          : "no earlier runs of these rows to estimate from";
+    const label = table.replace("table", "Table ");
+    return confirmDialog(
+      `Queue ${count} runs (${rows.length} rows × ${seeds.length} seed${seeds.length === 1 ? "" : "s"}) of ${label}? ` +
+        `They run one after another: ${time}. The group can be cancelled in one click on the Runs page.`,
+      `Queue ${count} runs`,
+    );
+  }
+
   root.querySelector(".reproduce")?.addEventListener("click", async (e) => {
     const btn = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-table]");
     if (!btn) return;
@@ -286,6 +309,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     }
     btn.disabled = true;
     try {
+      if (!(await confirmReproduce(btn.dataset.table ?? "", seeds as number[]))) return;
       const res = await post<SweepResult>("/api/sweeps", { preset: btn.dataset.table, group: btn.dataset.table, seeds });
       location.hash = `#/runs?group=${encodeURIComponent(res.group)}`;
     } catch (err) {

@@ -113,6 +113,8 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
         <div class="head-actions">
           <a class="button" href="#/launch">Launch…</a>
           <button type="button" class="compare-btn" disabled>Compare selected</button>
+          <button type="button" class="cancel-selected" disabled>Cancel selected</button>
+          <button type="button" class="cancel-group" hidden>Cancel group</button>
         </div>
       </div>
       <form class="filters" aria-label="Filter runs">
@@ -156,6 +158,8 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
   const tbody = $<HTMLTableSectionElement>("tbody");
   const form = $<HTMLFormElement>("form.filters");
   const compareBtn = $<HTMLButtonElement>(".compare-btn");
+  const cancelSelBtn = $<HTMLButtonElement>(".cancel-selected");
+  const cancelGroupBtn = $<HTMLButtonElement>(".cancel-group");
 
   for (const [k, v] of Object.entries(filter)) {
     const el = form.elements.namedItem(k) as HTMLInputElement | null;
@@ -189,6 +193,13 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
     ($(".more") as HTMLElement).hidden = total <= order.length;
     compareBtn.disabled = selected.size < 1;
     compareBtn.textContent = `Compare selected${selected.size ? ` (${selected.size})` : ""}`;
+    const cancellable = [...selected].filter((id) => ACTIVE.has(runs.get(id)?.status ?? ""));
+    cancelSelBtn.disabled = cancellable.length < 1;
+    cancelSelBtn.textContent = `Cancel selected${cancellable.length ? ` (${cancellable.length})` : ""}`;
+    const group = filter.group ?? "";
+    const groupLive = [...runs.values()].filter((r) => r.group === group && ACTIVE.has(r.status)).length;
+    cancelGroupBtn.hidden = !group || groupLive === 0;
+    cancelGroupBtn.textContent = `Cancel group ${group}${groupLive ? ` (${groupLive})` : ""}`;
     for (const th of root.querySelectorAll<HTMLElement>("th[data-sort]")) {
       const on = th.dataset.sort === sort.key;
       th.setAttribute("aria-sort", on ? (sort.desc ? "descending" : "ascending") : "none");
@@ -320,6 +331,28 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
   $(".load-more").addEventListener("click", () => void load(true));
   compareBtn.addEventListener("click", () => {
     location.hash = `#/compare?ids=${[...selected].sort((a, b) => a - b).join(",")}`;
+  });
+
+  /** One request for many runs (POST /api/runs/cancel): queued ones first, so stopping a running one
+   * does not start the next run of the group. */
+  async function cancelMany(body: { ids?: number[]; group?: string }, what: string): Promise<void> {
+    if (!(await confirmDialog(`Cancel ${what}? Queued runs are cancelled now, running ones stop within seconds.`, "Cancel runs")))
+      return;
+    try {
+      await post("/api/runs/cancel", body);
+      loadError = "";
+    } catch (err) {
+      loadError = `cancel: ${err instanceof Error ? err.message : String(err)}`;
+    }
+    void load();
+  }
+  cancelSelBtn.addEventListener("click", () => {
+    const ids = [...selected].filter((id) => ACTIVE.has(runs.get(id)?.status ?? ""));
+    void cancelMany({ ids }, `${ids.length} selected run${ids.length === 1 ? "" : "s"}`);
+  });
+  cancelGroupBtn.addEventListener("click", () => {
+    const group = filter.group ?? "";
+    if (group) void cancelMany({ group }, `every queued or running run of group ${group}`);
   });
 
   async function act(id: number, action: string): Promise<void> {
