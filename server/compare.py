@@ -164,16 +164,17 @@ def compare(
 
 
 def to_csv(table: CompareTable) -> str:
-    """The same table as CSV (``group`` first): per metric its mean, std (blank with one run), count
+    """The same table as CSV (``group`` first; ``run_count`` as the page's column, ``run_ids`` the runs
+    themselves, space-separated): per metric its mean, std (blank with one run), count
     and 95% interval (``_ci_low``, ``_ci_high``: blank where none was measured)."""
     out = io.StringIO()
     w = csv.writer(out)
-    head = ["group", "env", "input", "n", "m", "omega", "runs", "seeds", "paper_table", "paper_avg_len"]
+    head = ["group", "env", "input", "n", "m", "omega", "run_count", "run_ids", "seeds", "paper_table", "paper_avg_len"]
     for k in table.metrics:
         head += [f"{k}_mean", f"{k}_std", f"{k}_count", f"{k}_ci_low", f"{k}_ci_high"]
     w.writerow(head)
     for r in table.rows:
-        line: list[Any] = [r.group, r.env, r.input, r.n, r.m, r.omega, " ".join(map(str, r.runs)),
+        line: list[Any] = [r.group, r.env, r.input, r.n, r.m, r.omega, len(r.runs), " ".join(map(str, r.runs)),
                            " ".join(map(str, r.seeds)), r.paper_table, r.paper_avg_len]  # fmt: skip
         for k in table.metrics:
             s = r.metrics.get(k)

@@ -96,6 +96,8 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     assert r.headers["content-type"].startswith("text/csv")
     rows = list(csv.DictReader(io.StringIO(r.text)))
     assert len(rows) == 3 and float(rows[0][f"{FINAL_LEN}_mean"]) == 5.0 and rows[0]["paper_avg_len"] == "3.1"
+    first = table["rows"][0]
+    assert rows[0]["run_ids"] == " ".join(map(str, first["runs"])) and rows[0]["run_count"] == str(len(first["runs"]))
     assert json.loads(json.dumps(table))  # plain JSON
 
 
