@@ -55,7 +55,7 @@ from server.viewer.source import (
 
 log = logging.getLogger(__name__)
 
-QUERY_TIMEOUT_S = 3.0
+QUERY_TIMEOUTS_S = (3.0, 6.0, 12.0)  # asking the tab for its URL: each wait longer than the last
 FRAME_CACHE = 32  # re-rendered episodes kept (64² × 51 frames ≈ 0.6 MB each)
 BLANK_GREY = 40
 
@@ -187,6 +187,7 @@ class Session:
             self.empty_note = self.gui.add_markdown(
                 "No runs yet: launch one from the dashboard, then press **Refresh lists**.", visible=False
             )
+            self.url_note = self.gui.add_markdown("", visible=False)
             self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
             self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
             self.refresh_button = self.gui.add_button("Refresh lists")
@@ -365,7 +366,14 @@ class ViewerApp:
     def _connect(self, client: viser.ClientHandle) -> None:
         session = Session(self, client)
         self.sessions[client.client_id] = session
-        run_id, episode_id = parse_query(read_search(client))
+        search = read_search(client)
+        if search is None:  # say so on screen: what is shown is not necessarily the page's run
+            session.url_note.content = (
+                "**This tab's address did not reach the viewer** (the machine is busy): showing the newest "
+                "run, which may not be the page's. Pick the run below, or reload the tab."
+            )
+            session.url_note.visible = True
+        run_id, episode_id = parse_query(search or "")
         try:
             session.select(run_id, episode_id)
         except Exception:
@@ -400,18 +408,21 @@ class ViewerApp:
         self.models.close()
 
 
-def read_search(client: viser.ClientHandle, timeout: float = QUERY_TIMEOUT_S) -> str:
-    """The tab's ``location.search`` (module doc); "" when the tab does not answer in time."""
-    key = f"april.search.{secrets.token_hex(6)}"
-    js = f"try{{localStorage.setItem({('viser-user:' + key)!r}, window.location.search)}}catch(e){{}}"
-    client._websock_connection.queue_message(vm.RunJavascriptMessage(source=js))
-    try:
-        value = client.local_storage.get_item(key, timeout=timeout)
-    except (TimeoutError, RuntimeError) as e:
-        log.info("viewer: client %d did not report its URL (%s); showing defaults", client.client_id, e)
-        return ""
-    client.local_storage.remove_item(key)
-    return value or ""
+def read_search(client: viser.ClientHandle, timeouts: tuple[float, ...] = QUERY_TIMEOUTS_S) -> str | None:
+    """The tab's ``location.search`` (module doc), asked again with a longer wait each time the tab
+    does not answer (a busy machine: the first try timed out at 3 s); None when it never does."""
+    for attempt, timeout in enumerate(timeouts, 1):
+        key = f"april.search.{secrets.token_hex(6)}"
+        js = f"try{{localStorage.setItem({('viser-user:' + key)!r}, window.location.search)}}catch(e){{}}"
+        client._websock_connection.queue_message(vm.RunJavascriptMessage(source=js))
+        try:
+            value = client.local_storage.get_item(key, timeout=timeout)
+        except (TimeoutError, RuntimeError) as e:
+            log.info("viewer: client %d did not report its URL (try %d, %s)", client.client_id, attempt, e)
+            continue
+        client.local_storage.remove_item(key)
+        return value or ""
+    return None
 
 
 class _Settings(Protocol):
