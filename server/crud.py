@@ -431,7 +431,10 @@ def delete_run(session: Session, *, run: Run) -> None:
 
 
 def update_progress(session: Session, *, run_id: int, phase: str, fraction: float, message: str) -> None:
-    """Record a run's phase and progress (and its heartbeat)."""
+    """Record a run's phase and progress (and its heartbeat). The stored fraction never goes down: a
+    resumed attempt (from the last checkpoint) reports from 0 again until it passes where the run was."""
+    stored = session.exec(select(Run.progress).where(col(Run.id) == run_id)).first()
+    fraction = max(float(fraction), float(stored or 0.0))
     session.exec(
         update(Run)  # type: ignore[call-overload]
         .where(col(Run.id) == run_id)

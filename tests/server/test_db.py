@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import threading
 import time
@@ -104,3 +105,25 @@ def test_newer_database_is_refused(tmp_path: Path) -> None:
         s.connection().exec_driver_sql(f"UPDATE schema_version SET version = {SCHEMA_VERSION + 1}")
     with pytest.raises(RuntimeError, match="newer than this server"):
         init_db(engine)
+
+
+def test_a_runs_stored_progress_never_goes_down(tmp_path: Path) -> None:
+    """A resumed attempt reports from 0 again: the run (and its events) keep the furthest point."""
+    from april.config import RunConfig
+    from server import crud
+
+    engine = make_engine(f"sqlite:///{tmp_path / 'p.db'}")
+    init_db(engine)
+    with write_session(engine) as s:
+        run_id = int(crud.create_run(s, cfg=RunConfig()).id or 0)
+    seen = []
+    for phase, f in (("explore", 0.2), ("update", 0.6), ("explore", 0.05), ("update", 0.7)):
+        with write_session(engine) as s:
+            crud.update_progress(s, run_id=run_id, phase=phase, fraction=f, message="")
+        with read_session(engine) as s:
+            seen.append(crud.get_run(s, run_id=run_id).progress)
+    assert seen == [0.2, 0.6, 0.6, 0.7]
+    with read_session(engine) as s:
+        events = [e for e in crud.events_after(s, after_id=0, run_id=run_id, limit=100) if e.kind == "progress"]
+    assert [json.loads(e.data)["fraction"] for e in events] == [0.2, 0.6, 0.6, 0.7]
+    engine.dispose()
