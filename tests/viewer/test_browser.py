@@ -152,7 +152,7 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     # an episode row opens the viewer at that episode; play it to its last step
     page.locator(f'button[data-view-episode="{second}"]').click()
     page.wait_for_function(
-        f"document.querySelector('#viewer iframe').src.endsWith('?run={run}&episode={second}')"
+        f"() => document.querySelector('#viewer iframe').src.endsWith('?run={run}&episode={second}')"
     )
     assert page.locator(f'tr[data-episode="{second}"]').get_attribute("class") == "selected"
     session = _session_at(dashboard.state.viewer, run, second)

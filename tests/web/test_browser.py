@@ -125,7 +125,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     page.wait_for_function("() => Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     keys = live.client.get(f"/api/runs/{run_id}/metric-keys").json()
     wanted = {k for k in keys if not k.startswith("final/")}
-    page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length >= {len(wanted)}")
+    page.wait_for_function(f"() => document.querySelectorAll('figure.chart[data-key]').length >= {len(wanted)}")
     charted = page.eval_on_selector_all("figure.chart[data-key]", "els => els.map(e => e.dataset.key)")
     assert set(charted) == wanted, (charted, keys)
     assert page.locator(".finals table").inner_text().count("final/") >= 2
@@ -140,7 +140,7 @@ def test_launch_from_the_form_and_watch_it_succeed_live(live: Any, page: Any) ->
     assert page.locator(".episodes button[data-view-episode]").first.is_disabled()
     # smoothing and the wall-time axis redraw every chart
     page.select_option("select.xaxis", "wall")
-    page.wait_for_function(f"document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
+    page.wait_for_function(f"() => document.querySelectorAll('figure.chart[data-key]').length === {len(charted)}")
     page.wait_for_function("() => Number(document.querySelector('#app > .page-host').dataset.points || 0) > 0")
     shot(page, "run")
 
@@ -161,8 +161,8 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     page.goto(f"{live.url}/#/runs")
     page.fill('input[name="param"]', "perception.omega=0.5")
     page.wait_for_function(
-        f"(() => {{ const r = document.querySelectorAll('table.runs tr.run');"
-        f" return r.length >= 1 && [...r].every(x => x.dataset.id !== '{a['id']}'); }})()"
+        f"() => {{ const r = document.querySelectorAll('table.runs tr.run');"
+        f" return r.length >= 1 && [...r].every(x => x.dataset.id !== '{a['id']}'); }}"
     )
     assert page.locator(f'tr[data-id="{b["id"]}"]').count() == 1
     page.goto(f"{live.url}/#/runs")
@@ -202,7 +202,7 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
         page.click('a.csv:has-text("cmp-a + cmp-b")')
     content = open(dl.value.path(), encoding="utf-8").read()
     table = list(csv.DictReader(io.StringIO(content)))
-    assert [(t["group"], t["runs"], t["env"]) for t in table] == [
+    assert [(t["group"], t["run_ids"], t["env"]) for t in table] == [
         ("cmp-a", str(a["id"]), "reach"),
         ("cmp-b", str(b["id"]), "reach"),
     ], content
@@ -213,7 +213,7 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
     img = page.locator('.recon img[alt="reconstructions.png"]')
     img.wait_for()
     page.wait_for_function(
-        "(() => { const i = document.querySelector('.recon img'); return i && i.complete && i.naturalWidth > 0; })()"
+        "() => { const i = document.querySelector('.recon img'); return i && i.complete && i.naturalWidth > 0; }"
     )
     shot(page, "run-perceived")
 
