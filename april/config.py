@@ -353,12 +353,12 @@ class PerceptionConfig(Section):
         description="Encoder layer (0-based) whose map the soft-argmax reads (1: 16×16 at 64 px).",
     )
     epochs: int = Field(
-        6,
+        30,
         ge=0,
         le=10_000,
-        description="Training epochs over the frames. 6 (issue 20; the recipe `v1` had 30): on the "
-        "validation frames the goal error goes 2.06 → 1.97 → 1.85 cm at 6, 8 and 30 epochs, for 5× the "
-        "time; the policy's validation avg_len: `april bench speed` (docs/design.md, Speed).",
+        description="Training epochs over the frames. 30: at 6 (the recipe `fast`) the fits are 4.2× faster "
+        "but the perceived rows' validation avg_len went 3.46 → 6.69 (ω = 1, results/speed.md); on the "
+        "validation frames the goal error is 2.06 / 1.97 / 1.85 cm at 6 / 8 / 30 epochs (docs/design.md).",
     )
     batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
     lr: float = Field(3e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")

@@ -5,10 +5,14 @@ then the file, then ``--set``, and validates once. Three are named here, for the
 (``april train --preset quick``), the API (``preset`` beside ``config`` in ``POST /api/runs``) and the
 benchmarks:
 
-- ``default``: the defaults themselves (no overrides): the recipe every results file since issue 20 uses.
+- ``default``: the defaults themselves (no overrides): 30 epochs on supersampled frames (``env.antialias``).
 - ``v1``: the recipe the results up to 2026-12-16 were made with (issue 20's "old recipe"): the
   auto-encoder fitted for 30 epochs under eq. 9's plain L1, on frames MuJoCo multisampled
-  (``env.antialias``). ``april bench speed`` times it beside ``default`` in the same run.
+  (``env.antialias``). ``april bench speed`` times it beside ``fast`` in the same run.
+- ``fast``: the auto-encoder fitted for 6 epochs: the fits 4.2× and a Table 2
+  seed 2.5× faster than ``v1`` (``results/speed.md``), but the perceived rows' validation avg_len
+  3.46 → 6.69 (ω = 1, one seed): not the default, for runs where time matters more than the last
+  steps.
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
 """
@@ -24,6 +28,10 @@ V1: dict[str, Any] = {
     "perception.goal_weight": 0.0,
 }
 
+FAST: dict[str, Any] = {
+    "perception.epochs": 6,
+}
+
 QUICK: dict[str, Any] = {
     "name": "quick",
     "input": "perceived",
@@ -35,11 +43,12 @@ QUICK: dict[str, Any] = {
     "budget.eval_every": 0,
 }
 
-RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK}
+RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "fast": FAST, "quick": QUICK}
 
 DESCRIPTIONS: dict[str, str] = {
-    "default": "The defaults: every results file since issue 20.",
-    "v1": "The recipe of the results up to 2026-12-16: 30-epoch auto-encoder fit.",
+    "default": "The defaults: 30-epoch auto-encoder fit on supersampled frames.",
+    "v1": "The recipe of the results up to 2026-12-16: 30-epoch auto-encoder fit, multisampled frames.",
+    "fast": "A 6-epoch auto-encoder fit: 4.2× faster fits, 2.5× a Table 2 seed; weaker perception.",
     "quick": "A perceived reach run in about a minute here, smaller but still learning.",
 }
 

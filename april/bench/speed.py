@@ -1,11 +1,11 @@
 """`april bench speed`: one seed of Table 2 under the old recipe and the new, timed side by side.
 
 For each seed, Table 2's four rows run twice in this one process, first with the recipe ``v1`` (the
-results up to 2026-12-16, :mod:`april.recipes`) and then with the defaults, exactly as
+results up to 2026-12-16, :mod:`april.recipes`) and then with ``fast``, exactly as
 ``april reproduce --table 2`` runs them (the s̄ policy trained once and shared by the gt and
 ω > 0 rows), except that every final evaluation uses the **validation** resets
 (:data:`april.splits.VALIDATION_SEED`), never the test ones. Then the ``quick`` preset's perceived
-run, and, with ``--table3``, Table 3's rows once under the new recipe.
+run, and, with ``--table3``, Table 3's rows once under the new recipe (``fast``).
 
 Keys (a contract, issue 20): ``rows.<row>.old_s`` / ``new_s`` (the row's wall seconds as the table
 reports them: a derived row's own fit and test plus the shared run), ``rows.<row>.phases``
@@ -48,7 +48,7 @@ from april.results import markdown_table, write_results
 from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 
 log = logging.getLogger(__name__)
-RECIPES = ("v1", "default")  # old, new
+RECIPES = ("v1", "fast")  # old, new
 PHASES = ("explore", "fit_gp", "fit_perception", "rl", "evaluate")
 _RL = (PHASE_IMAGINE, PHASE_RELABEL, PHASE_UPDATE)
 TARGETS = {"fit_perception_speedup": 4.0, "seed_speedup": 3.0, "table2_seed_s": 300.0, "table3_seed_s": 420.0}
@@ -169,7 +169,7 @@ def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool 
         t3 = None
         if table3:
             typer.echo("table 3 seed 0, new recipe …", err=True)
-            t3 = table_seed(3, 0, "default", quick, dev, work, oracle)
+            t3 = table_seed(3, 0, "fast", quick, dev, work, oracle)
     data = summarise(per, quick_run, t3)
     data.update(device=dev, seeds=seeds, quick=quick, load_avg_1m=load, threads=torch.get_num_threads(),
                 validation_seed=VALIDATION_SEED)  # fmt: skip
@@ -268,7 +268,7 @@ def report(d: dict[str, Any]) -> str:
     return "\n".join(
         [
             f"Table 2, {d['seeds']} seed(s), each row under the old recipe (`--preset v1`) and the new "
-            f"(the defaults) in the same process on `{d['device']}`; final evaluations on the "
+            f"(`--preset fast`) in the same process on `{d['device']}`; final evaluations on the "
             f"{VALIDATION_EPISODES} validation resets from {d['validation_seed']}. 1-minute load average at "
             f"the start: {d['load_avg_1m']:.1f}{' — QUICK smoke budget, not a result' if d['quick'] else ''}.",
             "",

@@ -8,7 +8,7 @@ import sqlite3
 from typing import Any
 
 from april.config import load_config
-from april.recipes import recipe
+from april.recipes import RECIPES, recipe
 from tests.server.conftest import TINY, Live
 
 
@@ -19,7 +19,7 @@ def _db(live: Live) -> sqlite3.Connection:
 def test_presets_list_the_recipes_and_a_run_takes_one(live: Live) -> None:
     presets = live.client.get("/api/presets").json()
     recipes = {p["id"]: p for p in presets if p["kind"] == "recipe"}
-    assert set(recipes) == {"default", "v1", "quick"}
+    assert set(recipes) == set(RECIPES)
     quick = recipes["quick"]
     assert quick["table"] is None and quick["paper_avg_len"] is None and "minute" in quick["description"]
     assert quick["config"] == load_config(preset="quick").model_dump(mode="json")
@@ -47,9 +47,9 @@ def test_presets_list_the_recipes_and_a_run_takes_one(live: Live) -> None:
 def test_an_unknown_preset_is_refused_at_the_field(live: Live) -> None:
     before = live.client.get("/api/runs?limit=1").json()["count"]
     for method, url, kw in (
-        ("POST", "/api/runs", {"json": {"preset": "fast"}}),
-        ("POST", "/api/estimate", {"json": {"preset": "fast"}}),
-        ("GET", "/api/estimate?preset=fast", {}),
+        ("POST", "/api/runs", {"json": {"preset": "turbo"}}),
+        ("POST", "/api/estimate", {"json": {"preset": "turbo"}}),
+        ("GET", "/api/estimate?preset=turbo", {}),
         ("POST", "/api/runs", {"json": {"preset": 3}}),
     ):
         r = live.client.request(method, url, **kw)
