@@ -32,25 +32,14 @@ from typing import Any
 import numpy as np
 import typer
 
-from april.metrics import (
-    FINAL_LEN,
-    FINAL_SUCCESS,
-    FINAL_WALL_S,
-    PHASE_EVALUATE,
-    PHASE_EXPLORE,
-    PHASE_FIT_GP,
-    PHASE_FIT_PERCEPTION,
-    PHASE_IMAGINE,
-    PHASE_RELABEL,
-    PHASE_UPDATE,
-)
+from april import metrics as M
 from april.results import markdown_table, write_results
 from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 
 log = logging.getLogger(__name__)
 RECIPES = ("v1", "fast")  # old, new
 PHASES = ("explore", "fit_gp", "fit_perception", "rl", "evaluate")
-_RL = (PHASE_IMAGINE, PHASE_RELABEL, PHASE_UPDATE)
+_RL = (M.PHASE_IMAGINE, M.PHASE_RELABEL, M.PHASE_UPDATE)
 TARGETS = {"fit_perception_speedup": 4.0, "seed_speedup": 3.0, "table2_seed_s": 300.0, "table3_seed_s": 420.0}
 QUICK_TARGET_S, QUICK_TARGET_SUCCESS = 90.0, 0.9
 ORACLE_EPISODES = 30  # validation resets whose oracle frames measure the perceived error
@@ -64,11 +53,11 @@ def row_key(row: Any) -> str:
 def phase_seconds(seconds: dict[str, float]) -> dict[str, float]:
     """A _PhaseTimer's seconds grouped into the bench's phases (imagine + relabel + update = rl)."""
     return {
-        "explore": seconds.get(PHASE_EXPLORE, 0.0),
-        "fit_gp": seconds.get(PHASE_FIT_GP, 0.0),
-        "fit_perception": seconds.get(PHASE_FIT_PERCEPTION, 0.0),
+        "explore": seconds.get(M.PHASE_EXPLORE, 0.0),
+        "fit_gp": seconds.get(M.PHASE_FIT_GP, 0.0),
+        "fit_perception": seconds.get(M.PHASE_FIT_PERCEPTION, 0.0),
         "rl": sum(seconds.get(p, 0.0) for p in _RL),
-        "evaluate": seconds.get(PHASE_EVALUATE, 0.0),
+        "evaluate": seconds.get(M.PHASE_EVALUATE, 0.0),
     }
 
 
@@ -109,10 +98,10 @@ def table_seed(
 
     def on_row(rep: Any) -> None:
         phases = phase_seconds(rep.phases)
-        q = {"avg_len": rep.final[FINAL_LEN], "success": rep.final[FINAL_SUCCESS]}
+        q = {"avg_len": rep.final[M.FINAL_LEN], "success": rep.final[M.FINAL_SUCCESS]}
         if rep.row.input != "gt":
             q.update(perceived_error_cm(rep.run_dir, *oracle) or {})
-        rows[row_key(rep.row)] = {"wall_s": rep.final[FINAL_WALL_S], "phases": phases, "quality": q,
+        rows[row_key(rep.row)] = {"wall_s": rep.final[M.FINAL_WALL_S], "phases": phases, "quality": q,
                                   "base": None if rep.base is None else row_key(rep.base)}  # fmt: skip
 
     t0 = time.perf_counter()
@@ -142,7 +131,7 @@ def quick_preset_run(device: str, quick: bool, work: Path) -> dict[str, Any]:
     cfg = load_config(overrides=over, preset="quick")
     t0 = time.perf_counter()
     final = run(cfg, NullSink(), work / "quick-preset", resume=False)
-    return {"wall_s": time.perf_counter() - t0, "avg_len": final[FINAL_LEN], "success": final[FINAL_SUCCESS],
+    return {"wall_s": time.perf_counter() - t0, "avg_len": final[M.FINAL_LEN], "success": final[M.FINAL_SUCCESS],
             "eval_episodes": cfg.budget.eval_episodes}  # fmt: skip
 
 
