@@ -179,6 +179,7 @@ class Session:
         self.gp: Any = None
         self.playback: Playback | None = None
         self.sliders: LatentSliders | None = None
+        self.url_note: Any = None  # shown only when the tab never reported its URL
         self._folders: list[Any] = []
         self._lock = threading.RLock()
         self._runs: dict[str, int] = {}
@@ -187,7 +188,6 @@ class Session:
             self.empty_note = self.gui.add_markdown(
                 "No runs yet: launch one from the dashboard, then press **Refresh lists**.", visible=False
             )
-            self.url_note = self.gui.add_markdown("", visible=False)
             self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
             self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
             self.refresh_button = self.gui.add_button("Refresh lists")
@@ -368,11 +368,10 @@ class ViewerApp:
         self.sessions[client.client_id] = session
         search = read_search(client)
         if search is None:  # say so on screen: what is shown is not necessarily the page's run
-            session.url_note.content = (
+            session.url_note = session.gui.add_markdown(
                 "**This tab's address did not reach the viewer** (the machine is busy): showing the newest "
-                "run, which may not be the page's. Pick the run below, or reload the tab."
+                "run, which may not be the page's. Pick the run in the Run panel, or reload the tab."
             )
-            session.url_note.visible = True
         run_id, episode_id = parse_query(search or "")
         try:
             session.select(run_id, episode_id)

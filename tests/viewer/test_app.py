@@ -94,8 +94,13 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
         lo, hi, now = float(x.props["min"]), float(x.props["max"]), float(sb.sliders.sliders[0].value)
         far = hi if hi - now > now - lo else lo
         b.set_value("x (m)", far)
+        # the slider's value lands before its callback decodes, and the image may be re-sent for another
+        # reason first: wait for the decoded image itself to change (10 s at most)
         b.wait_for(lambda: image.updates > before, what="the decoded image")
-        assert np.abs(sb.sliders.decoded().astype(int) - decoded_before.astype(int)).sum() > 0
+        b.wait_for(
+            lambda: np.abs(sb.sliders.decoded().astype(int) - decoded_before.astype(int)).sum() > 0,
+            what="a new decoded image",
+        )
         assert float(sb.sliders.sliders[0].value) == pytest.approx(far)
         # dragging b's timestep slider moves b's arm to that step
         b.set_value("timestep", 2)
