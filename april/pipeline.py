@@ -207,7 +207,10 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         record=True,
         record_frames=cfg.budget.record_frames,
     )
-    oracle = evaluate(test_env, oracle_policy, cfg.budget.eval_episodes, cfg.budget.eval_seed)
+    # the straight-line reference acts on s̄: an env that does not render (as the latent loop's)
+    ref_env = make(cfg.env, render=False)
+    oracle = evaluate(ref_env, oracle_policy, cfg.budget.eval_episodes, cfg.budget.eval_seed)
+    ref_env.close()
     for record in result.records:
         sink.episode(record)
     test_env.close()
