@@ -32,10 +32,10 @@ BENCHES: dict[str, str] = {
     "agent": "april.bench.agent:run",
     "perception": "april.bench.perception:run",
     "speed": "april.bench.speed:run",
-    "server": "server.bench:run",
-    "load": "server.loadbench:run",
-    "viewer": "server.viewer.bench:run",
-    "web": "server.webbench:run",
+    "server": "benchmarks.server:run",
+    "load": "benchmarks.load:run",
+    "viewer": "benchmarks.viewer:run",
+    "web": "benchmarks.web:run",
 }
 
 

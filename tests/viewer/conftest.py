@@ -99,7 +99,7 @@ def small_gp(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def demo(tmp_path_factory):
-    """A real dashboard database written by the server's own sink (see server.viewer.demo)."""
-    from server.viewer.demo import build_demo_db
+    """A real dashboard database written by the server's own sink (see benchmarks.viewer_demo)."""
+    from benchmarks.viewer_demo import build_demo_db
 
     return build_demo_db(tmp_path_factory.mktemp("viewerdb"), episodes=2, max_steps=12)

@@ -11,7 +11,7 @@ import pytest
 from server.settings import Settings
 from server.viewer.app import parse_query, start_viewer
 from server.viewer.source import DatabaseSource
-from server.viewer.wsclient import ViserWsClient
+from benchmarks.viser_client import ViserWsClient
 
 
 @pytest.fixture

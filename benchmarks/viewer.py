@@ -1,9 +1,9 @@
 """`april bench viewer`: latent-slider latency and playback frame rate, through a real viser client.
 
-Builds a small real dashboard database (:mod:`server.viewer.demo`: the server's own sink, a
+Builds a small real dashboard database (:mod:`benchmarks.viewer_demo`: the server's own sink, a
 perceived-input run with a decoder of the default size and a fitted GP, 50-step episodes), starts
 the viewer, and drives it over its websocket exactly as a browser tab does
-(:class:`~server.viewer.wsclient.ViserWsClient`).
+(:class:`~benchmarks.viser_client.ViserWsClient`).
 
 - ``slider_p95_ms``: a semantic slider is moved (one ``GuiUpdateMessage``, as a drag step sends)
   and the time until the decoded image's update arrives back at the client is taken; the next move
@@ -101,8 +101,8 @@ def run(quick: bool = False) -> dict[str, Any]:
     """Measure and write results/viewer.{json,md}; return the figures."""
     from server.settings import Settings
     from server.viewer.app import start_viewer
-    from server.viewer.demo import build_demo_db
-    from server.viewer.wsclient import ViserWsClient
+    from benchmarks.viewer_demo import build_demo_db
+    from benchmarks.viser_client import ViserWsClient
 
     with tempfile.TemporaryDirectory(prefix="april-viewer-bench-") as tmp:
         pcfg = PerceptionConfig(n=8, m=6, epochs=1)  # the default network size; timing, not quality
@@ -144,7 +144,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     ]
     body = (
         markdown_table(rows)
-        + f"\nOne client over a real websocket (viser's protocol, `server/viewer/wsclient.py`); decoder "
+        + f"\nOne client over a real websocket (viser's protocol, `benchmarks/viser_client.py`); decoder "
         f"{out['decoder']}; {out['slider_moves']} slider moves" + (" (quick)" if quick else "") + ".\n"
     )
     write_results("viewer", out, body, title="3-D viewer: slider latency and playback rate")
