@@ -170,6 +170,99 @@ FINAL_ORACLE_LEN = "final/oracle_len"
 SEMANTIC_NAMES = ("x", "y", "z", "gx", "gy", "gz")
 
 
+# --- the metric catalogue: what each key means, for people (served at GET /api/metrics/catalogue) --
+@dataclass(frozen=True)
+class MetricInfo:
+    """One metric key as the dashboard shows it: a label, the unit shown (the stored value times
+    ``scale``: metres shown in cm, fractions in %), whether lower or higher is better (None: neither,
+    e.g. a loss term whose sign means nothing), and a sentence saying what it is.
+
+    ``final``: one point at the end of a run (the run's ``final`` dict, the Compare table's columns);
+    ``curve``: offered first as a learning curve on the Compare page."""
+
+    key: str
+    label: str
+    unit: str
+    description: str
+    lower_is_better: bool | None = None
+    scale: float = 1.0
+    final: bool = False
+    curve: bool = False
+
+
+_AXIS = {"x": "gripper x", "y": "gripper y", "z": "gripper z", "gx": "goal x", "gy": "goal y", "gz": "goal z"}
+_LEN = "actions to reach the goal, 50 on failure"
+
+CATALOGUE: tuple[MetricInfo, ...] = (
+    # the final summary (one point per run)
+    MetricInfo(FINAL_LEN, "avg episode length", "steps", f"Mean over the test episodes of the {_LEN}.",
+               lower_is_better=True, final=True),
+    MetricInfo(FINAL_SUCCESS, "success rate", "%", "Share of test episodes that reached the goal.",
+               lower_is_better=False, scale=100.0, final=True),
+    MetricInfo(FINAL_LEN_STD, "episode length std", "steps",
+               "Standard deviation of the episode length over the test episodes of one run.", final=True),
+    MetricInfo(FINAL_SIM_EPISODES, "simulator episodes", "episodes",
+               "Episodes run in the simulator to train (exploration and any simulator rollouts): the data cost.",
+               lower_is_better=True, final=True),
+    MetricInfo(FINAL_WALL_S, "wall time", "s", "Seconds the run took from its start to its final evaluation.",
+               lower_is_better=True, final=True),
+    MetricInfo(FINAL_ORACLE_LEN, "oracle episode length", "steps",
+               "Average episode length of the straight-line reference controller on the same test episodes.",
+               final=True),
+    # evaluation during training
+    MetricInfo(EVAL_LEN, "validation episode length", "steps",
+               f"Average {_LEN}, on the validation resets, acting on the run's test-time input.",
+               lower_is_better=True, curve=True),
+    MetricInfo(EVAL_SUCCESS, "validation success", "%", "Share of validation episodes that reached the goal.",
+               lower_is_better=False, scale=100.0, curve=True),
+    MetricInfo(EVAL_ORACLE_LEN, "oracle episode length (validation)", "steps",
+               "The straight-line reference controller's average episode length on the validation resets."),
+    # A2C on imagined episodes
+    MetricInfo(RL_LOSS, "A2C loss", "", "The A2C loss (eq. 5) of an update.",
+               curve=True),
+    MetricInfo(RL_LOSS_VALUE, "value loss", "", "Squared error of the critic against the returns.",
+               lower_is_better=True),
+    MetricInfo(RL_LOSS_POLICY, "policy loss", "", "The actor's term of the A2C loss (advantage-weighted log-likelihood)."),
+    MetricInfo(RL_ENTROPY, "policy entropy", "nats", "Entropy of the Gaussian policy."),
+    MetricInfo(RL_GRAD_NORM, "gradient norm", "", "Norm of the A2C gradient before clipping."),
+    MetricInfo(RL_LOG_STD, "policy log std", "", "Mean log standard deviation of the Gaussian policy."),
+    MetricInfo(RL_IMAGINED_LEN, "imagined episode length", "steps",
+               "Average length of the episodes imagined in the GP model.", lower_is_better=True, curve=True),
+    MetricInfo(RL_IMAGINED_SUCCESS, "imagined success", "%", "Share of imagined episodes that reached the goal.",
+               lower_is_better=False, scale=100.0),
+    MetricInfo(RL_SIM_LEN, "simulator episode length", "steps",
+               "Average length of the episodes run in the simulator during training.", lower_is_better=True),
+    MetricInfo(RL_BUFFER_EPISODES, "replay buffer episodes", "episodes", "Episodes held in the replay buffer."),
+    # perception
+    MetricInfo(PERC_LOSS, "auto-encoder loss", "", "L = L_r + ω·L_c, the mean over an epoch's training batches.",
+               lower_is_better=True, curve=True),
+    MetricInfo(PERC_LOSS_RECON, "reconstruction loss", "", "L_r: the decoder's pixel error.", lower_is_better=True),
+    MetricInfo(PERC_LOSS_COND, "conditioning loss", "", "L_c: the error of the m conditioned latents against s̄.",
+               lower_is_better=True),
+    MetricInfo(PERC_FRAMES, "auto-encoder frames", "frames", "Frames the auto-encoder is fitted on (train and held out)."),
+    *(
+        MetricInfo(PERC_ERR_PREFIX + a, f"perceived {name} error", "cm",
+                   f"Held-out mean absolute error of the perceived {name} position.", lower_is_better=True, scale=100.0)
+        for a, name in _AXIS.items()
+    ),
+    # the GP dynamics
+    MetricInfo(GP_FIT_S, "GP fit time", "s", "Seconds to fit the GP dynamics model.", lower_is_better=True),
+    MetricInfo(GP_NLL, "GP training NLL", "", "Negative marginal log-likelihood of the GP on its training data.",
+               lower_is_better=True),
+    MetricInfo(GP_RMSE_M, "GP one-step error", "cm", "Root mean squared error of the GP's one-step predictions.",
+               lower_is_better=True, scale=100.0, curve=True),
+    MetricInfo(GP_NLPD, "GP held-out NLPD", "", "Negative log predictive density on held-out steps.",
+               lower_is_better=True),
+    # budget
+    MetricInfo(SIM_EPISODES, "simulator episodes so far", "episodes", "Simulator episodes run so far.",
+               lower_is_better=True),
+    MetricInfo(SIM_STEPS, "simulator steps so far", "steps", "Simulator steps taken so far.", lower_is_better=True),
+    MetricInfo(SIM_RENDERS, "rendered frames so far", "frames", "Camera frames rendered so far."),
+    MetricInfo(IMAGINED_STEPS, "imagined steps so far", "steps", "Steps imagined in the GP model so far."),
+)  # fmt: skip
+METRICS: dict[str, MetricInfo] = {m.key: m for m in CATALOGUE}
+
+
 @dataclass
 class EpisodeRecord:
     """One episode, enough to replay it in 3-D and to score it.

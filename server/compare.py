@@ -13,6 +13,10 @@ average episode length and the success rate also carry a 95% bootstrap interval 
 ``ci_high``; null with one seed). For the episode length it resamples seeds × test episodes when
 every run of the row has the same final-evaluation episodes stored (phase ``eval``, their mean the
 run's figure), else the seeds' figures; ``ci_episodes`` says which (E, or null).
+
+:func:`sensitivity` reads one sweep group the other way: a final metric against ω (one line per
+(env, input, n, m)) or against n − m (one line per ω), each point the same :mod:`april.stats`
+summary of its seeds.
 """
 
 from __future__ import annotations
@@ -21,9 +25,9 @@ import csv
 import io
 import json
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from sqlmodel import Session, col, select
 
 from april import stats
@@ -54,6 +58,7 @@ class CompareRow(BaseModel):
     m: int | None
     omega: float | None
     runs: list[int]
+    run_names: list[str] = Field(description="The runs' names, in the order of `runs`.")
     seeds: list[int]
     metrics: dict[str, Stat]
     paper_table: int | None
@@ -140,6 +145,7 @@ def compare(
     for tag, key in keys:
         # seed order (then id): the order april reproduce resamples a row's seeds in
         runs = sorted(grouped[(tag, key)], key=lambda r: (r.seed, r.id or 0))
+        by_id = sorted(runs, key=lambda r: r.id or 0)
         finals = [json.loads(r.final) if r.final else {} for r in runs]
         metric_names = sorted({k for f in finals for k in f})
         names.update(metric_names)
@@ -155,7 +161,8 @@ def compare(
         rows.append(
             CompareRow(
                 group=tag, env=env, input=inp, n=n, m=m, omega=w,
-                runs=sorted(int(r.id or 0) for r in runs), seeds=sorted(r.seed for r in runs),
+                runs=[int(r.id or 0) for r in by_id], run_names=[r.name for r in by_id],
+                seeds=sorted(r.seed for r in runs),
                 metrics=figures, paper_table=table, paper_avg_len=paper,
             )
         )  # fmt: skip
@@ -169,7 +176,19 @@ def to_csv(table: CompareTable) -> str:
     and 95% interval (``_ci_low``, ``_ci_high``: blank where none was measured)."""
     out = io.StringIO()
     w = csv.writer(out)
-    head = ["group", "env", "input", "n", "m", "omega", "run_count", "run_ids", "seeds", "paper_table", "paper_avg_len"]
+    head = [
+        "group",
+        "env",
+        "input",
+        "n",
+        "m",
+        "omega",
+        "run_count",
+        "run_ids",
+        "seeds",
+        "paper_table",
+        "paper_avg_len",
+    ]
     for k in table.metrics:
         head += [f"{k}_mean", f"{k}_std", f"{k}_count", f"{k}_ci_low", f"{k}_ci_high"]
     w.writerow(head)
@@ -181,3 +200,121 @@ def to_csv(table: CompareTable) -> str:
             line += [s.mean, s.std, s.count, s.ci_low, s.ci_high] if s else ["", "", 0, "", ""]
         w.writerow(["" if v is None else v for v in line])
     return out.getvalue()
+
+
+# --- the sensitivity view: one final metric of a sweep against ω (a line per (n, m)) or n − m ---------
+SensitivityX = Literal["omega", "n_minus_m"]
+X_LABELS: dict[str, str] = {
+    "omega": "ω (weight of the conditioning loss)",
+    "n_minus_m": "n − m (free latent dims)",
+}
+
+
+class UnknownGroup(LookupError):
+    """The group has no runs at all."""
+
+
+class UnknownMetric(ValueError):
+    """The metric is no final metric of the group's finished runs (``known`` lists those that are)."""
+
+    def __init__(self, message: str, known: list[str]) -> None:
+        super().__init__(message)
+        self.known = known
+
+
+class SensitivityPoint(BaseModel):
+    """One x of one line: the metric over its runs (seeds), as :func:`april.stats.summarise` gives it
+    (mean; sample std and 95% bootstrap interval, null with one seed)."""
+
+    x: float
+    mean: float
+    std: float | None
+    ci_low: float | None
+    ci_high: float | None
+    count: int = Field(description="Runs (seeds) behind the point.")
+    ci_episodes: int | None = Field(
+        description="Test episodes per seed resampled for the interval; null: seeds only."
+    )
+    run_ids: list[int]
+    run_names: list[str]
+    seeds: list[int]
+
+
+class SensitivityLine(BaseModel):
+    """The runs sharing everything but x: env and input, and (n, m) for x = ω, or ω for x = n − m."""
+
+    label: str
+    env: str
+    input: str
+    n: int | None
+    m: int | None
+    omega: float | None
+    points: list[SensitivityPoint]
+
+
+class Sensitivity(BaseModel):
+    """A sweep group's final ``metric`` against ``x``, per line; ``runs`` succeeded runs used,
+    ``skipped`` succeeded runs without the fields x needs (e.g. ``input=gt``: no n, m, ω), ``pending``
+    runs not finished yet (queued, running, interrupted), ``failed`` failed or cancelled ones."""
+
+    group: str
+    metric: str
+    x: SensitivityX
+    x_label: str
+    lines: list[SensitivityLine]
+    runs: int
+    skipped: int
+    pending: int
+    failed: int
+
+
+def sensitivity(session: Session, *, group: str, metric: str, x: SensitivityX) -> Sensitivity:
+    """The sensitivity of ``metric`` to ``x`` over the succeeded runs of ``group`` (class docs).
+
+    Raises :class:`UnknownGroup` for a group without runs and :class:`UnknownMetric` for a metric no
+    finished run of the group reported (with the ones it did)."""
+    runs = list(session.exec(select(Run).where(Run.group == group).order_by(col(Run.id))))
+    if not runs:
+        raise UnknownGroup(f"group {group!r} has no runs")
+    done = [r for r in runs if r.status == RunStatus.succeeded]
+    finals = {int(r.id or 0): json.loads(r.final) if r.final else {} for r in done}
+    known = sorted({k for f in finals.values() for k, v in f.items() if v is not None})
+    if done and metric not in known:
+        raise UnknownMetric(
+            f"{metric[:100]!r} is no final metric of group {group!r}'s finished runs; one of: {', '.join(known)}",
+            known,
+        )
+    lines: dict[tuple[Any, ...], dict[float, list[Run]]] = {}
+    skipped = 0
+    for r in done:
+        if r.n is None or r.m is None or r.omega is None or finals[int(r.id or 0)].get(metric) is None:
+            skipped += 1
+            continue
+        line = (r.env, r.input, r.n, r.m, None) if x == "omega" else (r.env, r.input, None, None, r.omega)
+        at = float(r.omega) if x == "omega" else float(r.n - r.m)
+        lines.setdefault(line, {}).setdefault(at, []).append(r)
+    lengths = _eval_lengths(session, [int(r.id or 0) for r in done]) if metric == FINAL_LEN else {}
+    out: list[SensitivityLine] = []
+    for (env, inp, n, m, w), points in sorted(lines.items(), key=lambda kv: json.dumps(kv[0])):
+        pts: list[SensitivityPoint] = []
+        for at in sorted(points):
+            group_runs = sorted(points[at], key=lambda r: (r.seed, r.id or 0))  # seed order, as compare
+            fs = [finals[int(r.id or 0)] for r in group_runs]
+            values = [float(f[metric]) for f in fs]
+            episodes = _episode_matrix(group_runs, fs, lengths) if metric == FINAL_LEN else None
+            s = stats.summarise(values, episodes)
+            pts.append(
+                SensitivityPoint(
+                    x=at, mean=s.mean, std=s.std, ci_low=s.ci_low, ci_high=s.ci_high, count=s.seeds,
+                    ci_episodes=s.episodes, run_ids=[int(r.id or 0) for r in group_runs],
+                    run_names=[r.name for r in group_runs], seeds=[r.seed for r in group_runs],
+                )
+            )  # fmt: skip
+        label = f"{env} {inp} " + (f"n={n} m={m}" if x == "omega" else f"ω={w:g}")
+        out.append(SensitivityLine(label=label, env=env, input=inp, n=n, m=m, omega=w, points=pts))
+    statuses = [r.status for r in runs]
+    return Sensitivity(
+        group=group, metric=metric, x=x, x_label=X_LABELS[x], lines=out, runs=len(done) - skipped,
+        skipped=skipped, pending=sum(s in (RunStatus.queued, RunStatus.running, RunStatus.interrupted) for s in statuses),
+        failed=sum(s in (RunStatus.failed, RunStatus.cancelled) for s in statuses),
+    )  # fmt: skip

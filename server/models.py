@@ -19,6 +19,7 @@ from sqlalchemy import Column, Index, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
 
 from april.config import RunConfig
+from april.metrics import CATALOGUE
 
 
 def utcnow() -> datetime:
@@ -341,3 +342,27 @@ class FinishIn(BaseModel):
     status: Literal["succeeded", "failed"]
     final: dict[str, float | None] | None = None
     error: str | None = PField(default=None, max_length=200_000)
+
+
+# --- the metric catalogue (april.metrics.CATALOGUE): keys, labels and units served to the page ------
+MetricKey = Literal[tuple(m.key for m in CATALOGUE)]  # type: ignore[valid-type]
+
+
+class MetricInfoPublic(BaseModel):
+    """One metric key as the dashboard shows it (:class:`april.metrics.MetricInfo`): the value shown is
+    the stored one times ``scale``, in ``unit``; ``lower_is_better`` null where neither is better."""
+
+    key: MetricKey
+    label: str
+    unit: str
+    description: str
+    lower_is_better: bool | None
+    scale: float
+    final: bool = PField(description="One point at the end of a run (a key of the run's `final`).")
+    curve: bool = PField(description="Offered first as a learning curve on the Compare page.")
+
+
+class MetricCatalogue(BaseModel):
+    """Every metric key the core reports, in the catalogue's order (final summary first)."""
+
+    metrics: list[MetricInfoPublic]

@@ -8,6 +8,7 @@ from fastapi import APIRouter
 
 from server.api.routes import (
     artifacts,
+    catalogue,
     compare,
     episodes,
     events,
@@ -16,6 +17,7 @@ from server.api.routes import (
     meta,
     metrics,
     runs,
+    sensitivity,
     sweeps,
 )
 from server.models import Message
@@ -35,3 +37,5 @@ ERRORS: dict[int | str, dict[str, Any]] = {
 api_router = APIRouter(prefix="/api", responses=ERRORS)
 for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups, events, ingest):
     api_router.include_router(module.router)
+api_router.include_router(catalogue.router)  # GET /api/metrics/catalogue
+api_router.include_router(sensitivity.router)  # GET /api/sweeps/{group}/sensitivity
