@@ -20,7 +20,7 @@ from websockets.asyncio.client import connect
 
 from server.main import create_app
 from server.settings import REPO_ROOT, Settings
-from tests.server.conftest import Live, ProcessServer, ThreadServer, free_port
+from tests.support.server import Live, ServerProcess, ThreadServer, free_port
 
 EVIL = "http://evil.example"
 
@@ -151,7 +151,7 @@ def test_april_serve_refuses_a_short_token_in_one_line(tmp_path: Path) -> None:
 
 def test_token_is_never_written_to_the_log(make_settings: Callable[..., Settings], tmp_path: Path) -> None:
     token = "very-secret-token-" + "9" * 10
-    server = ProcessServer(make_settings(token=token, dispatcher=False), tmp_path / "server.log")
+    server = ServerProcess(make_settings(token=token, dispatcher=False), tmp_path / "server.log")
     client = server.start()
     try:
         with httpx.Client(base_url=client.base_url, timeout=10) as anon:
@@ -170,14 +170,14 @@ def test_uvicorn_factory_gets_the_same_guard(make_settings: Callable[..., Settin
     settings = make_settings(dispatcher=False)
     argv = [sys.executable, "-m", "uvicorn", "--factory", "server.main:app_factory", "--host", "127.0.0.1",
             "--port", str(settings.port)]  # fmt: skip
-    server = ProcessServer(settings, tmp_path / "factory.log", argv=argv)
+    server = ServerProcess(settings, tmp_path / "factory.log", argv=argv)
     client = server.start()
     try:
         assert client.get("/api/health").status_code == 200
         assert client.get("/api/health", headers={"Host": "evil.example"}).status_code == 400
         assert client.post("/api/runs", json={}, headers={"Origin": EVIL}).status_code == 403
         # A second server on the same database, by any door, is refused with one clear line.
-        second = ProcessServer(make_settings(dispatcher=False), tmp_path / "second.log", argv=argv[:-1] +
+        second = ServerProcess(make_settings(dispatcher=False), tmp_path / "second.log", argv=argv[:-1] +
                                [str(free_port())])  # fmt: skip
         proc = second.spawn()
         assert proc.wait(timeout=60) != 0

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import httpx
 
-from server.loadbench import run
-from tests.server.conftest import Live
+from benchmarks.load import run
+from tests.support.server import Live
 
 
 def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:

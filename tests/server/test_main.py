@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 
 from server.settings import REPO_ROOT, Settings
-from tests.server.conftest import ThreadServer, free_port
+from tests.support.server import ThreadServer, free_port
 
 
 def test_april_serve_logs_urls_and_stops_cleanly(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from server.lock import LockHeld, acquire_run_lock, acquire_server_lock, is_lock
 from server.main import create_app
 from server.models import Run
 from server.settings import REPO_ROOT, Settings
-from tests.server.conftest import Live, ThreadServer, sse_events
+from tests.support.server import Live, ThreadServer, sse_events
 
 
 def test_a_second_app_on_the_same_database_is_refused(make_settings: Callable[..., Settings]) -> None:

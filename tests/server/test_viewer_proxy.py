@@ -13,7 +13,7 @@ import websockets
 from websockets.asyncio.client import connect
 
 from server.settings import Settings
-from tests.server.conftest import ThreadServer, free_port
+from tests.support.server import ThreadServer, free_port
 
 PROTOCOL = f"viser-v{viser.__version__}"
 

@@ -20,7 +20,7 @@ import uvicorn
 
 from server.main import AprilServer, create_app
 from server.settings import Settings
-from server.webbench import free_port
+from tests.support.server import free_port
 from tests.web.conftest import ensure_web_dist
 
 CHROMIUM = Path("/usr/bin/chromium")

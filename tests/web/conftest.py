@@ -1,6 +1,6 @@
 """Fixtures for the dashboard's tests: the built web UI, a real server on a temporary database, Chromium.
 
-The server is ``april serve`` in a subprocess (:class:`server.webbench.ServerProcess`) over a SQLite
+The server is ``python -m server`` in a subprocess (:class:`tests.support.server.ServerProcess`) over a SQLite
 file in a temporary folder, with the real job dispatcher and pipeline; the browser is Debian's
 ``/usr/bin/chromium`` through Playwright. Screenshots go to ``test-artifacts/web/``.
 """
@@ -14,7 +14,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 
 from april.results import REPO_ROOT
@@ -67,13 +66,11 @@ def ensure_web_dist() -> Path:
 def live(web_dist: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     """A real server (dispatcher on, two workers: the compare test's runs go side by side) over a
     fresh SQLite file."""
-    from server.webbench import ServerProcess
+    from tests.support.server import ServerProcess
 
     folder = tmp_path_factory.mktemp("web-server")
-    with ServerProcess(folder, {"APRIL_CONCURRENCY": "2", "APRIL_POLL_S": "0.1"}) as srv:
-        srv.client = httpx.Client(base_url=srv.url, timeout=30)
+    with ServerProcess.in_folder(folder, concurrency=2, poll_s=0.1, web_dist=web_dist) as srv:
         yield srv
-        srv.client.close()
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +78,7 @@ def browser() -> Iterator[Any]:
     """Headless Debian Chromium (Playwright's sync API)."""
     from playwright.sync_api import sync_playwright
 
-    from server.webbench import launch_chromium
+    from benchmarks.web import launch_chromium
 
     with sync_playwright() as p:
         b = launch_chromium(p)

@@ -12,7 +12,7 @@ from april.metrics import FINAL_LEN, FINAL_SUCCESS
 from server import crud
 from server.db import make_engine, write_session
 from server.models import RunStatus
-from tests.server.conftest import Live
+from tests.support.server import Live
 
 
 def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None:

@@ -13,7 +13,7 @@ from april.metrics import EVAL_LEN, RL_LOSS, EpisodeRecord
 from server import crud
 from server.db import make_engine, read_session
 from server.jobs.sink import DBSink
-from tests.server.conftest import Live
+from tests.support.server import Live
 
 
 def _sink(live: Live, run_id: int) -> DBSink:

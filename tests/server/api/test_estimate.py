@@ -9,7 +9,7 @@ from typing import Any
 
 from april.config import load_config
 from april.recipes import RECIPES, recipe
-from tests.server.conftest import TINY, Live
+from tests.support.server import TINY, Live
 
 
 def _db(live: Live) -> sqlite3.Connection:

@@ -10,7 +10,7 @@ import httpx
 from april.metrics import RL_LOSS
 from server.db import make_engine
 from server.jobs.sink import DBSink
-from tests.server.conftest import Live, sse_events
+from tests.support.server import Live, sse_events
 
 
 def test_new_metric_reaches_sse_client_within_one_second(live: Live) -> None:

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from april.config import RunConfig
-from tests.server.conftest import Live
+from tests.support.server import Live
 
 
 def _leaf_paths() -> list[str]:

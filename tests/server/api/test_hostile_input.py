@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.server.conftest import Live
+from tests.support.server import Live
 
 BIG = 2**63  # one past SQLite's largest INTEGER
 HUGE = 10**30

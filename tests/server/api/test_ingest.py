@@ -18,7 +18,7 @@ from server.jobs.http_store import HTTPStore
 from server.jobs.sink import ReportError, StoreSink
 from server.settings import Settings
 from server.store import hash_token, make_run_token
-from tests.server.conftest import Live, ThreadServer, sse_events, stored_counts
+from tests.support.server import Live, ThreadServer, sse_events, stored_counts
 
 USER_TOKEN = "user-token-0123456789abcdef"
 

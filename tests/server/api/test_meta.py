@@ -10,7 +10,7 @@ import pytest
 
 from server.main import create_app
 from server.settings import Settings
-from tests.server.conftest import Live, ThreadServer
+from tests.support.server import Live, ThreadServer
 
 
 def test_health_schema_and_viewer_info(live: Live) -> None:

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from tests.server.conftest import Live
+from tests.support.server import Live
 
 BAD_CONFIGS: list[tuple[dict[str, Any], str, str]] = [
     ({"perception": {"n": 4, "m": 6}}, "perception.m", "m (6) must not exceed n (4)"),

@@ -21,7 +21,7 @@ from schemathesis.specs.openapi.checks import (  # noqa: E402
 )
 
 from server.settings import Settings  # noqa: E402
-from tests.server.conftest import Live, ThreadServer, free_port  # noqa: E402
+from tests.support.server import Live, ThreadServer, free_port  # noqa: E402
 
 pytestmark = pytest.mark.timeout(900)
 

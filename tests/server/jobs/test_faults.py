@@ -18,8 +18,8 @@ import pytest
 from april.metrics import RL_BUFFER_EPISODES
 from april.pipeline import CHECKPOINT
 from server.settings import Settings
-from tests.server.conftest import TINY, Live, ProcessServer, ThreadServer, free_port, sse_events
 from tests.server.jobs.test_local import long_run, pid_alive, wait_for
+from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_port, sse_events
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -47,7 +47,7 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
     settings = make_settings()
     db = settings.db_path
     assert db is not None
-    server = ProcessServer(settings, tmp_path / "server.log")
+    server = ServerProcess(settings, tmp_path / "server.log")
     try:
         client = server.start()
         a = client.post("/api/runs", json=long_run(80, name="a")).json()
@@ -59,7 +59,7 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
         wait_for(lambda: a_step() >= 5, 240, "run a to pass a checkpoint")
         pid = int(client.get(f"/api/runs/{a['id']}").json()["worker"])
         # A second server on the same file (the double run): refused, the run untouched.
-        second = ProcessServer(make_settings(port=free_port()), tmp_path / "second.log")
+        second = ServerProcess(make_settings(port=free_port()), tmp_path / "second.log")
         assert second.spawn().wait(timeout=60) == 1
         said = second.log_path.read_text()
         assert "error: database" in said and "already served by pid" in said and "Traceback" not in said, said

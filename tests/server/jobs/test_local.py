@@ -19,7 +19,7 @@ import pytest
 
 from april.metrics import FINAL_LEN, RL_BUFFER_EPISODES
 from server.settings import Settings
-from tests.server.conftest import TINY, Live, ProcessServer, sse_events
+from tests.support.server import TINY, Live, ServerProcess, sse_events
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -127,7 +127,7 @@ def test_kill9_worker_fails_the_run_and_keeps_its_metrics(live_jobs: Live) -> No
 def test_restart_resumes_the_running_run_and_runs_the_queued_one(
     make_settings: Callable[..., Settings], tmp_path: Path
 ) -> None:
-    server = ProcessServer(make_settings(), tmp_path / "server.log")
+    server = ServerProcess(make_settings(), tmp_path / "server.log")
     try:
         client = server.start()
         a = client.post("/api/runs", json=long_run(40, name="a")).json()
@@ -164,7 +164,7 @@ def test_restart_resumes_the_running_run_and_runs_the_queued_one(
 def test_graceful_stop_leaves_the_run_interrupted_and_the_next_start_resumes_it(
     make_settings: Callable[..., Settings],
 ) -> None:
-    from tests.server.conftest import ThreadServer
+    from tests.support.server import ThreadServer
 
     with ThreadServer(make_settings()) as lv:
         a = lv.client.post("/api/runs", json=long_run(100_000)).json()

@@ -23,9 +23,9 @@ import pytest
 from server import crud
 from server.db import make_engine, read_session
 from server.settings import Settings
-from tests.server.conftest import TINY, ThreadServer, free_port, stored_counts
 from tests.server.jobs.test_faults import event_points
 from tests.server.jobs.test_local import long_run, metric_count, wait_for
+from tests.support.server import TINY, ThreadServer, free_port, stored_counts
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.timeout(400)

@@ -1,6 +1,6 @@
 """Load (issue 23): N concurrent clients reading the API while M runs execute, for a fixed time.
 
-``python -m server.loadbench`` (``april bench load`` once registered in ``april.cli.BENCHES``)
+``april bench load`` (or ``python -m benchmarks.load``)
 writes ``results/load.json`` / ``.md``:
 
 - ``clients`` (the largest count), ``jobs``, ``duration_s``, ``requests``, ``errors``,
@@ -23,11 +23,7 @@ import argparse
 import asyncio
 import json
 import logging
-import os
 import random
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,19 +34,13 @@ import httpx
 
 from april.config import RunConfig
 from april.results import markdown_table, write_results
-from server.settings import REPO_ROOT
+from benchmarks.process import ServerProcess
 
 log = logging.getLogger(__name__)
 
 GROUPS = ("load-a", "load-b", "load-c", "load-d")
 JOB_BUDGET = {"iterations": 100_000, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3,
               "checkpoint_every": 50, "eval_every": 0}  # fmt: skip
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -135,37 +125,28 @@ async def _measure(base: str, clients: int, duration_s: float, ids: list[int]) -
 
 
 def measure(
-    *, clients: tuple[int, ...] = (1, 10, 50), jobs: int = 2, duration_s: float = 30.0, work: Path | None = None
+    *,
+    clients: tuple[int, ...] = (1, 10, 50),
+    jobs: int = 2,
+    duration_s: float = 30.0,
+    work: Path | None = None,
 ) -> dict[str, Any]:
     """Start a seeded server (executing ``jobs`` runs), measure each client count; the figures."""
     tmp = Path(work or tempfile.mkdtemp(prefix="april-load-"))
     db_url = f"sqlite:///{tmp / 'experiments.db'}"
     ids = seed(db_url)
-    port = _free_port()
-    env = {**os.environ, "APRIL_DATABASE_URL": db_url, "APRIL_ARTIFACTS_DIR": str(tmp / "artifacts"),
-           "APRIL_PORT": str(port), "APRIL_VIEWER": "false", "APRIL_WEB_DIST": str(tmp / "no-web"),
-           "APRIL_DISPATCHER": "true" if jobs else "false", "APRIL_CONCURRENCY": str(max(jobs, 1))}  # fmt: skip
-    env.pop("APRIL_TOKEN", None)
-    server_log = open(tmp / "server.log", "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "server"], cwd=REPO_ROOT, env=env, stdout=server_log,
-                            stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
+    srv = ServerProcess.in_folder(tmp, dispatcher=bool(jobs), concurrency=max(jobs, 1), token=None)
+    assert srv.db_url == db_url
+    base = srv.url
+    srv.start()
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{base}/api/health", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError(f"load bench: the server did not start (log: {tmp / 'server.log'})")
-            time.sleep(0.2)
         if jobs:
             job = {"budget": JOB_BUDGET, "explore": {"episodes": 2, "perception_episodes": 1},
                    "gp": {"train_iters": 5}, "threads": 1}  # fmt: skip
             for j in range(jobs):
-                httpx.post(f"{base}/api/runs", json={**job, "name": f"load job {j}"}, timeout=30).raise_for_status()
+                httpx.post(
+                    f"{base}/api/runs", json={**job, "name": f"load job {j}"}, timeout=30
+                ).raise_for_status()
             t = time.monotonic()
             while time.monotonic() - t < 120:  # measure while they really execute (past their imports)
                 runs = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()
@@ -176,14 +157,11 @@ def measure(
         for n in clients:
             by[str(n)] = asyncio.run(_measure(base, n, duration_s, ids))
             log.warning("load: %s", json.dumps(by[str(n)]))
-        running = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()["count"]
+        running = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()[
+            "count"
+        ]
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        server_log.close()
+        srv.close()
     top = by[str(max(clients))]
     return {
         "clients": max(clients), "jobs": jobs, "jobs_running_at_end": running, "duration_s": duration_s,
@@ -200,7 +178,10 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
     results_dir = kw.pop("results_dir", None)
     command = kw.pop("command", None) or "april bench load" + (" --quick" if quick else "")
     data = measure(**kw)
-    lo, hi = data["by_clients"][str(min(data["by_clients"], key=int))], data["by_clients"][str(data["clients"])]
+    lo, hi = (
+        data["by_clients"][str(min(data["by_clients"], key=int))],
+        data["by_clients"][str(data["clients"])],
+    )
     data["targets"] = {
         "errors == 0": data["errors"] == 0,
         "read_p95_ms < 200": data["read_p95_ms"] < 200,
@@ -209,9 +190,20 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
     rows = [{k: v for k, v in f.items() if k != "error_examples"} for f in data["by_clients"].values()]
     body = (
         f"`python -m server` on a seeded SQLite file, {data['jobs']} run(s) executing, loopback HTTP; see "
-        "`server/loadbench.py`.\n\n"
-        + markdown_table(rows, ["clients", "duration_s", "requests", "errors", "read_p50_ms", "read_p95_ms",
-                                "read_p99_ms", "throughput_rps"])  # fmt: skip
+        "`benchmarks/load.py`.\n\n"
+        + markdown_table(
+            rows,
+            [
+                "clients",
+                "duration_s",
+                "requests",
+                "errors",
+                "read_p50_ms",
+                "read_p95_ms",
+                "read_p99_ms",
+                "throughput_rps",
+            ],
+        )  # fmt: skip
         + "\n## Targets\n\n"
         + markdown_table([{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()])
     )
@@ -221,13 +213,13 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(prog="python -m server.loadbench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.load", description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true", help="3 s per client count, no job (load_quick.*)")
     p.add_argument("--duration", type=float, help="seconds per client count (default 30)")
     p.add_argument("--jobs", type=int, help="runs executing meanwhile (default 2)")
     p.add_argument("--clients", type=str, help="comma-separated client counts (default 1,10,50)")
     a = p.parse_args(argv)
-    kw: dict[str, Any] = {"command": " ".join(["python -m server.loadbench", *(argv or sys.argv[1:])])}
+    kw: dict[str, Any] = {"command": " ".join(["python -m benchmarks.load", *(argv or sys.argv[1:])])}
     if a.duration is not None:
         kw["duration_s"] = a.duration
     if a.jobs is not None:

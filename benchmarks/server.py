@@ -27,12 +27,8 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing as mp
-import os
 import random
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -43,7 +39,7 @@ import httpx
 
 from april.config import RunConfig
 from april.results import markdown_table, write_results
-from server.settings import REPO_ROOT
+from benchmarks.process import ServerProcess
 
 log = logging.getLogger(__name__)
 
@@ -59,55 +55,9 @@ TARGETS = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _pct(values: list[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(int(round(q * (len(ordered) - 1))), len(ordered) - 1)]
-
-
-class _Server:
-    """``python -m server`` over a database file, dispatcher and viewer off."""
-
-    def __init__(self, folder: Path) -> None:
-        self.db_url = f"sqlite:///{folder / 'bench.db'}"
-        self.artifacts = folder / "artifacts"
-        self.port = _free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.log = folder / "server.log"
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    def __enter__(self) -> _Server:
-        env = {**os.environ, "APRIL_DATABASE_URL": self.db_url, "APRIL_ARTIFACTS_DIR": str(self.artifacts),
-               "APRIL_PORT": str(self.port), "APRIL_DISPATCHER": "false", "APRIL_VIEWER": "false",
-               "APRIL_WEB_DIST": str(self.artifacts / "no-web")}  # fmt: skip
-        self.proc = subprocess.Popen([sys.executable, "-m", "server"], cwd=REPO_ROOT, env=env,
-                                     stdout=open(self.log, "wb"), stderr=subprocess.STDOUT)  # fmt: skip
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            try:
-                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                time.sleep(0.2)
-        raise RuntimeError(f"bench server did not start: {self.log.read_text()[-2000:]}")
-
-    def __exit__(self, *exc: object) -> None:
-        assert self.proc is not None
-        self.proc.terminate()
-        self.proc.wait(timeout=30)
-
-    def restart(self, away_s: float) -> float:
-        """Stop the server, wait ``away_s``, start it again on the same port; return the outage (s)."""
-        t = time.perf_counter()
-        self.__exit__()
-        time.sleep(away_s)
-        self.__enter__()
-        return time.perf_counter() - t
 
 
 def _claimed_run(db_url: str, name: str) -> tuple[int, str]:
@@ -241,7 +191,7 @@ def _sse_latencies(url: str, run_id: int, count: int, ready: threading.Event, ou
                         return
 
 
-def _sse_probe(srv: _Server, count: int, ctx: Any) -> list[float]:
+def _sse_probe(srv: ServerProcess, count: int, ctx: Any) -> list[float]:
     run_id = _new_run(srv.db_url, "sse-probe")
     lat: list[float] = []
     ready = threading.Event()
@@ -285,7 +235,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     )
     ctx = mp.get_context("spawn")
     data: dict[str, Any] = {"quick": quick}
-    with tempfile.TemporaryDirectory(prefix="april-bench-server-") as tmp, _Server(Path(tmp)) as srv:
+    with (
+        tempfile.TemporaryDirectory(prefix="april-bench-server-") as tmp,
+        ServerProcess.in_folder(Path(tmp), db_name="bench.db", dispatcher=False) as srv,
+    ):
         _seed_runs(srv.db_url, n_runs)
         client = httpx.Client(base_url=srv.url, timeout=30)
 
@@ -403,7 +356,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     extra = [{"figure": k, "value": v} for k, v in data.items() if k not in TARGETS and not k.endswith("_ok")]
     body = (
         "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off.\n"
-        "See `server/bench.py` for what each figure measures.\n\n## Targets\n\n"
+        "See `benchmarks/server.py` for what each figure measures.\n\n## Targets\n\n"
         + markdown_table(rows, ["figure", "value", "target", "met"])
         + "\n## Details\n\n"
         + markdown_table(extra, ["figure", "value"])

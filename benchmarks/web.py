@@ -13,8 +13,8 @@ Two figures of issue 7 ("Quality"):
   its charts.
 
 The server is a real ``uvicorn`` subprocess over a SQLite file in a temporary folder, with the job
-dispatcher off (the seeded runs are rows, not jobs). :class:`ServerProcess` and
-:func:`launch_chromium` are also what the browser tests (``tests/web``) use.
+dispatcher off (the seeded runs are rows, not jobs): :class:`benchmarks.process.ServerProcess`.
+:func:`launch_chromium` is also what the browser tests (``tests/web``) use.
 """
 
 from __future__ import annotations
@@ -22,10 +22,7 @@ from __future__ import annotations
 import logging
 import os
 import random
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -36,6 +33,7 @@ import httpx
 
 from april.config import RunConfig
 from april.results import REPO_ROOT, markdown_table, write_results
+from benchmarks.process import ServerProcess
 
 log = logging.getLogger(__name__)
 
@@ -47,74 +45,6 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 WEB_DIST = REPO_ROOT / "web" / "dist"
-
-
-def free_port() -> int:
-    """A free TCP port on loopback."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class ServerProcess:
-    """``april serve`` as a subprocess on a temporary database; a context manager yielding itself.
-
-    ``env`` adds ``APRIL_*`` settings (e.g. ``{"APRIL_DISPATCHER": "false"}``). The server's output
-    goes to ``<folder>/server.log``, quoted in the error when it fails to start.
-    """
-
-    def __init__(self, folder: Path, env: dict[str, str] | None = None) -> None:
-        self.folder = Path(folder)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.db_url = f"sqlite:///{self.folder / 'experiments.db'}"
-        self.env = {
-            **os.environ,
-            "APRIL_DATABASE_URL": self.db_url,
-            "APRIL_ARTIFACTS_DIR": str(self.folder / "artifacts"),
-            "APRIL_PORT": str(self.port),
-            "APRIL_HOST": "127.0.0.1",
-            "APRIL_VIEWER": "false",
-            "APRIL_WEB_DIST": str(WEB_DIST),
-            **(env or {}),
-        }
-        self.log_path = self.folder / "server.log"
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    def __enter__(self) -> ServerProcess:
-        if not (WEB_DIST / "index.html").is_file():
-            raise RuntimeError(f"{WEB_DIST}/index.html is missing: build the web UI first (make web)")
-        self._log = self.log_path.open("wb")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from server.main import serve; serve()"],
-            env=self.env,
-            cwd=REPO_ROOT,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
-        )
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                break
-            try:
-                if httpx.get(f"{self.url}/api/health", timeout=1).status_code == 200:
-                    return self
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        self.__exit__(None, None, None)
-        raise RuntimeError(f"the server did not start; its log:\n{self.log_path.read_text()[-3000:]}")
-
-    def __exit__(self, *exc: object) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self._log.close()
 
 
 def launch_chromium(playwright: Any, webgl: bool = False) -> Any:
@@ -258,9 +188,7 @@ def measure_streaming(browser: Any, srv: ServerProcess, ids: list[int], seconds:
     page.evaluate(PROBE)
     stop, counts = threading.Event(), [dict[str, int](), dict[str, int]()]
     threads = [
-        threading.Thread(
-            target=stream, args=(srv.db_url, srv.folder / "artifacts", rid, seconds, 20.0, stop, c)
-        )
+        threading.Thread(target=stream, args=(srv.db_url, srv.artifacts, rid, seconds, 20.0, stop, c))
         for rid, c in zip(ids, counts, strict=True)
     ]
     for t in threads:
@@ -318,7 +246,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         folder = Path(tmp)
         db_url = f"sqlite:///{folder / 'experiments.db'}"
         ids = seed_runs(db_url, rows)
-        with ServerProcess(folder, {"APRIL_DISPATCHER": "false"}) as srv, sync_playwright() as p:
+        if not (WEB_DIST / "index.html").is_file():
+            raise RuntimeError(f"{WEB_DIST}/index.html is missing: build the web UI first (make web)")
+        with (
+            ServerProcess.in_folder(folder, dispatcher=False, web_dist=WEB_DIST) as srv,
+            sync_playwright() as p,
+        ):
             assert srv.db_url == db_url
             browser = launch_chromium(p)
             times = measure_load(browser, srv.url, ids, loads)
