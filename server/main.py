@@ -25,6 +25,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Mount
 
 from server import viewer_proxy
 from server.api.main import api_router
@@ -121,12 +122,56 @@ async def _http_error(request: Request, exc: Exception) -> Response:
     """HTTPException as FastAPI answers it, except a 422 always carries the documented list shape
     (``detail: [{type, loc, msg, field, reason}]``), also when the route gave one message."""
     assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 405 or (exc.status_code == 404 and _api_path(request) and request.method not in
+                                  (methods := allowed_methods(request)) and methods != ["OPTIONS"]):  # fmt: skip
+        # (a 404 for an API path whose route exists under other methods: the web UI's mount at / took
+        # the request, having no API route for this method)
+        return _method_not_allowed(request)
     if exc.status_code != 422 or isinstance(exc.detail, list):
         return await http_exception_handler(request, exc)
     field = getattr(exc, "field", None) or "request"
     msg = str(exc.detail) if len(str(exc.detail)) <= 2000 else str(exc.detail)[:2000] + "…"
     item = {"type": "value_error", "loc": field.split("."), "msg": msg, "field": field, "reason": msg}
     return JSONResponse(status_code=422, content={"detail": [item]}, headers=exc.headers)
+
+
+CANDIDATE_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+
+
+def _api_path(request: Request) -> bool:
+    return request.url.path == "/api" or request.url.path.startswith("/api/")
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """The methods answered at this request's path, ``OPTIONS`` included, sorted.
+
+    Each candidate method is routed as the app would route it (the first route that fully matches);
+    the web UI's file mount answers GET and HEAD, outside ``/api`` only. Starlette's own 405 names only the methods of
+    the first route whose path matched (``POST`` for ``/api/runs``, which also lists runs with GET).
+    """
+    allowed = {"OPTIONS"}
+    for method in CANDIDATE_METHODS:
+        scope = {**request.scope, "method": method}
+        for route in request.app.router.routes:
+            match, _ = route.matches(scope)
+            if match == Match.FULL:
+                if not isinstance(route, Mount) or (method in ("GET", "HEAD") and not _api_path(request)):
+                    allowed.add(method)
+                break
+    return sorted(allowed)
+
+
+def _method_not_allowed(request: Request) -> Response:
+    """``OPTIONS``: 204 with ``Allow``. Any other method the path does not answer: 405 with the full
+    ``Allow`` and a message that names the method, the path and the allowed methods."""
+    methods = allowed_methods(request)
+    if methods == ["OPTIONS"]:  # no route at this path (the web UI's mount sent it here): not found
+        return JSONResponse(status_code=404, content={"detail": "Not Found"})
+    allow = ", ".join(methods)
+    if request.method == "OPTIONS":
+        return Response(status_code=204, headers={"Allow": allow})
+    msg = f"{request.method} is not allowed on {request.url.path[:200]}; allowed: {allow}"
+    return JSONResponse(status_code=405, content={"detail": msg}, headers={"Allow": allow})
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
