@@ -125,6 +125,21 @@ def reproduce(
             help="Name of the variant: writes results/table<N>_<tag>.*, group reproduce-table<N>-<tag>."
         ),
     ] = None,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            max=64,
+            help="Seeds run at once, each in a process of its own (the torch threads split between them).",
+        ),
+    ] = 1,
+    state: Annotated[
+        Path | None,
+        typer.Option(
+            help="Keep each finished seed's figures in this folder; the same command with the same --state "
+            "takes them instead of running those seeds again (a long table survives a stop).",
+        ),
+    ] = None,
 ) -> None:
     """Run the paper's Table 2 / Table 3 rows and write results/table{2,3}.{csv,md}.
 
@@ -152,8 +167,18 @@ def reproduce(
     except ConfigError as e:
         _fail(str(e))
     store = reproduce_store(db, no_db)
+    factory = None
+    if store is not None and jobs > 1:  # each seed's process opens the same database itself
+        from functools import partial
+
+        from server.reproduce_store import ReproduceStore
+
+        factory = partial(ReproduceStore, store.database_url, store.artifacts_dir)
     try:
-        reproduce_main(tables=tables, seeds=seeds, quick=quick, store=store, extra=extra, tag=tag or "")
+        reproduce_main(
+            tables=tables, seeds=seeds, quick=quick, store=store, extra=extra, tag=tag or "", jobs=jobs,
+            state_dir=state, store_factory=factory,
+        )  # fmt: skip
     finally:
         if store is not None:
             store.close()

@@ -302,3 +302,34 @@ def test_compare_api_gives_the_intervals_of_the_results_file(tmp_path: Path) -> 
         assert (direct.ci_low, direct.ci_high) == pytest.approx((r["ci_low"], r["ci_high"]))
     head = next(csv.reader(csv_text.splitlines()))
     assert "final/avg_len_ci_low" in head and "final/avg_len_ci_high" in head
+
+
+@pytest.mark.timeout(600)
+def test_parallel_seeds_are_kept_and_resumed(tmp_path: Path) -> None:
+    """``--jobs 2 --state DIR``: two seeds in two spawned processes, each kept in DIR; the same command
+    again takes both (runs nothing: its work folder stays empty), and other row configs do not."""
+    from april.reproduce import seed_state_path
+    from april.reproduce.running import _load_seed
+
+    state, extra = tmp_path / "state", {**TINY, "budget.iterations": 1}
+    kw: dict[str, Any] = dict(seeds=2, quick=True, extra=extra, state_dir=state, command="test")
+    first = main([2], jobs=2, results_dir=tmp_path / "r1", work_dir=tmp_path / "w1", **kw)[2]
+    for seed in (0, 1):
+        assert seed_state_path(state, 2, seed, True).exists()
+    assert all(r["seeds"] == 2 and len(r["per_seed"].split()) == 2 for r in first)
+    kept = [json.loads(seed_state_path(state, 2, s, True).read_text()) for s in (0, 1)]
+    assert [k["seed"] for k in kept] == [0, 1] and all(len(k["finals"]) == len(first) for k in kept)
+    # each seed ran in a work folder of its own (one per process), every row to its final.json
+    work = tmp_path / "w1" / "table2"
+    assert sorted(p.name for p in work.iterdir()) == ["seed0", "seed1"]
+    assert all(len(list((work / s).rglob("final.json"))) >= 2 for s in ("seed0", "seed1"))
+    again = main([2], jobs=2, results_dir=tmp_path / "r2", work_dir=tmp_path / "w2", **kw)[2]
+    assert not any((tmp_path / "w2").rglob("*.npz")), "a kept seed was run again"
+    assert [r["per_seed"] for r in again] == [r["per_seed"] for r in first]
+    meta = json.loads((tmp_path / "r2" / "table2_quick.json").read_text())
+    assert meta["kept_seeds"] == [0, 1] and "kept from an earlier one" in (
+        tmp_path / "r2" / "table2_quick.md"
+    ).read_text()
+    # another budget is another experiment: the kept seeds are not taken for it
+    assert _load_seed(state, 2, 0, True, {**extra, "budget.iterations": 2}, "") is None
+    assert _load_seed(state, 2, 0, True, extra, "") is not None
