@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: system setup web run test test-fast lint bench clean
+.PHONY: system setup web types run test test-fast lint bench clean
 
 # the system packages (Mesa EGL, Chromium, docker-compose): installed as root, named otherwise
 system:
@@ -23,6 +23,12 @@ setup: $(VENV)/.installed
 
 web: setup
 	@if [ -f web/package.json ]; then cd web && npm ci --no-audit --no-fund && npm run build; fi
+
+# web/src/api_types.ts from the server's OpenAPI schema (openapi-typescript; committed, so a fresh
+# clone builds the page without Python): run after changing server/models.py or a route
+types: setup
+	@[ -d web/node_modules ] || (cd web && npm ci --no-audit --no-fund)
+	$(BIN)/python scripts/gen_types.py
 
 run: system setup web
 	$(BIN)/april serve

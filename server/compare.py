@@ -27,7 +27,7 @@ import json
 from collections.abc import Sequence
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 from sqlmodel import Session, col, select
 
 from april import stats
@@ -35,10 +35,15 @@ from april.metrics import FINAL_LEN, FINAL_SUCCESS
 from server.models import Episode, Run, RunStatus
 from server.presets import PAPER, RowKey, row_key
 
+# every field is in every answer, defaults included: the schema says so (web/src/api_types.ts)
+ANSWER = ConfigDict(json_schema_serialization_defaults_required=True)
+
 
 class Stat(BaseModel):
     """Mean, sample std (ddof = 1; null with one run) and count of one metric over a row's runs, and
     for the headline metrics a 95% bootstrap interval (null with one run; module doc)."""
+
+    model_config = ANSWER
 
     mean: float
     std: float | None
@@ -50,6 +55,8 @@ class Stat(BaseModel):
 
 class CompareRow(BaseModel):
     """One (env, input, n, m, ω) setting (of one group): its runs, seeds and aggregated final metrics."""
+
+    model_config = ANSWER
 
     group: str | None = None
     env: str

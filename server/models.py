@@ -87,6 +87,9 @@ class Run(RunBase, table=True):
 class RunPublic(RunBase):
     """A run as the API returns it (config and final metrics parsed)."""
 
+    # every field is in every answer: the schema says so (web/src/api_types.ts has no optional fields)
+    model_config = {"json_schema_serialization_defaults_required": True}  # type: ignore[assignment]
+
     id: int
     status: RunStatus
     created_at: datetime

@@ -22,7 +22,12 @@ export interface ChartOptions {
   /** pairs of series indices (1-based, as uPlot counts) to fill between: [upper, lower] */
   bands?: [number, number][];
   height?: number;
+  /** x ticks only at whole numbers (training steps: no 2.25, 2.5) */
+  integerX?: boolean;
 }
+
+/** Tick spacings for a whole-number axis (1, 2, 5, 10, …). */
+const INT_INCRS = [1, 2, 5].flatMap((b) => [1, 10, 100, 1e3, 1e4, 1e5, 1e6].map((p) => b * p)).sort((a, b) => a - b);
 
 function alpha(hex: string, a: number): string {
   const n = parseInt(hex.slice(1), 16);
@@ -77,7 +82,7 @@ export class Chart {
         series,
         bands,
         scales: { x: { time: false } },
-        axes: [{ label: opts.xLabel, size: 40 }, { size: 56 }],
+        axes: [{ label: opts.xLabel, size: 40, ...(opts.integerX ? { incrs: INT_INCRS } : {}) }, { size: 56 }],
         legend: { live: true },
         cursor: { drag: { x: true, y: false } },
       },

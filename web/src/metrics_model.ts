@@ -16,7 +16,8 @@ export class MetricStore {
   private dirty = new Set<string>();
 
   loadPage(page: MetricsPage): void {
-    for (const [key, s] of Object.entries(page.series)) this.add(key, s.steps, s.values, s.wall_time);
+    // a null value (NaN or inf reported) stays null: the chart draws a gap there
+    for (const [key, s] of Object.entries(page.series)) this.add(key, s.steps, s.values as number[], s.wall_time);
     if (page.last_step !== null && (this.lastStep === null || page.last_step > this.lastStep)) this.lastStep = page.last_step;
   }
 

@@ -6,10 +6,12 @@
 
 import { toDate } from "./format";
 import { getPath } from "./schema";
-import type { Run } from "./types";
+import type { MetricKey, Run } from "./types";
 
-export const FINAL_LEN = "final/avg_len";
-export const FINAL_SUCCESS = "final/success";
+/** The headline final metrics. Typed by the server's catalogue (`MetricKey`, generated): a key the
+ * server does not know fails to compile; labels and units come from GET /api/metrics/catalogue. */
+export const FINAL_LEN: MetricKey = "final/avg_len";
+export const FINAL_SUCCESS: MetricKey = "final/success";
 
 export interface RunFilter {
   status?: string;

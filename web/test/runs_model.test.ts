@@ -6,7 +6,7 @@ function run(id: number, over: Partial<Run> = {}): Run {
   return {
     id, name: `r${id}`, group: "", env: "reach", input: "perceived", n: 6, m: 6, omega: 1, seed: 0,
     status: "queued", created_at: "2026-01-01T00:00:00", started_at: null, finished_at: null, error: null,
-    phase: "", progress: 0, message: "", executor: "", attempts: 0, cancel_requested: false, final: null,
+    phase: "", progress: 0, message: "", executor: "", worker: "", attempts: 0, cancel_requested: false, final: null,
     config: {}, ...over,
   };
 }
