@@ -4,14 +4,15 @@ Trains the default :class:`~april.config.PerceptionConfig` (n = m = 6, ω = 1) o
 exploration data (15 random `reach` episodes, goal re-placed ``explore.goal_resamples`` times per
 step) and reports the mean absolute error per axis, in metres, on
 
-- ``test``: the frames of the scripted oracle on the first 50 test episodes (reset seeds 10,000+),
-  i.e. the states a policy visits at test time;
+- ``oracle``: the frames of the scripted oracle on the first 50 **validation** resets
+  (:data:`april.splits.VALIDATION_SEED`; a bench tunes nothing on the test split), i.e. the states a
+  policy visits at test time (until 2026-12-17 these were test resets, key ``test_err_m``);
 - ``random``: 10 fresh random-policy episodes (other reset seeds) with their own goals; a random
   walk can leave the region the 15 training episodes covered, so this includes extrapolation;
 - ``val``: the episodes ``train_perception`` held out (goal re-renders included).
 
 The issue's reference (a CNN regressor, 3 minutes of CPU, goal re-placed per frame): gripper
-0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``test_err_m`` / ``random_err_m`` / ``val_err_m``
+0.5–1.7 cm, goal 1.6–2.3 cm per axis. Keys: ``oracle_err_m`` / ``random_err_m`` / ``val_err_m``
 (x, y, z, gx, gy, gz),
 ``loss_recon``, ``loss_cond``, ``fit_s``, ``frames``, ``renders``, ``load_avg_1m``.
 
@@ -26,6 +27,12 @@ largest failure class, a goal perceived off at the start): over the same resets,
 goal the arm or the box hides entirely (0 visible pixels, :func:`april.envs.visibility.goal_pixels`) and the
 first frame's goal error (Euclidean, metres) with the share farther off than the success radius,
 for visible and for hidden goals (:func:`hidden_goal_split`).
+``decoder`` (issue 26: does the decoder draw the goal?): on the same validation oracle frames, the
+default auto-encoder (eq. 9's plain L1) and the goal-weighted candidate (:data:`GOAL_DRAWING`, fitted
+on the same frames in the same run), each with ``goal_pixel_recall``, ``false_goal_px`` (goal-coloured
+pixels a frame where the input has none), ``goal_sweep_corr`` (20 latents), ``arm_l1`` and the
+perceived gripper / goal error; top-level ``goal_pixel_recall``, ``goal_sweep_corr`` (the candidate's)
+and ``arm_l1_ratio`` (candidate / default) are issue 26's keys (:mod:`april.decoder_checks`).
 Writes results/perception.json and results/perception.md.
 """
 
@@ -45,8 +52,13 @@ import typer
 from april.config import EnvConfig, ExploreConfig, PerceptionConfig
 from april.metrics import SEMANTIC_NAMES
 from april.results import markdown_table, write_results
+from april.splits import VALIDATION_SEED
 
 log = logging.getLogger(__name__)
+# Issue 26's best try so far (docs/design.md, Perception): moving pixels weighed 1 + 10 · min(|o − ō| / 0.1, 1),
+# +200 on goal-coloured pixels of the input or the reconstruction. Not the default: see the bench.
+GOAL_DRAWING: dict[str, float] = {"recon_weight": 10.0, "goal_weight": 200.0}
+DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
 
 
@@ -151,7 +163,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     t = time.perf_counter()
     ds = collect_random(EnvConfig(), episodes, seed=1_000_000, **explore_options(explore))
     rand = collect_random(EnvConfig(), 2 if quick else 10, seed=2_000_000, goal_resamples=0)
-    test_frames, test_states = oracle_frames(EnvConfig(), 5 if quick else 50, seed=10_000)
+    test_frames, test_states = oracle_frames(EnvConfig(), 5 if quick else 50, seed=VALIDATION_SEED)
     collect_s = time.perf_counter() - t
     frames, states = ds.perception_frames()
     with tempfile.TemporaryDirectory() as tmp:
@@ -165,8 +177,11 @@ def run(quick: bool = False) -> dict[str, Any]:
             out_png.write_bytes(grid.read_bytes())
     test_err = evaluate_perception(model, test_frames, test_states)
     rand_err = evaluate_perception(model, rand.images, rand.states)
+    decoder = decoder_section(
+        model, frames, states, perception_groups(ds), cfg, test_frames, test_states, quick
+    )
     data = {
-        "test_err_m": test_err,
+        "oracle_err_m": test_err,
         "random_err_m": rand_err,
         "val_err_m": report.get("err_m", {}),
         "loss_recon": report["loss_recon"],
@@ -182,11 +197,13 @@ def run(quick: bool = False) -> dict[str, Any]:
         "config": cfg.model_dump(mode="json"),
         "quick": quick,
         "box_probe": box_probe(quick),
+        "decoder": decoder,
+        **{k: decoder[k] for k in DECODER_TARGETS},
     }
     rows = [
         {
             "axis": k,
-            "test error (cm)": 100 * test_err.get(k, float("nan")),
+            "oracle-path error (cm)": 100 * test_err.get(k, float("nan")),
             "random-walk error (cm)": 100 * rand_err.get(k, float("nan")),
             "held-out error (cm)": 100 * data["val_err_m"].get(k, float("nan")),
             "issue's reference (cm)": REFERENCE_CM[k],
@@ -197,12 +214,13 @@ def run(quick: bool = False) -> dict[str, Any]:
     body = (
         f"Default PerceptionConfig (n = m = 6, ω = 1), {data['train_frames']} training frames from "
         f"{episodes} random episodes with {explore.goal_resamples} goal re-renders per step "
-        f"({data['renders']} renders); test: {data['test_frames']} frames along the oracle's paths on "
-        f"the test episodes; random walk: {data['random_frames']} frames of fresh random episodes.\n\n"
+        f"({data['renders']} renders); oracle paths: {data['test_frames']} frames along the oracle's paths "
+        f"on 50 validation resets; random walk: {data['random_frames']} frames of fresh random episodes.\n\n"
         + markdown_table(rows)
         + f"\nFit: {data['fit_s']:.0f} s on 2 threads (1-minute load average at the start: {load:.1f}; "
         f"the machine is shared). Final L_r {data['loss_recon']:.4f}, L_c {data['loss_cond']:.4f}.\n"
         + _box_section(data["box_probe"])
+        + _decoder_section_md(decoder)
         + (
             "\nReconstructions (input | reconstruction): `results/perception_reconstructions.png`.\n"
             if not quick
@@ -212,6 +230,86 @@ def run(quick: bool = False) -> dict[str, Any]:
     write_results("perception_quick" if quick else "perception", data, body, title="Perception accuracy")
     typer.echo(markdown_table(rows))
     return data
+
+
+def decoder_section(
+    model: Any,
+    frames: np.ndarray,
+    states: np.ndarray,
+    groups: np.ndarray,
+    cfg: PerceptionConfig,
+    val_frames: np.ndarray,
+    val_states: np.ndarray,
+    quick: bool,
+) -> dict[str, Any]:
+    """Issue 26's figures for the default ``model`` and the :data:`GOAL_DRAWING` candidate (module doc)."""
+    from april.decoder_checks import (
+        arm_l1,
+        goal_image_directions,
+        goal_mask,
+        goal_pixel_recall,
+        goal_sweep_corr,
+    )
+    from april.envs import make
+    from april.perception import evaluate_perception, train_perception
+
+    candidate_cfg = cfg.model_copy(update=GOAL_DRAWING)
+    candidate, report = train_perception(frames, states, candidate_cfg, seed=0, groups=groups)
+    env = make(EnvConfig())
+    try:
+        directions = goal_image_directions(env)
+    finally:
+        env.close()
+    mean = frames.mean(axis=0)
+    pick = np.linspace(0, len(val_frames) - 1, 4 if quick else 20).astype(int)
+    out: dict[str, Any] = {"candidate_recipe": dict(GOAL_DRAWING), "candidate_fit_s": report["fit_s"]}
+    for name, m in (("default", model), ("candidate", candidate)):
+        recon = m.decode(m.encode(val_frames))
+        false_px = goal_mask(recon[..., :3]) & ~goal_mask(val_frames[..., :3])
+        err = evaluate_perception(m, val_frames, val_states)
+        out[name] = {
+            "goal_pixel_recall": goal_pixel_recall(val_frames[..., :3], recon[..., :3]),
+            "false_goal_px": float(false_px.sum() / len(val_frames)),
+            "input_goal_px": float(goal_mask(val_frames[..., :3]).sum() / len(val_frames)),
+            "goal_sweep_corr": goal_sweep_corr(m, m.encode(val_frames[pick]), directions),
+            "arm_l1": arm_l1(val_frames[..., :3], recon[..., :3], mean[..., :3]),
+            "gripper_err_cm": 100 * float(np.mean([err[k] for k in ("x", "y", "z")])),
+            "goal_err_cm": 100 * float(np.mean([err[k] for k in ("gx", "gy", "gz")])),
+        }
+    out["goal_pixel_recall"] = out["candidate"]["goal_pixel_recall"]
+    out["goal_sweep_corr"] = out["candidate"]["goal_sweep_corr"]
+    out["arm_l1_ratio"] = out["candidate"]["arm_l1"] / out["default"]["arm_l1"]
+    return out
+
+
+def _decoder_section_md(d: dict[str, Any]) -> str:
+    keys = (
+        "goal_pixel_recall",
+        "false_goal_px",
+        "goal_sweep_corr",
+        "arm_l1",
+        "gripper_err_cm",
+        "goal_err_cm",
+    )
+    rows = [{"recipe": name, **{k: d[name][k] for k in keys}} for name in ("default", "candidate")]
+    checks = [
+        f"- [{'x' if ok else ' '}] {k} {d[k]:.2f} {'≥' if k != 'arm_l1_ratio' else '≤'} {t}"
+        + ("" if ok else f" (gap {d[k] - t:+.2f})")
+        for k, t in DECODER_TARGETS.items()
+        for ok in [(d[k] <= t) if k == "arm_l1_ratio" else (d[k] >= t)]
+    ]
+    w = d["candidate_recipe"]
+    return (
+        "\n## Does the decoder draw the goal? (issue 26)\n\nThe default (eq. 9's plain L1) and the candidate "
+        f"(`perception.recon_weight={w['recon_weight']:g}`, `perception.goal_weight={w['goal_weight']:g}`), "
+        "fitted on the same frames; measured on the validation oracle frames above (the input shows "
+        f"{d['default']['input_goal_px']:.1f} goal pixels a frame). `false_goal_px`: goal-coloured pixels a "
+        "frame where the input has none; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"
+        + markdown_table(rows)
+        + "\nTargets (the candidate; `arm_l1_ratio` = candidate / default):\n\n"
+        + "\n".join(checks)
+        + "\n"
+    )
 
 
 def _box_section(box: dict[str, Any]) -> str:
