@@ -256,6 +256,28 @@ def split_groups(session: Session, items: Iterable[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
+def compare_inputs(session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> tuple[Any, ...]:
+    """Every stored value :func:`server.compare.compare` reads for these groups / ids, as one hashable
+    tuple: the succeeded runs' (id, group, env, input, n, m, ω, seed, name, final) and their
+    final-evaluation episodes' (run_id, index, length). Equal inputs give an equal table, so this is
+    the exact key of :mod:`server.compare_cache` (read in the same snapshot as the table)."""
+    q = select(Run.id, Run.group, Run.env, Run.input, Run.n, Run.m, Run.omega, Run.seed, Run.name, Run.final)
+    q = q.where(Run.status == RunStatus.succeeded)
+    if groups:
+        q = q.where(col(Run.group).in_(list(groups)))
+    if ids:
+        q = q.where(col(Run.id).in_(list(ids)))
+    runs = tuple(tuple(r) for r in session.exec(q.order_by(col(Run.id))))
+    run_ids = [int(r[0]) for r in runs]
+    episodes: tuple[Any, ...] = ()
+    if run_ids:
+        eq = select(Episode.run_id, Episode.index, Episode.length).where(
+            col(Episode.run_id).in_(run_ids), Episode.phase == "eval"
+        )
+        episodes = tuple(sorted(tuple(e) for e in session.exec(eq)))
+    return (tuple(groups), tuple(ids), runs, episodes)
+
+
 def claim_next_run(session: Session, *, executor: str) -> Run | None:
     """Atomically move the oldest queued run to ``running`` (inside a BEGIN IMMEDIATE session)."""
     run = session.exec(

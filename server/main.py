@@ -11,6 +11,7 @@ import importlib
 import importlib.util
 import logging
 import sys
+import threading
 import weakref
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -79,6 +80,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         )
         app.state.dispatcher.start()
     await anyio.to_thread.run_sync(_start_viewer, app, settings)
+    # The comparison's bootstrap imports scipy.stats on first use (about 1 s of CPU): done here, beside
+    # the first requests, rather than inside one of them while its clients wait.
+    threading.Thread(target=importlib.import_module, args=("scipy.stats",), name="warm-imports", daemon=True).start()
     try:
         yield
     finally:

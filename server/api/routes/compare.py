@@ -9,7 +9,8 @@ from fastapi.responses import PlainTextResponse, Response
 
 from server import crud
 from server.api.deps import INT64_MAX, FieldError, SessionDep
-from server.compare import CompareTable, compare, to_csv
+from server.compare import CompareTable, to_csv
+from server.compare_cache import CACHE
 
 router = APIRouter(prefix="/compare", tags=["compare"])
 
@@ -36,7 +37,7 @@ def read_compare(
     if any(not 1 <= i <= INT64_MAX for i in wanted):
         raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
     groups = crud.split_groups(session, group)
-    table = compare(session, groups=groups, ids=wanted)
+    table = CACHE.table(session, groups=groups, ids=wanted)  # compare(), memoised on its exact inputs
     if format == "csv":
         return PlainTextResponse(
             to_csv(table),

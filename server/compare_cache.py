@@ -1,0 +1,73 @@
+"""The comparison table, memoised on its exact inputs (issue 23's load: the read routes stay fast).
+
+:func:`server.compare.compare` bootstraps a 95% interval for every row of the table, thousands of
+resamples each: about three quarters of the CPU the dashboard spent under 50 polling clients. Its
+result is a pure function of what it reads (the bootstrap is seeded), and
+:func:`server.crud.compare_inputs` reads exactly those values — every succeeded run's grouping
+columns, name and final metrics, and their final-evaluation episode lengths — in a few milliseconds.
+So a table is computed once per distinct input and served again while nothing it depends on has
+changed; a finished, renamed, deleted or re-evaluated run changes the inputs and so the table.
+
+The key is the inputs themselves (not a digest), so a hit is never a wrong table. Concurrent
+requests for the same inputs wait for one computation instead of each running the bootstrap.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import Any
+
+from sqlmodel import Session
+
+from server import crud
+from server.compare import CompareTable, compare
+
+MAX_TABLES = 32  # distinct (groups, ids, inputs) kept, least recently used dropped first
+
+
+class CompareCache:
+    """An LRU of comparison tables keyed by their inputs (module doc); thread-safe."""
+
+    def __init__(self, size: int = MAX_TABLES) -> None:
+        self.size = size
+        self._tables: OrderedDict[tuple[Any, ...], CompareTable] = OrderedDict()
+        self._lock = threading.Lock()
+        self._computing: dict[tuple[Any, ...], threading.Lock] = {}
+        self.hits = self.misses = 0
+
+    def _get(self, key: tuple[Any, ...]) -> CompareTable | None:
+        with self._lock:
+            table = self._tables.get(key)
+            if table is not None:
+                self._tables.move_to_end(key)
+                self.hits += 1
+            return table
+
+    def table(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> CompareTable:
+        """``compare(session, groups=groups, ids=ids)``, computed only for inputs not seen before.
+
+        The inputs and the table are read in the session's one transaction (one WAL snapshot)."""
+        key = crud.compare_inputs(session, groups=groups, ids=ids)
+        table = self._get(key)
+        if table is not None:
+            return table
+        with self._lock:
+            gate = self._computing.setdefault(key, threading.Lock())
+        with gate:  # one computation per key; the others wait for it and read its result
+            table = self._get(key)
+            if table is not None:
+                return table
+            table = compare(session, groups=groups, ids=ids)
+            with self._lock:
+                self.misses += 1
+                self._tables[key] = table
+                while len(self._tables) > self.size:
+                    self._tables.popitem(last=False)
+                self._computing.pop(key, None)
+        return table
+
+
+# One for the process: the key is the inputs themselves, so servers over different files share it safely.
+CACHE = CompareCache()
