@@ -99,10 +99,10 @@ def _playback_fps(client: Any, session: Any) -> dict[str, float]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure and write results/viewer.{json,md}; return the figures."""
-    from server.settings import Settings
-    from server.viewer.app import start_viewer
     from benchmarks.viewer_demo import build_demo_db
     from benchmarks.viser_client import ViserWsClient
+    from server.settings import Settings
+    from server.viewer.app import start_viewer
 
     with tempfile.TemporaryDirectory(prefix="april-viewer-bench-") as tmp:
         pcfg = PerceptionConfig(n=8, m=6, epochs=1)  # the default network size; timing, not quality
@@ -115,7 +115,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         handle = start_viewer(settings)
         try:
             ep = demo.episodes[demo.perceived_run][0]
-            with ViserWsClient(handle.url, search=f"?run={demo.perceived_run}&episode={ep}") as client:
+            with ViserWsClient(
+                handle.url, headers=handle.headers, search=f"?run={demo.perceived_run}&episode={ep}"
+            ) as client:
                 (session,) = handle.app.wait_ready(1)
                 client.wait_for(lambda: any(g.label == "gx (m)" for g in client.gui.values()), what="sliders")
                 out = _slider_latency(client, session, moves=40 if quick else 200)

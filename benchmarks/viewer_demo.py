@@ -1,14 +1,24 @@
-"""A small real dashboard database for the viewer's benchmark and browser tests.
+"""A small real dashboard database for the viewer's benchmark and tests, and the dashboard over it.
 
 Two runs are written exactly as the server writes them (``server.jobs.sink.DBSink``): a
 ground-truth-input run without a decoder, and a perceived-input run with a trained
 ``perception.pt`` and a fitted ``gp.pt``; each gets episodes of the scripted oracle (with action
-noise, so they take a few steps) driven in the real simulator, frames stored for the first.
+noise, so they take a few steps) driven in the real simulator, frames stored for the first, and a
+``policy.pt`` written by the loop's own checkpoint code (``april.loop.save_checkpoint``): an A2C of the
+run's input size with its input normaliser fitted to the run's inputs, not trained (the viewer's
+figures do not depend on what the policy learned; its "ask the policy" panel needs one to act).
+
+:func:`serve_dashboard` runs the real dashboard app (API, web UI, viewer) on a free loopback port in
+a thread, so a benchmark or test can also look at the viewer's sessions.
 """
 
 from __future__ import annotations
 
 import logging
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,6 +76,69 @@ def oracle_record(
         perceived=None if perception is None else perception.encode(stack).tolist(),
         frames=stack if frames else None,
     )
+
+
+def write_policy(cfg: RunConfig, records: list[EpisodeRecord], run_dir: Path) -> Path:
+    """``run_dir/policy.pt`` as the training loops write it: an A2C with the run's input size, its
+    normaliser fitted to the policy inputs of ``records`` (s̄, or the recorded φ_enc), untrained."""
+    from april.a2c import A2C
+    from april.loop import save_checkpoint
+    from april.variants import input_dim
+
+    dim = input_dim(cfg)
+    inputs = np.concatenate(
+        [
+            np.asarray(r.states if cfg.input == RLInput.gt else r.perceived, dtype=np.float64)
+            if cfg.input != RLInput.gt_perceived
+            else np.concatenate([np.asarray(r.states), np.asarray(r.perceived)], axis=1)
+            for r in records
+        ]
+    )
+    if inputs.shape[1] != dim:
+        raise ValueError(f"demo policy: inputs have {inputs.shape[1]} dims, the run's policy takes {dim}")
+    agent = A2C(obs_dim=dim, cfg=cfg.a2c, seed=cfg.seed)
+    agent.net.set_normalizer(inputs)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    counts = {"sim_episodes": 0, "sim_steps": 0, "imagined_steps": 0, "renders": 0}
+    return save_checkpoint(run_dir, cfg, agent, np.random.default_rng(cfg.seed), 0, counts, 0.0)
+
+
+@contextmanager
+def serve_dashboard(demo: DemoDB, **settings: Any) -> Iterator[Any]:
+    """The dashboard app over ``demo`` (API, built web UI when ``web_dist`` is given, the viewer; no
+    dispatcher: the demo runs are rows, not jobs) served by uvicorn on a free loopback port in a
+    thread. Yields the FastAPI app with ``app.url`` set."""
+    import uvicorn
+
+    from benchmarks.process import free_port
+    from server.main import AprilServer, create_app
+    from server.settings import Settings
+
+    cfg = Settings(
+        **{
+            "database_url": demo.database_url,
+            "artifacts_dir": demo.artifacts_dir,
+            "port": free_port(),
+            "viser_port": 0,
+            "dispatcher": False,
+            **settings,
+        }
+    )
+    app = create_app(cfg)
+    server = AprilServer(uvicorn.Config(app, host="127.0.0.1", port=cfg.port, log_level="warning"))
+    thread = threading.Thread(target=server.run, name="dashboard", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not server.started:
+        if not thread.is_alive() or time.monotonic() > deadline:
+            raise RuntimeError("the dashboard did not start")
+        time.sleep(0.1)
+    app.url = f"http://127.0.0.1:{cfg.port}"  # type: ignore[attr-defined]
+    try:
+        yield app
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
 
 
 @dataclass
@@ -132,6 +205,7 @@ def build_demo_db(
     out: dict[int, list[int]] = {}
     for key, run_id in ids.items():
         sink = DBSink(engine, run_id, arts / str(run_id), background=False)
+        recs = []
         for i in range(episodes):
             rec = oracle_record(
                 env_cfg,
@@ -142,9 +216,11 @@ def build_demo_db(
                 oracle_scale=oracle_scale,
             )
             sink.episode(rec)
+            recs.append(rec)
         if key == "perceived":
             sink.artifact("perception.pt", p_path)
             sink.artifact("gp.pt", g_path)
+        sink.artifact("policy.pt", write_policy(cfgs[key], recs, arts / str(run_id)))
         sink.close()
         from server.db import read_session
 

@@ -4,7 +4,7 @@ The benchmark (and a few tests) drive the viewer through this client exactly as 
 does over the wire: it connects with the ``viser-v<version>`` subprotocol, reports a camera
 (which is when viser counts a client as connected), answers localStorage reads (so it can pose as
 a tab opened at ``?run=…&episode=…``), keeps the GUI components it is sent, and sends GUI updates
-(slider moves, button clicks). Incoming windows are decoded from viser's wire format: two
+(slider moves, button clicks) and transform-control drags (the message a gizmo drag sends). Incoming windows are decoded from viser's wire format: two
 little-endian u64 lengths, a zstd-compressed msgpack payload, then 8-byte-aligned binary buffers.
 """
 
@@ -65,11 +65,16 @@ def decode_window(raw: bytes) -> list[dict[str, Any]]:
 class ViserWsClient:
     """A connected viser client (see module doc). Use as a context manager."""
 
-    def __init__(self, url: str, *, search: str = "", timeout: float = 10.0) -> None:
+    def __init__(
+        self, url: str, *, search: str = "", timeout: float = 10.0, headers: dict[str, str] | None = None
+    ) -> None:
+        """``headers``: sent with the websocket's opening request (viser's own port asks for the
+        viewer's secret header: ``ViewerHandle.headers``)."""
         self.url = url.replace("http://", "ws://")
         self.search = search
         self.gui: dict[str, GuiComponent] = {}
         self.scene_updates: dict[str, int] = {}
+        self.transform_controls: dict[str, str] = {}  # gizmo name → its owner (the scope it belongs to)
         self.received = 0
         self._cond = threading.Condition()
         self._listeners: list[Callable[[dict[str, Any], float], None]] = []
@@ -79,6 +84,7 @@ class ViserWsClient:
             max_size=None,
             compression=None,
             open_timeout=timeout,
+            additional_headers=headers or None,
         )
         self._closed = False
         self._thread = threading.Thread(target=self._recv_loop, name="viser-wsclient", daemon=True)
@@ -125,6 +131,21 @@ class ViserWsClient:
         """Click a button (or one option of a button group)."""
         comp = self.find(label)
         self.send(vm.GuiUpdateMessage(comp.uuid, {"value": True if option is None else option}))
+
+    def drag(self, name: str, position: tuple[float, float, float]) -> float:
+        """Move the transform control ``name`` to ``position`` as a drag step in the page does (viser's
+        ``TransformControlsUpdateMessage``, echoing the gizmo's owner); returns when it was sent."""
+        if name not in self.transform_controls:
+            raise KeyError(f"wsclient: no transform control {name!r}; have {sorted(self.transform_controls)}")
+        msg = vm.TransformControlsUpdateMessage(
+            name=name,
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=tuple(float(v) for v in position),  # type: ignore[arg-type]
+            owner=self.transform_controls[name],
+        )
+        t = time.perf_counter()
+        self.send(msg)
+        return t
 
     # --- reading ------------------------------------------------------------------------------
     def find(self, label: str) -> GuiComponent:
@@ -178,6 +199,10 @@ class ViserWsClient:
                     comp.value = upd["value"]
                 comp.props.update({k: v for k, v in upd.items() if k != "value"})
                 comp.updated_at, comp.updates = now, comp.updates + 1
+        elif kind == "TransformControlsMessage":
+            self.transform_controls[msg.get("name", "")] = str(msg.get("owner", ""))
+        elif kind == "RemoveSceneNodeMessage":
+            self.transform_controls.pop(msg.get("name", ""), None)
         elif kind == "GuiRemoveMessage":
             self.gui.pop(msg.get("uuid", ""), None)
         elif kind == "SceneNodeUpdateMessage" or kind in ("SetPositionMessage", "SetOrientationMessage"):

@@ -1,7 +1,8 @@
 """The 3-D viewer behind the dashboard's own port: ``/viewer/`` proxies viser's page and websocket.
 
-viser has no authentication, so the viewer always binds loopback (``server.viewer.app.start_viewer``)
-and browsers reach it through the dashboard instead: same origin as the page that embeds it, the same
+viser has no authentication, so the viewer always binds loopback (``server.viewer.app.start_viewer``),
+answers only requests carrying its per-process secret header (which this proxy adds), and browsers
+reach it through the dashboard instead: same origin as the page that embeds it, the same
 token check (:class:`server.auth.TokenMiddleware` covers HTTP and websockets, and the cookie a
 ``?token=`` page load sets is sent with both), and one port to publish from a container or forward
 through an SSH tunnel. ``GET /api/viewer`` gives this proxied URL as ``url``.
@@ -35,6 +36,12 @@ def _port(app: object) -> int | None:
     return None if handle is None else int(handle.port)
 
 
+def _secret(app: object) -> dict[str, str]:
+    """The header viser's own port asks for (``server.viewer.app``: it refuses every other request)."""
+    handle = getattr(getattr(app, "state", None), "viewer", None)
+    return dict(getattr(handle, "headers", None) or {})
+
+
 @router.get("/viewer")
 async def viewer_root(request: Request) -> RedirectResponse:
     """``/viewer`` → ``/viewer/`` (the page's relative URLs need the slash), keeping the query."""
@@ -49,7 +56,7 @@ async def viewer_http(path: str, request: Request) -> Response:
     if port is None:
         why = getattr(request.app.state, "viewer_reason", "not started")
         raise HTTPException(503, detail=f"the 3-D viewer is not running: {why}")
-    headers = {"accept-encoding": request.headers.get("accept-encoding", "identity")}
+    headers = {"accept-encoding": request.headers.get("accept-encoding", "identity"), **_secret(request.app)}
     async with httpx.AsyncClient(timeout=30) as client:
         upstream = await client.send(
             client.build_request("GET", f"http://127.0.0.1:{port}/{path}", headers=headers), stream=True
@@ -72,6 +79,7 @@ async def viewer_socket(ws: WebSocket) -> None:
         upstream = await connect(
             f"ws://127.0.0.1:{port}/",
             subprotocols=protocols or None,  # type: ignore[arg-type]
+            additional_headers=_secret(ws.app),
             max_size=None,
             compression=None,
             open_timeout=10,

@@ -20,6 +20,7 @@ from server.api.routes import (
     sensitivity,
     sweeps,
 )
+from server.api.routes import viewer as viewer_routes
 from server.models import Message
 
 # Answers any route may give besides its own (the guard's, the token's, a missing run's, a conflict).
@@ -38,4 +39,5 @@ api_router = APIRouter(prefix="/api", responses=ERRORS)
 for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups, events, ingest):
     api_router.include_router(module.router)
 api_router.include_router(catalogue.router)  # GET /api/metrics/catalogue
+api_router.include_router(viewer_routes.router)  # POST /api/viewer/show (server/api/routes/viewer.py)
 api_router.include_router(sensitivity.router)  # GET /api/sweeps/{group}/sensitivity

@@ -11,10 +11,25 @@ Open (or embed in an iframe) ``<GET /api/viewer's url>/?run=<run id>&episode=<ep
 ``http://<dashboard>/viewer/?run=…`` through the dashboard's proxy (``server/viewer_proxy.py``), or
 ``http://127.0.0.1:<viewer port>/?run=…`` on the server's own machine:
 ``run`` is the run's id (``RunPublic.id``), ``episode`` optionally the episode's row id
-(``EpisodePublic.id``). Without ``episode`` the run's first test episode is shown; without
-``run``, the newest run. The viewer port is ``ViewerHandle.port`` (read back, since viser moves
-to the next port when its port is taken). The panel's run and episode pickers change the
-selection afterwards, for that tab only.
+(``EpisodePublic.id``). Without ``episode`` the run's first test episode with more than one step is
+shown (:func:`~server.viewer.source.default_episode`); without ``run``, the newest run. The viewer
+port is ``ViewerHandle.port`` (read back, since viser moves to the next port when its port is
+taken). The panel's run and episode pickers change the selection afterwards, for that tab only.
+
+## Switching episodes without reloading the tab
+
+``tab`` (optional, 8-64 letters, digits, ``-`` or ``_``) names the tab: the page that embeds the
+viewer makes one up and then asks ``POST /api/viewer/show {tab, run, episode}``
+(``server/api/routes/viewer.py``), which calls :meth:`ViewerApp.show`: the open tab's session
+switches to that episode in place (no reload: the scene, the decoder and the sliders stay). A
+``show`` for a tab that has not connected yet is kept and applied when it does.
+
+## viser's own port
+
+viser has no authentication. The viewer binds loopback only, and its HTTP and websocket answer only
+requests that carry the per-process secret header :data:`SECRET_HEADER` (403 otherwise), which the
+dashboard's authenticated proxy (``server/viewer_proxy.py``) adds; so a browser, a local process or a
+DNS-rebound page reaching the loopback port directly gets nothing (:func:`_guarded_viser`).
 
 How the query string reaches the server: viser's page does not send its URL, so on connect the
 server runs one line of JavaScript in the tab that copies ``location.search`` into the tab's
@@ -25,9 +40,13 @@ behind ``add_plotly``), which has no public wrapper in viser 1.1.1.
 
 from __future__ import annotations
 
+import hmac
+import http
 import logging
+import re
 import secrets
 import threading
+import time
 import urllib.parse
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +60,7 @@ from viser import _messages as vm
 from april.config import EnvConfig, RLInput
 from april.envs import make
 from server.viewer.frames import EpisodeRenderer
+from server.viewer.live import LIVE_PHASE, POLICY_ARTIFACT, LivePanel
 from server.viewer.playback import Playback, prepare_episode
 from server.viewer.scene import MujocoScene, build_scene
 from server.viewer.sliders import LatentSliders
@@ -51,6 +71,7 @@ from server.viewer.source import (
     EpisodeInfo,
     RunInfo,
     ViewerSource,
+    default_episode,
 )
 
 log = logging.getLogger(__name__)
@@ -58,6 +79,9 @@ log = logging.getLogger(__name__)
 QUERY_TIMEOUTS_S = (3.0, 6.0, 12.0)  # asking the tab for its URL: each wait longer than the last
 FRAME_CACHE = 32  # re-rendered episodes kept (64² × 51 frames ≈ 0.6 MB each)
 BLANK_GREY = 40
+SECRET_HEADER = "X-April-Viewer-Secret"
+TAB_RE = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
+PENDING_SHOWS = 256  # shows kept for tabs that have not connected yet (oldest dropped)
 
 
 def parse_query(search: str | None) -> tuple[int | None, int | None]:
@@ -73,6 +97,13 @@ def parse_query(search: str | None) -> tuple[int | None, int | None]:
     return num("run"), num("episode")
 
 
+def parse_tab(search: str | None) -> str | None:
+    """``?tab=…`` when it is a well-formed tab name (module doc), else None."""
+    q = urllib.parse.parse_qs((search or "").lstrip("?"))
+    tab = (q.get("tab") or [""])[0]
+    return tab if TAB_RE.match(tab) else None
+
+
 class _Models:
     """Per-process caches: one MuJoCo model per env config, decoders, GPs and renderers per run."""
 
@@ -84,6 +115,7 @@ class _Models:
         self._decoders: dict[int, tuple[Any, str]] = {}
         self._gps: dict[int, Any] = {}
         self._frames: dict[int, np.ndarray] = {}  # episode id → re-rendered frames (a few, newest kept)
+        self._policies: dict[tuple[int, float], Any] = {}  # (run id, policy.pt mtime) → A2C
 
     def env(self, cfg: EnvConfig) -> tuple[mujoco.MjModel, np.ndarray]:
         """The compiled model of this env and its reset qpos."""
@@ -160,6 +192,28 @@ class _Models:
             self._gps[run.id] = gp
         return gp
 
+    def policy(self, run: RunInfo) -> tuple[Any, str]:
+        """(the run's trained A2C learner from ``policy.pt``, or None, why there is none)."""
+        path = self.source.artifact(run.id, POLICY_ARTIFACT)
+        if path is None:
+            return None, (
+                f"run #{run.id} has no `{POLICY_ARTIFACT}` yet (status `{run.status}`): its policy is "
+                "checkpointed as it trains and at its end; try again then."
+            )
+        key = (run.id, path.stat().st_mtime)
+        with self._lock:
+            if key in self._policies:
+                return self._policies[key], ""
+        import torch
+
+        from april.loop import load_policy
+
+        torch.set_num_threads(1)  # as for the decoder: a 6-d MLP, one thread beside the runs
+        agent = load_policy(path)
+        with self._lock:
+            self._policies[key] = agent
+        return agent, ""
+
     def close(self) -> None:
         for r in self._renderers.values():
             r.close()
@@ -180,6 +234,9 @@ class Session:
         self.playback: Playback | None = None
         self.sliders: LatentSliders | None = None
         self.url_note: Any = None  # shown only when the tab never reported its URL
+        self.tab: str | None = None  # the tab's name (``?tab=``), for ViewerApp.show
+        self.live: LivePanel | None = None
+        self.switch_ms: list[float] = []  # show(): request → the new episode's first frame queued
         self._folders: list[Any] = []
         self._lock = threading.RLock()
         self._runs: dict[str, int] = {}
@@ -248,9 +305,37 @@ class Session:
             else:
                 self.episode_pick.options = ["(no episodes)"]
             ids = [e.id for e in self.episodes]
-            target = episode_id if episode_id in ids else (ids[0] if ids else None)
+            first = default_episode(self.episodes)
+            target = episode_id if episode_id in ids else (first.id if first is not None else None)
             if target is not None:
                 self.select_episode(target)
+
+    def refresh_episodes(self) -> None:
+        """Re-read the run's episode list into the picker (a new one recorded or reported)."""
+        if self.run is None:
+            return
+        self.episodes = self.app.source.episodes(self.run.id)
+        self._eps = {f"{e.label} (id {e.id})": e.id for e in self.episodes}
+        if self.episodes:
+            self.episode_pick.options = list(self._eps)
+
+    def show(self, run_id: int, episode_id: int | None) -> None:
+        """Switch this open tab to ``run_id`` / ``episode_id`` in place (module doc): the scene,
+        decoder and sliders are kept when the run is the one shown."""
+        t0 = time.perf_counter()
+        with self._lock:
+            if self.run is not None and self.run.id == run_id and self.scene is not None:
+                if episode_id is None:
+                    first = default_episode(self.episodes)
+                    episode_id = None if first is None else first.id
+                if episode_id is not None and episode_id not in self._eps.values():
+                    self.refresh_episodes()  # reported since the list was read
+                if episode_id is not None:
+                    self.select_episode(episode_id)
+            else:
+                self.select(run_id, episode_id)
+        self.client.flush()
+        self.switch_ms.append((time.perf_counter() - t0) * 1000.0)
 
     def _build(self, run: RunInfo) -> None:
         """(Re)build scene, playback and sliders for ``run`` (only when the run changes)."""
@@ -285,6 +370,43 @@ class Session:
                 reason=why,
                 flush=self.client.flush,
             )
+        folder = self.gui.add_folder("Ask the policy a question")
+        self._folders.append(folder)
+        with folder:
+            self.live = LivePanel(
+                self.gui,
+                self.api,
+                self.scene,
+                run.config,
+                blank=blank,
+                load=lambda: self._live_models(run),
+                record=lambda rec: self._record_live(run, rec),
+                next_index=lambda: self._next_live_index(run),
+                atomic=self.client.atomic,
+                flush=self.client.flush,
+                on_start=lambda: self.playback.pause() if self.playback is not None else None,
+            )
+
+    def _live_models(self, run: RunInfo) -> tuple[Any, Any, str]:
+        """(policy, perception network or None, why not) for the live panel."""
+        agent, why = self.app.models.policy(run)
+        if agent is None:
+            return None, None, why
+        if run.config.input == RLInput.gt:
+            return agent, None, ""
+        decoder, why = self.app.models.decoder(run)
+        if decoder is None:
+            return None, None, why
+        return agent, decoder, ""
+
+    def _next_live_index(self, run: RunInfo) -> int:
+        live = [e.index for e in self.app.source.episodes(run.id) if e.phase == LIVE_PHASE]
+        return max(live, default=-1) + 1
+
+    def _record_live(self, run: RunInfo, record: Any) -> int:
+        ep_id = self.app.source.record_episode(run.id, record)
+        self.refresh_episodes()
+        return ep_id
 
     def _current_frame(self) -> np.ndarray | None:
         pb = self.playback
@@ -296,6 +418,8 @@ class Session:
         with self._lock:
             if self.run is None or self.scene is None or self.playback is None:
                 return
+            if self.live is not None and self.live.running:
+                self.live.stop()  # playback and the live policy drive the same scene
             record = self.app.source.episode(episode_id)
             cfg = self.run.config
             render = None
@@ -324,6 +448,9 @@ class Session:
                 self.episode_pick.value = label
 
     def _teardown(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
         if self.playback is not None:
             self.playback.close()
         for f in self._folders:
@@ -334,6 +461,8 @@ class Session:
         self.scene = self.playback = self.sliders = None
 
     def close(self) -> None:
+        if self.live is not None:
+            self.live.close()
         if self.playback is not None:
             self.playback.close()
 
@@ -341,11 +470,19 @@ class Session:
 class ViewerApp:
     """The viser server and its sessions (module doc)."""
 
-    def __init__(self, source: ViewerSource, *, host: str = "127.0.0.1", port: int = 8080) -> None:
+    def __init__(
+        self, source: ViewerSource, *, host: str = "127.0.0.1", port: int = 8080, protect: bool = True
+    ) -> None:
+        """``protect``: viser's port answers only requests with the secret header (module doc); off
+        only for a viewer opened directly in a browser from a script on one's own machine."""
         self.source = source
         self.models = _Models(source)
-        self.server = viser.ViserServer(host=host, port=port, label="APRiL viewer", verbose=False)
+        self.secret = secrets.token_urlsafe(32) if protect else None
+        self.server = _guarded_viser(self.secret, host=host, port=port, label="APRiL viewer", verbose=False)
         self.host = host
+        self._tabs: dict[str, Session] = {}
+        self._pending: dict[str, tuple[int, int | None]] = {}
+        self._tabs_lock = threading.Lock()
         self.server.scene.set_up_direction("+z")
         # front-left of the table, above it: arm, goal, obstacle and the camera frustum all in view
         self.server.initial_camera.position = (2.35, 1.75, 1.35)
@@ -363,6 +500,24 @@ class ViewerApp:
     def url(self) -> str:
         return f"http://{self.host}:{self.port}"
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """What a client must send to reach viser's own port (the proxy, the benchmark's client)."""
+        return {} if self.secret is None else {SECRET_HEADER: self.secret}
+
+    def show(self, tab: str, run_id: int, episode_id: int | None) -> bool:
+        """Switch the open tab ``tab`` to the run's episode in place; True when shown now, False
+        when the tab has not connected yet (kept: it opens there when it does)."""
+        with self._tabs_lock:
+            session = self._tabs.get(tab)
+            if session is None or session.client.client_id not in self.sessions:
+                self._pending[tab] = (run_id, episode_id)
+                while len(self._pending) > PENDING_SHOWS:
+                    self._pending.pop(next(iter(self._pending)))
+                return False
+        session.show(run_id, episode_id)
+        return True
+
     def _connect(self, client: viser.ClientHandle) -> None:
         session = Session(self, client)
         self.sessions[client.client_id] = session
@@ -373,6 +528,14 @@ class ViewerApp:
                 "run, which may not be the page's. Pick the run in the Run panel, or reload the tab."
             )
         run_id, episode_id = parse_query(search or "")
+        tab = parse_tab(search)
+        if tab is not None:
+            with self._tabs_lock:
+                session.tab = tab
+                self._tabs[tab] = session
+                pending = self._pending.pop(tab, None)
+            if pending is not None:  # the page asked for an episode before the tab connected
+                run_id, episode_id = pending
         try:
             session.select(run_id, episode_id)
         except Exception:
@@ -386,6 +549,9 @@ class ViewerApp:
     def _disconnect(self, client: viser.ClientHandle) -> None:
         session = self.sessions.pop(client.client_id, None)
         if session is not None:
+            with self._tabs_lock:
+                if session.tab is not None and self._tabs.get(session.tab) is session:
+                    del self._tabs[session.tab]
             session.close()
 
     def wait_ready(self, count: int = 1, timeout: float = 30.0) -> list[Session]:
@@ -424,6 +590,62 @@ def read_search(client: viser.ClientHandle, timeouts: tuple[float, ...] = QUERY_
     return None
 
 
+_guard_lock = threading.Lock()
+
+
+class _Forward:
+    """A stand-in for a module: ``overrides`` first, every other attribute from ``target``."""
+
+    def __init__(self, target: Any, **overrides: Any) -> None:
+        self._target, self._overrides = target, overrides
+
+    def __getattr__(self, name: str) -> Any:
+        if name in self._overrides:
+            return self._overrides[name]
+        return getattr(self._target, name)
+
+
+def _guarded_viser(secret: str | None, **kwargs: Any) -> viser.ViserServer:
+    """A :class:`viser.ViserServer` whose HTTP and websocket refuse (403) every request without
+    ``SECRET_HEADER: secret`` (module doc).
+
+    viser 1.1.1 has no hook for this: its server thread calls ``websockets.asyncio.server.serve`` with
+    its own ``process_request`` while the constructor waits for the port to be bound. For that
+    window (under a lock) the ``websockets`` name of viser's infra module points to a stand-in whose
+    ``serve`` wraps that ``process_request`` in the check; the real module is put back before the
+    constructor returns, and nothing else in the process sees the stand-in.
+    """
+    if secret is None:
+        return viser.ViserServer(**kwargs)
+    import websockets as ws_module
+    import websockets.asyncio.server as ws_server
+    from viser.infra import _infra
+
+    want = secret.encode()
+
+    def serve(handler: Any, host: Any, port: Any, *, process_request: Any = None, **kw: Any) -> Any:
+        def check(connection: Any, request: Any) -> Any:
+            got = (request.headers.get(SECRET_HEADER) or "").encode()
+            if not hmac.compare_digest(got, want):
+                return connection.respond(
+                    http.HTTPStatus.FORBIDDEN,
+                    "The APRiL viewer is reached through the dashboard: open /viewer/ on its port.\n",
+                )
+            return None if process_request is None else process_request(connection, request)
+
+        return ws_server.serve(handler, host, port, process_request=check, **kw)
+
+    stand_in = _Forward(
+        ws_module, asyncio=_Forward(ws_module.asyncio, server=_Forward(ws_server, serve=serve))
+    )
+    with _guard_lock:
+        _infra.websockets = stand_in  # type: ignore[attr-defined]
+        try:
+            return viser.ViserServer(**kwargs)
+        finally:
+            _infra.websockets = ws_module  # type: ignore[attr-defined]
+
+
 class _Settings(Protocol):
     viser_port: int
     database_url: str
@@ -444,13 +666,19 @@ class ViewerHandle:
     def url(self) -> str:
         return self.app.url
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """The secret header viser's port asks for (``ViewerApp.headers``)."""
+        return self.app.headers
+
     def stop(self) -> None:
         self.app.stop()
 
 
 def start_viewer(settings: _Settings, source: ViewerSource | None = None) -> ViewerHandle:
     """Start the viewer on ``settings.viser_port`` (or the next free one) reading the dashboard's
-    database. The viewer has no token check, so it binds loopback whatever ``settings.host`` is."""
+    database. viser has no token check, so it binds loopback whatever ``settings.host`` is and answers
+    only the dashboard's proxy (the secret header, module doc)."""
     host = getattr(settings, "host", "127.0.0.1")
     if host not in ("127.0.0.1", "localhost", "::1"):
         log.warning("viewer: binding 127.0.0.1, not %s: viser has no token check", host)

@@ -33,13 +33,14 @@ from PIL import Image
 
 from april.envs.render import split_views, tile_views
 from april.metrics import EpisodeRecord
-from server.viewer.scene import ROOT, MujocoScene, kinematics
+from server.viewer.fmt import cm, num, signed
+from server.viewer.scene import LEGEND, ROOT, MujocoScene, kinematics
 
 log = logging.getLogger(__name__)
 
 UPSCALE = 4  # observation images are tiny (64²); shown nearest-neighbour upscaled
 TRAIL_RGB = (250, 200, 40)
-IMAGINED_RGB = (120, 90, 255)
+IMAGINED_RGB = (160, 60, 220)  # 🟣
 GOAL_LINE_RGB = (230, 30, 30)
 DEFAULT_FPS = 10
 MAX_FPS = 60
@@ -153,6 +154,14 @@ def prepare_episode(
     return view
 
 
+def perceived_error_text(semantic: np.ndarray, gripper: np.ndarray, goal: np.ndarray) -> str:
+    """ "perceived vs true: gripper 1.2 cm, goal 3.4 cm" for the semantic dims there are (m ≥ 3, ≥ 6)."""
+    parts = [f"gripper {cm(float(np.linalg.norm(np.asarray(semantic[:3]) - gripper)))}"]
+    if len(semantic) >= 6:
+        parts.append(f"goal {cm(float(np.linalg.norm(np.asarray(semantic[3:6]) - goal)))}")
+    return "perceived vs true: " + ", ".join(parts)
+
+
 def upscale(image: np.ndarray, k: int = UPSCALE) -> np.ndarray:
     """Nearest-neighbour upscaling, so a 64² observation stays crisp at 256²; an observation of
     several camera views is shown with its views side by side."""
@@ -217,6 +226,7 @@ class Playback:
         self._lock = threading.RLock()
         self.frames_shown = 0
         self.info = gui.add_markdown("_no episode selected_")
+        self.legend = gui.add_markdown(LEGEND + " · 🟣 GP-imagined gripper (±2σ)")
         self.timestep = gui.add_slider("timestep", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.buttons = gui.add_button_group("controls", ("◀ step", "play / pause", "step ▶"))
         self.fps = gui.add_slider("fps", min=1, max=MAX_FPS, step=1, initial_value=DEFAULT_FPS)
@@ -253,7 +263,9 @@ class Playback:
             self.view = view
             r = view.record
             mark = "success" if r.success else "failure"
-            self.info.content = f"**{r.phase} #{r.index}** · {r.length} steps · {mark}"
+            self.info.content = (
+                f"**{r.phase} #{r.index}** · {r.length} step{'' if r.length == 1 else 's'} · {mark}"
+            )
             for h in self.imagined:
                 h.remove()
             self.imagined = []
@@ -339,17 +351,19 @@ class Playback:
     @staticmethod
     def _step_text(view: EpisodeView, t: int) -> str:
         dist = float(np.linalg.norm(view.gripper[t] - view.goal))
-        lines = [f"t = {t} / {view.steps} · distance to goal {dist:.3f} m"]
+        lines = [f"t = {t} / {view.steps} · distance to goal {cm(dist)}"]
         if t < view.steps:
-            a = ", ".join(f"{v:+.2f}" for v in view.actions[t])
-            lines.append(f"action a_t = ({a}) · reward r_t = {view.rewards[t]:g}")
+            a = ", ".join(signed(v, 2) for v in view.actions[t])
+            lines.append(f"action a_t = ({a}) · reward r_t = {num(view.rewards[t], 0)}")
         else:
             lines.append("final state (no action)")
+        if view.perceived is not None and view.m >= 3:
+            lines.append(
+                perceived_error_text(view.perceived[t][: min(6, view.m)], view.gripper[t], view.goal)
+            )
         if view.imagined is not None and view.imagined_std is not None:
             err = float(np.linalg.norm(view.imagined[t] - view.gripper[t]))
-            lines.append(
-                f"GP imagined vs real: {err * 100:.1f} cm apart, 2σ ≤ {2 * view.imagined_std[t].max() * 100:.1f} cm"
-            )
+            lines.append(f"GP imagined vs real: {cm(err)} apart, 2σ ≤ {cm(2 * view.imagined_std[t].max())}")
         return "  \n".join(lines)
 
     # --- controls ----------------------------------------------------------------------------

@@ -37,11 +37,20 @@ log = logging.getLogger(__name__)
 VISIBLE_GROUPS = (0, 1, 2)  # mjvOption.geomgroup's defaults: groups 0-2 are drawn
 DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)  # MuJoCo's default geom rgba
 PLANE_THICKNESS = 0.002
-GOAL_RGB = (230, 30, 30)
-GRIPPER_RGB = (250, 200, 40)
-PERCEIVED_GRIPPER_RGB = (255, 140, 0)
-PERCEIVED_GOAL_RGB = (255, 60, 200)
-MARKER_RADIUS = 0.02  # the env's goal site radius
+# The markers' colours match the legend's emoji (LEGEND), so the legend needs no picture.
+GOAL_RGB = (230, 30, 30)  # 🔴
+GRIPPER_RGB = (250, 200, 40)  # 🟡
+PERCEIVED_GRIPPER_RGB = (255, 130, 0)  # 🟠
+PERCEIVED_GOAL_RGB = (40, 110, 255)  # 🔵
+MARKER_RADIUS = 0.02  # the env's goal site radius: the true goal as the camera sees it
+GRIPPER_RADIUS = 0.016
+PERCEIVED_RADIUS = 0.026  # drawn larger and translucent, so the true marker shows inside it
+PERCEIVED_OPACITY = 0.5
+ERROR_LINE_RGB = (90, 90, 90)
+LEGEND = (
+    "🔴 true goal · 🟡 true gripper · 🟠 perceived gripper · 🔵 perceived goal (translucent, where "
+    "φ_enc(o_t) puts them; a grey line joins each to its true one)"
+)
 ROOT = "/world"
 
 
@@ -193,6 +202,7 @@ class MujocoScene:
     cameras: list[Any] = field(default_factory=list)  # one frustum per view (CameraConfig.views)
     root: Any = None  # the "/world" frame: removing it removes the whole scene
     obstacle_body: str | None = None
+    error_lines: Any = None  # grey segments true → perceived (gripper, goal)
 
     def set_poses(self, xpos: np.ndarray, xquat: np.ndarray, only: set[str] | None = None) -> None:
         """Assign every body frame (or those named in ``only``) its world pose (``data.xpos``/``data.xquat``
@@ -217,7 +227,8 @@ class MujocoScene:
         self.set_perceived(perceived)
 
     def set_perceived(self, semantic: np.ndarray | None) -> None:
-        """Move the translucent "perceived" markers to the first m (≤ 6) latent dims, in metres."""
+        """Move the translucent "perceived" markers to the first m (≤ 6) latent dims, in metres, and
+        join each to its true marker with a grey line."""
         m = 0 if semantic is None else len(semantic)
         self.perceived_gripper.visible = m >= 3
         self.perceived_goal.visible = m >= 6
@@ -225,6 +236,15 @@ class MujocoScene:
             self.perceived_gripper.position = np.asarray(semantic[:3], dtype=np.float64)
         if m >= 6:
             self.perceived_goal.position = np.asarray(semantic[3:6], dtype=np.float64)
+        if self.error_lines is not None:
+            pairs = []
+            if m >= 3:
+                pairs.append([self.gripper.position, semantic[:3]])
+            if m >= 6:
+                pairs.append([self.goal.position, semantic[3:6]])
+            self.error_lines.visible = bool(pairs)
+            if pairs:
+                self.error_lines.points = np.asarray(pairs, dtype=np.float32)
 
     @property
     def camera(self) -> Any:
@@ -265,19 +285,26 @@ def build_scene(
     if "obstacle0" in scene.bodies:
         scene.obstacle_body = "obstacle0"
     scene.goal = api.add_icosphere(f"{ROOT}/markers/goal", radius=MARKER_RADIUS, color=GOAL_RGB)
-    scene.gripper = api.add_icosphere(f"{ROOT}/markers/gripper", radius=0.012, color=GRIPPER_RGB, opacity=0.9)
+    scene.gripper = api.add_icosphere(f"{ROOT}/markers/gripper", radius=GRIPPER_RADIUS, color=GRIPPER_RGB)
     scene.perceived_gripper = api.add_icosphere(
         f"{ROOT}/markers/perceived_gripper",
-        radius=MARKER_RADIUS,
+        radius=PERCEIVED_RADIUS,
         color=PERCEIVED_GRIPPER_RGB,
-        opacity=0.45,
+        opacity=PERCEIVED_OPACITY,
         visible=False,
     )
     scene.perceived_goal = api.add_icosphere(
         f"{ROOT}/markers/perceived_goal",
-        radius=MARKER_RADIUS,
+        radius=PERCEIVED_RADIUS,
         color=PERCEIVED_GOAL_RGB,
-        opacity=0.45,
+        opacity=PERCEIVED_OPACITY,
+        visible=False,
+    )
+    scene.error_lines = api.add_line_segments(
+        f"{ROOT}/markers/perceived_error",
+        np.zeros((1, 2, 3), np.float32),
+        ERROR_LINE_RGB,
+        thickness=0.003,
         visible=False,
     )
     views = [None] * camera.views if image is None else split_views(image)

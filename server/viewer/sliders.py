@@ -14,6 +14,7 @@ values, and at most one decode per client runs at a time, so latency stays one d
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -28,8 +29,21 @@ from server.viewer.scene import MujocoScene
 
 log = logging.getLogger(__name__)
 
-SLIDER_STEPS = 200  # resolution of each slider over its range
+SLIDER_STEPS = 200  # about this many steps over each slider's range (the step is rounded: nice_step)
+SEMANTIC_STEP = 0.001  # metres: a semantic slider moves by 1 mm
 AUX_STD = 3.0
+
+
+def nice_step(span: float, steps: int = SLIDER_STEPS) -> float:
+    """A power of ten near ``span / steps`` (0.01, 0.001, …), so the values a slider shows are short."""
+    raw = max(float(span) / steps, 1e-6)
+    return float(10.0 ** math.floor(math.log10(raw)))
+
+
+def snap(value: float, step: float) -> float:
+    """``value`` on the slider's grid of ``step``, written with the step's decimals (no 0.41506020…)."""
+    decimals = max(0, -math.floor(math.log10(step)))
+    return round(round(float(value) / step) * step, decimals) + 0.0
 
 
 class Decoder(Protocol):
@@ -47,7 +61,7 @@ class Decoder(Protocol):
 
 
 def slider_ranges(decoder: Decoder) -> list[tuple[str, float, float]]:
-    """(label, min, max) of each latent dim (module doc)."""
+    """(label, min, max) of each latent dim (module doc), unrounded (see :func:`slider_grid`)."""
     out = []
     for i in range(decoder.n):
         if i < decoder.m:
@@ -61,6 +75,17 @@ def slider_ranges(decoder: Decoder) -> list[tuple[str, float, float]]:
         if hi <= lo:
             hi = lo + 1e-3
         out.append((name, lo, hi))
+    return out
+
+
+def slider_grid(decoder: Decoder) -> list[tuple[str, float, float, float]]:
+    """(label, min, max, step) of each slider: 1 mm steps on the semantic dims, a power of ten on the
+    others, the ends moved outwards onto the grid."""
+    out = []
+    for i, (name, lo, hi) in enumerate(slider_ranges(decoder)):
+        step = SEMANTIC_STEP if i < decoder.m else nice_step(hi - lo)
+        lo_s, hi_s = snap(math.floor(lo / step) * step, step), snap(math.ceil(hi / step) * step, step)
+        out.append((name, lo_s, hi_s if hi_s > lo_s else snap(lo_s + step, step), step))
     return out
 
 
@@ -104,11 +129,10 @@ class LatentSliders:
         self.image = gui.add_image(upscale(blank), label="decoded φ_dec(z)", format="png")
         self.encode_button = gui.add_button("Encode this frame")
         self.reset_button = gui.add_button("Reset")
-        start = np.array([(lo + hi) / 2 for _, lo, hi in slider_ranges(decoder)])
-        for i, (name, lo, hi) in enumerate(slider_ranges(decoder)):
-            s = gui.add_slider(
-                name, min=lo, max=hi, step=(hi - lo) / SLIDER_STEPS, initial_value=float(start[i])
-            )
+        grid = slider_grid(decoder)
+        start = np.array([snap((lo + hi) / 2, step) for _, lo, hi, step in grid])
+        for i, (name, lo, hi, step) in enumerate(grid):
+            s = gui.add_slider(name, min=lo, max=hi, step=step, initial_value=float(start[i]))
             s.on_update(self._on_slider)
             self.sliders.append(s)
         self.encode_button.on_click(lambda _: self.encode_current())
@@ -128,7 +152,7 @@ class LatentSliders:
         self._suspend = True
         try:
             for s, v in zip(self.sliders, np.asarray(z, dtype=np.float64), strict=True):
-                s.value = float(np.clip(v, s.min, s.max))
+                s.value = snap(float(np.clip(v, s.min, s.max)), float(s.step))
         finally:
             self._suspend = False
         self.refresh()

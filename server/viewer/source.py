@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 
 PERCEPTION_ARTIFACT = "perception.pt"
 GP_ARTIFACT = "gp.pt"
-VIEWABLE_PHASES = ("eval", "test", "sim", "explore", "imagined")  # the order the picker lists them
+VIEWABLE_PHASES = ("eval", "test", "live", "sim", "explore", "imagined")  # the order the picker lists them
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,18 @@ class ViewerSource(Protocol):
     def episode(self, episode_id: int) -> EpisodeRecord: ...
 
     def artifact(self, run_id: int, name: str) -> Path | None: ...
+
+    def record_episode(self, run_id: int, record: EpisodeRecord) -> int:
+        """Store ``record`` as one of the run's episodes (the viewer's live episodes); its id."""
+        ...
+
+
+def default_episode(eps: list[EpisodeInfo]) -> EpisodeInfo | None:
+    """The episode to open when none is asked for: the first (in :func:`sort_episodes` order) with
+    more than one step, else the longest; a 1-step episode shows nothing moving."""
+    if not eps:
+        return None
+    return next((e for e in eps if e.length > 1), max(eps, key=lambda e: e.length))
 
 
 def sort_episodes(eps: list[EpisodeInfo]) -> list[EpisodeInfo]:
@@ -165,6 +177,29 @@ class DatabaseSource:
             path = None if art is None else self._resolve(art.path)
         return path if path is not None and path.exists() else None
 
+    def record_episode(self, run_id: int, record: EpisodeRecord) -> int:
+        """Written by the server's own sink (:class:`server.jobs.sink.DBSink`): the row, its frames'
+        ``.npz`` in the run folder and the ``episode`` event the Run page refreshes on."""
+        from server import crud
+        from server.db import read_session
+        from server.jobs.sink import DBSink
+
+        if self.artifacts_dir is None:
+            raise RuntimeError("viewer: no artifacts folder to store the episode's frames in")
+        sink = DBSink(self.engine, run_id, self.artifacts_dir / str(run_id), background=False)
+        try:
+            sink.episode(record)
+        finally:
+            sink.close()
+        with read_session(self.engine) as s:
+            rows = crud.list_episodes(s, run_id=run_id, phase=record.phase, limit=10_000)
+            ids = [int(r.id) for r in rows if int(r.index) == record.index]
+        if not ids:
+            raise RuntimeError(
+                f"viewer: the {record.phase} episode #{record.index} of run {run_id} was not stored"
+            )
+        return max(ids)
+
     def _resolve(self, path: str) -> Path:
         p = Path(path)
         if not p.is_absolute() and self.artifacts_dir is not None:
@@ -207,6 +242,9 @@ class MemorySource:
         if episode_id not in self._episodes:
             raise KeyError(f"viewer: no episode with id {episode_id}; pick one from the run's list")
         return self._episodes[episode_id][1]
+
+    def record_episode(self, run_id: int, record: EpisodeRecord) -> int:
+        return self.add_episode(run_id, record)
 
     def artifact(self, run_id: int, name: str) -> Path | None:
         p = self._artifacts.get((run_id, name))

@@ -8,10 +8,10 @@ import socket
 import numpy as np
 import pytest
 
+from benchmarks.viser_client import ViserWsClient
 from server.settings import Settings
 from server.viewer.app import parse_query, start_viewer
 from server.viewer.source import DatabaseSource
-from benchmarks.viser_client import ViserWsClient
 
 
 @pytest.fixture
@@ -60,8 +60,8 @@ def test_start_viewer_reads_back_the_port_it_got(demo) -> None:
 def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
     gt_ep = demo.episodes[demo.gt_run][1]
     with (
-        ViserWsClient(viewer.url, search=f"?run={demo.gt_run}&episode={gt_ep}") as a,
-        ViserWsClient(viewer.url, search=f"?run={demo.perceived_run}") as b,
+        ViserWsClient(viewer.url, headers=viewer.headers, search=f"?run={demo.gt_run}&episode={gt_ep}") as a,
+        ViserWsClient(viewer.url, headers=viewer.headers, search=f"?run={demo.perceived_run}") as b,
     ):
         sessions = viewer.app.wait_ready(2)
         by_run = {s.run.id: s for s in sessions}
@@ -90,6 +90,8 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
                 sb.decoder.encode(sb.playback.view.frames[:1])[0],
                 *np.array([(s.min, s.max) for s in sb.sliders.sliders]).T,
             ),
+            rtol=0,
+            atol=max(float(s.step) for s in sb.sliders.sliders) / 2 + 1e-9,  # snapped to the slider's step
         )
         lo, hi, now = float(x.props["min"]), float(x.props["max"]), float(sb.sliders.sliders[0].value)
         far = hi if hi - now > now - lo else lo
@@ -143,7 +145,7 @@ def test_a_viewer_over_records_held_in_memory() -> None:
     assert src.episodes(old) == [] and [e.id for e in src.episodes(new)] == [ep]
     app = ViewerApp(src, port=0)
     try:
-        with ViserWsClient(app.url) as c:  # no query: the newest run, its first episode
+        with ViserWsClient(app.url, headers=app.headers) as c:  # no query: the newest run, its first episode
             (s,) = app.wait_ready(1)
             assert s.run.id == new and s.playback.view.record is rec
             c.wait_for(lambda: any(g.label == "timestep" for g in c.gui.values()), what="the panel")

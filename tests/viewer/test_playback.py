@@ -76,7 +76,8 @@ def test_step_t_sets_the_poses_recorded_at_step_t(viser_server, obstacle_episode
             np.testing.assert_array_equal(scene.camera.image, record.frames[t])
             assert int(pb.timestep.value) == t
             if t < record.length:
-                assert f"reward r_t = {record.rewards[t]:g}" in pb.step_info.content
+                assert f"reward r_t = {-1 if record.rewards[t] < -0.5 else 0}" in pb.step_info.content
+                assert "-0 " not in pb.step_info.content + " " and "-0," not in pb.step_info.content
         # static bodies are posed once per episode, the arm's every step
         assert "table0" not in pb._moving and "obstacle0" not in pb._moving
         assert "robot0:shoulder_pan_link" in pb._moving

@@ -49,9 +49,10 @@ def test_a_semantic_slider_changes_the_image_and_the_same_latent_gives_the_same_
     )
     z = sl.encode_current()
     first = sl.decoded().copy()
-    np.testing.assert_array_equal(
-        first, upscale(model.decode(np.clip(z, [s.min for s in sl.sliders], [s.max for s in sl.sliders])))
-    )
+    clipped = np.clip(z, [s.min for s in sl.sliders], [s.max for s in sl.sliders])
+    steps = np.array([float(s.step) for s in sl.sliders])
+    assert np.all(np.abs(sl.latent() - clipped) <= steps / 2 + 1e-9)  # φ_enc, snapped to each slider's step
+    np.testing.assert_array_equal(first, upscale(model.decode(sl.latent()[None])[0]))
     np.testing.assert_allclose(scene.perceived_gripper.position, sl.latent()[:3])
     np.testing.assert_allclose(scene.perceived_goal.position, sl.latent()[3:6])
 

@@ -2,7 +2,8 @@
  * Run page: one run's config, status, error and log tail; live charts of every metric it reports
  * (smoothing; x by step or wall time); final figures; the reconstructions grid; the episode list.
  * Live through /api/runs/{id}/events. The 3-D viewer (viser, `GET /api/viewer`) is embedded in
- * #viewer at this run; an episode row's "view" button opens it at that episode (docs/viewer.md).
+ * #viewer at this run; an episode row's "view" button switches the open viewer to that episode in
+ * place (POST /api/viewer/show for the iframe's named tab, no reload; docs/viewer.md).
  */
 
 import { type ApiError, del, get, post, withQuery } from "../api";
@@ -15,6 +16,7 @@ import { duration, mergeEvent } from "../runs_model";
 import { confirmDialog, errorBox, progressBar, runErrorBox, statusBadge } from "../shared";
 import { subscribe } from "../sse";
 import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run, type ViewerInfo } from "../types";
+import { newViewerTab, showInViewer, viewerSrc } from "../viewer_api";
 
 const IMAGE = /\.(png|jpe?g|gif|webp)$/i;
 /** New uPlot charts built per frame; the rest follow on the next frames. */
@@ -30,6 +32,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   let closed = false;
   let viewerUrl: string | null = null;
   let viewerEpisode: number | undefined;
+  const viewerTab = newViewerTab(); // names this page's viewer tab, so "view" switches it in place
 
   root.innerHTML = `
     <section class="page run-page">
@@ -248,28 +251,55 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
         : `<p class="empty">none yet</p>`;
       const images = arts.filter((a) => IMAGE.test(a.name) && /recon/i.test(a.name));
       $(".recon").innerHTML = images.length
-        ? images.map((a) => `<figure><img src="${href(a)}" alt="${esc(a.name)}" loading="lazy"><figcaption>${esc(a.name)}</figcaption></figure>`).join("")
+        ? images
+            .map(
+              (a) =>
+                `<figure class="recon-grid"><div class="recon-cols" aria-hidden="true"><span>input o<sub>t</sub></span><span>reconstruction φ<sub>dec</sub>(φ<sub>enc</sub>(o<sub>t</sub>))</span></div>` +
+                `<img src="${href(a)}" alt="${esc(a.name)}: each row an input image (left) and its reconstruction (right)" loading="lazy">` +
+                `<figcaption>${esc(a.name)}: each row is one held-out frame, input left, reconstruction right</figcaption></figure>`,
+            )
+            .join("")
         : `<p class="empty">none yet</p>`;
     } catch (e) {
       $(".artifacts").innerHTML = errorBox(`artifacts: ${(e as ApiError).message}`);
     }
   }
 
-  /** The viewer's iframe at this run (and ``episode``), or the reason it is unavailable. */
-  function showViewer(episode?: number): void {
-    const body = $(".viewer-body");
-    if (!viewerUrl) return;
-    const src = `${viewerUrl}/?run=${id}` + (episode === undefined ? "" : `&episode=${episode}`);
-    let frame = body.querySelector<HTMLIFrameElement>("iframe");
-    if (!frame) {
-      body.innerHTML = `<iframe class="viewer-frame" title="3-D viewer of run ${id}" allow="fullscreen"></iframe>`;
-      frame = body.querySelector("iframe") as HTMLIFrameElement;
-    }
-    frame.src = src;
+  /** Mark ``episode`` as the one the viewer shows (row highlight, the iframe's data and address). */
+  function markViewerEpisode(frame: HTMLIFrameElement, episode?: number): void {
     viewerEpisode = episode;
     frame.dataset.episode = episode === undefined ? "" : String(episode);
     for (const tr of root.querySelectorAll<HTMLElement>("tr[data-episode]"))
       tr.classList.toggle("selected", tr.dataset.episode === String(episode));
+  }
+
+  /** The viewer's iframe at this run (and ``episode``): opened once; afterwards the open viewer is
+   * switched in place (no reload), and only a viewer that cannot be asked is reloaded. */
+  async function showViewer(episode?: number): Promise<void> {
+    const body = $(".viewer-body");
+    if (!viewerUrl) return;
+    const src = viewerSrc(viewerUrl, viewerTab, id, episode);
+    let frame = body.querySelector<HTMLIFrameElement>("iframe");
+    if (!frame) {
+      body.innerHTML = `<iframe class="viewer-frame" title="3-D viewer of run ${id}" allow="fullscreen"></iframe>`;
+      frame = body.querySelector("iframe") as HTMLIFrameElement;
+      frame.src = src;
+      markViewerEpisode(frame, episode);
+      return;
+    }
+    markViewerEpisode(frame, episode);
+    try {
+      await showInViewer(viewerTab, id, episode);
+      // keep the tab's own address in step (same origin), so reloading it shows this episode too
+      try {
+        frame.contentWindow?.history.replaceState(null, "", src);
+      } catch {
+        /* not loaded yet, or another origin: the address only matters for a reload */
+      }
+    } catch (e) {
+      $(".action-error").innerHTML = errorBox(`3-D viewer: ${(e as ApiError).message}; reloading it at the episode`);
+      frame.src = src;
+    }
   }
 
   async function loadViewer(): Promise<void> {
@@ -281,7 +311,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
         return;
       }
       viewerUrl = v.url.replace(/\/+$/, "");
-      showViewer();
+      void showViewer();
       for (const b of root.querySelectorAll<HTMLButtonElement>("button[data-view-episode]")) b.disabled = false;
     } catch (e) {
       body.innerHTML = errorBox(`3-D viewer: ${(e as ApiError).message}`);
@@ -327,7 +357,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   root.addEventListener("click", (e) => {
     const b = (e.target as HTMLElement).closest<HTMLButtonElement>("button[data-view-episode]");
     if (!b) return;
-    showViewer(Number(b.dataset.viewEpisode));
+    void showViewer(Number(b.dataset.viewEpisode));
     $("#viewer").scrollIntoView({ block: "nearest" });
   });
 
