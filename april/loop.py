@@ -1,7 +1,7 @@
-"""The pieces both training loops share: the s̄ loop (:func:`april.pipeline.run`) and the latent-input
-loop (:func:`april.variants.run_latent`) — a simulator phase, an update phase, monitoring, the final
-report, the GP fit, HER, checkpoints and the run folder's file names. Neither loop is imported here,
-so the two import this module and no import circle joins them.
+"""The training loop's phases and bookkeeping (the loop itself is :func:`april.pipeline.run`): a
+simulator phase, an update phase, monitoring, the final report, the GP fit, HER, checkpoints and
+the run folder's file names. Nothing here depends on where the policy's input comes from
+(:class:`april.variants.Inputs`), so :mod:`april.variants` can use these pieces too.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from april.config import RunConfig
 from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, rollout_sim
+from april.gp import GPDynamics
 from april.metrics import (
     EVAL_LEN,
     EVAL_ORACLE_LEN,
@@ -50,6 +51,7 @@ from april.metrics import (
     Sink,
     report_progress,
 )
+from april.model_env import ModelEnv
 from april.replay import ReplayBuffer, her_relabel
 from april.splits import TRAIN_SEED_BASE
 
@@ -101,7 +103,7 @@ def sim_phase(
     """This iteration's simulator episodes (``budget.sim_per_iter``, while ``max_sim_episodes``
     allows; None once it is spent): rolled out with :func:`~april.evaluate.rollout_sim` (``record``:
     frames too; ``inputs``: the batch holds the policy inputs), counted in ``counts`` (episodes,
-    steps, renders) and their mean length logged. Shared by the s̄ loop and the latent-input loop."""
+    steps, renders) and their mean length logged."""
     n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
     if n_sim <= 0:
         return None
@@ -125,7 +127,7 @@ def update_phase(
     counts: dict[str, Any],
 ) -> None:
     """update: ``budget.updates_per_iter`` A2C steps on uniform batches from Ω, then the loss and
-    budget metrics of this iteration. Shared by the s̄ loop and the latent-input loop."""
+    budget metrics of this iteration."""
     stats: dict[str, float] = {}
     for _ in range(cfg.budget.updates_per_iter):
         stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
@@ -151,7 +153,7 @@ def report_final(
     extra_artifacts: tuple[str, ...] = (),
     extra_json: dict[str, Any] | None = None,
 ) -> dict[str, float]:
-    """The evaluate phase's bookkeeping, shared by every input variant.
+    """The evaluate phase's bookkeeping.
 
     Reports the FINAL_* metrics (and the last EVAL_* point), checkpoints, writes ``final.json``
     and announces the artifacts; returns the final metrics.
@@ -198,8 +200,6 @@ def resolve_device(device: str) -> str:
 
 def fit_gp(cfg: RunConfig, ds: Dataset, env: Any, sink: Sink, run_dir: Path, device: str, reuse: bool) -> Any:
     """Fit (or, when resuming, load) the GP dynamics and wrap it as an imagined-rollout env."""
-    from april.dynamics import GPDynamics, ModelEnv
-
     path = run_dir / GP_FILE
     if reuse and path.exists():
         gp = GPDynamics.load(path, device=device)

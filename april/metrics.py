@@ -53,11 +53,7 @@ SHARES_GT: Shares = (
     (PHASE_EXPLORE, 0.05), (PHASE_FIT_GP, 0.05), (PHASE_FIT_PERCEPTION, 0.0), (PHASE_LOOP, 0.85),
     (PHASE_EVALUATE, 0.05),
 )  # fmt: skip
-# april.variants.run_latent fits the auto-encoder before the GP
-SHARES_LATENT: Shares = (
-    (PHASE_EXPLORE, 0.25), (PHASE_FIT_PERCEPTION, 0.35), (PHASE_FIT_GP, 0.02), (PHASE_LOOP, 0.30),
-    (PHASE_EVALUATE, 0.08),
-)  # fmt: skip
+SHARES_LATENT: Shares = SHARES_PERCEIVED  # one loop (april.pipeline.run): the same phases in the same order
 
 
 def run_fraction(shares: Shares, phase: str, fraction: float) -> float:

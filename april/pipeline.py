@@ -1,27 +1,41 @@
-"""The APRiL procedure end to end (paper §3.3, §4.1), one run, reported to a Sink.
+"""The APRiL procedure end to end (paper §3.3, §4.1), one run, reported to a Sink: the one training
+loop, for every RL input of Tables 2 and 3.
 
-Read top to bottom; the phases are the names the dashboard shows (``april.metrics.PHASE_*``):
+What differs between the kinds of run — whether the policy is trained on s̄ or on φ_enc(o_t)
+(with or without held free dims), and which sources feed Ω (GP-imagined episodes, simulator
+episodes, HER copies) — is read off the config once, as :class:`april.variants.Inputs`; the loop
+below asks it, and runs the same phases for all. The phases are the names the dashboard shows
+(``april.metrics.PHASE_*``):
 
 1. **explore**         ``explore.episodes`` random-policy simulator episodes (paper: 15), plus
-                        ``explore.perception_episodes`` for the auto-encoder only (image inputs).
-2. **fit_gp**          the GP dynamics model D̂ on those transitions (eq. 6-8; skipped by ``use_gp=False``).
-3. **fit_perception**  the auto-encoder (eq. 9-11); a no-op for ``input=gt``.
-   The exploration episodes, with ``her.k`` HER copies each, seed the replay buffer Ω.
+                        ``explore.perception_episodes`` for the auto-encoder (rendered inputs only).
+2. **fit_gp**          the GP dynamics model D̂ on those transitions (eq. 6-8); skipped by
+                        ``use_gp=False`` and where a latent input has no semantic dims to imagine.
+3. **fit_perception**  the auto-encoder (eq. 9-11, :func:`april.variants.fit_perception`); a no-op
+                        for ``input=gt``. The exploration episodes (s̄, or their frames encoded), with
+                        ``her.k`` HER copies each where HER applies, seed the replay buffer Ω.
 4. loop ``budget.iterations`` times:
    - **imagine**  ``budget.imagined_per_iter`` GP episodes with the current (stochastic) policy,
-     plus ``budget.sim_per_iter`` simulator episodes while ``budget.max_sim_episodes`` allows;
+     plus ``budget.sim_per_iter`` simulator episodes (a latent policy: render → encode → act)
+     while ``budget.max_sim_episodes`` allows;
    - **relabel**  ``her.k`` HER copies of every new episode; all of them go into Ω;
    - **update**   ``budget.updates_per_iter`` A2C steps on batches from Ω (eq. 2-5, value warm-up);
-   - a monitoring evaluation every ``budget.eval_every`` iterations (:func:`monitor`: the
-     validation resets, on the run's test-time input); a checkpoint every
+   - a latent run with ``perception.finetune``: a fine-tune every ``perception.finetune_every``
+     iterations, and Ω encoded again;
+   - a monitoring evaluation every ``budget.eval_every`` iterations (:func:`~april.loop.monitor`:
+     the validation resets, on the run's test-time input); a checkpoint every
      ``budget.checkpoint_every`` (``policy.pt`` in the run folder).
-5. **evaluate**        the fixed test set (``budget.eval_episodes``) for the policy and the oracle.
+5. **evaluate**        the fixed test set (``budget.eval_episodes``) for the policy and the oracle
+                        (an s̄-trained perceived run with ``perception.finetune`` fine-tunes once first).
 
-Resuming (``resume=True`` and a ``policy.pt`` whose config matches): exploration data and the GP
-are read back from the run folder, the networks, optimiser, counters and generator states from
-the checkpoint, and the loop continues after the last checkpointed iteration. The replay buffer is
-*not* checkpointed (tens of MB); it is refilled from the exploration episodes and then from fresh
-imagined episodes, so a resumed run is valid but not bit-identical to an uninterrupted one.
+Resuming (``resume=True`` and a ``policy.pt`` whose config matches): exploration data, the GP and
+the auto-encoder are read back from the run folder, the networks, optimiser, counters and generator
+states from the checkpoint, and the loop continues after the last checkpointed iteration. The
+replay buffer is *not* checkpointed (tens of MB); it is refilled from the exploration episodes and
+then from fresh episodes (earlier RL frames are not fine-tuned on again), so a resumed run is valid
+but not bit-identical to an uninterrupted one. A latent run without a checkpoint reuses an
+``explore.npz`` already there that its config would collect (``april reproduce`` shares one
+exploration between a table's rows); its renders still count.
 """
 
 from __future__ import annotations
@@ -34,11 +48,11 @@ import numpy as np
 import torch
 
 from april.a2c import A2C
-from april.config import RLInput, RunConfig
+from april.config import RunConfig
 from april.envs import make
 from april.envs.dataset import Dataset, collect_random, explore_options
 from april.episodes import EpisodeBatch
-from april.evaluate import evaluate, observe_gt, oracle_policy
+from april.evaluate import evaluate, oracle_policy
 from april.loop import (  # noqa: F401 (re-exported: april.pipeline is where callers look)
     CHECKPOINT,
     EXPLORE_DATA,
@@ -47,7 +61,6 @@ from april.loop import (  # noqa: F401 (re-exported: april.pipeline is where cal
     GP_FILE,
     add_with_her,
     buffer_inputs,
-    dataset_episodes,
     fit_gp,
     load_checkpoint,
     load_policy,
@@ -74,23 +87,16 @@ from april.metrics import (
     begin_progress,
     report_progress,
 )
+from april.perception import ARTIFACT_MODEL
 from april.replay import ReplayBuffer
-from april.variants import (
-    PerceivedObserver,
-    SimFrames,
-    finetune_perception,
-    fit_perception_phase,
-    run_latent,
-    uses_latent_policy,
-)
+from april.variants import Inputs, SimFrames, _reuse_explore, fit_perception, reencode
 
 log = logging.getLogger(__name__)
 
 
 def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
-    """Train and evaluate one APRiL run; return the FINAL_* metrics (see the module doc)."""
-    if uses_latent_policy(cfg):  # policy trained on φ_enc of simulator frames (april.variants)
-        return run_latent(cfg, sink, run_dir, resume)
+    """Train and evaluate one APRiL run, any RL input; return the FINAL_* metrics (module doc)."""
+    src = Inputs.of(cfg)
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -99,121 +105,205 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     ckpt = load_checkpoint(run_dir, cfg) if resume else None
     wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
     rng = np.random.default_rng(cfg.seed)
-    env = make(cfg.env, render=cfg.input != RLInput.gt)
-    counts = {"sim_episodes": 0, "sim_steps": 0, "imagined_steps": 0, "renders": 0}
+    if cfg.her.enabled and cfg.her.k > 0 and not src.her:
+        log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
+                 cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
+    run_cfg = (
+        cfg if src.her else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
+    )
+    env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
+    try:
+        # --- 1. explore: random-policy simulator episodes (paper §4.1) -------------------------------
+        # the progress bar: each phase's share of the run is its measured cost (april.metrics.SHARES_*)
+        begin_progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT,
+                       f"{cfg.explore_total} random episodes" + (" (rendered)" if src.perceived else ""))  # fmt: skip
+        ds = _explore(cfg, src, sink, run_dir, resume, ckpt is not None)
+        # Ω's and the GP's episodes: all of them, or the first (the rest trains the auto-encoder only)
+        rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
+        counts = {
+            "sim_episodes": ds.n_episodes,
+            "sim_steps": len(ds),
+            "imagined_steps": 0,
+            "renders": ds.renders,
+        }
 
-    # --- 1. explore: random-policy simulator episodes (paper §4.1) -------------------------------
-    # the progress bar: each phase's share of the run is its measured cost (april.metrics.SHARES_*)
-    begin_progress(sink, SHARES_GT if cfg.input == RLInput.gt else SHARES_PERCEIVED,
-                   f"{cfg.explore_total} random episodes")  # fmt: skip
-    if ckpt and (run_dir / EXPLORE_DATA).exists():
-        ds = Dataset.load(run_dir / EXPLORE_DATA)
+        # --- 2. fit_gp: D̂ on the exploration transitions (eq. 6-8) ---------------------------------
+        if src.gp:
+            report_progress(sink, PHASE_FIT_GP, 0.0, f"GP on {len(rl_ds)} transitions")
+            model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None)
+        else:
+            why = "use_gp=false" if not cfg.use_gp else "no GP episodes for this input"
+            report_progress(sink, PHASE_FIT_GP, 0.0, f"skipped ({why})")
+            model_env = None
+
+        # --- 3. fit_perception: the auto-encoder (eq. 9-11); nothing to do for ground-truth input ---
+        p = cfg.perception
+        report_progress(sink, PHASE_FIT_PERCEPTION, 0.0,
+                        f"auto-encoder n={p.n} m={p.m}" if src.perceived else "not needed for input=gt")  # fmt: skip
+        model = (
+            fit_perception(cfg, ds, sink, run_dir, device, reuse=ckpt is not None)[0]
+            if src.perceived
+            else None
+        )
+        observe, test_observe = src.observers(model)  # the policy's input in training, and at test time
+        finetune = src.perceived and p.finetune
+        kept = SimFrames([], [])  # frames of the RL simulator episodes, kept only to fine-tune on
+        sims: list[tuple[int, EpisodeBatch]] = []  # (index of its first episode in `kept`, batch)
+
+        def refill() -> tuple[ReplayBuffer, list[np.ndarray]]:
+            """Ω from the exploration episodes (+ HER), and the real start inputs (the latent GP's
+            starting points); a latent run after a fine-tune: its simulator episodes, encoded again."""
+            buf = ReplayBuffer(
+                cfg.replay.capacity,
+                cfg.env.max_steps,
+                src.dim,
+                3,
+                cfg.a2c.gamma,
+                failure_tail=cfg.replay.failure_tail,
+            )
+            explore = src.explore_episodes(rl_ds, observe, cfg.env.max_steps)
+            add_with_her(buf, explore, run_cfg, env, rng)
+            firsts = [explore.states[:, 0]]
+            for first, batch in sims:
+                again = observe.held(reencode(batch, first, kept, observe.inputs))  # type: ignore[attr-defined]
+                add_with_her(buf, again, run_cfg, env, rng)
+                firsts.append(again.states[:, 0])
+            return buf, firsts
+
+        def finetune_round(n: int) -> None:
+            """§3.2's fine-tune number ``n`` on the exploration + RL frames; the test input uses it."""
+            report_progress(
+                sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {n} on {len(kept.frames)} RL episodes"
+            )
+            tuned, _ = fit_perception(
+                cfg, ds, sink, run_dir, device, init=test_observe.model, kept=kept, round_=n
+            )  # type: ignore[attr-defined]
+            test_observe.model = tuned  # type: ignore[attr-defined]  (a latent run: its training input too)
+
+        # --- the learner and its replay buffer Ω, seeded with the exploration episodes + HER -------
+        buffer, starts = refill()
+        agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
+        start_it, rounds = 0, 0
+        if ckpt:
+            agent.load_state_dict(ckpt["a2c"])
+            rng.bit_generator.state = ckpt["rng"]
+            counts.update(ckpt["counts"])
+            start_it = int(ckpt["iteration"])
+            rounds = start_it // p.finetune_every if finetune and src.latent else 0
+            log.info("resuming %s at iteration %d of %d", run_dir, start_it, cfg.budget.iterations)
+        else:
+            agent.net.set_normalizer(buffer_inputs(buffer, rng))
+
+        # --- 4. the loop: imagine → relabel → update -------------------------------------------------
+        iters = cfg.budget.iterations
+        for it in range(start_it, iters):
+            frac = it / max(iters, 1)  # of the loop (a fine-tune inside it holds the bar)
+            step = it + 1
+            # imagine: GP episodes with the current stochastic policy, plus any simulator episodes
+            report_progress(sink, PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
+            new: list[EpisodeBatch] = []
+            if model_env is not None and cfg.budget.imagined_per_iter > 0:
+                policy = agent.policy(deterministic=False)
+                imagined = src.imagine(model_env, policy, cfg.budget.imagined_per_iter, starts, rng)
+                counts["imagined_steps"] += int(imagined.lengths.sum())
+                sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
+                sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
+                new.append(imagined)
+            first = len(kept.frames)
+            got = sim_phase(
+                env,
+                agent.policy(deterministic=False),
+                cfg,
+                counts,
+                sink,
+                step,
+                observe,
+                record=finetune,
+                inputs=True,
+            )
+            if got is not None:
+                sim, recs = got
+                kept.add(recs)
+                if finetune and src.latent:
+                    sims.append((first, sim))
+                starts.append(sim.states[:, 0])
+                new.append(sim)
+            # relabel: HER copies of every new episode; everything enters Ω
+            report_progress(sink, PHASE_RELABEL, frac, f"iteration {step}/{iters}")
+            for batch in new:
+                add_with_her(buffer, batch, run_cfg, env, rng)
+            # update: A2C steps on batches drawn uniformly over the stored steps
+            report_progress(sink, PHASE_UPDATE, (it + 0.5) / max(iters, 1), f"iteration {step}/{iters}")
+            update_phase(agent, buffer, cfg, rng, sink, step, counts)
+            if finetune and src.latent and kept.frames and step % p.finetune_every == 0 and step < iters:
+                rounds += 1
+                finetune_round(rounds)
+                buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
+            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
+                monitor(env, agent, cfg, test_observe, sink, step)
+            if step % cfg.budget.checkpoint_every == 0 or step == iters:
+                save_checkpoint(
+                    run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0
+                )
+
+        # §3.2's fine-tuning of an s̄-trained policy's auto-encoder: the policy never saw φ_enc, so the
+        # RL frames are used once, before the test
+        if finetune and not src.latent and kept.frames:
+            rounds += 1
+            finetune_round(rounds)
+
+        # --- 5. evaluate: the fixed test set, the policy beside the scripted oracle -----------------
+        report_progress(sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
+        result = _evaluate(cfg, src, agent.policy(deterministic=cfg.budget.eval_deterministic), test_observe)
+        for record in result.records:
+            sink.episode(record)
+        oracle = _evaluate(cfg, None, oracle_policy, None)  # the straight-line reference acts on s̄
+        wall = wall_before + time.perf_counter() - t0
+        extra = {"her": src.her, "finetunes": rounds, "hold_free": src.hold} if src.latent else None
+        return report_final(
+            sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
+            extra_artifacts=(ARTIFACT_MODEL,) if src.latent else (), extra_json=extra,
+        )  # fmt: skip
+    finally:
+        env.close()
+
+
+def _explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: bool, resumed: bool) -> Dataset:
+    """The exploration data: read back from the run folder when resuming (a latent run: whenever
+    it is what this config would collect), else collected (frames only for perceived inputs)."""
+    path = run_dir / EXPLORE_DATA
+    if src.latent:
+        ds = _reuse_explore(path, cfg) if resume else None
     else:
+        ds = Dataset.load(path) if resumed and path.exists() else None
+    if ds is None:
         ds = collect_random(
-            cfg.env.model_copy(update={"render": cfg.input != RLInput.gt}),
+            cfg.env.model_copy(update={"render": src.perceived}),
             cfg.explore_total,
             seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
             progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
-            **(explore_options(cfg.explore) if cfg.input != RLInput.gt else {}),  # gt: no images
+            **(explore_options(cfg.explore) if src.perceived else {}),  # gt: no images
         )
-        ds.save(run_dir / EXPLORE_DATA)
-    rl_ds = ds.first_episodes(cfg.explore.episodes)  # the rest trains the auto-encoder only
-    explore_batch = dataset_episodes(rl_ds, cfg.env.max_steps)
-    counts.update(sim_episodes=ds.n_episodes, sim_steps=len(ds), renders=ds.renders)
+        ds.save(path)
+    return ds
 
-    # --- 2. fit_gp: D̂ on the exploration transitions (eq. 6-8) ---------------------------------
-    report_progress(
-        sink, PHASE_FIT_GP, 0.0, f"GP on {len(rl_ds)} transitions" if cfg.use_gp else "skipped (use_gp=false)"
-    )
-    model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None) if cfg.use_gp else None
 
-    # --- 3. fit_perception: the auto-encoder (eq. 9-11); nothing to do for ground-truth input ---
-    report_progress(
-        sink, PHASE_FIT_PERCEPTION, 0.0, "not needed for input=gt" if cfg.input == RLInput.gt else ""
-    )
-    observe = test_observe = observe_gt
-    perception = None
-    if cfg.input != RLInput.gt:  # perceived, m = n: trained on s̄, tested on φ_enc(o_t) (april.variants)
-        perception, test_observe = fit_perception_phase(
-            cfg, ds, sink, run_dir, device, reuse=ckpt is not None
+def _evaluate(cfg: RunConfig, src: Inputs | None, policy: object, observe: object) -> object:
+    """The fixed test set on an env of its own, closed after: the policy's (``src``: on its
+    test-time input, episodes recorded) or, without ``src``, the oracle's on s̄ (an env that does
+    not render)."""
+    env = make(cfg.env, render=src is not None and src.perceived)
+    try:
+        if src is None:
+            return evaluate(env, policy, cfg.budget.eval_episodes, cfg.budget.eval_seed)
+        return evaluate(
+            env,
+            policy,
+            cfg.budget.eval_episodes,
+            cfg.budget.eval_seed,
+            observe,
+            record=True,
+            record_frames=cfg.budget.record_frames,
         )
-    finetune = perception is not None and cfg.perception.finetune
-    kept = SimFrames([], [])  # frames of the RL simulator episodes, to fine-tune on before the test
-
-    # --- the learner and its replay buffer Ω, seeded with the exploration episodes + HER -------
-    buffer = ReplayBuffer(
-        cfg.replay.capacity, cfg.env.max_steps, 6, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
-    )
-    add_with_her(buffer, explore_batch, cfg, env, rng)
-    agent = A2C(obs_dim=6, cfg=cfg.a2c, device=device, seed=cfg.seed)
-    start = 0
-    if ckpt:
-        agent.load_state_dict(ckpt["a2c"])
-        rng.bit_generator.state = ckpt["rng"]
-        counts.update(ckpt["counts"])
-        start = int(ckpt["iteration"])
-        log.info("resuming %s at iteration %d of %d", run_dir, start, cfg.budget.iterations)
-    else:
-        agent.net.set_normalizer(buffer_inputs(buffer, rng))
-
-    # --- 4. the loop: imagine → relabel → update -------------------------------------------------
-    iters = cfg.budget.iterations
-    for it in range(start, iters):
-        frac = it / max(iters, 1)  # of the loop
-        step = it + 1
-        # imagine: GP episodes with the current stochastic policy, plus any simulator episodes
-        report_progress(sink, PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
-        new: list[EpisodeBatch] = []
-        if model_env is not None and cfg.budget.imagined_per_iter > 0:
-            imagined = model_env.rollout(agent.policy(deterministic=False), cfg.budget.imagined_per_iter, rng)
-            counts["imagined_steps"] += int(imagined.lengths.sum())
-            sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
-            sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
-            new.append(imagined)
-        got = sim_phase(
-            env, agent.policy(deterministic=False), cfg, counts, sink, step, observe, record=finetune
-        )
-        if got is not None:
-            sim, recs = got
-            kept.add(recs)
-            new.append(sim)
-        # relabel: HER copies of every new episode; everything enters Ω
-        report_progress(sink, PHASE_RELABEL, frac, f"iteration {step}/{iters}")
-        for batch in new:
-            add_with_her(buffer, batch, cfg, env, rng)
-        # update: A2C steps on batches drawn uniformly over the stored steps
-        report_progress(sink, PHASE_UPDATE, (it + 0.5) / max(iters, 1), f"iteration {step}/{iters}")
-        update_phase(agent, buffer, cfg, rng, sink, step, counts)
-        if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
-            monitor(env, agent, cfg, test_observe, sink, step)
-        if step % cfg.budget.checkpoint_every == 0 or step == iters:
-            save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
-
-    # §3.2's fine-tuning: the policy never saw φ_enc, so the RL frames are used once, before the test
-    if finetune and kept.frames:
-        report_progress(sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune on {len(kept.frames)} RL episodes")
-        perception = finetune_perception(cfg, perception, ds, kept, sink, run_dir, device, 1)
-        test_observe = PerceivedObserver(perception, with_gt=False)
-
-    # --- 5. evaluate: the fixed test set, the policy beside the scripted oracle -----------------
-    report_progress(sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
-    test_env = make(cfg.env, render=cfg.input != RLInput.gt)
-    result = evaluate(
-        test_env,
-        agent.policy(deterministic=cfg.budget.eval_deterministic),
-        cfg.budget.eval_episodes,
-        cfg.budget.eval_seed,
-        test_observe,
-        record=True,
-        record_frames=cfg.budget.record_frames,
-    )
-    # the straight-line reference acts on s̄: an env that does not render (as the latent loop's)
-    ref_env = make(cfg.env, render=False)
-    oracle = evaluate(ref_env, oracle_policy, cfg.budget.eval_episodes, cfg.budget.eval_seed)
-    ref_env.close()
-    for record in result.records:
-        sink.episode(record)
-    test_env.close()
-    env.close()
-    wall = wall_before + time.perf_counter() - t0
-    return report_final(sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle)
+    finally:
+        env.close()

@@ -1,18 +1,20 @@
-"""The RL input variants of the paper's Tables 2 and 3 (§3.3, §4.1, §4.2), beside the gt pipeline.
+"""The RL input variants of the paper's Tables 2 and 3 (§3.3, §4.1, §4.2): what the policy sees,
+what it is trained on, and which data feed Ω. One training loop runs them all
+(:func:`april.pipeline.run`); :class:`Inputs` is everything in it that differs between them.
 
-What the policy sees, and what it is trained on:
-
-- ``gt``: s̄, trained on GP + simulator episodes with HER (:mod:`april.pipeline`).
+- ``gt``: s̄, trained on GP + simulator episodes with HER.
 - ``perceived`` with m = n, ω > 0 (fully semantic, §3.3 first case): the policy is trained exactly
   as ``gt`` (on s̄, with GP and HER; it never sees an image), the auto-encoder is fitted on the
-  exploration frames, and at test time the policy acts on φ_enc(o_t) (:func:`fit_perception_phase`
-  gives the pipeline its test-time ``observe``).
-- *latent inputs* (:func:`run_latent`), where the policy is trained on φ_enc of simulator frames:
+  exploration frames (:func:`fit_perception`), and at test time (and in the monitoring
+  evaluations) the policy acts on φ_enc(o_t); with ``perception.finetune`` the auto-encoder is
+  fine-tuned once, on the RL simulator frames too, before the test.
+- *latent inputs* (``Inputs.latent``), where the policy is trained on φ_enc of simulator frames:
   ``perceived`` with m < n (partially semantic), ``perceived`` with ω = 0 (unconditioned, as
   Lange & Riedmiller [11]) and ``gt+perceived`` (s̄ concatenated with an unconditioned latent, as
   Finn et al. [13]). The auto-encoder is fitted on the exploration frames and then frozen (so the
-  inputs stored in the replay buffer keep their meaning). Every training episode runs in the
-  simulator: render → encode → act. Ω and the GP get every exploration episode, the
+  inputs stored in the replay buffer keep their meaning) — with ``perception.finetune``, until a
+  fine-tune every ``perception.finetune_every`` iterations, after which Ω is encoded again. Every
+  training episode runs in the simulator: render → encode → act. Ω and the GP get every exploration episode, the
   perception-only ones too (``perception.latent_replay_all``): the run has paid for them.
 
   **HER** relabels the goal coordinates of the input: for ``perceived`` with m = 6 and ω > 0 the
@@ -42,49 +44,18 @@ What the policy sees, and what it is trained on:
 from __future__ import annotations
 
 import logging
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from april.config import RLInput, RunConfig
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
-from april.evaluate import Observe, Policy, evaluate, oracle_policy
-from april.loop import (
-    EXPLORE_DATA,
-    EXPLORE_SEED_BASE,
-    add_with_her,
-    buffer_inputs,
-    dataset_episodes,
-    fit_gp,
-    load_checkpoint,
-    report_final,
-    resolve_device,
-    save_checkpoint,
-    sim_phase,
-    update_phase,
-)
-from april.metrics import (
-    PERC_FRAMES,
-    PHASE_EVALUATE,
-    PHASE_EXPLORE,
-    PHASE_FIT_GP,
-    PHASE_FIT_PERCEPTION,
-    PHASE_IMAGINE,
-    PHASE_RELABEL,
-    PHASE_UPDATE,
-    RL_IMAGINED_LEN,
-    RL_IMAGINED_SUCCESS,
-    SHARES_LATENT,
-    EpisodeRecord,
-    Sink,
-    begin_progress,
-    report_progress,
-)
+from april.evaluate import Observe, Policy, observe_gt
+from april.loop import dataset_episodes
+from april.metrics import PERC_FRAMES, EpisodeRecord, Sink
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
 
 log = logging.getLogger(__name__)
@@ -162,24 +133,6 @@ def perception_groups(ds: Dataset) -> np.ndarray:
     return np.concatenate([ds.episode, np.repeat(ds.episode, ds.resamples_per_step)])
 
 
-def fit_perception(
-    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path | None, device: str = "cpu"
-) -> tuple[PerceptionModel, dict[str, Any]]:
-    """Phase ``fit_perception``: the auto-encoder on the exploration frames (eq. 9-11)."""
-    frames, states = ds.perception_frames()
-    sink.metric(PERC_FRAMES, float(len(frames)), 0)
-    return train_perception(
-        frames,
-        states,
-        cfg.perception,
-        sink,
-        seed=cfg.seed,
-        groups=perception_groups(ds),
-        out_dir=run_dir,
-        device=device,
-    )
-
-
 class PerceivedObserver:
     """``observe`` for the perceived variants: φ_enc(o_t), or [s̄, φ_enc(o_t)] for gt+perceived.
 
@@ -230,22 +183,6 @@ def hold_episodes(batch: EpisodeBatch) -> EpisodeBatch:
     return batch
 
 
-def fit_perception_phase(
-    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path, device: str = "cpu", reuse: bool = False
-) -> tuple[PerceptionModel, Observe]:
-    """The pipeline's ``fit_perception`` seam for ``perceived`` with m = n: the model and test observe.
-
-    With ``reuse`` (a resumed run) the run folder's ``perception.pt`` is loaded instead of refitted.
-    """
-    path = Path(run_dir) / ARTIFACT_MODEL
-    if reuse and path.exists():
-        model = PerceptionModel.load(path, device=device)
-        sink.artifact(ARTIFACT_MODEL, path)
-    else:
-        model, _ = fit_perception(cfg, ds, sink, run_dir, device)
-    return model, PerceivedObserver(model, with_gt=cfg.input == RLInput.gt_perceived)
-
-
 @dataclass
 class SimFrames:
     """The frames o_t and s̄_t of simulator episodes (for fine-tuning and re-encoding)."""
@@ -278,52 +215,6 @@ def reencode(batch: EpisodeBatch, start: int, kept: SimFrames, observe_batch: An
     return EpisodeBatch(states, batch.actions, batch.rewards, batch.lengths, batch.success, "sim")
 
 
-def finetune_perception(
-    cfg: RunConfig,
-    model: PerceptionModel,
-    ds: Dataset,
-    kept: SimFrames,
-    sink: Sink,
-    run_dir: Path,
-    device: str,
-    round_: int,
-) -> PerceptionModel:
-    """§3.2's fine-tuning: the auto-encoder trained further on exploration + RL simulator frames.
-
-    Starts from ``model`` (its normaliser kept), ``perception.finetune_epochs`` epochs at
-    ``perception.finetune_lr``; the metrics continue the fit's steps; ``perception.pt`` is replaced.
-    """
-    frames, states = ds.perception_frames()
-    groups = perception_groups(ds)
-    if kept.frames:
-        f2, s2, g2 = kept.stacked()
-        frames, states = np.concatenate([frames, f2]), np.concatenate([states, s2])
-        groups = np.concatenate([groups, g2 + int(groups.max()) + 1])
-    p = cfg.perception
-    offset = p.epochs + 1 + (round_ - 1) * (p.finetune_epochs + 1)
-    tuned, report = train_perception(
-        frames,
-        states,
-        p.model_copy(update={"lr": p.finetune_lr}),
-        sink,
-        seed=cfg.seed + round_,
-        groups=groups,
-        out_dir=run_dir,
-        init=model,
-        epochs=p.finetune_epochs,
-        step_offset=offset,
-        device=device,
-    )
-    log.info(
-        "fine-tune %d on %d frames (%d from RL): %s",
-        round_,
-        len(frames),
-        sum(map(len, kept.frames)),
-        report.get("err_m"),
-    )
-    return tuned
-
-
 def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> EpisodeBatch:
     """The exploration episodes with their inputs encoded from their own frames (start frames only).
 
@@ -348,175 +239,142 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     return ds if same else None
 
 
-def run_latent(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
-    """Train and evaluate a latent-input variant (module doc); return the FINAL_* metrics.
+# --- the perception phase ---------------------------------------------------------------------
 
-    Resuming (``resume`` and a ``policy.pt`` whose config matches): the exploration data, the
-    auto-encoder (``perception.pt``, the last fine-tune when there was one) and the GP are read back
-    from the run folder, the networks, optimiser, counters and generator state from the checkpoint;
-    as in :func:`april.pipeline.run` the replay buffer is not checkpointed: it is refilled from the
-    exploration episodes and then from new episodes (and the earlier RL frames are not fine-tuned
-    on again). Without a checkpoint, an ``explore.npz`` already there that this config would collect
-    is reused; its renders still count.
+
+def fit_perception(
+    cfg: RunConfig,
+    ds: Dataset,
+    sink: Sink,
+    run_dir: Path | None,
+    device: str = "cpu",
+    *,
+    reuse: bool = False,
+    init: PerceptionModel | None = None,
+    kept: SimFrames | None = None,
+    round_: int = 0,
+) -> tuple[PerceptionModel, dict[str, Any]]:
+    """Phase ``fit_perception``: the auto-encoder (eq. 9-11) on the exploration frames, by
+    :func:`april.perception.train_perception`; returns the model and the fit's report.
+
+    - ``reuse`` (a resumed run) with a ``perception.pt`` in ``run_dir``: that model, not refitted
+      (report empty).
+    - ``round_`` ≥ 1 with ``init``: §3.2's fine-tune number ``round_`` — ``init`` trained further on
+      the exploration frames and the RL simulator frames in ``kept``, ``perception.finetune_epochs``
+      epochs at ``perception.finetune_lr`` from its own normaliser; the metrics continue the fit's
+      steps and ``perception.pt`` is replaced.
     """
-    from april.a2c import A2C
-    from april.envs import make
-    from april.envs.dataset import collect_random
-    from april.replay import ReplayBuffer
-
-    if not uses_latent_policy(cfg):
-        raise ValueError(
-            f"input {cfg.input.value!r} with m = n and ω > 0 trains on s̄: use april.pipeline.run"
+    path = None if run_dir is None else Path(run_dir) / ARTIFACT_MODEL
+    if reuse and round_ == 0 and path is not None and path.exists():
+        sink.artifact(ARTIFACT_MODEL, path)
+        return PerceptionModel.load(path, device=device), {}
+    frames, states = ds.perception_frames()
+    groups = perception_groups(ds)
+    p = cfg.perception
+    if round_ == 0:
+        sink.metric(PERC_FRAMES, float(len(frames)), 0)
+        return train_perception(
+            frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
         )
-    if cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0 and not latent_gp(cfg):
-        raise ValueError(
-            "budget.sim_per_iter: this latent-input variant learns from simulator episodes only (no "
-            "semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
-        )
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    torch.set_num_threads(cfg.threads)
-    device = resolve_device(cfg.device)
-    ckpt = load_checkpoint(run_dir, cfg) if resume else None
-    wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
-    rng = np.random.default_rng(cfg.seed)
-    env = make(cfg.env, render=True)
-    with_gt = cfg.input == RLInput.gt_perceived
-    her_on = latent_her(cfg)
-    if not her_on and cfg.her.enabled:
-        log.info(
-            "HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
-            cfg.input.value,
-            cfg.perception.m,
-            cfg.perception.omega,
-        )
-    run_cfg = cfg if her_on else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
-
-    # --- explore: random episodes, rendered, with goal-diverse extra frames -----------------------
-    begin_progress(sink, SHARES_LATENT, f"{cfg.explore_total} random episodes (rendered)")
-    ds = _reuse_explore(run_dir / EXPLORE_DATA, cfg) if resume else None
-    ds = ds or collect_random(
-        cfg.env.model_copy(update={"render": True}),
-        cfg.explore_total,
-        seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
-        progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
-        **explore_options(cfg.explore),
+    if init is None:
+        raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")
+    if kept is not None and kept.frames:
+        f2, s2, g2 = kept.stacked()
+        frames, states = np.concatenate([frames, f2]), np.concatenate([states, s2])
+        groups = np.concatenate([groups, g2 + int(groups.max()) + 1])
+    tuned, report = train_perception(
+        frames,
+        states,
+        p.model_copy(update={"lr": p.finetune_lr}),
+        sink,
+        seed=cfg.seed + round_,
+        groups=groups,
+        out_dir=run_dir,
+        init=init,
+        epochs=p.finetune_epochs,
+        step_offset=p.epochs + 1 + (round_ - 1) * (p.finetune_epochs + 1),
+        device=device,
     )
-    ds.save(run_dir / EXPLORE_DATA)
-    # Ω's and the GP's episodes: all of them, or the first as an s̄ policy's (latent_replay_all)
-    rl_ds = ds if cfg.perception.latent_replay_all else ds.first_episodes(cfg.explore.episodes)
-    counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
-
-    # --- fit_perception (frozen between fine-tunes) -----------------------------------------------
-    report_progress(
-        sink, PHASE_FIT_PERCEPTION, 0.0, f"auto-encoder n={cfg.perception.n} m={cfg.perception.m}"
+    rl_frames = sum(map(len, kept.frames)) if kept is not None else 0
+    log.info(
+        "fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m")
     )
-    if ckpt and (run_dir / ARTIFACT_MODEL).exists():
-        model = PerceptionModel.load(run_dir / ARTIFACT_MODEL, device=device)
-        sink.artifact(ARTIFACT_MODEL, run_dir / ARTIFACT_MODEL)
-    else:
-        model, _ = fit_perception(cfg, ds, sink, run_dir, device)
-    observe = PerceivedObserver(model, with_gt, hold=holds_free(cfg))
-    dim = input_dim(cfg)
+    return tuned, report
 
-    def refill() -> tuple[ReplayBuffer, list[np.ndarray]]:
-        """Ω from the exploration and kept simulator episodes, encoded by the current model."""
-        buf = ReplayBuffer(
-            cfg.replay.capacity,
-            cfg.env.max_steps,
-            dim,
-            3,
-            cfg.a2c.gamma,
-            failure_tail=cfg.replay.failure_tail,
-        )
-        explore = observe.held(encode_dataset_episodes(rl_ds, observe.inputs, cfg.env.max_steps))
-        add_with_her(buf, explore, run_cfg, env, rng)
-        firsts = [explore.states[:, 0]]  # real start inputs, the GP's starting points
-        for start, batch in sims:
-            again = observe.held(reencode(batch, start, kept, observe.inputs))
-            add_with_her(buf, again, run_cfg, env, rng)
-            firsts.append(again.states[:, 0])
-        return buf, firsts
 
-    finetune = cfg.perception.finetune
-    kept = SimFrames([], [])  # frames of this run's RL simulator episodes (kept only to fine-tune)
-    sims: list[tuple[int, EpisodeBatch]] = []  # (index of its first episode in `kept`, batch)
-    buffer, starts = refill()
-    model_env = None
-    if latent_gp(cfg):
-        report_progress(sink, PHASE_FIT_GP, 0.0, f"GP on {len(rl_ds)} transitions")
-        model_env = fit_gp(cfg, rl_ds, env, sink, run_dir, device, reuse=ckpt is not None)
-    agent = A2C(obs_dim=dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
-    start_it, rounds = 0, 0
-    if ckpt:
-        agent.load_state_dict(ckpt["a2c"])
-        rng.bit_generator.state = ckpt["rng"]
-        counts.update(ckpt["counts"])
-        start_it = int(ckpt["iteration"])
-        rounds = start_it // cfg.perception.finetune_every if finetune else 0
-        log.info("resuming %s at iteration %d of %d", run_dir, start_it, cfg.budget.iterations)
-    else:
-        agent.net.set_normalizer(buffer_inputs(buffer, rng))
+def fit_perception_phase(
+    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path, device: str = "cpu", reuse: bool = False
+) -> tuple[PerceptionModel, Observe]:
+    """Deprecated (kept for ``april/reproduce``, edited by others): :func:`fit_perception` and
+    the test-time input of an s̄-trained perceived policy, ``PerceivedObserver(model, with_gt)``."""
+    model, _ = fit_perception(cfg, ds, sink, run_dir, device, reuse=reuse)
+    return model, PerceivedObserver(model, with_gt=cfg.input == RLInput.gt_perceived)
 
-    # --- the loop: simulator episodes (render → encode → act) → relabel → update ----------------
-    iters = cfg.budget.iterations
-    for it in range(start_it, iters):
-        step = it + 1
-        frac = it / max(iters, 1)  # of the loop (a fine-tune inside it holds the bar)
-        report_progress(sink, PHASE_IMAGINE, frac, f"iteration {step}/{iters}")
-        if model_env is not None:
-            pool = np.concatenate(starts)
-            pick = pool[rng.integers(0, len(pool), size=cfg.budget.imagined_per_iter)]
-            imagined = imagine_latent(model_env, agent.policy(deterministic=False), pick, rng)
-            counts["imagined_steps"] += int(imagined.lengths.sum())
-            sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
-            sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
-            add_with_her(buffer, imagined, run_cfg, env, rng)
-        first = len(kept.frames)
-        policy = agent.policy(deterministic=False)
-        got = sim_phase(env, policy, cfg, counts, sink, step, observe, record=finetune, inputs=True)
-        if got is not None:
-            sim, recs = got
-            kept.add(recs)  # the frames and s̄ to fine-tune on
-            if finetune:
-                sims.append((first, sim))
-            starts.append(sim.states[:, 0])
-            report_progress(sink, PHASE_RELABEL, frac, f"iteration {step}/{iters}")
-            add_with_her(buffer, sim, run_cfg, env, rng)
-        report_progress(sink, PHASE_UPDATE, (it + 0.5) / max(iters, 1), f"iteration {step}/{iters}")
-        update_phase(agent, buffer, cfg, rng, sink, step, counts)
-        if finetune and kept.frames and step % cfg.perception.finetune_every == 0 and step < iters:
-            rounds += 1
-            report_progress(
-                sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {rounds} on {len(kept.frames)} RL episodes"
+
+# --- where one run's policy input comes from, and what feeds Ω -----------------------------
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """One run's policy input and data sources, read off its config (:meth:`of`); the training loop
+    (:func:`april.pipeline.run`) asks it everything that differs between the kinds of run.
+
+    ``latent`` False: the policy is trained on s̄ (``gt``; ``perceived`` with m = n, ω > 0, whose
+    auto-encoder is for the test only). True: it is trained and tested on φ_enc(o_t) (``[s̄, φ_enc]``
+    for gt+perceived), the dims 6: held at the episode's first frame with ``hold``.
+    """
+
+    latent: bool
+    perceived: bool  # frames are rendered and an auto-encoder is fitted (input ≠ gt)
+    with_gt: bool  # the input is [s̄, φ_enc(o_t)] (gt+perceived)
+    dim: int  # the policy input's size
+    her: bool  # HER copies of every episode enter Ω
+    gp: bool  # a GP is fitted, and GP-imagined episodes enter Ω (budget.imagined_per_iter)
+    hold: bool  # the dims 6: hold the first frame's encoding (holds_free)
+    replay_all: bool  # Ω and the GP get every exploration episode, the perception-only ones too
+
+    @classmethod
+    def of(cls, cfg: RunConfig) -> Inputs:
+        """The plan for ``cfg``; a latent run that could learn from nothing is refused (ValueError)."""
+        latent = uses_latent_policy(cfg)
+        if latent and cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0 and not latent_gp(cfg):
+            raise ValueError(
+                "budget.sim_per_iter: this latent-input variant learns from simulator episodes only (no "
+                "semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
             )
-            observe.model = finetune_perception(cfg, observe.model, ds, kept, sink, run_dir, device, rounds)
-            buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
-        if step % cfg.budget.checkpoint_every == 0:
-            save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
+        return cls(
+            latent=latent,
+            perceived=cfg.input != RLInput.gt,
+            with_gt=cfg.input == RLInput.gt_perceived,
+            dim=input_dim(cfg) if latent else 6,
+            her=latent_her(cfg) if latent else cfg.her.enabled and cfg.her.k > 0,
+            gp=latent_gp(cfg) if latent else cfg.use_gp,
+            hold=latent and holds_free(cfg),
+            replay_all=latent and cfg.perception.latent_replay_all,
+        )
 
-    # --- evaluate: render → encode → act on the fixed test set -----------------------------------
-    report_progress(sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
-    test_env = make(cfg.env, render=True)
-    result = evaluate(
-        test_env,
-        agent.policy(deterministic=cfg.budget.eval_deterministic),
-        cfg.budget.eval_episodes,
-        cfg.budget.eval_seed,
-        observe,
-        record=True,
-        record_frames=cfg.budget.record_frames,
-    )
-    oracle = evaluate(
-        make(cfg.env, render=False), oracle_policy, cfg.budget.eval_episodes, cfg.budget.eval_seed
-    )
-    for record in result.records:
-        sink.episode(record)
-    test_env.close()
-    env.close()
-    wall = wall_before + time.perf_counter() - t0
-    return report_final(
-        sink, run_dir, cfg, agent, rng, iters, counts, wall, result, oracle,
-        extra_artifacts=(ARTIFACT_MODEL,), extra_json={"her": her_on, "finetunes": rounds, "hold_free": observe.hold},
-    )  # fmt: skip
+    def observers(self, model: PerceptionModel | None) -> tuple[Observe, Observe]:
+        """(training, test-time) ``observe``: s̄ for an s̄-trained policy (φ_enc at test time when
+        perceived), the one :class:`PerceivedObserver` for a latent one."""
+        if not self.latent:
+            return observe_gt, observe_gt if model is None else PerceivedObserver(model, with_gt=False)
+        assert model is not None
+        observer = PerceivedObserver(model, self.with_gt, hold=self.hold)
+        return observer, observer
+
+    def explore_episodes(self, ds: Dataset, observe: Observe, horizon: int) -> EpisodeBatch:
+        """The exploration episodes as Ω holds them: s̄, or their frames encoded (dims held)."""
+        if not self.latent:
+            return dataset_episodes(ds, horizon)
+        assert isinstance(observe, PerceivedObserver)
+        return observe.held(encode_dataset_episodes(ds, observe.inputs, horizon))
+
+    def imagine(
+        self, model_env: Any, policy: Policy, n: int, starts: list[np.ndarray], rng: np.random.Generator
+    ) -> EpisodeBatch:
+        """``n`` GP episodes: from the env's own starts and goals (s̄), or in input space from real
+        start inputs drawn from ``starts`` (:func:`imagine_latent`)."""
+        if not self.latent:
+            return model_env.rollout(policy, n, rng)
+        pool = np.concatenate(starts)
+        return imagine_latent(model_env, policy, pool[rng.integers(0, len(pool), size=n)], rng)

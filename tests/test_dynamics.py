@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from april.config import EnvConfig, GPConfig
-from april.dynamics import GPDynamics, LinearDynamics, ModelEnv, gaussian_nlpd
+from april.gp import GPDynamics, LinearDynamics, gaussian_nlpd
+from april.model_env import ModelEnv
 from april.envs import make
 from april.envs.dataset import collect_random
 from april.envs.policies import oracle_action, random_action

@@ -112,7 +112,7 @@ def test_s_bar_run_fine_tunes_once_before_the_test(tmp_path: Path) -> None:
     sink = MemorySink()
     run(cfg, sink, tmp_path)
     assert _perc_steps(sink) == [0, 2]
-    assert "fine-tune on 3 RL episodes" in [m for p, _, m in sink.phases if p == M.PHASE_FIT_PERCEPTION]
+    assert "fine-tune 1 on 3 RL episodes" in [m for p, _, m in sink.phases if p == M.PHASE_FIT_PERCEPTION]
     counts = json.loads((tmp_path / FINAL).read_text())["counts"]
     # RL simulator episodes render every step (reset included): their frames count as simulator time
     explore = Dataset.load(tmp_path / EXPLORE_DATA)

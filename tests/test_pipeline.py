@@ -148,7 +148,6 @@ def test_simulator_episodes_respect_the_cap_and_no_gp_skips_the_model(tmp_path: 
     assert len([k for k, _, _ in sink.metrics if k == M.RL_SIM_LEN]) == 2
 
 
-
 class KeepsStepOnePolicy(MemorySink):
     """Copies the run's step-1 checkpoint aside when the first report of step 2 arrives."""
 
@@ -201,3 +200,101 @@ def test_monitoring_of_a_perceived_run_renders_encodes_and_acts_on_validation(tm
         env.close()
     assert monitored[0][0] == perceived
     assert on_gt != perceived and on_test != perceived  # the test tells the observers and resets apart
+
+
+# --- every kind of run goes through the one loop: monitoring and closed envs -------------------
+KINDS = {  # the RL inputs of Tables 2 and 3: s̄-trained, latent without GP, latent with GP and held dims
+    "gt": {"input": "gt"},
+    "perceived": {"input": "perceived", "perception": {"n": 6, "m": 6, "omega": 1.0}},
+    "latent_w0_m0": {"input": "perceived", "perception": {"n": 6, "m": 0, "omega": 0.0}},
+    "latent_n8_m6": {"input": "perceived", "env": {"name": "reach_obstacle"}, "perception": {"n": 8, "m": 6}},
+    "gt+perceived": {"input": "gt+perceived", "perception": {"n": 6, "m": 0, "omega": 0.0}},
+}
+
+
+def _kind_config(kind: str, **budget: int):
+    over = KINDS[kind]
+    return load_config(
+        None,
+        {
+            "threads": 1,
+            "input": over["input"],
+            "env": {"max_steps": 6, "image_size": 32, **over.get("env", {})},
+            "explore": {"episodes": 2, "perception_episodes": 1, "goal_resamples": 1},
+            "gp": {"train_iters": 5},
+            "perception": {"epochs": 1, "channels": [8, 8, 8, 8], "hidden": 32, **over.get("perception", {})},
+            "budget": {
+                "iterations": 3,
+                "imagined_per_iter": 4,
+                "updates_per_iter": 1,
+                "sim_per_iter": 1,
+                "max_sim_episodes": 10,
+                "eval_episodes": 2,
+                "eval_every_episodes": 2,
+                **budget,
+            },
+        },
+    )
+
+
+class EnvsMade:
+    """Every env the loop makes (real ones, through april.pipeline.make), and which were closed."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        import april.pipeline as pipeline
+
+        self.made: list[object] = []
+        self.closed: set[int] = set()
+        real = pipeline.make
+
+        def make(*args, **kwargs):
+            env = real(*args, **kwargs)
+            close = env.close
+
+            def close_and_note() -> None:
+                self.closed.add(id(env))
+                close()
+
+            env.close = close_and_note
+            self.made.append(env)
+            return env
+
+        monkeypatch.setattr(pipeline, "make", make)
+
+    def open(self) -> int:
+        return sum(id(e) not in self.closed for e in self.made)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_every_kind_of_run_monitors_every_eval_every_and_closes_its_envs(
+    kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """gt, s̄-trained perceived, latent ω = 0, latent n = 8, m = 6 (GP, held dims) and gt+perceived
+    runs all report a monitoring point every ``budget.eval_every`` iterations before the final
+    one, and close the training, test and oracle envs."""
+    from april.variants import uses_latent_policy
+
+    cfg = _kind_config(kind, eval_every=1)
+    assert uses_latent_policy(cfg) == kind.startswith(("latent", "gt+"))
+    envs = EnvsMade(monkeypatch)
+    sink = MemorySink()
+    run(cfg, sink, tmp_path, resume=False)
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [1, 2, 3]  # monitored at 1, 2; final at 3
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_SUCCESS] == [1, 2, 3]
+    assert len(envs.made) == 3 and envs.open() == 0  # training, test and oracle envs
+    fractions = [f for _, f, _ in sink.phases]
+    assert fractions == sorted(fractions) and sink.phases[-1][0] == M.PHASE_DONE
+    # eval_every = 0: the final test only
+    sink = MemorySink()
+    run(_kind_config(kind, eval_every=0), sink, tmp_path / "no_monitor", resume=False)
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [3]
+
+
+@pytest.mark.parametrize("kind", ["perceived", "latent_n8_m6"])
+def test_an_interrupted_run_closes_its_training_env(
+    kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    envs = EnvsMade(monkeypatch)
+    with pytest.raises(Interrupt):
+        run(_kind_config(kind), DiesAtIteration(2), tmp_path)
+    assert len(envs.made) == 1 and envs.open() == 0

@@ -85,6 +85,6 @@ def test_a_real_small_run_moves_only_forward_and_ends_done(input_: str, tmp_path
     first_loop = next(f for p, f, _ in sink.phases if p == M.PHASE_IMAGINE)
     assert first_loop == pytest.approx(sum(s for _, s in shares[:3]))
     if input_ != "gt":  # the auto-encoder's epochs climb through its share, not the whole bar
-        start = 0.27 if input_ == "perceived" else 0.25
+        start = 0.27  # explore and fit_gp first, for every input (one loop)
         fit = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("epoch")]
         assert fit and max(fit) == pytest.approx(start + 0.35) and min(fit) > start

@@ -88,7 +88,7 @@ def small_perception(tmp_path_factory):
 @pytest.fixture(scope="session")
 def small_gp(tmp_path_factory):
     """A real GPDynamics fitted on two random-policy episodes (unrendered)."""
-    from april.dynamics import GPDynamics
+    from april.gp import GPDynamics
     from april.envs.dataset import collect_random
 
     ds = collect_random(EnvConfig(render=False), episodes=3, seed=1)
