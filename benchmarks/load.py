@@ -23,6 +23,7 @@ import argparse
 import asyncio
 import json
 import logging
+import os
 import random
 import sys
 import tempfile
@@ -74,7 +75,85 @@ def seed(db_url: str, runs: int = 200, with_metrics: int = 20, points: int = 500
     return ids
 
 
-async def _client(http: httpx.AsyncClient, urls: list[str], deadline: float, lat: list[float],
+class _Connection:
+    """One keep-alive HTTP/1.1 connection to the server, speaking just enough of the protocol for
+    GETs (status line, headers, a Content-Length or chunked body).
+
+    httpx's AsyncClient spent about 5 ms of the load generator's CPU per request at 50 clients, as
+    much as the server spent answering; on a 2-core machine that CPU (and its scheduling delay) was
+    measured as server latency. This costs a fraction of a millisecond.
+    """
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def _open(self) -> None:
+        self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+
+    async def get(self, path: str, timeout: float = 30.0) -> tuple[int, bytes]:
+        """``GET path``: (status, body); reconnects once if the kept-alive connection was closed."""
+        for attempt in (0, 1):
+            if self.writer is None:
+                await self._open()
+            assert self.reader is not None and self.writer is not None
+            try:
+                self.writer.write(f"GET {path} HTTP/1.1\r\nHost: {self.host}:{self.port}\r\n\r\n".encode())
+                return await asyncio.wait_for(self._response(), timeout)
+            except TimeoutError:
+                await self.close()  # a late answer would be read as the next request's
+                raise
+            except (ConnectionError, asyncio.IncompleteReadError) as e:
+                await self.close()
+                if attempt:
+                    raise ConnectionError(f"{type(e).__name__}: {e}") from e
+        raise AssertionError("unreachable")
+
+    async def _response(self) -> tuple[int, bytes]:
+        assert self.reader is not None
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        status = int(lines[0].split(" ", 2)[1])
+        headers = {
+            k.strip().lower(): v.strip() for k, _, v in (line.partition(":") for line in lines[1:] if line)
+        }
+        if "content-length" in headers:
+            body = await self.reader.readexactly(int(headers["content-length"]))
+        elif headers.get("transfer-encoding", "").lower() == "chunked":
+            chunks = []
+            while True:
+                size = int((await self.reader.readuntil(b"\r\n")).split(b";")[0], 16)
+                chunks.append(await self.reader.readexactly(size + 2))
+                if size == 0:
+                    break
+            body = b"".join(c[:-2] for c in chunks)
+        else:
+            body = await self.reader.read()
+        if (
+            headers.get("connection", "").lower() == "close"
+            or "content-length" not in headers
+            and (headers.get("transfer-encoding", "").lower() != "chunked")
+        ):
+            await self.close()
+        return status, body
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            try:
+                await self.writer.wait_closed()
+            except (ConnectionError, OSError):
+                pass
+        self.reader = self.writer = None
+
+
+def _route(url: str) -> str:
+    return "compare" if url.startswith("/api/compare") else "metrics" if "/metrics" in url else (
+        "list" if url.startswith("/api/runs?") else "run")  # fmt: skip
+
+
+async def _client(conn: _Connection, urls: list[str], deadline: float, lat: list[tuple[str, float]],
                   errors: list[str], offset: int) -> None:  # fmt: skip
     i = offset
     while time.perf_counter() < deadline:
@@ -82,17 +161,18 @@ async def _client(http: httpx.AsyncClient, urls: list[str], deadline: float, lat
         i += 1
         t = time.perf_counter()
         try:
-            r = await http.get(url)
-            if r.status_code != 200:
-                errors.append(f"{url}: {r.status_code}")
-            await r.aread()
-        except httpx.HTTPError as e:
+            status, _body = await conn.get(url)
+            if status != 200:
+                errors.append(f"{url}: {status}")
+        except (TimeoutError, OSError, ValueError, asyncio.LimitOverrunError) as e:
             errors.append(f"{url}: {type(e).__name__}")
-        lat.append((time.perf_counter() - t) * 1000)
+        lat.append((_route(url), (time.perf_counter() - t) * 1000))
 
 
-async def _measure(base: str, clients: int, duration_s: float, ids: list[int]) -> dict[str, Any]:
-    rng = random.Random(clients)
+def _urls(ids: list[int], seed: int) -> list[str]:
+    """The read routes the dashboard polls, in turn: the runs list (50, no config), one run, one
+    run's metrics (downsampled to 500 points), one group's compare table."""
+    rng = random.Random(seed)
     urls = []
     for _ in range(64):
         run_id = rng.choice(ids[:20]) if rng.random() < 0.5 else rng.choice(ids)
@@ -102,24 +182,47 @@ async def _measure(base: str, clients: int, duration_s: float, ids: list[int]) -
             f"/api/runs/{rng.choice(ids[:20])}/metrics?max_points=500",
             f"/api/compare?group={rng.choice(GROUPS)}",
         ]
-    lat: list[float] = []
+    return urls
+
+
+def _cpu_s(pid: int | None = None) -> float:
+    """CPU seconds (user + system) of a process (this one by default)."""
+    if pid is None:
+        t = os.times()
+        return t.user + t.system
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def _measure(base: str, clients: int, duration_s: float, ids: list[int], server_pid: int | None = None,
+                   ) -> dict[str, Any]:  # fmt: skip
+    urls = _urls(ids, clients)
+    host, _, port = base.removeprefix("http://").partition(":")
+    lat: list[tuple[str, float]] = []
     errors: list[str] = []
-    # One client, one connection of its own (a shared pool of 50 costs the load generator more per
-    # request than the server spends answering it).
-    https = [httpx.AsyncClient(base_url=base, timeout=30, limits=httpx.Limits(max_connections=1))
-             for _ in range(clients)]  # fmt: skip
+    conns = [_Connection(host, int(port)) for _ in range(clients)]  # one connection per client
     try:
-        await asyncio.gather(*[h.get("/api/health") for h in https])
+        await asyncio.gather(*[c.get("/api/health") for c in conns])
+        load_avg = os.getloadavg()[0]
+        cpu0, server0 = _cpu_s(), _cpu_s(server_pid) if server_pid else 0.0
         t0 = time.perf_counter()
         deadline = t0 + duration_s
-        await asyncio.gather(*[_client(h, urls, deadline, lat, errors, k * 7) for k, h in enumerate(https)])
+        await asyncio.gather(*[_client(c, urls, deadline, lat, errors, k * 7) for k, c in enumerate(conns)])
         wall = time.perf_counter() - t0
+        cpu1, server1 = _cpu_s(), _cpu_s(server_pid) if server_pid else 0.0
     finally:
-        await asyncio.gather(*[h.aclose() for h in https])
+        await asyncio.gather(*[c.close() for c in conns])
+    ms = [v for _, v in lat]
+    n = max(len(ms), 1)
     return {
-        "clients": clients, "duration_s": round(wall, 2), "requests": len(lat), "errors": len(errors),
-        "read_p50_ms": round(_pct(lat, 0.50), 2), "read_p95_ms": round(_pct(lat, 0.95), 2),
-        "read_p99_ms": round(_pct(lat, 0.99), 2), "throughput_rps": round(len(lat) / wall, 1),
+        "clients": clients, "duration_s": round(wall, 2), "requests": len(ms), "errors": len(errors),
+        "read_p50_ms": round(_pct(ms, 0.50), 2), "read_p95_ms": round(_pct(ms, 0.95), 2),
+        "read_p99_ms": round(_pct(ms, 0.99), 2), "throughput_rps": round(len(ms) / wall, 1),
+        "route_p95_ms": {r: round(_pct([v for k, v in lat if k == r], 0.95), 2)
+                         for r in ("list", "run", "metrics", "compare")},
+        "server_cpu_ms_per_request": round(1000 * (server1 - server0) / n, 2) if server_pid else None,
+        "client_cpu_ms_per_request": round(1000 * (cpu1 - cpu0) / n, 2),
+        "load_avg_1m_at_start": round(load_avg, 2),
         "error_examples": sorted(set(errors))[:5],
     }  # fmt: skip
 
@@ -132,6 +235,7 @@ def measure(
     work: Path | None = None,
 ) -> dict[str, Any]:
     """Start a seeded server (executing ``jobs`` runs), measure each client count; the figures."""
+    load_avg = os.getloadavg()  # the machine may be shared: a reader needs to know how busy it was
     tmp = Path(work or tempfile.mkdtemp(prefix="april-load-"))
     db_url = f"sqlite:///{tmp / 'experiments.db'}"
     ids = seed(db_url)
@@ -153,9 +257,13 @@ def measure(
                 if runs["count"] >= jobs and all(r["progress"] > 0 for r in runs["data"]):
                     break
                 time.sleep(0.5)
+        for url in sorted(set(_urls(ids, 0)), key=_route):  # steady state: every table once, imports done
+            httpx.get(f"{base}{url}", timeout=120).raise_for_status()
         by: dict[str, Any] = {}
         for n in clients:
-            by[str(n)] = asyncio.run(_measure(base, n, duration_s, ids))
+            by[str(n)] = asyncio.run(
+                _measure(base, n, duration_s, ids, server_pid=srv.proc.pid if srv.proc else None)
+            )
             log.warning("load: %s", json.dumps(by[str(n)]))
         running = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()[
             "count"
@@ -165,6 +273,8 @@ def measure(
     top = by[str(max(clients))]
     return {
         "clients": max(clients), "jobs": jobs, "jobs_running_at_end": running, "duration_s": duration_s,
+        "load_avg_at_start": {"1m": round(load_avg[0], 2), "5m": round(load_avg[1], 2), "15m": round(load_avg[2], 2)},
+        "load_avg_1m_at_end": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
         **{k: top[k] for k in ("requests", "errors", "read_p50_ms", "read_p95_ms", "read_p99_ms")},
         "by_clients": by,
     }  # fmt: skip
@@ -187,23 +297,32 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
         "read_p95_ms < 200": data["read_p95_ms"] < 200,
         "throughput at the most clients >= at the fewest": hi["throughput_rps"] >= lo["throughput_rps"],
     }
-    rows = [{k: v for k, v in f.items() if k != "error_examples"} for f in data["by_clients"].values()]
+    cols = [
+        "clients",
+        "duration_s",
+        "requests",
+        "errors",
+        "read_p50_ms",
+        "read_p95_ms",
+        "read_p99_ms",
+        "throughput_rps",
+        "server_cpu_ms_per_request",
+        "client_cpu_ms_per_request",
+        "load_avg_1m_at_start",
+    ]
+    rows = [{k: f[k] for k in cols} for f in data["by_clients"].values()]
+    routes = [{"clients": f["clients"], **{f"{r}_p95_ms": v for r, v in f["route_p95_ms"].items()}}
+              for f in data["by_clients"].values()]  # fmt: skip
+    la = data["load_avg_at_start"]
     body = (
-        f"`python -m server` on a seeded SQLite file, {data['jobs']} run(s) executing, loopback HTTP; see "
-        "`benchmarks/load.py`.\n\n"
-        + markdown_table(
-            rows,
-            [
-                "clients",
-                "duration_s",
-                "requests",
-                "errors",
-                "read_p50_ms",
-                "read_p95_ms",
-                "read_p99_ms",
-                "throughput_rps",
-            ],
-        )  # fmt: skip
+        f"`python -m server` on a seeded SQLite file, {data['jobs']} run(s) executing "
+        f"({data['jobs_running_at_end']} still running at the end), loopback HTTP; see `benchmarks/load.py`.\n\n"
+        f"**Machine load at the start**: 1-minute load average {la['1m']} on {data['cpus']} CPUs (5 min "
+        f"{la['5m']}, 15 min {la['15m']}; {data['load_avg_1m_at_end']} at the end) — the server, its "
+        f"{data['jobs']} training worker(s), the load generator and anything else on the machine share them.\n\n"
+        + markdown_table(rows, cols)
+        + "\n### p95 by route (ms)\n\n"
+        + markdown_table(routes, ["clients", "list_p95_ms", "run_p95_ms", "metrics_p95_ms", "compare_p95_ms"])
         + "\n## Targets\n\n"
         + markdown_table([{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()])
     )

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import httpx
 
-from benchmarks.load import run
+from benchmarks.load import _Connection, run
 from tests.support.server import Live
 
 
@@ -21,9 +21,34 @@ def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
             assert key in d, key
         assert set(d["by_clients"]) == {"1", "4"}
         assert {"throughput_rps", "read_p95_ms", "errors"} <= set(d["by_clients"]["4"])
+        assert set(d["by_clients"]["4"]["route_p95_ms"]) == {"list", "run", "metrics", "compare"}
+        assert d["load_avg_at_start"]["1m"] >= 0 and d["by_clients"]["1"]["load_avg_1m_at_start"] >= 0
+        assert d["by_clients"]["4"]["server_cpu_ms_per_request"] > 0
     assert data["errors"] == 0 and data["requests"] > 10, data
     assert data["read_p50_ms"] <= data["read_p95_ms"] <= data["read_p99_ms"]
-    assert "| clients |" in (tmp_path / "load.md").read_text()
+    md = (tmp_path / "load.md").read_text()
+    assert "| clients |" in md and "load average" in md
+
+
+def test_the_load_generators_connection_reads_what_httpx_reads(live: Live) -> None:
+    """benchmarks.load's minimal HTTP/1.1 client: the same status and body as httpx, several requests
+    on one kept-alive connection, a 404 seen as a 404."""
+    live.client.post("/api/runs", json={"name": "r"}).raise_for_status()
+    host, _, port = live.url.removeprefix("http://").partition(":")
+
+    async def read() -> list[tuple[int, bytes]]:
+        conn = _Connection(host, int(port))
+        try:
+            return [
+                await conn.get(p) for p in ("/api/runs?limit=5", "/api/health", "/api/runs/999", "/api/runs")
+            ]
+        finally:
+            await conn.close()
+
+    got = asyncio.run(read())
+    want = [live.client.get(p) for p in ("/api/runs?limit=5", "/api/health", "/api/runs/999", "/api/runs")]
+    assert [s for s, _ in got] == [r.status_code for r in want] == [200, 200, 404, 200]
+    assert [json.loads(b) for _, b in got] == [r.json() for r in want]
 
 
 def test_a_burst_of_more_clients_than_threads_and_connections_is_answered(live: Live) -> None:
