@@ -12,6 +12,7 @@ Everything the process prints, C-level crashes included, goes to ``<run_dir>/run
 
 from __future__ import annotations
 
+import errno
 import logging
 import os
 import shutil
@@ -201,8 +202,11 @@ def _run(job: Job) -> int:
         store = job.open_store()
         return _execute(job, store)
     except BaseException as e:  # noqa: BLE001 - reported below, then the process ends
-        log.error("run %d could not start:\n%s", job.run_id, traceback.format_exc())
-        _report_failure(job, store, f"could not start: {type(e).__name__}: {e}")
+        if isinstance(e, CheckpointUnreadable):  # the message says it all
+            log.error("run %d could not start: %s", job.run_id, e)
+        else:
+            log.error("run %d could not start:\n%s", job.run_id, traceback.format_exc())
+        _report_failure(job, store, f"{_disk_full(job.run_dir, e)}could not start: {type(e).__name__}: {e}")
         return 1
     finally:
         if store is not None:
@@ -272,7 +276,8 @@ def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
             log.exception("run %d: final flush failed", job.run_id)
         for h in logging.getLogger().handlers:
             h.flush()
-        error = f"{type(e).__name__}: {e}\n--- log tail ---\n{log_tail(job.log_path, job.log_tail_lines)}"
+        error = (f"{_disk_full(job.run_dir, e)}{type(e).__name__}: {e}\n--- log tail ---\n"
+                 f"{log_tail(job.log_path, job.log_tail_lines)}")  # fmt: skip
         try:
             store.finish(error=error)
         except BaseException:  # noqa: BLE001
@@ -282,13 +287,50 @@ def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
         _ACTIVE_SINK.clear()
 
 
+LOW_DISK_BYTES = 64 << 20
+
+
+def _disk_full(run_dir: Path, e: BaseException) -> str:
+    """A first line for a run's error when its disk is full: the failure names ENOSPC somewhere in its
+    chain, or the run folder's file system has under :data:`LOW_DISK_BYTES` free (``torch.save``
+    says only "file write failed"); else ''."""
+    chain, seen = [], set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        chain.append(e)
+        e = e.__cause__ or e.__context__  # type: ignore[assignment]
+    enospc = any(isinstance(x, OSError) and x.errno == errno.ENOSPC for x in chain)
+    try:
+        free: int | None = shutil.disk_usage(run_dir).free
+    except OSError:
+        free = None
+    if not enospc and (free is None or free >= LOW_DISK_BYTES):
+        return ""
+    left = f"{free} bytes free" if free is not None else "no space left"
+    return (f"disk full: the file system holding {run_dir} has {left}; free space and retry (the run "
+            "resumes from its last complete checkpoint).\n")
+
+
+class CheckpointUnreadable(ValueError):
+    """A resumed attempt met a checkpoint it cannot load (the message says which and what to do)."""
+
+
 def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
     dashboard's copy, for a remote worker); see :func:`server.crud.forget_after`."""
-    from april.pipeline import load_checkpoint
+    from april.pipeline import CHECKPOINT, load_checkpoint
 
-    ckpt = load_checkpoint(job.run_dir, cfg)
+    path = job.run_dir / CHECKPOINT
+    try:
+        ckpt = load_checkpoint(job.run_dir, cfg)
+    except Exception as e:  # truncated or corrupt: say so, and change nothing the run has stored
+        size = path.stat().st_size if path.exists() else 0
+        raise CheckpointUnreadable(
+            f"the run's checkpoint {CHECKPOINT} ({size} bytes) cannot be read, so this attempt cannot resume "
+            f"from it ({type(e).__name__}: {str(e)[:300]}); it is truncated or corrupt. Nothing stored was "
+            f"changed. Delete {path} and retry to start the run over."
+        ) from None
     after = int(ckpt["iteration"]) if ckpt else -1
     dropped = store.resume(after)
     log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
