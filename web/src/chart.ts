@@ -84,6 +84,8 @@ export class Chart {
         scales: { x: { time: false } },
         axes: [{ label: opts.xLabel, size: 40, ...(opts.integerX ? { incrs: INT_INCRS } : {}) }, { size: 56 }],
         legend: { live: true },
+        // the x ticks drawn, on the figure (data-x-ticks): the browser tests read what the canvas shows
+        hooks: { draw: [(u: uPlot) => this.noteTicks(u)] },
         cursor: { drag: { x: true, y: false } },
       },
       this.data,
@@ -108,6 +110,11 @@ export class Chart {
     this.opts = { ...this.opts, lines, bands, xLabel: xLabel ?? this.opts.xLabel };
     this.plot?.destroy();
     this.plot = null;
+  }
+
+  private noteTicks(u: uPlot): void {
+    const splits = (u.axes[0] as { _splits?: number[] })._splits; // uPlot's own, after it laid out the axis
+    if (splits) this.el.dataset.xTicks = splits.join(",");
   }
 
   points(): number {

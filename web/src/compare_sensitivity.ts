@@ -65,6 +65,7 @@ export function mountSensitivity(
   let chart: Chart | null = null;
   let gen = 0;
   const finals = cat.finals();
+  el.dataset.mounts = String(Number(el.dataset.mounts ?? 0) + 1); // how often the view was (re)built
   if (!groups.includes(state.group)) state = { ...state, group: groups[0] };
   if (!finals.some((m) => m.key === state.metric)) state = { ...state, metric: FINAL_LEN };
   el.innerHTML = `
@@ -94,7 +95,7 @@ export function mountSensitivity(
       chart?.destroy();
       chart = null;
       $(".sens-error").innerHTML = errorBox(`sensitivity: ${(e as ApiError).message}`);
-      $("tbody").innerHTML = "";
+      $("table.sensitivity tbody").innerHTML = "";
       el.dataset.ready = "error";
       return;
     }
@@ -113,7 +114,7 @@ export function mountSensitivity(
     if (s.pending) parts.push(`${s.pending} not finished yet`);
     if (s.failed) parts.push(`${s.failed} failed or cancelled`);
     $(".sens-note").textContent = parts.join(" · ");
-    $("thead").innerHTML =
+    $("table.sensitivity thead").innerHTML =
       `<tr><th scope="col" title="The runs sharing everything but x">line</th>` +
       `<th scope="col" title="${esc(s.x_label)}">${s.x === "omega" ? "ω" : "n − m"}</th>` +
       `<th scope="col" title="${esc(cat.describe(s.metric))} Mean over seeds [95% bootstrap interval].">${esc(label)}</th>` +
@@ -126,7 +127,7 @@ export function mountSensitivity(
           `<td>${p.run_ids.map((id, i) => `<a href="#/runs/${id}" title="seed ${p.seeds[i]}">#${id}</a> <span class="sub">${esc(p.run_names[i] ?? "")}</span>`).join("<br>")}</td></tr>`,
       ),
     );
-    $("tbody").innerHTML = rows.length
+    $("table.sensitivity tbody").innerHTML = rows.length
       ? rows.join("")
       : `<tr><td colspan="4" class="empty">No succeeded runs with n, m and ω in group ${esc(s.group)} yet.</td></tr>`;
     chart?.destroy();
