@@ -113,7 +113,10 @@ def test_sensitivity_view_from_the_sweep(live: Any, sweep: list[dict[str, Any]],
     page.wait_for_function("() => document.querySelector('.sensitivity-view')?.dataset.ready === '1'")
     assert "sens=sens-sweep" in page.url
     rows = view.locator("table.sensitivity tbody tr")
-    assert rows.count() == 2, (view.get_attribute("data-mounts"), view.locator("table.sensitivity").inner_html()[:3000])
+    assert rows.count() == 2, (
+        view.get_attribute("data-mounts"),
+        view.locator("table.sensitivity").inner_html()[:3000],
+    )
     for tr, p in zip(rows.all(), api["lines"][0]["points"], strict=True):
         cells = [c.inner_text() for c in tr.locator("td").all()]
         assert cells[0] == "reach perceived n=6 m=6" and float(cells[1]) == p["x"]
