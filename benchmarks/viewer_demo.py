@@ -220,6 +220,8 @@ def build_demo_db(
         if key == "perceived":
             sink.artifact("perception.pt", p_path)
             sink.artifact("gp.pt", g_path)
+            if (run_dir / "reconstructions.png").exists():  # train_perception's input | reconstruction grid
+                sink.artifact("reconstructions.png", run_dir / "reconstructions.png")
         sink.artifact("policy.pt", write_policy(cfgs[key], recs, arts / str(run_id)))
         sink.close()
         from server.db import read_session

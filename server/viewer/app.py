@@ -43,11 +43,13 @@ from __future__ import annotations
 import hmac
 import http
 import logging
+import queue
 import re
 import secrets
 import threading
 import time
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -78,6 +80,8 @@ log = logging.getLogger(__name__)
 
 QUERY_TIMEOUTS_S = (3.0, 6.0, 12.0)  # asking the tab for its URL: each wait longer than the last
 FRAME_CACHE = 32  # re-rendered episodes kept (64² × 51 frames ≈ 0.6 MB each)
+VIEW_CACHE = 16  # prepared episodes kept (frames, reconstructions, poses: ≈ 1.5 MB each)
+PREFETCH = 6  # episodes after the shown one prepared in the background (fewer than VIEW_CACHE)
 BLANK_GREY = 40
 SECRET_HEADER = "X-April-Viewer-Secret"
 TAB_RE = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
@@ -116,6 +120,56 @@ class _Models:
         self._gps: dict[int, Any] = {}
         self._frames: dict[int, np.ndarray] = {}  # episode id → re-rendered frames (a few, newest kept)
         self._policies: dict[tuple[int, float], Any] = {}  # (run id, policy.pt mtime) → A2C
+        self._views: dict[tuple[Any, ...], Any] = {}  # (episode, decoder, GP) → EpisodeView, newest kept
+        self._queue: queue.Queue[tuple[tuple[Any, ...], Callable[[], Any]]] = queue.Queue()
+        self._queued: set[tuple[Any, ...]] = set()
+        self._worker: threading.Thread | None = None
+        self._making: dict[tuple[Any, ...], threading.Event] = {}  # being prepared by the prefetcher
+
+    def prefetch(self, key: tuple[Any, ...], make: Callable[[], Any]) -> None:
+        """Prepare ``key`` on the background worker unless it is cached or queued already."""
+        with self._lock:
+            if key in self._views or key in self._queued:
+                return
+            self._queued.add(key)
+            if self._worker is None or not self._worker.is_alive():
+                self._worker = threading.Thread(target=self._prefetcher, name="viewer-prefetch", daemon=True)
+                self._worker.start()
+        self._queue.put((key, make))
+
+    def _prefetcher(self) -> None:
+        while True:
+            key, make = self._queue.get()
+            done = threading.Event()
+            with self._lock:
+                self._making[key] = done
+            try:
+                self.view(key, make)
+            except Exception as e:  # shown when the episode is opened; nothing to do here
+                log.info("viewer: prefetch of episode %s failed: %s", key[0], e)
+            finally:
+                with self._lock:
+                    self._queued.discard(key)
+                    self._making.pop(key, None)
+                done.set()
+
+    def view(self, key: tuple[Any, ...], make: Any) -> Any:
+        """The prepared episode for ``key`` (made by ``make()`` once; a switch back is a lookup)."""
+        with self._lock:
+            being_made = self._making.get(key) if threading.current_thread() is not self._worker else None
+        if being_made is not None:  # the prefetcher is at it: wait for it rather than do it twice
+            being_made.wait(60)
+        with self._lock:
+            hit = self._views.pop(key, None)
+            if hit is not None:
+                self._views[key] = hit  # most recent last
+                return hit
+        view = make()
+        with self._lock:
+            self._views[key] = view
+            while len(self._views) > VIEW_CACHE:
+                self._views.pop(next(iter(self._views)))
+        return view
 
     def env(self, cfg: EnvConfig) -> tuple[mujoco.MjModel, np.ndarray]:
         """The compiled model of this env and its reset qpos."""
@@ -420,22 +474,9 @@ class Session:
                 return
             if self.live is not None and self.live.running:
                 self.live.stop()  # playback and the live policy drive the same scene
-            record = self.app.source.episode(episode_id)
-            cfg = self.run.config
-            render = None
-            if record.frames is None:
-                render = lambda rec: self.app.models.frames(cfg.env, episode_id, rec)  # noqa: E731
-            m = cfg.perception.m if cfg.input != RLInput.gt else 0
-            try:
-                view = prepare_episode(
-                    record,
-                    self.scene.model,
-                    self.data,
-                    perception=self.decoder,
-                    gp=self.gp,
-                    render=render,
-                    m=m,
-                )
+            key, make = self._preparer(episode_id)
+            try:  # a stored episode does not change: prepared once per (decoder, GP)
+                view = self.app.models.view(key, make)
             except ValueError as e:  # e.g. a GP-imagined episode: no joint positions to pose the arm
                 log.info("viewer: episode %d cannot be played: %s", episode_id, e)
                 self.playback.info.content = f"**This episode cannot be played:** {e}"
@@ -446,6 +487,33 @@ class Session:
             label = next((k for k, v in self._eps.items() if v == episode_id), None)
             if label is not None and self.episode_pick.value != label:
                 self.episode_pick.value = label
+            self._prefetch_after(episode_id)
+
+    def _preparer(self, episode_id: int) -> tuple[tuple[Any, ...], Callable[[], Any]]:
+        """(cache key, maker) of the prepared episode ``episode_id`` of this session's run."""
+        assert self.run is not None and self.scene is not None
+        cfg, scene, decoder, gp, data = self.run.config, self.scene, self.decoder, self.gp, self.data
+        m = cfg.perception.m if cfg.input != RLInput.gt else 0
+        models, source = self.app.models, self.app.source
+
+        def make() -> Any:
+            record = source.episode(episode_id)
+            render = None
+            if record.frames is None:
+                render = lambda rec: models.frames(cfg.env, episode_id, rec)  # noqa: E731
+            return prepare_episode(record, scene.model, data, perception=decoder, gp=gp, render=render, m=m)
+
+        return (episode_id, id(decoder), id(gp), m), make
+
+    def _prefetch_after(self, episode_id: int) -> None:
+        """Prepare the next few episodes of the list in the background, so that a "view" of one of
+        them is a cache lookup (a first preparation re-renders frames: 0.4-3 s on a busy machine)."""
+        ids = [e.id for e in self.episodes]
+        if episode_id not in ids:
+            return
+        i = ids.index(episode_id)
+        for ep in (ids[i + 1 :] + ids[:i])[:PREFETCH]:
+            self.app.models.prefetch(*self._preparer(ep))
 
     def _teardown(self) -> None:
         if self.live is not None:

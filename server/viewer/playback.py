@@ -236,9 +236,13 @@ class Playback:
         self.recon_image = gui.add_image(
             self._blank, label="decoder reconstruction φ_dec(φ_enc(o_t))", format="png"
         )
-        self._obs: list[Encoded] | None = None
-        self._recon: list[Encoded] | None = None
-        self._cam: list[list[Encoded]] | None = None  # per step, per view
+        # PNGs per step, made when a step is first shown (a switch shows step 0 at once instead of
+        # encoding every step first: 0.6-1.2 s for 51 steps on a busy machine) and kept; a
+        # background thread fills in the rest after a load, so playing stays an assignment
+        self._obs: list[Encoded | None] | None = None
+        self._recon: list[Encoded | None] | None = None
+        self._cam: list[list[Encoded] | None] | None = None  # per step, per view
+        self._generation = 0
         self._moving: set[str] | None = None
         self.timestep.on_update(self._on_timestep)
         self.buttons.on_click(self._on_button)
@@ -293,10 +297,11 @@ class Playback:
                 )
             self._obs = self._recon = self._cam = None
             if view.frames is not None:
-                self._obs = [encode_png(upscale(f)) for f in view.frames]
-                self._cam = [[encode_png(v) for v in split_views(f)] for f in view.frames]  # per view
+                self._obs = [None] * len(view.frames)
+                self._cam = [None] * len(view.frames)
             if view.recon is not None:
-                self._recon = [encode_png(upscale(f)) for f in view.recon]
+                self._recon = [None] * len(view.recon)
+            self._generation += 1
             # static bodies (world, table, obstacle) are posed once here, not every step
             moving = np.any(np.abs(view.xpos - view.xpos[:1]).max(-1) > 0, axis=0) | np.any(
                 np.abs(view.xquat - view.xquat[:1]).max(-1) > 0, axis=0
@@ -314,6 +319,38 @@ class Playback:
             self.trail.visible = self.goal_line.visible = True
             self.imagined_now.visible = view.imagined is not None
             self.show(0)
+            generation = self._generation
+        threading.Thread(
+            target=self._encode_all, args=(view, generation), name="viewer-encode", daemon=True
+        ).start()
+
+    def _encoded(
+        self, view: EpisodeView, t: int
+    ) -> tuple[list[Encoded] | None, Encoded | None, Encoded | None]:
+        """(camera views, observation, reconstruction) PNGs of step ``t``, encoded on first use."""
+        obs, cam, recon = self._obs, self._cam, self._recon
+        if obs is not None and cam is not None and view.frames is not None:
+            if cam[t] is None:
+                cam[t] = [encode_png(v) for v in split_views(view.frames[t])]
+            if obs[t] is None:
+                obs[t] = encode_png(upscale(view.frames[t]))
+        if recon is not None and view.recon is not None and recon[t] is None:
+            recon[t] = encode_png(upscale(view.recon[t]))
+        return (
+            None if cam is None else cam[t],
+            None if obs is None else obs[t],
+            None if recon is None else recon[t],
+        )
+
+    def _encode_all(self, view: EpisodeView, generation: int) -> None:
+        """Encode the steps not shown yet, while ``view`` is still the loaded one."""
+        for t in range(view.steps + 1):
+            if self._closed.is_set() or self._generation != generation:
+                return
+            with self._lock:
+                if self._generation != generation:
+                    return
+                self._encoded(view, t)
 
     # --- one step ----------------------------------------------------------------------------
     def show(self, t: int) -> None:
@@ -335,12 +372,13 @@ class Playback:
                 self.goal_line.points = np.stack([grip, view.goal])[None]
                 if view.imagined is not None:
                     self.imagined_now.position = view.imagined[t]
-                if self._obs is not None and self._cam is not None:
-                    for handle, enc in zip(self.scene.cameras, self._cam[t], strict=True):
+                cam, obs, recon = self._encoded(view, t)
+                if cam is not None and obs is not None:
+                    for handle, enc in zip(self.scene.cameras, cam, strict=True):
                         show_frustum_image(handle, enc)
-                    show_gui_image(self.obs_image, self._obs[t])
-                if self._recon is not None:
-                    show_gui_image(self.recon_image, self._recon[t])
+                    show_gui_image(self.obs_image, obs)
+                if recon is not None:
+                    show_gui_image(self.recon_image, recon)
                 self.step_info.content = self._step_text(view, t)
                 if int(self.timestep.value) != t:
                     self.timestep.value = t

@@ -34,7 +34,9 @@ def test_database_source_reads_what_the_server_wrote(demo) -> None:
     runs = {r.id: r for r in src.runs()}
     assert set(runs) == {demo.gt_run, demo.perceived_run}
     eps = src.episodes(demo.perceived_run)
-    assert [e.id for e in eps] == demo.episodes[demo.perceived_run]
+    assert [e.id for e in eps if e.phase != "live"] == demo.episodes[
+        demo.perceived_run
+    ]  # live: recorded by tests
     first = src.episode(eps[0].id)
     assert first.frames is not None and first.frames.shape == (len(first.qpos), 64, 64, 3)
     assert src.episode(eps[1].id).frames is None  # stored without frames

@@ -1,26 +1,29 @@
-"""The viewer in a real headless Chromium, on the dashboard's real Run page (issue 8's browser test).
+"""The viewer in a real headless Chromium, on the dashboard's real Run page (issues 8 and 22).
 
 The dashboard (the real FastAPI app with the built web UI and the viser viewer, served by uvicorn
 on a free port) runs over the demo database; the browser opens the Run page of the perceived-input
 run, finds the embedded viser canvas and the sliders panel, moves a semantic slider and sees the
-decoded image change, then opens an episode from the episode list and plays it to its last step.
+decoded image change, then switches to another episode from the episode list — inside the open
+viewer, without reloading the iframe — and plays it to its last step. Further tests: the rounded
+values, legend and labels; asking the policy a question (a goal drag, then Record).
 """
 
 from __future__ import annotations
 
-import threading
+import asyncio
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
-import uvicorn
+from viser import _messages as vm
 
-from server.main import AprilServer, create_app
-from server.settings import Settings
-from tests.support.server import free_port
+from benchmarks.viewer_demo import serve_dashboard
+from server.viewer.scene import ROOT
 from tests.web.conftest import ensure_web_dist
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -48,27 +51,8 @@ pytestmark = [
 def dashboard(demo) -> Iterator[Any]:
     """The dashboard app (API, web UI, viewer; no dispatcher: the demo runs are rows, not jobs)
     served by uvicorn in a thread, so the test can look at the viewer's sessions too."""
-    settings = Settings(
-        database_url=demo.database_url,
-        artifacts_dir=demo.artifacts_dir,
-        port=free_port(),
-        viser_port=0,
-        dispatcher=False,
-        web_dist=ensure_web_dist(),
-    )
-    app = create_app(settings)
-    server = AprilServer(uvicorn.Config(app, host="127.0.0.1", port=settings.port, log_level="warning"))
-    thread = threading.Thread(target=server.run, name="dashboard", daemon=True)
-    thread.start()
-    url = f"http://127.0.0.1:{settings.port}"
-    deadline = time.monotonic() + 60
-    while not server.started:
-        assert thread.is_alive() and time.monotonic() < deadline, "the dashboard did not start"
-        time.sleep(0.1)
-    app.url = url  # type: ignore[attr-defined]
-    yield app
-    server.should_exit = True
-    thread.join(timeout=30)
+    with serve_dashboard(demo, web_dist=ensure_web_dist()) as app:
+        yield app
 
 
 @pytest.fixture(scope="module")
@@ -111,10 +95,12 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"{dashboard.url}/#/runs/{run}")
 
-    # the Run page embeds the viewer at this run
+    # the Run page embeds the viewer at this run, in a tab it names
     iframe = page.locator("#viewer iframe")
     iframe.wait_for(state="attached", timeout=30_000)
-    assert iframe.get_attribute("src") == f"{info['url']}/?run={run}"
+    src = iframe.get_attribute("src")
+    tab = re.fullmatch(rf"{re.escape(info['url'])}/\?run={run}&tab=([0-9a-f]{{16}})", src or "")
+    assert tab is not None, src
     frame = page.frame_locator("#viewer iframe")
     canvas = frame.locator("canvas").first
     canvas.wait_for(state="visible", timeout=60_000)
@@ -149,13 +135,28 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     assert float(gx.value) != pytest.approx(value_before)
     assert after != before, "the decoded image in the page did not change after moving the gx slider"
 
-    # an episode row opens the viewer at that episode; play it to its last step
+    # an episode row switches the open viewer to that episode, without reloading the iframe
+    viewer_frame = next(f for f in page.frames if f.url.startswith(f"{info['url']}/"))
+    viewer_frame.evaluate("() => { window.__aprilMark = 'loaded once'; }")
+    connections = len(dashboard.state.viewer.app.sessions)
+    second_index = httpx.get(f"{dashboard.url}/api/runs/{run}/episodes/{second}").json()["index"]
+    obs = _row(frame, "observation o_t", "//img")
+    obs_before = obs.screenshot()
+    t0 = time.perf_counter()
     page.locator(f'button[data-view-episode="{second}"]').click()
-    page.wait_for_function(
-        f"() => document.querySelector('#viewer iframe').src.endsWith('?run={run}&episode={second}')"
-    )
+    frame.get_by_text(f"eval #{second_index}", exact=True).first.wait_for(timeout=30_000)
+    switch_ms = (time.perf_counter() - t0) * 1000.0
+    assert viewer_frame.evaluate("() => window.__aprilMark") == "loaded once"  # the same document
+    assert iframe.get_attribute("src") == src  # the iframe was not navigated
+    assert viewer_frame.evaluate("() => location.search") == f"?run={run}&episode={second}&tab={tab.group(1)}"
+    assert len(dashboard.state.viewer.app.sessions) == connections  # no new viser connection
     assert page.locator(f'tr[data-episode="{second}"]').get_attribute("class") == "selected"
     session = _session_at(dashboard.state.viewer, run, second)
+    deadline = time.time() + 20
+    while obs.screenshot() == obs_before and time.time() < deadline:  # the new episode's frames shown
+        time.sleep(0.1)
+    assert obs.screenshot() != obs_before
+    print(f"episode switch in Chromium: {switch_ms:.0f} ms (click → the new episode's label in the viewer)")  # noqa: T201
     steps = session.playback.view.steps
     assert steps == len(session.playback.view.record.actions) > 1
     frame.get_by_role("button", name="play / pause").click()
@@ -163,4 +164,80 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     assert session.playback.t == steps
     page.screenshot(path=str(SHOTS / "run-page-viewer-played.png"))
     assert not errors, errors
+    page.close()
+
+
+def test_values_are_rounded_with_a_legend_and_labelled_reconstructions(browser, dashboard, demo) -> None:
+    run = demo.perceived_run
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.goto(f"{dashboard.url}/#/runs/{run}")
+    # the reconstructions grid says which column is which
+    cols = page.locator(".recon .recon-cols").first
+    cols.wait_for(timeout=30_000)
+    assert "input" in cols.inner_text() and "reconstruction" in cols.inner_text()
+    frame = page.frame_locator("#viewer iframe")
+    frame.get_by_text("Latent sliders").first.wait_for(timeout=60_000)
+    session = _session_at(dashboard.state.viewer, run)
+    assert session.playback.view.steps > 1  # the default episode is not a 1-step one
+    legend = frame.get_by_text("🔴 true goal", exact=False).first
+    legend.wait_for(timeout=30_000)
+    text = legend.inner_text()
+    assert "perceived gripper" in text and "perceived goal" in text
+    step = frame.get_by_text("perceived vs true: gripper", exact=False).first
+    step.wait_for(timeout=30_000)
+    assert re.search(r"perceived vs true: gripper \d+\.\d cm, goal \d+\.\d cm", step.inner_text())
+    reward = frame.get_by_text("reward r_t =", exact=False).first
+    reward.wait_for(timeout=30_000)
+    assert re.search(r"reward r_t = (-1|0)\b", reward.inner_text()) and "= -0" not in reward.inner_text()
+    values = frame.locator("input").evaluate_all("els => els.map(e => e.value)")
+    long = [v for v in values if re.fullmatch(r"-?\d+\.\d{4,}", v)]
+    assert values and not long, long  # every shown number is rounded (sliders: 1 mm steps)
+    assert session.scene.perceived_goal.visible  # drawn larger than the true goal, translucent
+    page.close()
+
+
+def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(browser, dashboard, demo) -> None:
+    run = demo.perceived_run
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.goto(f"{dashboard.url}/#/runs/{run}")
+    frame = page.frame_locator("#viewer iframe")
+    start = frame.get_by_role("button", name="Start live policy")
+    start.wait_for(timeout=60_000)
+    session = _session_at(dashboard.state.viewer, run)
+    start.click()
+    deadline = time.monotonic() + 60
+    while session.live.live is None or not session.live.gizmos:
+        assert time.monotonic() < deadline, "the live policy did not start"
+        time.sleep(0.1)
+    live = session.live.live
+    target = live.goal + np.array([0.05, 0.04, -0.02])
+    # the message a drag of the goal's gizmo sends, handed to the tab's connection as viser's
+    # websocket loop does with every message it receives
+    client = session.client
+    msg = vm.TransformControlsUpdateMessage(
+        name=f"{ROOT}/live/goal_control",
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=tuple(float(v) for v in target),
+        owner=str(client.client_id),
+    )
+    loop = dashboard.state.viewer.app.server._websock_server._background_event_loop
+    asyncio.run_coroutine_threadsafe(
+        client._websock_connection._handle_incoming_message(client.client_id, msg), loop
+    ).result(10)
+    deadline = time.monotonic() + 30
+    while not (live.steps_taken >= 3 and np.allclose(live.goal, target)):
+        assert time.monotonic() < deadline, f"the policy took {live.steps_taken} steps"
+        time.sleep(0.1)
+    np.testing.assert_allclose(live.env.goal, target)
+    frame.get_by_text("live t =", exact=False).first.wait_for(timeout=30_000)
+    _row(frame, "live decoded φ_dec(φ_enc(o_t))", "//img").wait_for(state="visible", timeout=30_000)
+    while not live.done:
+        assert time.monotonic() < deadline + 30, "the live episode did not end"
+        time.sleep(0.1)
+    frame.get_by_role("button", name="Record this episode").click()
+    row = page.locator(".episodes tr", has_text="live")
+    row.first.wait_for(timeout=30_000)  # the Run page lists it (the episode event)
+    eps = httpx.get(f"{dashboard.url}/api/runs/{run}/episodes", params={"phase": "live"}).json()
+    assert len(eps) == 1 and eps[0]["id"] == session.live.recorded[-1] and eps[0]["length"] >= 3
+    page.screenshot(path=str(SHOTS / "run-page-viewer-live.png"))
     page.close()
