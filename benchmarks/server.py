@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing as mp
+import os
 import random
 import statistics
 import tempfile
@@ -234,7 +235,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         (200, 2_000, 10_000, 10, 10) if quick else (1_000, 10_000, 60_000, 50, 100)
     )
     ctx = mp.get_context("spawn")
-    data: dict[str, Any] = {"quick": quick}
+    data: dict[str, Any] = {"quick": quick, "load_avg_1m_at_start": round(os.getloadavg()[0], 2)}
     with (
         tempfile.TemporaryDirectory(prefix="april-bench-server-") as tmp,
         ServerProcess.in_folder(Path(tmp), db_name="bench.db", dispatcher=False) as srv,
@@ -326,7 +327,14 @@ def run(quick: bool = False) -> dict[str, Any]:
         run_b, token_b = _claimed_run(srv.db_url, "http-writer-restart")
         p = ctx.Process(target=_http_writer, args=(srv.url, run_b, token_b, http_points, out))
         p.start()
-        time.sleep(3.0)  # the worker is importing, then reporting
+
+        def stored_count(run_id: int) -> int:
+            series = client.get(f"/api/runs/{run_id}/metrics", params={"keys": "k"}).json()["series"]
+            return len(series.get("k", {}).get("steps", []))
+
+        deadline = time.monotonic() + 120
+        while (before_restart := stored_count(run_b)) == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)  # restart once the worker has begun reporting: in the middle of its stream
         outage = srv.restart(1.0)
         client.close()
         client = httpx.Client(base_url=srv.url, timeout=30)
@@ -342,6 +350,8 @@ def run(quick: bool = False) -> dict[str, Any]:
             http_ingest_points_per_s=len(steps_a) / rep_a["seconds"], http_lost_points=http_points - len(set(steps_b)),
             http_duplicated_points=len(steps_b) - len(set(steps_b)), http_restart_outage_s=outage,
             http_restart_retries=rep_b["retries"], http_restart_writer_s=rep_b["seconds"],
+            http_restart_points_stored_before=before_restart,
+            http_restart_mid_stream=0 < before_restart < http_points and rep_b["retries"] > 0,
         )  # fmt: skip
         client.close()
 
@@ -355,7 +365,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         )
     extra = [{"figure": k, "value": v} for k, v in data.items() if k not in TARGETS and not k.endswith("_ok")]
     body = (
-        "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off.\n"
+        "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off; "
+        f"the machine's 1-minute load average at the start: {data['load_avg_1m_at_start']} on {os.cpu_count()} "
+        "CPUs (it may be shared).\n"
         "See `benchmarks/server.py` for what each figure measures.\n\n## Targets\n\n"
         + markdown_table(rows, ["figure", "value", "target", "met"])
         + "\n## Details\n\n"
