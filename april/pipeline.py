@@ -89,7 +89,7 @@ from april.metrics import (
 )
 from april.perception import ARTIFACT_MODEL
 from april.replay import ReplayBuffer
-from april.variants import Inputs, SimFrames, _reuse_explore, fit_perception, reencode
+from april.variants import Inputs, PerceivedObserver, SimFrames, _reuse_explore, fit_perception, reencode
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +146,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             else None
         )
         observe, test_observe = src.observers(model)  # the policy's input in training, and at test time
+        perceiver = (
+            test_observe if isinstance(test_observe, PerceivedObserver) else None
+        )  # a latent run's: observe too
         finetune = src.perceived and p.finetune
         kept = SimFrames([], [])  # frames of the RL simulator episodes, kept only to fine-tune on
         sims: list[tuple[int, EpisodeBatch]] = []  # (index of its first episode in `kept`, batch)
@@ -165,7 +168,8 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             add_with_her(buf, explore, run_cfg, env, rng)
             firsts = [explore.states[:, 0]]
             for first, batch in sims:
-                again = observe.held(reencode(batch, first, kept, observe.inputs))  # type: ignore[attr-defined]
+                assert perceiver is not None  # only a latent run keeps its simulator episodes
+                again = perceiver.held(reencode(batch, first, kept, perceiver.inputs))
                 add_with_her(buf, again, run_cfg, env, rng)
                 firsts.append(again.states[:, 0])
             return buf, firsts
@@ -175,10 +179,10 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
             report_progress(
                 sink, PHASE_FIT_PERCEPTION, 1.0, f"fine-tune {n} on {len(kept.frames)} RL episodes"
             )
-            tuned, _ = fit_perception(
-                cfg, ds, sink, run_dir, device, init=test_observe.model, kept=kept, round_=n
-            )  # type: ignore[attr-defined]
-            test_observe.model = tuned  # type: ignore[attr-defined]  (a latent run: its training input too)
+            assert perceiver is not None  # fine-tuning needs a perceived input
+            perceiver.model, _ = fit_perception(
+                cfg, ds, sink, run_dir, device, init=perceiver.model, kept=kept, round_=n
+            )
 
         # --- the learner and its replay buffer Ω, seeded with the exploration episodes + HER -------
         buffer, starts = refill()
