@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from april.config import EnvConfig, GPConfig
-from april.gp import GPDynamics, LinearDynamics, gaussian_nlpd
-from april.model_env import ModelEnv
 from april.envs import make
 from april.envs.dataset import collect_random
 from april.envs.policies import oracle_action, random_action
+from april.gp import GPDynamics, LinearDynamics, gaussian_nlpd
+from april.model_env import ModelEnv
 
 torch.set_num_threads(1)
 

@@ -130,9 +130,9 @@ def test_the_auto_encoder_the_actor_critic_and_the_gp_train_on_the_device(device
 
     from april.a2c import A2C
     from april.config import A2CConfig, GPConfig, PerceptionConfig
-    from april.gp import GPDynamics
     from april.envs.dataset import collect_random
     from april.episodes import EpisodeBatch
+    from april.gp import GPDynamics
     from april.perception import train_perception
     from april.pipeline import resolve_device
 

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from april.config import EnvConfig, GPConfig, load_config
-from april.gp import GPDynamics
-from april.model_env import ModelEnv
 from april.envs import make
 from april.envs.dataset import collect_random, explore_options
+from april.gp import GPDynamics
+from april.model_env import ModelEnv
 from april.replay import her_relabel
 from april.variants import (
     hold_episodes,

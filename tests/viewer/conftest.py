@@ -88,8 +88,8 @@ def small_perception(tmp_path_factory):
 @pytest.fixture(scope="session")
 def small_gp(tmp_path_factory):
     """A real GPDynamics fitted on two random-policy episodes (unrendered)."""
-    from april.gp import GPDynamics
     from april.envs.dataset import collect_random
+    from april.gp import GPDynamics
 
     ds = collect_random(EnvConfig(render=False), episodes=3, seed=1)
     gp = GPDynamics(GPConfig(train_iters=40)).fit(ds.states[:, :3], ds.actions, ds.next_states[:, :3])
