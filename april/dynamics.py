@@ -2,8 +2,9 @@
 :mod:`april.gp` (the GP dynamics model D̂, the linear baseline, NLPD and RMSE) and
 :mod:`april.model_env` (:class:`~april.model_env.ModelEnv`, imagined episodes through D̂).
 
-Kept only so that ``april/bench/gp.py`` and ``server/viewer`` (edited by others) keep importing
-while they move to the new names; nothing in ``april/`` outside them, nor ``tests/``, imports it.
+Kept only so that ``april/bench/gp.py``, ``server/viewer/app.py`` and ``benchmarks/viewer_demo.py``
+(edited by others) keep importing while they move to the new names; nothing else in ``april/``, nor
+``tests/``, imports it. Delete it once they have.
 """
 
 from april.gp import GPDynamics, LinearDynamics, check_transitions, gaussian_nlpd, rmse
