@@ -142,10 +142,20 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     second_index = httpx.get(f"{dashboard.url}/api/runs/{run}/episodes/{second}").json()["index"]
     obs = _row(frame, "observation o_t", "//img")
     obs_before = obs.screenshot()
-    t0 = time.perf_counter()
-    page.locator(f'button[data-view-episode="{second}"]').click()
+    # timed inside the browser: the click's time, and a MutationObserver in the viewer's document
+    # that notes when the new episode's label appears (Date.now(): one clock for both documents)
+    viewer_frame.evaluate(
+        """(label) => { window.__aprilShownAt = null; const seen = () => document.body.innerText.includes(label);
+        new MutationObserver((_, obs) => { if (seen()) { window.__aprilShownAt = Date.now(); obs.disconnect(); } })
+          .observe(document.body, { childList: true, subtree: true, characterData: true }); }""",
+        f"eval #{second_index}",
+    )
+    clicked_at = page.evaluate(
+        "(id) => { const t = Date.now(); document.querySelector(`button[data-view-episode='${id}']`).click(); return t; }",
+        second,
+    )
     frame.get_by_text(f"eval #{second_index}", exact=True).first.wait_for(timeout=30_000)
-    switch_ms = (time.perf_counter() - t0) * 1000.0
+    switch_ms = viewer_frame.evaluate("() => window.__aprilShownAt") - clicked_at
     assert viewer_frame.evaluate("() => window.__aprilMark") == "loaded once"  # the same document
     assert iframe.get_attribute("src") == src  # the iframe was not navigated
     assert viewer_frame.evaluate("() => location.search") == f"?run={run}&episode={second}&tab={tab.group(1)}"
@@ -156,7 +166,13 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     while obs.screenshot() == obs_before and time.time() < deadline:  # the new episode's frames shown
         time.sleep(0.1)
     assert obs.screenshot() != obs_before
-    print(f"episode switch in Chromium: {switch_ms:.0f} ms (click → the new episode's label in the viewer)")  # noqa: T201
+    post_ms = page.evaluate(
+        "() => performance.getEntriesByType('resource').filter(e => e.name.endsWith('/api/viewer/show')).map(e => e.duration)"
+    )
+    print(  # noqa: T201
+        f"episode switch in Chromium: {switch_ms:.0f} ms (click → the new episode's label in the viewer); "
+        f"POST /api/viewer/show {post_ms} ms; the session's part {session.switch_ms[-1:]} ms"
+    )
     steps = session.playback.view.steps
     assert steps == len(session.playback.view.record.actions) > 1
     frame.get_by_role("button", name="play / pause").click()

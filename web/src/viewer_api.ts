@@ -4,13 +4,11 @@
  */
 
 import { post } from "./api";
+import type { components } from "./api_types";
 
-/** What POST /api/viewer/show answers: `shown` (the open tab switched) or `pending` (it opens there). */
-export interface ViewerShown {
-  status: "shown" | "pending";
-  run: number;
-  episode: number | null;
-}
+/** What POST /api/viewer/show answers: `shown` (the open tab switched) or `pending` (it opens there);
+ * generated from the server's schema (`ViewerShown`, server/api/routes/viewer.py). */
+export type ViewerShown = components["schemas"]["ViewerShown"];
 
 /** A fresh tab name for one embedded viewer (16 hex digits; `crypto.randomUUID` needs a secure context). */
 export function newViewerTab(): string {
