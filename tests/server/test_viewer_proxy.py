@@ -27,11 +27,17 @@ async def _first_messages(url: str, headers: dict[str, str], count: int = 1) -> 
 
 def test_viewer_page_and_websocket_through_the_dashboard(make_settings: Callable[..., Settings]) -> None:
     settings = make_settings(dispatcher=False, viewer=True, viser_port=free_port())
-    with ThreadServer(settings) as lv:
+    server = ThreadServer(settings)
+    with server as lv:
         info = lv.client.get("/api/viewer").json()
         assert info["available"] and info["url"] == f"{lv.url}/viewer", info
         assert info["direct_url"] == f"http://127.0.0.1:{info['port']}"
-        direct = httpx.get(f"{info['direct_url']}/", timeout=10)
+        # viser's own port answers only the proxy's per-process secret header
+        bare = httpx.get(f"{info['direct_url']}/", timeout=10)
+        assert bare.status_code == 403 and b"<html" not in bare.content.lower(), (bare.status_code, bare.text[:200])
+        secret = dict(server.server.config.app.state.viewer.headers)
+        assert secret
+        direct = httpx.get(f"{info['direct_url']}/", headers=secret, timeout=10)
         page = lv.client.get(f"{info['url']}/", params={"run": 3})
         assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
         assert page.content == direct.content and b"<html" in page.content.lower()
