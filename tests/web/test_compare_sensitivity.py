@@ -126,6 +126,18 @@ def test_sensitivity_view_from_the_sweep(live: Any, sweep: list[dict[str, Any]],
         for rid in p["run_ids"]:
             assert f"#{rid}" in cells[3]
     view.locator(".sens-chart figure.chart canvas").wait_for()
+    # the learning curves still draw in their own box beside the view (each chart in its container)
+    page.locator(".curves .curve-chart figure.chart canvas").wait_for()
+    assert (
+        page.locator(".curve-chart figure.chart").count() == 1
+        and page.locator(".sens-chart figure.chart").count() == 1
+    )
+    assert (page.locator(".curve-chart figure.chart").get_attribute("aria-label") or "").startswith(
+        "validation episode length"
+    )
+    assert (view.locator(".sens-chart figure.chart").get_attribute("aria-label") or "").startswith(
+        "avg episode length"
+    )
     assert "avg episode length (steps)" in view.locator("table.sensitivity thead").inner_text()
     assert "4 runs used" in view.locator(".sens-note").inner_text()
     shot(page, "sensitivity-omega")

@@ -78,7 +78,7 @@ export function mountSensitivity(
     </div>
     <p class="sub">The group's succeeded runs: each point the mean over its seeds, the band its 95% bootstrap interval (april.stats; over seeds × test episodes where stored); one seed shows no band.</p>
     <div class="sens-error"></div>
-    <div class="sens-chart curve-chart"></div>
+    <div class="sens-chart"></div>
     <p class="sens-note sub"></p>
     <div class="table-wrap"><table class="sensitivity"><thead></thead><tbody></tbody></table></div>`;
   const $ = <T extends Element>(sel: string) => el.querySelector(sel) as T;
@@ -110,7 +110,7 @@ export function mountSensitivity(
     const info = cat.info(s.metric);
     const dir = info?.lower_is_better === true ? " (lower is better)" : info?.lower_is_better === false ? " (higher is better)" : "";
     const parts = [`${s.runs} run${s.runs === 1 ? "" : "s"} used`];
-    if (s.skipped) parts.push(`${s.skipped} skipped (no n, m, ω: e.g. input gt, or no ${esc(s.metric)})`);
+    if (s.skipped) parts.push(`${s.skipped} skipped (no n, m, ω: e.g. input gt, or no ${s.metric})`);
     if (s.pending) parts.push(`${s.pending} not finished yet`);
     if (s.failed) parts.push(`${s.failed} failed or cancelled`);
     $(".sens-note").textContent = parts.join(" · ");
