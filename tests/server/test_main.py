@@ -64,7 +64,8 @@ def test_viewer_started_by_the_lifespan_and_reported(make_settings: Callable[...
         info = lv.client.get("/api/viewer").json()
         assert info["available"] is True and isinstance(info["port"], int), info
         assert info["url"] == f"{lv.url}/viewer" and info["direct_url"] == f"http://127.0.0.1:{info['port']}"
-        assert httpx.get(info["direct_url"], timeout=10).status_code == 200  # viser serves its page
+        assert lv.client.get(f"{info['url']}/").status_code == 200  # viser serves its page, proxied
+        assert httpx.get(info["direct_url"], timeout=10).status_code == 403  # its own port: the proxy's only
         port = info["port"]
     try:  # stopped with the server
         httpx.get(f"http://127.0.0.1:{port}", timeout=2)
