@@ -317,7 +317,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             "target": "",
         },
         {
-            "figure": "  old way: a new tab connection at the episode, p50 (ms)",
+            "figure": "  old way: a new tab connection at the episode, p50 (ms; without the browser reloading the page)",
             "value": out["episode_reload_ms"],
             "target": "",
         },
@@ -339,7 +339,10 @@ def run(quick: bool = False) -> dict[str, Any]:
         + f"\nOne client over a real websocket (viser's protocol, `benchmarks/viser_client.py`) to the real "
         f"dashboard (HTTP for the episode switch); decoder {out['decoder']}; {out['slider_moves']} slider "
         f"moves, {out['episode_switches']} switches over {out['episode_switch_episodes']} episodes, "
-        f"{out['live_policy_steps']} live steps over {out['live_drags']} goal drags"
+        f"{out['live_policy_steps']} live steps over {out['live_drags']} goal drags. The old way's figure "
+        "leaves out the browser's own reload of viser's page (script, WebGL, the whole scene sent again), "
+        "which is what made it slow on a busy machine; tests/viewer/test_browser.py times the new switch in "
+        "Chromium, click to label drawn, and prints it"
         + (" (quick)" if quick else "")
         + f". Load average (1 min) {load['start']:.1f} at the start, {load['end']:.1f} at the end, on "
         f"{os.cpu_count()} cores.\n"

@@ -124,8 +124,8 @@ class LivePolicy:
             self.env = make(self.cfg.env.model_copy(update={"render": True}))
             self._observe = self._make_observer()
             obs, info = self.env.reset(seed=LIVE_SEED)
-            self._start_qpos = self.env.data.qpos.copy()
-            self._start_qvel = self.env.data.qvel.copy()
+            d = self.env.data  # the start pose: joints and the mocap target the arm is driven to
+            self._start = (d.qpos.copy(), d.qvel.copy(), d.mocap_pos.copy(), d.mocap_quat.copy())
             self.goal = self.env.goal
             body = mujoco.mj_name2id(self.env.model, mujoco.mjtObj.mjOBJ_BODY, "obstacle0")
             self._box_body = body if body >= 0 else None
@@ -188,8 +188,8 @@ class LivePolicy:
                 env.model.body_pos[self._box_body] = arg
                 self.box = arg.copy()
             elif kind == "reset":
-                env.data.qpos[:] = self._start_qpos
-                env.data.qvel[:] = self._start_qvel
+                d = env.data
+                d.qpos[:], d.qvel[:], d.mocap_pos[:], d.mocap_quat[:] = self._start
         env._fetch._render_callback()  # moves the goal site and runs mj_forward
         self._begin(env._obs())
         return True
@@ -201,7 +201,6 @@ class LivePolicy:
         begin = getattr(self._observe, "begin_episode", None)
         if begin is not None:
             begin()
-        t0 = time.perf_counter()
         x = self._observe(obs)
         with self._rec_lock:
             self._rec = {
@@ -218,7 +217,7 @@ class LivePolicy:
         self._x, self._obs = x, obs
         self.t, self.done = 0, False
         self.episodes_started += 1
-        self._draw(obs, x, t0, note="new goal: stepping")
+        self._draw(obs, x, note="new goal: stepping")
 
     def _latent(self, x: np.ndarray) -> np.ndarray:
         latent_of = getattr(self._observe, "latent_of", None)
@@ -248,14 +247,13 @@ class LivePolicy:
             note = f"reached the goal in {self.t} step{'' if self.t == 1 else 's'}"
         elif trunc:
             note = f"did not reach the goal in {self.t} steps"
-        self._draw(obs, x, t0, note=note, action=a, reward=float(r))
+        self._draw(obs, x, note=note, action=a, reward=float(r))
         self.step_ms.append((time.perf_counter() - t0) * 1000.0)
 
     def _draw(
         self,
         obs: dict[str, np.ndarray],
         x: np.ndarray,
-        t0: float,
         *,
         note: str = "",
         action: np.ndarray | None = None,

@@ -83,3 +83,11 @@ def test_a_ground_truth_run_acts_on_the_state_and_says_so(api_dashboard, live_de
         np.testing.assert_allclose(x[3:], target)
         np.testing.assert_allclose(x[:3], live.env.gripper_pos)
         assert not s.scene.perceived_goal.visible
+        # Reset arm: a new live episode from the start pose (joints and mocap target), goal kept
+        started = live.episodes_started
+        c.click("live controls", "Reset arm")
+        c.wait_for(lambda: live.episodes_started > started, timeout=30, what="the reset")
+        with live._rec_lock:
+            first_qpos = live._rec["qpos"][0]
+        np.testing.assert_allclose(first_qpos, live._start[0])
+        np.testing.assert_allclose(live.env.goal, target)
