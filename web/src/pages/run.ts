@@ -255,7 +255,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
             .map(
               (a) =>
                 `<figure class="recon-grid"><div class="recon-cols" aria-hidden="true"><span>input o<sub>t</sub></span><span>reconstruction φ<sub>dec</sub>(φ<sub>enc</sub>(o<sub>t</sub>))</span></div>` +
-                `<img src="${href(a)}" alt="${esc(a.name)}: each row an input image (left) and its reconstruction (right)" loading="lazy">` +
+                `<img src="${href(a)}" alt="${esc(a.name)}" loading="lazy">` +
                 `<figcaption>${esc(a.name)}: each row is one held-out frame, input left, reconstruction right</figcaption></figure>`,
             )
             .join("")
