@@ -302,15 +302,6 @@ def fit_perception(
     return tuned, report
 
 
-def fit_perception_phase(
-    cfg: RunConfig, ds: Dataset, sink: Sink, run_dir: Path, device: str = "cpu", reuse: bool = False
-) -> tuple[PerceptionModel, Observe]:
-    """Deprecated (kept for ``april/reproduce``, edited by others): :func:`fit_perception` and
-    the test-time input of an s̄-trained perceived policy, ``PerceivedObserver(model, with_gt)``."""
-    model, _ = fit_perception(cfg, ds, sink, run_dir, device, reuse=reuse)
-    return model, PerceivedObserver(model, with_gt=cfg.input == RLInput.gt_perceived)
-
-
 # --- where one run's policy input comes from, and what feeds Ω -----------------------------
 
 

@@ -34,10 +34,11 @@ import torch  # noqa: E402
 import typer  # noqa: E402
 
 from april.config import EnvConfig, GPConfig  # noqa: E402
-from april.dynamics import GPDynamics, LinearDynamics, ModelEnv, gaussian_nlpd, rmse  # noqa: E402
 from april.envs import make  # noqa: E402
 from april.envs.dataset import Dataset, collect_random  # noqa: E402
 from april.envs.policies import oracle_action, random_action  # noqa: E402
+from april.gp import GPDynamics, LinearDynamics, gaussian_nlpd, rmse  # noqa: E402
+from april.model_env import ModelEnv  # noqa: E402
 from april.results import markdown_table, write_results  # noqa: E402
 
 log = logging.getLogger(__name__)

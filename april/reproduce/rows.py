@@ -10,7 +10,7 @@ Rows are the table in ``shared/DESIGN.md``. Per env and seed:
   frames and evaluates render → encode → act. A row's ``wall_s`` is the shared training (the
   base run less its own perception fit and test) plus that row's own fit and test.
 - **Latent-input rows** (m < n, ω = 0, gt+perceived) each train their own policy on φ_enc of
-  simulator frames (:func:`april.variants.run_latent`), with the budget in :data:`LATENT`.
+  simulator frames (:func:`april.pipeline.run`), with the budget in :data:`LATENT`.
 
 - **The budget-matched row** (Table 3, ``budget`` = ``latent``): (6,6) trained as the s̄ row but
   with the latent rows' simulator budget (:data:`LATENT`: its RL loop adds ``sim_per_iter``

@@ -129,7 +129,7 @@ def _evaluate_semantic(
     from april.envs.dataset import Dataset
     from april.evaluate import evaluate, observe_gt
     from april.pipeline import EXPLORE_DATA, load_policy, resolve_device
-    from april.variants import fit_perception_phase
+    from april.variants import PerceivedObserver, fit_perception
 
     t = time.perf_counter()
     agent = load_policy(base_dir / "policy.pt")
@@ -141,7 +141,8 @@ def _evaluate_semantic(
         own = out_dir or base_dir / f"omega{row.omega}"
         ds = Dataset.load(base_dir / EXPLORE_DATA)
         timer.progress(PHASE_FIT_PERCEPTION, 0.0)
-        _, observe = fit_perception_phase(rcfg, ds, sink or NullSink(), own, resolve_device(cfg.device))
+        model, _ = fit_perception(rcfg, ds, sink or NullSink(), own, resolve_device(cfg.device))
+        observe = PerceivedObserver(model, with_gt=False)
         env = make(cfg.env, render=True)
     timer.progress(PHASE_EVALUATE, 0.0)
     try:
@@ -221,7 +222,7 @@ def run_seed(
                 _keep_reconstructions(run_dir, keep_dir, table, row, tag)
             final["renders"] = _renders(run_dir)
             if not row.semantic:
-                final[FINAL_WALL_S] += explore_s  # the exploration it reused (run_latent)
+                final[FINAL_WALL_S] += explore_s  # the exploration it reused (april.pipeline.run)
             if rec is not None:
                 rec.finish(final)
         if on_row is not None:
