@@ -277,7 +277,7 @@ def test_latent_cap_follows_a_variants_budgets() -> None:
 def test_compare_api_gives_the_intervals_of_the_results_file(tmp_path: Path) -> None:
     """Two seeds of table 2 into a database; a real server's compare API reads the same mean, std and
     interval per row as the results file, both from april.stats over the same test episodes."""
-    from tests.server.conftest import ThreadServer, free_port
+    from tests.support.server import ThreadServer, free_port
 
     torch.set_num_threads(1)
     db, arts = tmp_path / "e.db", tmp_path / "arts"
