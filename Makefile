@@ -34,15 +34,15 @@ run: system setup web
 	$(BIN)/april serve
 
 test: system setup web
-	$(BIN)/ruff check april server tests
+	$(BIN)/ruff check april server benchmarks scripts tests
 	$(BIN)/pytest -q
 
 test-fast: setup
 	$(BIN)/pytest -q -m "not slow and not browser"
 
 lint: setup
-	$(BIN)/ruff check april server tests
-	$(BIN)/ruff format --check april server tests
+	$(BIN)/ruff check april server benchmarks scripts tests
+	$(BIN)/ruff format --check april server benchmarks scripts tests
 
 clean:
 	rm -rf $(VENV) web/node_modules web/dist
