@@ -71,3 +71,21 @@ def test_show_refuses_bad_input_with_a_clear_4xx(api_dashboard, live_demo) -> No
     assert httpx.post(url, json={"tab": "no!", "run": live_demo.perceived_run}).status_code == 422
     assert httpx.post(url, json={"tab": "showtest01", "run": 2**63}).status_code == 422
     assert httpx.post(url, json={"tab": "showtest01", "run": 1, "extra": 1}).status_code == 422
+
+
+def test_show_without_a_viewer_is_a_409_that_says_so(tmp_path) -> None:
+    from fastapi.testclient import TestClient
+
+    from server.main import create_app
+    from server.settings import Settings
+
+    settings = Settings(
+        database_url=f"sqlite:///{tmp_path / 'experiments.db'}",
+        artifacts_dir=tmp_path / "artifacts",
+        viewer=False,
+        dispatcher=False,
+        web_dist=tmp_path / "no-web",
+    )
+    with TestClient(create_app(settings), base_url="http://127.0.0.1", client=("127.0.0.1", 50000)) as c:
+        r = c.post("/api/viewer/show", json={"tab": "notabhere01", "run": 1, "episode": 1})
+        assert r.status_code == 409 and "not running" in r.text and "APRIL_VIEWER=false" in r.text

@@ -51,9 +51,11 @@ class ViewerShown(BaseModel):
 async def show(body: ViewerShow, session: SessionDep, request: Request) -> ViewerShown:
     """Switch the viewer tab ``tab`` to ``run``'s ``episode`` without reloading it (module doc)."""
     handle = getattr(request.app.state, "viewer", None)
-    if handle is None:
+    if handle is None:  # the server's state, not a fault: a 409 the page answers by saying so
         why = getattr(request.app.state, "viewer_reason", "not started")
-        raise HTTPException(503, detail=f"the 3-D viewer is not running: {why}")
+        raise HTTPException(
+            409, detail=f"the 3-D viewer is not running ({why}): there is no open viewer to switch"
+        )
     if crud.get_run(session, run_id=body.run) is None:
         raise HTTPException(404, detail=f"run {body.run} not found")
     if body.episode is not None:
