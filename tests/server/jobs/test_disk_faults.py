@@ -21,8 +21,7 @@ import torch
 from april.metrics import RL_BUFFER_EPISODES
 from april.pipeline import CHECKPOINT
 from server.settings import Settings
-from tests.server.jobs.test_faults import event_points, metric_rows
-from tests.server.jobs.test_local import long_run, pid_alive, wait_for
+from tests.support.runs import event_points, long_run, metric_rows, pid_alive, wait_for
 from tests.support.server import Live, ThreadServer
 
 pytestmark = pytest.mark.timeout(600)

@@ -18,27 +18,10 @@ import pytest
 from april.metrics import RL_BUFFER_EPISODES
 from april.pipeline import CHECKPOINT
 from server.settings import Settings
-from tests.server.jobs.test_local import long_run, pid_alive, wait_for
-from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_port, sse_events
+from tests.support.runs import event_points, long_run, metric_rows, pid_alive, wait_for
+from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_port
 
 pytestmark = pytest.mark.timeout(400)
-
-
-def metric_rows(db: Path, run_id: int) -> list[tuple[str, int]]:
-    with sqlite3.connect(db) as conn:
-        return conn.execute("SELECT key, step FROM metric WHERE run_id = ?", (run_id,)).fetchall()
-
-
-def event_points(client: httpx.Client, run_id: int) -> list[tuple[str, int]]:
-    """Every metric point the event log announces for a run, replayed from its start over SSE."""
-    points: list[tuple[str, int]] = []
-    with client.stream("GET", f"/api/runs/{run_id}/events", params={"since": 0, "kinds": "metrics"}) as r:
-        for ev in sse_events(r):
-            if ev.event == "ready":
-                break
-            if ev.event == "metrics":
-                points += [(p[0], int(p[1])) for p in ev.data["points"]]
-    return points
 
 
 def test_second_server_and_kill9_restart_leave_no_duplicate(

@@ -12,51 +12,16 @@ import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
 
 from april.metrics import FINAL_LEN, RL_BUFFER_EPISODES
 from server.settings import Settings
+from tests.support.runs import long_run, metric_count, pid_alive, wait_for, worker_pid
 from tests.support.server import TINY, Live, ServerProcess, sse_events
 
 pytestmark = pytest.mark.timeout(300)
-
-
-def long_run(iterations: int, **extra: Any) -> dict[str, Any]:
-    """A run that keeps iterating for a while (checkpoint every 2 iterations)."""
-    budget = {**TINY["budget"], "iterations": iterations, "checkpoint_every": 2, "eval_every": 0}
-    return {**TINY, "budget": budget, **extra}
-
-
-def metric_count(client: httpx.Client, run_id: int) -> int:
-    series = client.get(f"/api/runs/{run_id}/metrics").json()["series"]
-    return sum(len(s["steps"]) for s in series.values())
-
-
-def wait_for(cond: Callable[[], Any], timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.2)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
-
-
-def worker_pid(live: Live, run_id: int) -> int:
-    """The pid of a run's worker once it is running and recorded."""
-    live.wait_status(run_id, {"running"}, 60)
-    return int(wait_for(lambda: live.client.get(f"/api/runs/{run_id}").json()["worker"], 30, "a worker pid"))
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
 
 
 def test_tiny_run_end_to_end_through_sse(live_jobs: Live) -> None:

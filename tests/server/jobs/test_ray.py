@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from server.settings import Settings
-from tests.server.jobs.test_local import long_run, metric_count, wait_for
+from tests.support.runs import long_run, metric_count, wait_for
 from tests.support.server import TINY, Live, ThreadServer
 
 ray = pytest.importorskip("ray")

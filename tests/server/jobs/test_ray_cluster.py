@@ -23,8 +23,7 @@ import pytest
 from server import crud
 from server.db import make_engine, read_session
 from server.settings import Settings
-from tests.server.jobs.test_faults import event_points
-from tests.server.jobs.test_local import long_run, metric_count, wait_for
+from tests.support.runs import event_points, long_run, metric_count, wait_for
 from tests.support.server import TINY, ThreadServer, free_port, stored_counts
 
 ray = pytest.importorskip("ray")
