@@ -164,7 +164,7 @@ def build_demo_db(
     oracle_scale: float = 0.5,
 ) -> DemoDB:
     """Write the two runs of the module doc into ``root/experiments.db`` and ``root/artifacts``."""
-    from april.dynamics import GPDynamics
+    from april.gp import GPDynamics
     from april.envs.dataset import collect_random
     from april.perception import train_perception
     from server import crud

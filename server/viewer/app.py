@@ -239,7 +239,7 @@ class _Models:
         path = self.source.artifact(run.id, GP_ARTIFACT)
         if path is None:
             return None
-        from april.dynamics import GPDynamics
+        from april.gp import GPDynamics
 
         gp = GPDynamics.load(path)
         with self._lock:

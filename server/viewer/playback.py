@@ -59,7 +59,7 @@ class Encoder(Protocol):
 
 
 class Dynamics(Protocol):
-    """The part of ``april.dynamics.GPDynamics`` playback uses."""
+    """The part of ``april.gp.GPDynamics`` playback uses."""
 
     def predict(self, pos: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
