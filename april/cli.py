@@ -16,7 +16,8 @@ from typing import Annotated, Any
 
 import typer
 
-from april.config import ConfigError, RunConfig, load_config
+from april.config import ConfigError, RunConfig, load_config, parse_override
+from april.docs import config_markdown
 
 app = typer.Typer(
     help="APRiL Lab: Auto-Perceptive Reinforcement Learning, from the command line.",
@@ -147,7 +148,6 @@ def reproduce(
     reproduce-table3, -quick with --quick), so the Compare page shows the table beside the paper's.
     A variant (--set ... --tag NAME) runs the same rows with the overrides and writes beside them.
     """
-    from april.config import parse_override
     from april.reproduce import check_overrides, check_tag
     from april.reproduce import main as reproduce_main
 
@@ -246,8 +246,6 @@ def config_cmd(
 ) -> None:
     """Print the resolved RunConfig (defaults + preset + file + --set), or the field reference."""
     if markdown:
-        from april.docs import config_markdown
-
         typer.echo(config_markdown())
         return
     typer.echo(_config(config, set_, preset).model_dump_json(indent=2))

@@ -25,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from april.recipes import recipe
 from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED
 
 
@@ -621,8 +622,6 @@ def load_config(
     overrides on top, validate once."""
     tree: dict[str, Any] = {}
     if preset is not None:
-        from april.recipes import recipe
-
         try:
             for key, value in recipe(preset).items():
                 _set_path(tree, key, value)

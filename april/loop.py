@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from april.a2c import A2C
-from april.config import RunConfig
+from april.config import A2CConfig, RunConfig
 from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, rollout_sim
@@ -298,8 +298,6 @@ def load_checkpoint(run_dir: Path, cfg: RunConfig) -> dict[str, Any] | None:
 
 def load_policy(path: str | Path, device: str = "cpu") -> A2C:
     """The trained learner from a run's ``policy.pt`` (e.g. for the viewer or a re-evaluation)."""
-    from april.config import A2CConfig
-
     state = torch.load(Path(path), map_location=device, weights_only=True)["a2c"]
     cfg = A2CConfig.model_validate_json(state["cfg"])
     obs_dim = state["net"]["obs_mean"].shape[0]

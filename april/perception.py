@@ -369,6 +369,7 @@ def reconstruction_grid(images: np.ndarray, recon: np.ndarray, path: str | Path,
     are drawn side by side (:func:`april.envs.render.tile_views`)."""
     from PIL import Image
 
+    # Lazy on purpose: april.envs loads MuJoCo, which the network itself never needs.
     from april.envs.render import tile_views
 
     images, recon = tile_views(images), tile_views(recon)

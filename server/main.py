@@ -34,6 +34,8 @@ from server.auth import TokenMiddleware, install_log_redaction
 from server.db import init_db, make_engine
 from server.events import EventHub
 from server.guard import GuardMiddleware
+from server.jobs.dispatcher import Dispatcher
+from server.jobs.executors import make_executor
 from server.lock import LockHeld, acquire_server_lock
 from server.settings import Settings
 from server.web import mount_web, page_csp
@@ -72,9 +74,6 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await app.state.hub.start()
     app.state.dispatcher = None
     if settings.dispatcher:
-        from server.jobs.dispatcher import Dispatcher
-        from server.jobs.executors import make_executor
-
         app.state.dispatcher = Dispatcher(
             settings, engine, make_executor(settings.executor, ray_address=settings.ray_address)
         )

@@ -41,7 +41,12 @@ from typing import Any
 import numpy as np
 import typer
 
+from april import metrics as M
+from april import stats
+from april.config import RunConfig
+from april.metrics import NullSink
 from april.results import markdown_table, write_results
+from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 
 log = logging.getLogger(__name__)
 
@@ -79,10 +84,9 @@ def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
 
 def _one(job: tuple[str, dict[str, Any]]) -> tuple[str, dict[str, float]]:
     """Run one pipeline (in a worker process) and return its FINAL_* metrics."""
+    # Lazy on purpose: torch, MuJoCo and gpytorch load in the worker process that trains, not on import.
     import torch
 
-    from april.config import RunConfig
-    from april.metrics import NullSink
     from april.pipeline import run
 
     label, overrides = job
@@ -94,8 +98,6 @@ def _one(job: tuple[str, dict[str, Any]]) -> tuple[str, dict[str, float]]:
 
 
 def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]:
-    from april import metrics as M
-
     lens = np.array([f[M.FINAL_LEN] for f in finals])
     return {
         "mean_len": float(lens.mean()),
@@ -252,8 +254,6 @@ def grid_points() -> list[dict[str, float]]:
 def tuning_jobs(quick: bool = False) -> list[tuple[str, dict[str, Any]]]:
     """The tuning runs: each variant × each grid point, training seed :data:`TUNING_SEED`, scored on
     the validation resets (never the test ones)."""
-    from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
-
     base: dict[str, Any] = {"threads": 1, "env": {"name": "reach"}, **(QUICK if quick else {})}
     episodes = QUICK["budget"]["eval_episodes"] if quick else VALIDATION_EPISODES
     jobs = []
@@ -280,9 +280,6 @@ def best_points(scores: dict[str, float]) -> dict[str, dict[str, float]]:
 
 def run_signed_tuning(quick: bool = False) -> dict[str, Any]:
     """Tune both variants alike on validation, then test each one's best point (module doc)."""
-    from april import metrics as M
-    from april import stats
-
     jobs = tuning_jobs(quick)
     seeds = [0] if quick else [0, 1, 2]
     log.info("bench agent --signed-tuning: %d tuning runs, then %d test runs", len(jobs), 2 * len(seeds))

@@ -49,10 +49,18 @@ import numpy as np
 import torch
 import typer
 
-from april.config import EnvConfig, ExploreConfig, PerceptionConfig
-from april.metrics import SEMANTIC_NAMES
+from april.config import EnvConfig, ExploreConfig, PerceptionConfig, load_config
+from april.decoder_checks import arm_l1, goal_image_directions, goal_mask, goal_pixel_recall, goal_sweep_corr
+from april.envs import make
+from april.envs.dataset import collect_random, explore_options
+from april.envs.policies import oracle_action
+from april.envs.visibility import goal_pixels
+from april.metrics import SEMANTIC_NAMES, NullSink
+from april.perception import evaluate_perception, probe_r2, train_perception
+from april.replay import GOAL
 from april.results import markdown_table, write_results
 from april.splits import VALIDATION_SEED
+from april.variants import fit_perception, perception_groups
 
 log = logging.getLogger(__name__)
 # Issue 26's best try so far (docs/design.md, Perception): moving pixels weighed 1 + 10 · min(|o − ō| / 0.1, 1),
@@ -64,9 +72,6 @@ REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  
 
 def oracle_frames(env_cfg: EnvConfig, episodes: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Frames and s̄ along the scripted oracle's episodes (reset seeds seed, seed+1, ...)."""
-    from april.envs import make
-    from april.envs.policies import oracle_action
-
     env = make(env_cfg)
     frames, states = [], []
     try:
@@ -101,15 +106,6 @@ def hidden_goal_split(err_m: np.ndarray, visible_px: np.ndarray, radius: float) 
 
 def box_probe(quick: bool) -> dict[str, Any]:
     """The ``box_probe`` figures (module doc); the encoder is fitted as a Table 3 (8,6) run fits it."""
-    from april.config import load_config
-    from april.envs import make
-    from april.envs.dataset import collect_random, explore_options
-    from april.envs.visibility import goal_pixels
-    from april.metrics import NullSink
-    from april.perception import probe_r2
-    from april.replay import GOAL
-    from april.variants import fit_perception
-
     overrides = {"env.name": "reach_obstacle", "input": "perceived", "perception.n": 8, "perception.m": 6}
     cfg = load_config(overrides={**overrides, **({"perception.epochs": 2} if quick else {})})
     env_cfg = cfg.env
@@ -151,10 +147,6 @@ def box_probe(quick: bool) -> dict[str, Any]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Collect, train, measure; print the table and write results/perception.{json,md}."""
-    from april.envs.dataset import collect_random, explore_options
-    from april.perception import evaluate_perception, train_perception
-    from april.variants import perception_groups
-
     torch.set_num_threads(2)
     load = os.getloadavg()[0]
     explore = ExploreConfig()
@@ -243,16 +235,6 @@ def decoder_section(
     quick: bool,
 ) -> dict[str, Any]:
     """Issue 26's figures for the default ``model`` and the :data:`GOAL_DRAWING` candidate (module doc)."""
-    from april.decoder_checks import (
-        arm_l1,
-        goal_image_directions,
-        goal_mask,
-        goal_pixel_recall,
-        goal_sweep_corr,
-    )
-    from april.envs import make
-    from april.perception import evaluate_perception, train_perception
-
     candidate_cfg = cfg.model_copy(update=GOAL_DRAWING)
     candidate, report = train_perception(frames, states, candidate_cfg, seed=0, groups=groups)
     env = make(EnvConfig())

@@ -33,9 +33,15 @@ import numpy as np
 import typer
 
 from april import metrics as M
+from april.config import EnvConfig, load_config
+from april.metrics import NullSink
+from april.recipes import recipe
+from april.reproduce import QUICK, run_table
 from april.results import markdown_table, write_results
 from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 
+# torch, MuJoCo and gpytorch (april.pipeline, april.perception, april.bench.perception) are imported
+# inside the functions that time them, on purpose: the report helpers load without them (tests/test_speed.py).
 log = logging.getLogger(__name__)
 RECIPES = ("v1", "fast")  # old, new
 PHASES = ("explore", "fit_gp", "fit_perception", "rl", "evaluate")
@@ -64,9 +70,6 @@ def phase_seconds(seconds: dict[str, float]) -> dict[str, float]:
 def recipe_overrides(name: str, quick: bool, device: str) -> dict[str, Any]:
     """A recipe as reproduce overrides, on the validation resets; under ``quick`` the smoke budget's
     own sizes win over the recipe's."""
-    from april.recipes import recipe
-    from april.reproduce import QUICK
-
     extra = {k: v for k, v in recipe(name).items() if not (quick and k in QUICK)}
     extra.update({"budget.eval_seed": VALIDATION_SEED, "device": device})
     if not quick:
@@ -92,8 +95,6 @@ def table_seed(
     table: int, seed: int, recipe_name: str, quick: bool, device: str, work: Path, oracle: tuple
 ) -> dict[str, Any]:
     """One seed of ``table`` under one recipe: wall seconds, and per row its seconds, phases, quality."""
-    from april.reproduce import run_table
-
     rows: dict[str, Any] = {}
 
     def on_row(rep: Any) -> None:
@@ -121,8 +122,6 @@ def table_seed(
 
 def quick_preset_run(device: str, quick: bool, work: Path) -> dict[str, Any]:
     """The ``quick`` preset's perceived reach run, evaluated on the validation resets."""
-    from april.config import load_config
-    from april.metrics import NullSink
     from april.pipeline import run
 
     over: dict[str, Any] = {"budget.eval_seed": VALIDATION_SEED, "device": device}
@@ -140,7 +139,6 @@ def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool 
     import torch
 
     from april.bench.perception import oracle_frames
-    from april.config import EnvConfig
     from april.pipeline import resolve_device
 
     dev = resolve_device(device)

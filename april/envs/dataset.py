@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from april.config import EnvConfig, ExploreConfig
+from april.envs import REGISTRY, make
 from april.envs.policies import random_action
 
 # how the goal re-renders were drawn (recorded_options), with the type each is read back as
@@ -127,8 +128,6 @@ def recorded_options(
     obstacle_resample: bool,
 ) -> dict[str, Any]:
     """How the goal re-renders are drawn, as a :class:`Dataset` records it (and a reuse check compares)."""
-    from april.envs import REGISTRY
-
     return {
         "near_fraction": near_fraction if goal_resamples else 0.0,
         "near_radius": near_radius if goal_resamples and near_fraction else 0.0,
@@ -155,8 +154,6 @@ def collect_random(
     box): the arrival views, where the gripper is about to hide the goal, that a policy's test
     episodes end in and random episodes rarely show.
     """
-    from april.envs import make
-
     if episodes < 0:
         raise ValueError(f"explore.episodes: must be ≥ 0, got {episodes}")
     env = make(env_cfg)

@@ -25,7 +25,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from april.config import ConfigError, ExploreConfig, RunConfig
+from april.config import ConfigError, ExploreConfig, RunConfig, load_config
 
 
 @dataclass(frozen=True)
@@ -189,8 +189,6 @@ def table_name(table: int, quick: bool, tag: str = "") -> str:
 
 def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = None) -> RunConfig:
     """The RunConfig of one row and seed (for a semantic row: the shared base run)."""
-    from april.config import load_config
-
     ov: dict[str, Any] = {
         "env.name": row.env,
         "seed": seed,

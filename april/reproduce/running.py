@@ -125,6 +125,8 @@ def _evaluate_semantic(
 
     With a ``sink`` (the row's stored run) the fit and the recorded test episodes are reported to it;
     a further ω's auto-encoder goes to ``out_dir`` (default: ``omega<ω>`` in the base folder)."""
+    # Lazy on purpose (here and in run_seed): the simulator, torch and gpytorch load only when a row runs,
+    # so `april reproduce --check`, the report and the server's reproduce store import this package light.
     from april.envs import make
     from april.envs.dataset import Dataset
     from april.evaluate import evaluate, observe_gt

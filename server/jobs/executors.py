@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from server.jobs.executor import Executor
 from server.jobs.local import LocalExecutor
+from server.jobs.ray_executor import RayExecutor
 
 
 def make_executor(name: str, *, ray_address: str | None = None) -> Executor:
@@ -12,7 +13,5 @@ def make_executor(name: str, *, ray_address: str | None = None) -> Executor:
     if name == "local":
         return LocalExecutor()
     if name == "ray":
-        from server.jobs.ray_executor import RayExecutor
-
         return RayExecutor(address=ray_address)
     raise ValueError(f"APRIL_EXECUTOR={name!r}: unknown executor; use 'local' or 'ray'")

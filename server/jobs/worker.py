@@ -30,7 +30,12 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from server.jobs.sink import RunStopped
+from april.config import RunConfig, format_validation_error
+from server.db import make_engine
+from server.jobs.http_store import HTTPStore
+from server.jobs.sink import RunStopped, StoreSink
+from server.lock import LockHeld, acquire_run_lock
+from server.store import SQLStore, parse_run_token
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +73,6 @@ class Job:
     @property
     def attempt(self) -> int:
         """The attempt a remote job's token was issued for (0 for a direct job)."""
-        from server.store import parse_run_token
-
         parsed = parse_run_token(self.run_token or "")
         return parsed[1] if parsed else 0
 
@@ -87,13 +90,8 @@ class Job:
     def open_store(self) -> Any:
         """The :class:`~server.store.RunStore` this job reports to."""
         if self.remote:
-            from server.jobs.http_store import HTTPStore
-
             assert self.dashboard_url is not None and self.run_token is not None
             return HTTPStore(self.dashboard_url, self.run_id, self.run_token, self.run_dir, give_up_s=self.give_up_s)
-        from server.db import make_engine
-        from server.store import SQLStore
-
         if not self.database_url:
             raise ValueError(f"job of run {self.run_id} names neither a database nor a dashboard URL")
         return SQLStore(make_engine(self.database_url), self.run_id, self.run_dir, owns_engine=True)
@@ -187,8 +185,6 @@ def _run(job: Job) -> int:
     """Hold the run's worker lock, then :func:`_execute`; a failure before the core starts (a config
     that no longer validates, a corrupt checkpoint, a database or dashboard that cannot be reached)
     is written to ``run.log`` and to the run's error like one inside the core."""
-    from server.lock import LockHeld, acquire_run_lock
-
     try:
         # A worker of an earlier attempt may still be flushing (its server was killed): wait for it,
         # so the two never write at once and the resume below sees everything it reported. (A remote
@@ -226,8 +222,6 @@ def _report_failure(job: Job, store: Any, reason: str) -> None:
 
 
 def _execute(job: Job, store: Any) -> int:
-    from april.config import RunConfig, format_validation_error
-
     start = store.start()
     if job.remote and start.attempt > 1:
         names = store.fetch_files(job.run_dir)
@@ -244,11 +238,11 @@ def _execute(job: Job, store: Any) -> int:
 
 
 def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
-    from server.jobs.sink import StoreSink
-
     sink = StoreSink(store, job.run_dir, replace_upto=resumed_after, stop_on_cancel=job.remote)
     _ACTIVE_SINK.append(sink)
     try:
+        # Lazy on purpose (also in _forget_after_checkpoint): the server process imports this module
+        # through its executors and never loads torch, MuJoCo or gpytorch; the worker process does here.
         from april.pipeline import run as pipeline_run
 
         final = pipeline_run(cfg, sink, job.run_dir, resume=True)
@@ -319,7 +313,7 @@ def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
     dashboard's copy, for a remote worker); see :func:`server.crud.forget_after`."""
-    from april.pipeline import CHECKPOINT, load_checkpoint
+    from april.pipeline import CHECKPOINT, load_checkpoint  # lazy on purpose: torch (see _core)
 
     path = job.run_dir / CHECKPOINT
     try:

@@ -219,6 +219,8 @@ class _Models:
                     f"`{run.status}`): the sliders appear once its decoder is trained (press **Refresh lists** then)."
                 )
             return None, why
+        # Lazy on purpose (and in gp(), policy()): torch and gpytorch load when a run's network is
+        # first needed, not when the dashboard starts its viewer.
         import torch
 
         from april.perception import PerceptionModel

@@ -34,7 +34,10 @@ import numpy as np
 import viser
 
 from april.config import RLInput, RunConfig
+from april.envs import make
 from april.envs.reach import TARGET_RANGE
+from april.envs.render import split_views
+from april.evaluate import observe_gt
 from april.metrics import EpisodeRecord
 from server.viewer.fmt import cm, num, signed
 from server.viewer.playback import (
@@ -118,8 +121,6 @@ class LivePolicy:
 
     # --- the loop (the live thread) -----------------------------------------------------------
     def _run(self) -> None:
-        from april.envs import make
-
         try:
             self.env = make(self.cfg.env.model_copy(update={"render": True}))
             self._observe = self._make_observer()
@@ -164,10 +165,9 @@ class LivePolicy:
             self.env.close()
 
     def _make_observer(self) -> Any:
-        from april.evaluate import observe_gt
-
         if self.cfg.input == RLInput.gt:
             return observe_gt
+        # Lazy on purpose: torch and gpytorch, for a perceived run only.
         from april.variants import PerceivedObserver, holds_free
 
         return PerceivedObserver(
@@ -343,8 +343,6 @@ class LivePolicy:
 
 
 def _views(image: np.ndarray) -> list[np.ndarray]:
-    from april.envs.render import split_views
-
     return split_views(image)
 
 

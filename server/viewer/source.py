@@ -20,6 +20,10 @@ import numpy as np
 
 from april.config import RunConfig
 from april.metrics import EpisodeRecord
+from server import crud
+from server.db import make_engine, read_session
+from server.jobs.sink import DBSink
+from server.models import Episode
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +112,6 @@ class DatabaseSource:
     """Reads the dashboard's SQLite database through ``server.crud`` (see module doc)."""
 
     def __init__(self, database_url: str, artifacts_dir: str | Path | None = None) -> None:
-        from server.db import make_engine
-
         self.engine = make_engine(database_url)
         self.artifacts_dir = Path(artifacts_dir) if artifacts_dir else None
 
@@ -122,25 +124,16 @@ class DatabaseSource:
         )
 
     def runs(self) -> list[RunInfo]:
-        from server import crud
-        from server.db import read_session
-
         with read_session(self.engine) as s:
             rows, _ = crud.list_runs(s, limit=500)
             return [self._info(r) for r in rows]
 
     def run(self, run_id: int) -> RunInfo | None:
-        from server import crud
-        from server.db import read_session
-
         with read_session(self.engine) as s:
             row = crud.get_run(s, run_id=run_id)
             return None if row is None else self._info(row)
 
     def episodes(self, run_id: int) -> list[EpisodeInfo]:
-        from server import crud
-        from server.db import read_session
-
         with read_session(self.engine) as s:
             rows = crud.list_episodes(s, run_id=run_id, limit=10_000)
             eps = [
@@ -150,9 +143,6 @@ class DatabaseSource:
         return sort_episodes(eps)
 
     def episode(self, episode_id: int) -> EpisodeRecord:
-        from server.db import read_session
-        from server.models import Episode
-
         with read_session(self.engine) as s:
             row = s.get(Episode, episode_id)
             if row is None:
@@ -169,9 +159,6 @@ class DatabaseSource:
         return record_from_json(data, frames)
 
     def artifact(self, run_id: int, name: str) -> Path | None:
-        from server import crud
-        from server.db import read_session
-
         with read_session(self.engine) as s:
             art = crud.get_artifact(s, run_id=run_id, name=name)
             path = None if art is None else self._resolve(art.path)
@@ -180,10 +167,6 @@ class DatabaseSource:
     def record_episode(self, run_id: int, record: EpisodeRecord) -> int:
         """Written by the server's own sink (:class:`server.jobs.sink.DBSink`): the row, its frames'
         ``.npz`` in the run folder and the ``episode`` event the Run page refreshes on."""
-        from server import crud
-        from server.db import read_session
-        from server.jobs.sink import DBSink
-
         if self.artifacts_dir is None:
             raise RuntimeError("viewer: no artifacts folder to store the episode's frames in")
         sink = DBSink(self.engine, run_id, self.artifacts_dir / str(run_id), background=False)
