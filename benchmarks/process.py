@@ -1,23 +1,31 @@
-"""The dashboard as a child process, and a free loopback port: the one helper of each that the
-benchmarks and the tests (through :mod:`tests.support.server`) use.
+"""The dashboard as a child process (:class:`ServerProcess`) or in a thread of this process
+(:class:`ThreadServer`), and a free loopback port: the one helper of each that the benchmarks and the
+tests (through :mod:`tests.support.server`) use.
 
 It lives here rather than in ``tests/support`` because the benchmarks ship in this package and need
-it too; the tests import it from ``tests.support.server``.
+it too (``benchmarks.viewer_demo.serve_dashboard`` is a :class:`ThreadServer`); the tests import it
+from ``tests.support.server``.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import httpx
+import uvicorn
+from fastapi import FastAPI
 
+from server.main import AprilServer, create_app
 from server.settings import REPO_ROOT, Settings
 
 
@@ -26,6 +34,65 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+@dataclass
+class Live:
+    """A running server: its base URL, settings, an HTTP client (with the token) and, for a
+    :class:`ThreadServer`, the FastAPI app itself (``app.state.viewer`` and the like)."""
+
+    url: str
+    settings: Settings
+    client: httpx.Client
+    app: FastAPI | None = None
+
+    def wait_status(self, run_id: int, statuses: set[str], timeout: float = 120.0) -> dict[str, Any]:
+        """Poll a run until its status is one of ``statuses``; fail with its state otherwise."""
+        deadline = time.monotonic() + timeout
+        run: dict[str, Any] = {}
+        while time.monotonic() < deadline:
+            run = self.client.get(f"/api/runs/{run_id}").json()
+            if run["status"] in statuses:
+                return run
+            time.sleep(0.2)
+        raise AssertionError(f"run {run_id} never reached {statuses}: {json.dumps(run)[:2000]}")
+
+
+class ThreadServer:
+    """The dashboard app served by uvicorn in a background thread of this process (lifespan, and the
+    dispatcher when ``settings.dispatcher``): ``with ThreadServer(settings) as live:`` starts it and
+    waits until it listens (up to ``start_timeout_s``), and on exit stops it."""
+
+    def __init__(self, settings: Settings, *, start_timeout_s: float = 60.0) -> None:
+        self.settings = settings
+        self.start_timeout_s = start_timeout_s
+        self.app = create_app(settings)
+        config = uvicorn.Config(self.app, host="127.0.0.1", port=settings.port, log_level="warning")
+        self.server = AprilServer(config)
+        self.thread = threading.Thread(target=self.server.run, name="dashboard", daemon=True)
+        self.client: httpx.Client | None = None
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.settings.port}"
+
+    def __enter__(self) -> Live:
+        self.thread.start()
+        deadline = time.monotonic() + self.start_timeout_s
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                self.server.should_exit = True
+                raise RuntimeError(f"the dashboard did not start on {self.url} in {self.start_timeout_s:g} s")
+            time.sleep(0.02)
+        headers = {"Authorization": f"Bearer {self.settings.token}"} if self.settings.token else {}
+        self.client = httpx.Client(base_url=self.url, timeout=30, headers=headers)
+        return Live(self.url, self.settings, self.client, self.app)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.server.should_exit = True
+        self.thread.join(timeout=60)
 
 
 class ServerProcess:

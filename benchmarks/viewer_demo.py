@@ -15,8 +15,6 @@ a thread, so a benchmark or test can also look at the viewer's sessions.
 from __future__ import annotations
 
 import logging
-import threading
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -29,6 +27,8 @@ from april.config import EnvConfig, GPConfig, PerceptionConfig, RLInput, RunConf
 from april.envs import make
 from april.envs.policies import oracle_action
 from april.metrics import EpisodeRecord
+from benchmarks.process import ThreadServer, free_port
+from server.settings import Settings
 
 log = logging.getLogger(__name__)
 
@@ -106,14 +106,8 @@ def write_policy(cfg: RunConfig, records: list[EpisodeRecord], run_dir: Path) ->
 @contextmanager
 def serve_dashboard(demo: DemoDB, **settings: Any) -> Iterator[Any]:
     """The dashboard app over ``demo`` (API, built web UI when ``web_dist`` is given, the viewer; no
-    dispatcher: the demo runs are rows, not jobs) served by uvicorn on a free loopback port in a
-    thread. Yields the FastAPI app with ``app.url`` set."""
-    import uvicorn
-
-    from benchmarks.process import free_port
-    from server.main import AprilServer, create_app
-    from server.settings import Settings
-
+    dispatcher: the demo runs are rows, not jobs) served on a free loopback port in a thread by
+    :class:`benchmarks.process.ThreadServer`. Yields the FastAPI app with ``app.url`` set."""
     cfg = Settings(
         **{
             "database_url": demo.database_url,
@@ -124,21 +118,9 @@ def serve_dashboard(demo: DemoDB, **settings: Any) -> Iterator[Any]:
             **settings,
         }
     )
-    app = create_app(cfg)
-    server = AprilServer(uvicorn.Config(app, host="127.0.0.1", port=cfg.port, log_level="warning"))
-    thread = threading.Thread(target=server.run, name="dashboard", daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 60
-    while not server.started:
-        if not thread.is_alive() or time.monotonic() > deadline:
-            raise RuntimeError("the dashboard did not start")
-        time.sleep(0.1)
-    app.url = f"http://127.0.0.1:{cfg.port}"  # type: ignore[attr-defined]
-    try:
-        yield app
-    finally:
-        server.should_exit = True
-        thread.join(timeout=30)
+    with ThreadServer(cfg) as live:
+        live.app.url = live.url  # type: ignore[union-attr]
+        yield live.app
 
 
 @dataclass
@@ -164,8 +146,8 @@ def build_demo_db(
     oracle_scale: float = 0.5,
 ) -> DemoDB:
     """Write the two runs of the module doc into ``root/experiments.db`` and ``root/artifacts``."""
-    from april.gp import GPDynamics
     from april.envs.dataset import collect_random
+    from april.gp import GPDynamics
     from april.perception import train_perception
     from server import crud
     from server.db import init_db, make_engine, write_session

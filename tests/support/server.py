@@ -1,5 +1,6 @@
 """The dashboard in a test: in a thread (:class:`ThreadServer`) or a child process (:class:`ServerProcess`,
-shared with the benchmarks), a free loopback port, an SSE parser and the stored-row counts.
+both shared with the benchmarks: :mod:`benchmarks.process`), a free loopback port, an SSE parser and
+the stored-row counts.
 
 Fixtures that build on these live in ``tests/server/conftest.py``; test modules import from here.
 """
@@ -7,18 +8,13 @@ Fixtures that build on these live in ``tests/server/conftest.py``; test modules 
 from __future__ import annotations
 
 import json
-import threading
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import httpx
-import uvicorn
 
-from benchmarks.process import ServerProcess, free_port
-from server.main import AprilServer, create_app
-from server.settings import Settings
+from benchmarks.process import Live, ServerProcess, ThreadServer, free_port
 
 __all__ = ["TINY", "SSE", "Live", "ServerProcess", "ThreadServer", "free_port", "sse_events", "stored_counts"]
 
@@ -29,55 +25,6 @@ TINY: dict[str, Any] = {
     "gp": {"train_iters": 5},
     "threads": 1,
 }
-
-
-@dataclass
-class Live:
-    """A running server: its base URL, settings and an HTTP client."""
-
-    url: str
-    settings: Settings
-    client: httpx.Client
-
-    def wait_status(self, run_id: int, statuses: set[str], timeout: float = 120.0) -> dict[str, Any]:
-        """Poll a run until its status is one of ``statuses``; fail with its state otherwise."""
-        deadline = time.monotonic() + timeout
-        run: dict[str, Any] = {}
-        while time.monotonic() < deadline:
-            run = self.client.get(f"/api/runs/{run_id}").json()
-            if run["status"] in statuses:
-                return run
-            time.sleep(0.2)
-        raise AssertionError(f"run {run_id} never reached {statuses}: {json.dumps(run)[:2000]}")
-
-
-class ThreadServer:
-    """uvicorn in a background thread of the test process (lifespan and dispatcher included)."""
-
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        config = uvicorn.Config(
-            create_app(settings), host="127.0.0.1", port=settings.port, log_level="warning"
-        )
-        self.server = AprilServer(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-
-    def __enter__(self) -> Live:
-        self.thread.start()
-        deadline = time.monotonic() + 30
-        while not self.server.started:
-            if time.monotonic() > deadline or not self.thread.is_alive():
-                raise RuntimeError("test server did not start")
-            time.sleep(0.02)
-        url = f"http://127.0.0.1:{self.settings.port}"
-        headers = {"Authorization": f"Bearer {self.settings.token}"} if self.settings.token else {}
-        self.client = httpx.Client(base_url=url, timeout=30, headers=headers)
-        return Live(url, self.settings, self.client)
-
-    def __exit__(self, *exc: object) -> None:
-        self.client.close()
-        self.server.should_exit = True
-        self.thread.join(timeout=60)
 
 
 @dataclass
