@@ -18,3 +18,30 @@ def test_machine_line_holds_the_cpu_model():
     line = machine()
     assert f", {cpu_model()}, " in line
     assert " cores" in line
+
+
+def test_results_doc_summary_is_what_the_results_files_say():
+    """docs/results.md's summary block is made from results/table{2,3}.json (python -m april.results_summary)."""
+    from april.results_summary import DOC, render, summary
+
+    doc = DOC.read_text()
+    assert render(doc, summary()) == doc, "stale: run `python -m april.results_summary`"
+
+
+def test_results_summary_judges_a_test_split_table_and_names_an_old_one(tmp_path):
+    import json
+
+    from april.results_summary import summary
+
+    row = dict(input="gt", n=None, m=None, omega=None, budget="paper", paper=3.1, mean_len=2.5, ci_low=2.4,
+               ci_high=2.6, std_len=0.05, success=1.0, seeds=5, sim_episodes=15.0)  # fmt: skip
+    claim = dict(claim="gt < (6,6) ω=1.0", paper=[3.1, 12.42], a_mean=2.5, b_mean=3.4, diff=-0.9, ci_low=-1.1,
+                 ci_high=-0.7, p_improve=1.0, verdict="holds")  # fmt: skip
+    meta = {"split": "test", "test_seeds": {"first": 10000, "count": 100}, "command": "c", "date": "2026-12-17"}
+    (tmp_path / "table2.json").write_text(json.dumps({"meta": meta, "rows": [row], "claims": [claim], "seeds": 5}))
+    (tmp_path / "table3.json").write_text(json.dumps({"meta": {"date": "2026-12-15"}, "rows": [], "seeds": 3}))
+    text = summary(tmp_path)
+    assert "| T2: gt < (6,6) ω=1.0 | 3.10 < 12.42 | 2.50, 3.40; -0.90 [-1.10, -0.70], 1.00 | **holds** |" in text
+    assert "| 2 | gt | 3.10 | 2.50 [2.40, 2.60] | 0.05 | 1.00 | 5 | 15 |" in text
+    assert "Table 3 (reach_obstacle)" in text and "before the test split existed" in text
+    assert "T3:" not in text

@@ -1,0 +1,112 @@
+"""The summary at the top of ``docs/results.md``, made from the results files (never typed by hand).
+
+``python -m april.results_summary`` rewrites the block between :data:`BEGIN` and :data:`END` in
+``docs/results.md`` from ``results/table2.json`` and ``results/table3.json``; ``tests/test_results.py``
+fails when the block differs from what the files say, so a re-made table cannot leave the page
+behind. A table made on the test split (``meta.split`` = ``test``, issue 21) gives one line per
+claim of its ``claims`` list (paper | ours [95% interval] | verdict) and one per row; a file from
+before the split is named as such, with its date and seeds, and gives no verdicts.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from april.results import RESULTS_DIR
+from april.stats import format_interval
+
+BEGIN = "<!-- summary:begin (python -m april.results_summary; do not edit by hand) -->"
+END = "<!-- summary:end -->"
+DOC = Path(__file__).resolve().parents[1] / "docs" / "results.md"
+TABLES = ((2, "reach"), (3, "reach_obstacle"))
+
+
+def _row_label(r: dict[str, Any]) -> str:
+    if r["input"] == "gt":
+        return "gt"
+    matched = r["input"] == "perceived" and r["m"] == r["n"] and r.get("budget") == "latent"
+    return f"{r['input']} ({r['n']},{r['m']}) ω={r['omega']}" + (" [latent budget]" if matched else "")
+
+
+def _load(results_dir: Path, table: int) -> dict[str, Any] | None:
+    path = results_dir / f"table{table}.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def summary(results_dir: Path | None = None) -> str:
+    """The block's markdown: claims, then rows, per table (module doc)."""
+    out = Path(results_dir or RESULTS_DIR)
+    claims_md = [
+        "| claim | paper | ours: A, B; diff A − B [95% interval], P(A better) | verdict | file |",
+        "|---|---|---|---|---|",
+    ]
+    rows_md = [
+        "| table | row | paper | ours [95% interval] | std | success | seeds | sim episodes |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    notes: list[str] = []
+    for table, env in TABLES:
+        data = _load(out, table)
+        link = f"[table{table}](../results/table{table}.md)"
+        if data is None:
+            notes.append(f"- Table {table} ({env}): no results file yet (`april reproduce --table {table}`).")
+            continue
+        meta = data.get("meta", {})
+        if meta.get("split") != "test" or "claims" not in data:
+            notes.append(
+                f"- Table {table} ({env}): {link} was made on {meta.get('date', '?')[:10]} with "
+                f"{data.get('seeds', '?')} seeds **before the test split existed** (defaults were tuned on "
+                "its resets, no intervals): not re-made yet, so its claims are not judged here."
+            )
+            continue
+        for c in data["claims"]:
+            ours = (
+                f"{c['a_mean']:.2f}, {c['b_mean']:.2f}; "
+                f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
+            )
+            paper = f"{c['paper'][0]:.2f} < {c['paper'][1]:.2f}"
+            claims_md.append(f"| T{table}: {c['claim']} | {paper} | {ours} | **{c['verdict']}** | {link} |")
+        for r in data["rows"]:
+            std = "" if r.get("std_len") is None else f"{r['std_len']:.2f}"
+            rows_md.append(
+                f"| {table} | {_row_label(r)} | {r['paper']:.2f} | "
+                f"{format_interval(r['mean_len'], r['ci_low'], r['ci_high'])} | {std} | "
+                f"{r['success']:.2f} | {r['seeds']} | {r['sim_episodes']:.0f} |"
+            )
+        first, count = meta["test_seeds"]["first"], meta["test_seeds"]["count"]
+        notes.append(
+            f"- Table {table} ({env}): {link}, `{meta.get('command', '')}`, {meta.get('date', '')[:10]}, "
+            f"{data['seeds']} seeds on the test resets {first}-{first + count - 1}."
+        )
+    parts = [
+        'Average episode length (lower is better; 50 on failure). A claim "A < B" is judged on the paired '
+        "difference A − B over seeds × test episodes (`april.stats`): **holds** when its 95% interval lies "
+        "below 0, **reversed** above 0, **not resolved** when it spans 0.",
+        "",
+    ]
+    if len(claims_md) > 2:
+        parts += [*claims_md, "", *rows_md, ""]
+    parts += notes
+    return "\n".join(parts)
+
+
+def render(doc: str, block: str) -> str:
+    """``doc`` with the text between :data:`BEGIN` and :data:`END` replaced by ``block``."""
+    if BEGIN not in doc or END not in doc:
+        raise ValueError(f"docs/results.md: the markers {BEGIN!r} … {END!r} are missing")
+    head, rest = doc.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    return f"{head}{BEGIN}\n{block}\n{END}{tail}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    DOC.write_text(render(DOC.read_text(), summary()))
+    sys.stdout.write(f"wrote the summary block of {DOC}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
