@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: system setup web types run test test-fast lint bench clean
+.PHONY: system setup web types run test test-fast lint bench clean screenshot
 
 # the system packages (Mesa EGL, Chromium, docker-compose): installed as root, named otherwise
 system:
@@ -43,6 +43,14 @@ test-fast: setup
 lint: setup
 	$(BIN)/ruff check april server benchmarks scripts tests
 	$(BIN)/ruff format --check april server benchmarks scripts tests
+
+# the README's pictures (docs/dashboard.png, and docs/compare.png with SHOT_GROUP) from a real database,
+# served by a dashboard that runs no jobs (checked unchanged after); no other server may serve SHOT_DB meanwhile
+SHOT_DB ?= experiments.db
+SHOT_ARTIFACTS ?= artifacts
+SHOT_GROUP ?=
+screenshot: setup
+	$(BIN)/python scripts/screenshot.py --db $(SHOT_DB) --artifacts $(SHOT_ARTIFACTS) $(if $(SHOT_GROUP),--compare $(SHOT_GROUP))
 
 clean:
 	rm -rf $(VENV) web/node_modules web/dist
