@@ -52,7 +52,16 @@ def summary(results_dir: Path | None = None) -> str:
         data = _load(out, table)
         link = f"[table{table}](../results/table{table}.md)"
         if data is None:
-            notes.append(f"- Table {table} ({env}): no results file yet (`april reproduce --table {table}`).")
+            old = out / "archive" / f"table{table}.md"
+            notes.append(
+                f"- Table {table} ({env}): not made on the test split yet (`april reproduce --table {table}`)"
+                + (
+                    f"; the file made before the split is a record in [archive](../results/archive/table{table}.md)"
+                    if old.exists()
+                    else ""
+                )
+                + ", so its claims are not judged here."
+            )
             continue
         meta = data.get("meta", {})
         if meta.get("split") != "test" or "claims" not in data:

@@ -45,3 +45,16 @@ def test_results_summary_judges_a_test_split_table_and_names_an_old_one(tmp_path
     assert "| 2 | gt | 3.10 | 2.50 [2.40, 2.60] | 0.05 | 1.00 | 5 | 15 |" in text
     assert "Table 3 (reach_obstacle)" in text and "before the test split existed" in text
     assert "T3:" not in text
+
+
+def test_every_committed_table_names_the_test_split():
+    """results/table*.json (not results/archive/) come from test resets nothing was tuned on."""
+    import json
+
+    from april.results import RESULTS_DIR
+
+    tables = sorted(p for p in RESULTS_DIR.glob("table*.json") if "_quick" not in p.name)
+    assert tables, "no committed table"
+    for p in tables:
+        meta = json.loads(p.read_text())["meta"]
+        assert meta.get("split") == "test" and meta["test_seeds"]["count"] > 0, p.name
