@@ -131,7 +131,7 @@ def reproduce(
         typer.Option(
             min=1,
             max=64,
-            help="Seeds run at once, each in a process of its own (the torch threads split between them).",
+            help="Seeds run at once, each in a process of its own (the torch threads split between them; at most one a core).",
         ),
     ] = 1,
     state: Annotated[

@@ -465,8 +465,11 @@ def _run_parallel(
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("spawn")  # EGL contexts and torch threads do not survive a fork
-    jobs = min(jobs, len(seeds))
-    threads = max(1, (os.cpu_count() or 1) // jobs)
+    cores = os.cpu_count() or 1
+    if jobs > cores:  # each process holds ~1.5 GB and a core's worth of work: more only thrash
+        log.warning("--jobs %d: this machine has %d cores; running %d seeds at a time", jobs, cores, cores)
+    jobs = min(jobs, len(seeds), cores)
+    threads = max(1, cores // jobs)
     rows = table_rows(table)
     with ctx.Manager() as manager:
         queue = manager.Queue()
