@@ -444,6 +444,27 @@ def interrupt_orphans(
     return ids
 
 
+GONE_EXTERNAL = (
+    "the april reproduce process that ran this row is gone (killed or crashed: its run lock is free); "
+    "the metrics, episodes and artifacts it wrote are kept"
+)
+
+
+def fail_gone_external(session: Session, *, gone: Callable[[int], bool]) -> list[int]:
+    """Runs ``april reproduce`` left ``running`` (executor ``reproduce``) whose process is provably
+    gone — ``gone(id)``: its run lock file exists and no process holds it — become ``failed`` with
+    :data:`GONE_EXTERNAL` as the error; returns their ids. A run whose lock cannot be seen (another
+    machine's disk) is left as it is: not provably gone."""
+    ids: list[int] = []
+    q = select(Run).where(col(Run.status) == RunStatus.running, Run.executor == EXTERNAL_EXECUTOR)
+    for run in session.exec(q):
+        if gone(int(run.id or 0)):
+            ids.append(int(run.id or 0))
+    for run_id in ids:
+        set_status(session, run_id=run_id, status=RunStatus.failed, error=GONE_EXTERNAL, only_from=[RunStatus.running])
+    return ids
+
+
 def delete_run(session: Session, *, run: Run) -> None:
     """Delete a run and its metrics, episodes, artifacts and events (files are the caller's)."""
     for table in (Metric, Episode, Artifact, Event):

@@ -91,6 +91,12 @@ def is_locked(path: Path) -> bool:
     return False
 
 
+def abandoned(path: Path) -> bool:
+    """Whether the lock on ``path`` was taken and its holder is gone: the file exists and no live
+    process holds it (a process that is killed drops its ``flock``). A missing file is no proof."""
+    return Path(path).exists() and not is_locked(path)
+
+
 def server_lock_path(db_path: Path) -> Path:
     return Path(str(db_path) + ".lock")
 

@@ -39,6 +39,7 @@ from april.reproduce import Row
 from server import crud
 from server.db import init_db, make_engine, write_session
 from server.jobs.sink import DBSink
+from server.lock import abandoned, acquire_run_lock, run_lock_path
 from server.models import Run, RunStatus, utcnow
 from server.settings import Settings
 
@@ -88,6 +89,9 @@ class StoredRun:
     ) -> None:
         self.store, self.run_id, self.run_dir, self.config, self.base = store, run_id, run_dir, cfg, base
         self.sink = DBSink(store.engine, run_id, run_dir)
+        # Held while this process works on the row: a server (or the next `april reproduce`) that
+        # finds the file unlocked knows the row's process is gone (:func:`fail_gone_rows`).
+        self._lock = acquire_run_lock(run_dir, f"april reproduce, run {run_id}")
         self._ended = False
         if base is not None:
             for name in SHARED_ARTIFACTS:
@@ -139,6 +143,7 @@ class StoredRun:
                 only_from=[RunStatus.running],
             )
         self._ended = True
+        self._lock.release()
 
     def fail(self, exc: BaseException) -> None:
         """``failed`` with the error and traceback (``cancelled`` for Ctrl-C); reports kept."""
@@ -160,6 +165,19 @@ class StoredRun:
                 error="stopped by Ctrl-C (KeyboardInterrupt)" if stopped else error,
                 only_from=[RunStatus.running],
             )
+        self._lock.release()
+
+
+def fail_gone_rows(engine: Any, artifacts_dir: Path) -> list[int]:
+    """Mark ``failed`` (with the reason) the reproduce rows left ``running`` by a killed
+    ``april reproduce`` (:func:`server.crud.fail_gone_external`); their reports are kept."""
+    with write_session(engine) as session:
+        ids = crud.fail_gone_external(
+            session, gone=lambda run_id: abandoned(run_lock_path(Path(artifacts_dir) / str(run_id)))
+        )
+    if ids:
+        log.warning("runs %s: their april reproduce process is gone; marked failed", ids)
+    return ids
 
 
 class ReproduceStore:
@@ -171,6 +189,7 @@ class ReproduceStore:
         self.engine = make_engine(self.database_url)
         init_db(self.engine)
         self.run_ids: list[int] = []
+        fail_gone_rows(self.engine, self.artifacts_dir)
 
     def start(
         self, row: Row, cfg: RunConfig, *, quick: bool, base: StoredRun | None = None, tag: str = ""

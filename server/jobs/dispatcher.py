@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
+import time
 
 from sqlalchemy import Engine
 
@@ -19,13 +20,14 @@ from server import crud
 from server.db import read_session, write_session
 from server.jobs.executor import Executor, JobExit
 from server.jobs.worker import EXIT_LOCKED, Job, log_tail
-from server.lock import is_locked, run_lock_path
+from server.lock import abandoned, is_locked, run_lock_path
 from server.models import RunStatus
 from server.settings import Settings
 from server.store import hash_token, make_run_token
 
 log = logging.getLogger(__name__)
 
+GONE_SWEEP_S = 30.0  # how often rows of a killed `april reproduce` are looked for
 EVENTS_KEPT = 200_000  # newest events kept for SSE replay (Last-Event-ID)
 
 
@@ -59,6 +61,7 @@ class Dispatcher:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._ticks = 0
+        self._last_gone_sweep = time.monotonic()
         self._orphans: set[int] = set()  # runs left running whose old worker still holds its lock
 
     def job(self, run_id: int, token: str | None = None, config: str | None = None) -> Job:
@@ -72,7 +75,9 @@ class Dispatcher:
         if self.settings.reports_over_http():
             return Job(**common, dashboard_url=self.settings.dashboard_url(), run_token=token,
                        give_up_s=self.settings.worker_give_up_s)  # fmt: skip
-        return Job(**common, database_url=self.settings.database_url, artifacts_dir=str(self.settings.artifacts_dir))
+        return Job(
+            **common, database_url=self.settings.database_url, artifacts_dir=str(self.settings.artifacts_dir)
+        )
 
     def worker_alive(self, run_id: int) -> bool:
         """Whether a process still holds the run's worker lock (a worker of a dead server, flushing)."""
@@ -88,10 +93,25 @@ class Dispatcher:
         with write_session(self.engine) as session:
             ids = crud.interrupt_orphans(session, worker_alive=self.worker_alive, only=only, alive_out=alive)
         self._orphans = (self._orphans - only if only is not None else set()) | set(alive)
+        if only is None:
+            self.fail_gone_reproduce_rows()
         if ids:
             log.warning("re-queued interrupted runs %s (they resume from their last checkpoint)", ids)
         if alive and only is None:
             log.warning("runs %s still have a live worker; re-queued once it exits", alive)
+        return ids
+
+    def fail_gone_reproduce_rows(self) -> list[int]:
+        """Rows of an ``april reproduce`` that was killed (its rows' run locks free) become ``failed``
+        with the reason, keeping what they wrote; a live one's rows hold their locks. Run at the start
+        and every :data:`GONE_SWEEP_S` seconds."""
+        self._last_gone_sweep = time.monotonic()
+        with write_session(self.engine) as session:
+            ids = crud.fail_gone_external(
+                session, gone=lambda run_id: abandoned(run_lock_path(self.settings.run_dir(run_id)))
+            )
+        if ids:
+            log.warning("runs %s: their april reproduce process is gone; marked failed", ids)
         return ids
 
     def start(self) -> None:
@@ -138,6 +158,8 @@ class Dispatcher:
             self._settle(exit_)
         if self._orphans:
             self.recover(only=self._orphans - self.executor.active())
+        if time.monotonic() - self._last_gone_sweep >= GONE_SWEEP_S:
+            self.fail_gone_reproduce_rows()
         active = self.executor.active()
         if active:
             with read_session(self.engine) as session:
@@ -182,7 +204,9 @@ class Dispatcher:
             if run is None or run.status != RunStatus.running:
                 return  # the worker wrote succeeded/failed itself, or the run was deleted
             if exit_.exit_code == EXIT_LOCKED:  # another worker still executes it: watch, re-queue when gone
-                log.warning("run %d: an earlier worker still holds it; re-queued once that exits", exit_.run_id)
+                log.warning(
+                    "run %d: an earlier worker still holds it; re-queued once that exits", exit_.run_id
+                )
                 self._orphans.add(exit_.run_id)
                 return
             if run.cancel_requested:

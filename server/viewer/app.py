@@ -108,6 +108,17 @@ def parse_tab(search: str | None) -> str | None:
     return tab if TAB_RE.match(tab) else None
 
 
+def unreadable(run_id: int, name: str, path: Path, error: BaseException, lacking: str) -> str:
+    """What the viewer says when a run's network file cannot be loaded (truncated or corrupt on
+    disk): which file, its size, why, and what to do; instead of a traceback in a callback."""
+    size = path.stat().st_size if path.exists() else 0
+    return (
+        f"Run #{run_id}'s `{name}` ({size} bytes) cannot be read ({type(error).__name__}: "
+        f"{str(error)[:200]}): it is truncated or corrupt, so there is no {lacking}. Restore the file "
+        "from a copy, or retry the run to train it again."
+    )
+
+
 class _Models:
     """Per-process caches: one MuJoCo model per env config, decoders, GPs and renderers per run."""
 
@@ -229,7 +240,10 @@ class _Models:
         # (one thread per core) spins against everything else on a busy machine (×50 slower here).
         # Runs train in their own worker processes, so this process's setting is the viewer's.
         torch.set_num_threads(1)
-        model = PerceptionModel.load(path)
+        try:
+            model = PerceptionModel.load(path)
+        except Exception as e:  # truncated or corrupt on disk: say so; not cached (it may be restored)
+            return None, unreadable(run.id, PERCEPTION_ARTIFACT, path, e, "decoder to drive")
         with self._lock:
             self._decoders[run.id] = (model, "")
         return model, ""
@@ -243,7 +257,11 @@ class _Models:
             return None
         from april.gp import GPDynamics
 
-        gp = GPDynamics.load(path)
+        try:
+            gp = GPDynamics.load(path)
+        except Exception as e:  # the episode plays without the imagined rollout
+            log.warning("viewer: %s", unreadable(run.id, GP_ARTIFACT, path, e, "imagined rollout"))
+            return None
         with self._lock:
             self._gps[run.id] = gp
         return gp
@@ -265,7 +283,10 @@ class _Models:
         from april.loop import load_policy
 
         torch.set_num_threads(1)  # as for the decoder: a 6-d MLP, one thread beside the runs
-        agent = load_policy(path)
+        try:
+            agent = load_policy(path)
+        except Exception as e:
+            return None, unreadable(run.id, POLICY_ARTIFACT, path, e, "policy to ask")
         with self._lock:
             self._policies[key] = agent
         return agent, ""

@@ -21,7 +21,8 @@ from server import crud
 from server.db import SCHEMA_VERSION, init_db, make_engine, read_session, write_session
 from server.lock import LockHeld, acquire_run_lock, acquire_server_lock, is_locked, run_lock_path
 from server.main import create_app
-from server.models import Run
+from server.models import Run, RunStatus
+from server.reproduce_store import ReproduceStore
 from server.settings import REPO_ROOT, Settings
 from tests.support.server import Live, ThreadServer, sse_events
 
@@ -208,3 +209,64 @@ def test_a_resumed_attempt_replaces_a_redone_point_instead_of_adding_one(tmp_pat
     points = sorted((p[0], p[1], p[2]) for e in events for p in e["points"])
     assert points == rows
     engine.dispose()
+
+
+_HOLD_ROW = """
+import sys
+from pathlib import Path
+from april.reproduce import ROWS, row_config
+from server.reproduce_store import ReproduceStore
+row = next(r for r in ROWS if r.table == 2 and r.input == "gt")
+store = ReproduceStore(Path(sys.argv[1]), Path(sys.argv[2]))
+rec = store.start(row, row_config(row, 0, quick=True), quick=True)
+rec.sink.metric("rl/loss", 2.5, 1)
+rec.sink.flush()
+print(rec.run_id, flush=True)
+input()
+"""
+
+
+def _hold_row(db: Path, arts: Path) -> tuple[subprocess.Popen[str], int]:
+    """A real process that starts one reproduce row, reports a metric and waits (as a seed does)."""
+    proc = subprocess.Popen([sys.executable, "-c", _HOLD_ROW, str(db), str(arts)], cwd=REPO_ROOT,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)  # fmt: skip
+    assert proc.stdout is not None
+    line = proc.stdout.readline().strip()
+    assert line.isdigit(), f"the row process did not start: {line!r}"
+    return proc, int(line)
+
+
+def test_rows_of_a_killed_reproduce_are_failed_with_the_reason_and_keep_their_metrics(
+    make_settings: Callable[..., Settings],
+) -> None:
+    """kill -9 of an `april reproduce` leaves its rows `running`; the next `april reproduce` on the
+    file (and a server, at its start and while it runs) marks them failed saying why, keeping their
+    metrics, while a row whose process is alive stays running."""
+    settings = make_settings(dispatcher=False)
+    db, arts = Path(settings.database_url.removeprefix("sqlite:///")), settings.artifacts_dir
+    killed, killed_id = _hold_row(db, arts)
+    alive, alive_id = _hold_row(db, arts)
+    try:
+        killed.send_signal(signal.SIGKILL)
+        killed.wait(timeout=10)
+        with ReproduceStore(db, arts) as store:  # the next reproduce looks first
+            with read_session(store.engine) as s:
+                gone, live = crud.get_run(s, run_id=killed_id), crud.get_run(s, run_id=alive_id)
+                assert gone is not None and live is not None
+                assert gone.status == RunStatus.failed and gone.error == crud.GONE_EXTERNAL
+                assert live.status == RunStatus.running
+            series, _ = crud.read_metrics(store.engine, run_id=killed_id)
+            assert series["rl/loss"]["values"] == [2.5]
+        with ThreadServer(make_settings(concurrency=1)) as lv:  # a server sweeps while it runs
+            time.sleep(1.0)
+            assert lv.client.get(f"/api/runs/{alive_id}").json()["status"] == "running"
+            alive.send_signal(signal.SIGKILL)
+            alive.wait(timeout=10)
+            lv.app.state.dispatcher.fail_gone_reproduce_rows()  # what its next sweep does
+            now = lv.client.get(f"/api/runs/{alive_id}").json()
+            assert now["status"] == "failed" and "april reproduce process" in now["error"], now
+            assert now["attempts"] == 1  # never re-queued
+    finally:
+        for proc in (killed, alive):
+            if proc.poll() is None:
+                proc.kill()

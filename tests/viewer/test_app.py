@@ -154,3 +154,37 @@ def test_a_viewer_over_records_held_in_memory() -> None:
             assert "ground-truth" in s.sliders.note.content
     finally:
         app.stop()
+
+
+def test_a_damaged_network_file_is_named_not_raised(demo, tmp_path) -> None:
+    """A run whose perception.pt / policy.pt is truncated or not a torch file at all: the viewer
+    says which file cannot be read and what to do (no traceback in a callback); the file restored,
+    the decoder loads."""
+    from server.viewer.app import PERCEPTION_ARTIFACT, POLICY_ARTIFACT, _Models
+    from server.viewer.source import MemorySource
+
+    real = DatabaseSource(demo.database_url, demo.artifacts_dir)
+    run = real.run(demo.perceived_run)
+    good = real.artifact(demo.perceived_run, PERCEPTION_ARTIFACT)
+    assert run is not None and good is not None
+    src = MemorySource()
+    run_id = src.add_run(run.config, name="damaged")
+    damaged = tmp_path / PERCEPTION_ARTIFACT
+    policy = tmp_path / POLICY_ARTIFACT
+    policy.write_bytes(b"not a torch file")
+    src._artifacts[(run_id, POLICY_ARTIFACT)] = policy
+    src._artifacts[(run_id, PERCEPTION_ARTIFACT)] = damaged
+    data = good.read_bytes()
+    models = _Models(src)
+    info = src.run(run_id)
+    assert info is not None
+    for cut in (data[: len(data) // 2], b"\x00" * 64):
+        damaged.write_bytes(cut)
+        model, why = models.decoder(info)
+        assert model is None
+        assert f"`{PERCEPTION_ARTIFACT}` ({len(cut)} bytes) cannot be read" in why and "Restore the file" in why
+    agent, why = models.policy(info)
+    assert agent is None and f"`{POLICY_ARTIFACT}` (16 bytes) cannot be read" in why
+    damaged.write_bytes(data)  # restored: no failure was cached
+    model, why = models.decoder(info)
+    assert model is not None and why == ""
