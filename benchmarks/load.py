@@ -10,9 +10,10 @@ writes ``results/load.json`` / ``.md``:
 The server is ``python -m server`` in a subprocess on a fresh SQLite file (loopback only), seeded
 with 200 finished runs in 4 groups, 20 of them holding 5,000 metric points each; with ``jobs`` > 0
 its dispatcher executes that many tiny-budget runs at once (``APRIL_CONCURRENCY``) during the whole
-measurement. Each client is an asyncio task with its own connection, requesting in turn the read
-routes the dashboard polls: the runs list (50, no config), one run, one run's metrics (downsampled
-to 500 points) and the compare table of one group. A response other than 200, or a transport error,
+measurement, their workers ``APRIL_WORKER_NICE`` (default 10) nicer than the server. Each client is
+an asyncio task with its own connection, requesting in turn the read routes the dashboard polls:
+the runs list (50, no config), one run, one run's metrics (downsampled to 500 points) and the
+compare table of one group. A response other than 200, or a transport error,
 is an error. Targets: 0 errors, read p95 < 200 ms at the largest count, throughput at the largest
 count ≥ throughput at one client.
 """
@@ -273,6 +274,7 @@ def measure(
     top = by[str(max(clients))]
     return {
         "clients": max(clients), "jobs": jobs, "jobs_running_at_end": running, "duration_s": duration_s,
+        "worker_nice": srv.settings.worker_nice,
         "load_avg_at_start": {"1m": round(load_avg[0], 2), "5m": round(load_avg[1], 2), "15m": round(load_avg[2], 2)},
         "load_avg_1m_at_end": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
         **{k: top[k] for k in ("requests", "errors", "read_p50_ms", "read_p95_ms", "read_p99_ms")},
@@ -316,7 +318,9 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
     la = data["load_avg_at_start"]
     body = (
         f"`python -m server` on a seeded SQLite file, {data['jobs']} run(s) executing "
-        f"({data['jobs_running_at_end']} still running at the end), loopback HTTP; see `benchmarks/load.py`.\n\n"
+        f"({data['jobs_running_at_end']} still running at the end; their workers "
+        f"`APRIL_WORKER_NICE={data['worker_nice']}` nicer than the server), loopback HTTP; see "
+        "`benchmarks/load.py`.\n\n"
         f"**Machine load at the start**: 1-minute load average {la['1m']} on {data['cpus']} CPUs (5 min "
         f"{la['5m']}, 15 min {la['15m']}; {data['load_avg_1m_at_end']} at the end) — the server, its "
         f"{data['jobs']} training worker(s), the load generator and anything else on the machine share them.\n\n"
@@ -337,6 +341,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--duration", type=float, help="seconds per client count (default 30)")
     p.add_argument("--jobs", type=int, help="runs executing meanwhile (default 2)")
     p.add_argument("--clients", type=str, help="comma-separated client counts (default 1,10,50)")
+    p.add_argument("--results-dir", type=Path, help="write load.json / .md here (default results/): a trial "
+                   "run that leaves the committed figures alone")  # fmt: skip
     a = p.parse_args(argv)
     kw: dict[str, Any] = {"command": " ".join(["python -m benchmarks.load", *(argv or sys.argv[1:])])}
     if a.duration is not None:
@@ -345,6 +351,8 @@ def main(argv: list[str] | None = None) -> None:
         kw["jobs"] = a.jobs
     if a.clients:
         kw["clients"] = tuple(int(c) for c in a.clients.split(","))
+    if a.results_dir is not None:
+        kw["results_dir"] = a.results_dir
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     data = run(quick=a.quick, **kw)
     print(json.dumps({k: v for k, v in data.items() if k != "by_clients"}, indent=2))  # noqa: T201

@@ -9,7 +9,8 @@ So a table is computed once per distinct input and served again while nothing it
 changed; a finished, renamed, deleted or re-evaluated run changes the inputs and so the table.
 
 The key is the inputs themselves (not a digest), so a hit is never a wrong table. Concurrent
-requests for the same inputs wait for one computation instead of each running the bootstrap.
+requests for the same inputs wait for one computation instead of each running the bootstrap. The
+table's JSON (what the route sends) is kept beside it, encoded once: :meth:`CompareCache.json`.
 """
 
 from __future__ import annotations
@@ -19,10 +20,13 @@ from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
+from pydantic import TypeAdapter
 from sqlmodel import Session
 
 from server import crud
 from server.compare import CompareTable, compare
+
+_TABLE_JSON = TypeAdapter(CompareTable)  # as FastAPI answers a route whose response_model it is
 
 MAX_TABLES = 32  # distinct (groups, ids, inputs) kept, least recently used dropped first
 
@@ -35,6 +39,7 @@ class CompareCache:
         self._tables: OrderedDict[tuple[Any, ...], CompareTable] = OrderedDict()
         self._lock = threading.Lock()
         self._computing: dict[tuple[Any, ...], threading.Lock] = {}
+        self._json: dict[tuple[Any, ...], bytes] = {}  # the JSON of the tables kept, by the same key
         self.hits = self.misses = 0
 
     def _get(self, key: tuple[Any, ...]) -> CompareTable | None:
@@ -49,7 +54,26 @@ class CompareCache:
         """``compare(session, groups=groups, ids=ids)``, computed only for inputs not seen before.
 
         The inputs and the table are read in the session's one transaction (one WAL snapshot)."""
+        return self._table(session, crud.compare_inputs(session, groups=groups, ids=ids), groups, ids)
+
+    def json(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes:
+        """The JSON of :meth:`table` as the route sends it, encoded once per table."""
         key = crud.compare_inputs(session, groups=groups, ids=ids)
+        with self._lock:
+            body = self._json.get(key)
+        if body is not None and key in self._tables:
+            self._get(key)  # counts the hit, keeps the table recent
+            return body
+        table = self._table(session, key, groups, ids)
+        body = _TABLE_JSON.dump_json(table, by_alias=True)
+        with self._lock:
+            if key in self._tables:
+                self._json[key] = body
+        return body
+
+    def _table(
+        self, session: Session, key: tuple[Any, ...], groups: Sequence[str], ids: Sequence[int]
+    ) -> CompareTable:
         table = self._get(key)
         if table is not None:
             return table
@@ -64,7 +88,8 @@ class CompareCache:
                 self.misses += 1
                 self._tables[key] = table
                 while len(self._tables) > self.size:
-                    self._tables.popitem(last=False)
+                    dropped, _ = self._tables.popitem(last=False)
+                    self._json.pop(dropped, None)
                 self._computing.pop(key, None)
         return table
 

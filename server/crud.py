@@ -200,8 +200,94 @@ def _json_value(v: Any) -> Any:
     return v
 
 
+# --- the read routes' answers as JSON text (issue 23) ----------------------------------------
+# The routes the dashboard polls read with plain SQL on a driver connection and build their JSON
+# from the driver's values: no ORM objects, no statement compilation, no pydantic round trip.
+# ``conn`` is a SQLAlchemy Connection (``engine.connect()`` or ``session.connection()``); every
+# statement of one call runs in its one transaction (one WAL snapshot).
+_RUN_COLUMNS_SQL = ", ".join(f'"{c}"' for c in _PUBLIC_COLUMNS)
+_TIME_COLUMNS = frozenset({"created_at", "started_at", "finished_at"})
+_TIME_AT = [i for i, c in enumerate(_PUBLIC_COLUMNS) if c in _TIME_COLUMNS]
+_BOOL_AT = [i for i, c in enumerate(_PUBLIC_COLUMNS) if c == "cancel_requested"]
+
+
+def _stored_time(v: Any) -> str | None:
+    """A DATETIME column as SQLite holds it (SQLAlchemy writes UTC as ``YYYY-MM-DD HH:MM:SS.ffffff``)
+    → the API's text, the same as :func:`_json_value` of the parsed value (``…T20:19:46.123456Z``,
+    no fraction when it is 0). Any other stored shape is parsed and formatted the long way."""
+    if v is None:
+        return None
+    if isinstance(v, str) and len(v) == 26 and v[10] == " " and v[19] == "." and v[4] == v[7] == "-":
+        return f"{v[:10]}T{v[11:19] if v.endswith('.000000') else v[11:]}Z"
+    dt = v if isinstance(v, datetime) else datetime.fromisoformat(str(v))
+    return str(_json_value(dt if dt.tzinfo is not None else dt.replace(tzinfo=UTC)))
+
+
+_ITEM_TEXTS: dict[tuple[Any, ...], str] = {}  # a row's stored values → its JSON text (_run_item)
+MAX_ITEM_TEXTS = 4096  # then it starts again empty
+
+
+def _run_item(row: Sequence[Any], config: str | None) -> str:
+    """One run row (the public columns, then ``final``) as the JSON text of a RunPublic.
+
+    Memoised on the row's values themselves (and the config text): equal values give equal text, so
+    a hit is never stale, and a list of mostly finished runs is mostly hits."""
+    key = (*row, config)
+    text = _ITEM_TEXTS.get(key)
+    if text is None:
+        if len(_ITEM_TEXTS) >= MAX_ITEM_TEXTS:
+            _ITEM_TEXTS.clear()
+        text = _ITEM_TEXTS[key] = _encode_run_item(row, config)
+    return text
+
+
+def _encode_run_item(row: Sequence[Any], config: str | None) -> str:
+    values = list(row[: len(_PUBLIC_COLUMNS)])
+    for i in _TIME_AT:
+        values[i] = _stored_time(values[i])
+    for i in _BOOL_AT:
+        values[i] = bool(values[i])
+    head = json.dumps(dict(zip(_PUBLIC_COLUMNS, values, strict=True)))
+    final = row[len(_PUBLIC_COLUMNS)]
+    return f'{head[:-1]},"final":{final or "null"},"config":{config or "null"}}}'
+
+
+def _run_where(
+    *,
+    status: Sequence[str] = (),
+    env: str | None = None,
+    input: str | None = None,
+    group: str | None = None,
+    n: int | None = None,
+    m: int | None = None,
+    omega: float | None = None,
+    name: str | None = None,
+    params: dict[str, Any] | None = None,
+) -> tuple[str, list[Any]]:
+    """:func:`_run_conditions` as SQL text (`` WHERE …`` or '') and its parameters."""
+    conds: list[str] = []
+    args: list[Any] = []
+    if status:
+        conds.append(f"status IN ({','.join('?' * len(status))})")
+        args += [str(s) for s in status]
+    for column, value in (("env", env), ("input", input), ('"group"', group), ("n", n), ("m", m)):
+        if value is not None:
+            conds.append(f"{column} = ?")
+            args.append(value)
+    if omega is not None:
+        conds.append("abs(omega - ?) < 1e-9")
+        args.append(omega)
+    if name:
+        conds.append("name LIKE '%' || ? || '%'")  # as SQLAlchemy's contains(): no escaping
+        args.append(name)
+    for path, value in (params or {}).items():
+        conds.append("json_extract(config, ?) = ?")
+        args += [f"$.{path}", value]
+    return (" WHERE " + " AND ".join(conds) if conds else ""), args
+
+
 def list_runs_json(
-    session: Session,
+    conn: Any,
     *,
     sort: str = "id",
     descending: bool = True,
@@ -212,21 +298,45 @@ def list_runs_json(
 ) -> str:
     """:func:`list_runs` as the JSON text of a :class:`~server.models.RunsPublic`, built without
     ORM objects: the stored config and final JSON are spliced in as they are (``config`` null in
-    every item when ``config`` is False: most of a long list's bytes)."""
-    conds = _run_conditions(**filters)
-    count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
-    table = Run.__table__  # type: ignore[attr-defined]
-    cols = [table.c[c] for c in _PUBLIC_COLUMNS] + [table.c.final]
-    if config:
-        cols.append(table.c.config)
-    rows = session.connection().execute(_page(select(*cols).where(*conds), sort, descending, offset, limit))
-    items = []
-    for row in rows:
-        values, final = row[: len(_PUBLIC_COLUMNS)], row[len(_PUBLIC_COLUMNS)]
-        stored = row[-1] if config else "null"
-        head = json.dumps({k: _json_value(v) for k, v in zip(_PUBLIC_COLUMNS, values, strict=True)})
-        items.append(f'{head[:-1]},"final":{final or "null"},"config":{stored}}}')
-    return f'{{"data":[{",".join(items)}],"count":{int(count)}}}'
+    every item when ``config`` is False: most of a long list's bytes). ``conn``: a Connection, or a
+    Session (its connection)."""
+    if sort not in SORTABLE:
+        raise ValueError(f"sort: {sort!r} is not one of {SORTABLE}")
+    conn = conn.connection() if isinstance(conn, Session) else conn
+    where, args = _run_where(**filters)
+    count = conn.exec_driver_sql(f"SELECT count(*) FROM run{where}", tuple(args)).scalar()
+    way = "DESC" if descending else "ASC"
+    sql = (f'SELECT {_RUN_COLUMNS_SQL}, final{", config" if config else ""} FROM run{where} '
+           f'ORDER BY "{sort}" {way}, id {way} LIMIT ? OFFSET ?')  # fmt: skip
+    rows = conn.exec_driver_sql(sql, (*args, limit, offset)).fetchall()
+    items = [_run_item(row, row[-1] if config else None) for row in rows]
+    return f'{{"data":[{",".join(items)}],"count":{int(count or 0)}}}'
+
+
+def run_json(conn: Any, *, run_id: int) -> str | None:
+    """One run as the JSON text of a :class:`~server.models.RunPublic` (config included: the same
+    item as :func:`list_runs_json`'s), or None when there is no such run."""
+    row = conn.exec_driver_sql(
+        f"SELECT {_RUN_COLUMNS_SQL}, final, config FROM run WHERE id = ?", (run_id,)
+    ).first()
+    return None if row is None else _run_item(row, row[-1])
+
+
+def run_change_mark(conn: Any, *, run_id: int) -> tuple[bool, int | None]:
+    """Whether the run exists, and the id of its newest event (None: it has none left).
+
+    Every write of a run's metric rows appends an event of that run in the same transaction
+    (:func:`add_metrics`, :func:`forget_after`; :func:`forget_points` only inside
+    :func:`add_metrics`), and event ids are AUTOINCREMENT (never reused), so while this id is the
+    same the run's metrics are the same; :mod:`server.api.cache` keys the metrics answer on it.
+    (Pruning drops the oldest events only: it can take a run's newest event solely together with all
+    its older ones, and None is never cached.)"""
+    row = conn.exec_driver_sql(
+        "SELECT (SELECT max(id) FROM event WHERE run_id = ?) FROM run WHERE id = ?", (run_id, run_id)
+    ).first()
+    if row is None:
+        return False, None
+    return True, None if row[0] is None else int(row[0])
 
 
 def list_groups(session: Session) -> list[dict[str, Any]]:
@@ -256,25 +366,32 @@ def split_groups(session: Session, items: Iterable[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def compare_inputs(session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> tuple[Any, ...]:
+def compare_inputs(session: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> tuple[Any, ...]:
     """Every stored value :func:`server.compare.compare` reads for these groups / ids, as one hashable
     tuple: the succeeded runs' (id, group, env, input, n, m, ω, seed, name, final) and their
     final-evaluation episodes' (run_id, index, length). Equal inputs give an equal table, so this is
-    the exact key of :mod:`server.compare_cache` (read in the same snapshot as the table)."""
-    q = select(Run.id, Run.group, Run.env, Run.input, Run.n, Run.m, Run.omega, Run.seed, Run.name, Run.final)
-    q = q.where(Run.status == RunStatus.succeeded)
+    the exact key of :mod:`server.compare_cache` (read in the same snapshot as the table). Plain SQL
+    (it is read on every request of the comparison). ``session``: a Session or a Connection."""
+    conn = session.connection() if isinstance(session, Session) else session
+    where = "status = ?"
+    args: list[Any] = [str(RunStatus.succeeded)]
     if groups:
-        q = q.where(col(Run.group).in_(list(groups)))
+        where += f' AND "group" IN ({",".join("?" * len(groups))})'
+        args += list(groups)
     if ids:
-        q = q.where(col(Run.id).in_(list(ids)))
-    runs = tuple(tuple(r) for r in session.exec(q.order_by(col(Run.id))))
-    run_ids = [int(r[0]) for r in runs]
+        where += f" AND id IN ({','.join('?' * len(ids))})"
+        args += [int(i) for i in ids]
+    runs = tuple(tuple(r) for r in conn.exec_driver_sql(
+        f'SELECT id, "group", env, input, n, m, omega, seed, name, final FROM run WHERE {where} ORDER BY id',
+        tuple(args),
+    ).fetchall())  # fmt: skip
     episodes: tuple[Any, ...] = ()
-    if run_ids:
-        eq = select(Episode.run_id, Episode.index, Episode.length).where(
-            col(Episode.run_id).in_(run_ids), Episode.phase == "eval"
-        )
-        episodes = tuple(sorted(tuple(e) for e in session.exec(eq)))
+    if runs:
+        episodes = tuple(sorted(tuple(e) for e in conn.exec_driver_sql(
+            'SELECT run_id, "index", length FROM episode WHERE phase = ? AND run_id IN '
+            f"(SELECT id FROM run WHERE {where})",
+            ("eval", *args),
+        ).fetchall()))  # fmt: skip
     return (tuple(groups), tuple(ids), runs, episodes)
 
 
@@ -568,7 +685,7 @@ def forget_after(session: Session, *, run_id: int, after: int) -> int:
 
 
 def read_metrics_json(
-    engine: Engine,
+    engine: Engine | Any,
     *,
     run_id: int,
     keys: Sequence[str] = (),
@@ -582,6 +699,7 @@ def read_metrics_json(
     ``(run_id, key, step, value, wall_time)``, which hands rows over in key, step order), so 100k
     points cost no Python object per point. Values are rendered with SQLite's 15 significant digits.
     A series longer than ``max_points`` is strided down (every k-th point; the last is kept).
+    ``engine``: an Engine, or a Connection to read in its transaction.
     """
     where = "run_id = ?"
     args: list[Any] = [run_id]
@@ -593,8 +711,11 @@ def read_metrics_json(
         args.append(since_step)
     agg = "json_group_array(step), json_group_array(value), json_group_array(wall_time), max(step), count(*)"
     sql = f"SELECT key, {agg} FROM metric INDEXED BY ix_metric_cover WHERE {where} GROUP BY key"
-    with engine.connect() as conn:
-        rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
+    if isinstance(engine, Engine):
+        with engine.connect() as conn:
+            rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
+    else:  # a Connection: read in its transaction
+        rows = engine.exec_driver_sql(sql, tuple(args)).fetchall()
     parts, downsampled = [], False
     for key, steps, values, wall, _last, n in rows:
         if max_points and n > max_points:  # only long series are parsed, strided and re-encoded

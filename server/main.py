@@ -26,9 +26,12 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.routing import Match, Mount
 
 from server import viewer_proxy
+from server.api.cache import BodyCache
+from server.api.deps import HEAD_SCOPE_KEY
 from server.api.main import api_router
 from server.auth import TokenMiddleware, install_log_redaction
 from server.db import init_db, make_engine
@@ -75,7 +78,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     app.state.dispatcher = None
     if settings.dispatcher:
         app.state.dispatcher = Dispatcher(
-            settings, engine, make_executor(settings.executor, ray_address=settings.ray_address)
+            settings,
+            engine,
+            make_executor(
+                settings.executor, ray_address=settings.ray_address, worker_nice=settings.worker_nice
+            ),
         )
         app.state.dispatcher.start()
     await anyio.to_thread.run_sync(_start_viewer, app, settings)
@@ -141,6 +148,46 @@ async def _http_error(request: Request, exc: Exception) -> Response:
 CANDIDATE_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
 
 
+class _BodyNotWanted(OSError):
+    """What a HEAD answer's app gets for sending more of a streamed body: as if the client had left
+    (ASGI: ``send`` on a closed connection raises an OSError), so a file or an event stream stops."""
+
+
+class HeadAsGet:
+    """``HEAD`` is answered wherever ``GET`` is (RFC 9110 §9.3.2): the request is routed and answered
+    as a GET, and the answer's status and headers (``Content-Length`` included) go out without its
+    body. The answer is complete once its headers are sent; the app, whose body goes nowhere, reads
+    a disconnect, and a streamed body (a file, an event stream) is stopped at its first chunk.
+    FastAPI routes answer only the methods they name: without this every GET route answered 405."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope["method"] != "HEAD":
+            await self.app(scope, receive, send)
+            return
+        done = False
+
+        async def receive_head() -> Any:
+            return {"type": "http.disconnect"} if done else await receive()
+
+        async def send_head(message: Any) -> None:
+            nonlocal done
+            if not done and message["type"] == "http.response.start":
+                await send(message)
+                done = True
+                await send({"type": "http.response.body", "body": b"", "more_body": False})
+            elif done and message["type"] == "http.response.body" and message.get("more_body", False):
+                raise _BodyNotWanted("HEAD: the body is not sent")
+
+        try:
+            await self.app({**scope, "method": "GET", HEAD_SCOPE_KEY: True}, receive_head, send_head)
+        except (OSError, ClientDisconnect):
+            if not done:
+                raise
+
+
 def _api_path(request: Request) -> bool:
     return request.url.path == "/api" or request.url.path.startswith("/api/")
 
@@ -161,6 +208,8 @@ def allowed_methods(request: Request) -> list[str]:
                 if not isinstance(route, Mount) or (method in ("GET", "HEAD") and not _api_path(request)):
                     allowed.add(method)
                 break
+    if "GET" in allowed:  # answered as a GET without its body (HeadAsGet)
+        allowed.add("HEAD")
     return sorted(allowed)
 
 
@@ -173,7 +222,8 @@ def _method_not_allowed(request: Request) -> Response:
     allow = ", ".join(methods)
     if request.method == "OPTIONS":
         return Response(status_code=204, headers={"Allow": allow})
-    msg = f"{request.method} is not allowed on {request.url.path[:200]}; allowed: {allow}"
+    method = "HEAD" if request.scope.get(HEAD_SCOPE_KEY) else request.method
+    msg = f"{method} is not allowed on {request.url.path[:200]}; allowed: {allow}"
     return JSONResponse(status_code=405, content={"detail": msg}, headers={"Allow": allow})
 
 
@@ -200,10 +250,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if db_lock is not None:  # an app that is never served releases the lock when collected
         weakref.finalize(app, db_lock.release)
     app.state.engine = make_engine(settings.database_url)
+    app.state.bodies = BodyCache()  # memoised read answers of this app's database (server/api/cache.py)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.include_router(api_router)
     app.include_router(viewer_proxy.router)  # before the web UI's catch-all mount at /
+    app.add_middleware(HeadAsGet)  # innermost of the middleware: the checks below see the HEAD
     if settings.token:
         app.add_middleware(TokenMiddleware, token=settings.token)
     # CORS outermost (added last), so preflights are answered before the token check.

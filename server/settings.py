@@ -40,6 +40,14 @@ class Settings(BaseSettings):
     ray_address: str | None = Field(None, description="Ray cluster address for the `ray` executor.")
     concurrency: int = Field(1, ge=1, le=256, description="Runs executing at once (1 on 2 cores).")
     dispatcher: bool = Field(True, description="Run the job dispatcher in this server process.")
+    worker_nice: int = Field(
+        10,
+        ge=0,
+        le=19,
+        description="How much nicer (Unix niceness, added to the server's own, at most 19) the local "
+        "executor's worker processes run than the server: training takes the CPU the dashboard leaves, and "
+        "the dashboard answers while runs train (0: the server's priority). See docs/reliability.md.",
+    )
     poll_s: float = Field(0.25, gt=0.0, le=10.0, description="Dispatcher poll interval in seconds.")
     cancel_grace_s: float = Field(3.0, ge=0.0, le=60.0, description="SIGTERM→SIGKILL grace on cancel.")
     token: str | None = Field(

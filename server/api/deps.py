@@ -27,6 +27,13 @@ class FieldError(HTTPException):
 
 
 RunId = Annotated[int, Path(ge=1, le=INT64_MAX, description="A run id.")]
+# On a HEAD request's scope while it is answered as a GET (server.main.HeadAsGet).
+HEAD_SCOPE_KEY = "april.head"
+
+
+def is_head(request: Request) -> bool:
+    """Whether this GET is a HEAD whose body nobody reads (an event stream then sends none)."""
+    return bool(request.scope.get(HEAD_SCOPE_KEY))
 
 
 def get_db(request: Request) -> Iterator[Session]:

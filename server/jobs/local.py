@@ -1,18 +1,26 @@
 """The ``local`` executor: one spawned process per run (``multiprocessing`` 'spawn', never fork,
 because torch and MuJoCo's EGL context do not survive a fork).
+
+Workers run ``APRIL_WORKER_NICE`` (default 10) nicer than the server: on a machine with as many
+runs as cores, a worker at the server's own priority took half the CPU the dashboard needed to
+answer its clients (issue 23). The executor renices the child as soon as it exists (its imports
+included), and the worker sets the same niceness on itself first thing (:func:`server.jobs.worker.
+lower_priority`), before any thread of its own starts: threads inherit it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing as mp
+import os
 import signal
 import time
 from dataclasses import dataclass, field
 from multiprocessing.process import BaseProcess
 
 from server.jobs.executor import JobExit
-from server.jobs.worker import Job, main
+from server.jobs.worker import Job, lower_priority, main
 
 log = logging.getLogger(__name__)
 
@@ -43,15 +51,25 @@ class LocalExecutor:
 
     name = "local"
 
-    def __init__(self) -> None:
+    def __init__(self, nice: int = 0) -> None:
         self._ctx = mp.get_context("spawn")
         self._procs: dict[int, _Proc] = {}
+        self.nice = nice  # how much nicer than this process its workers run (APRIL_WORKER_NICE)
+
+    def worker_niceness(self) -> int:
+        """The niceness a worker gets: this process's own plus :attr:`nice`, at most 19."""
+        return min(19, os.getpriority(os.PRIO_PROCESS, 0) + self.nice)
 
     def submit(self, job: Job) -> str:
+        if self.nice:
+            job = dataclasses.replace(job, nice=self.worker_niceness())
         process = self._ctx.Process(target=main, args=(job,), name=f"april-run-{job.run_id}", daemon=False)
         process.start()
+        if job.nice is not None and process.pid is not None:
+            lower_priority(job.nice, pid=process.pid)  # now, so that its imports already run niced
         self._procs[job.run_id] = _Proc(job, process)
-        log.info("run %d: spawned worker pid %d", job.run_id, process.pid)
+        log.info("run %d: spawned worker pid %d (niceness %s)", job.run_id, process.pid,
+                 job.nice if job.nice is not None else "as the server's")  # fmt: skip
         return str(process.pid)
 
     def pid(self, run_id: int) -> int | None:

@@ -65,6 +65,7 @@ class Job:
     give_up_s: float = 60.0  # a remote worker fails its run after the dashboard was away this long
     num_cpus: float = 1.0
     num_gpus: float = 0.0
+    nice: int | None = None  # the niceness it sets itself to first (local: APRIL_WORKER_NICE); None: kept
 
     @property
     def remote(self) -> bool:
@@ -164,8 +165,21 @@ def _on_sigterm(_signum: int, _frame: Any) -> None:
     raise RunStopped("stopped by SIGTERM (cancel or server shutdown)")
 
 
+def lower_priority(niceness: int, pid: int = 0) -> None:
+    """Make a process (``pid``; 0: this one, i.e. its calling thread) at least this nice. Threads it
+    starts afterwards inherit it. Never raises: a niceness cannot be lowered without privileges,
+    and a process that is already gone needs none."""
+    try:
+        if os.getpriority(os.PRIO_PROCESS, pid) < niceness:
+            os.setpriority(os.PRIO_PROCESS, pid, niceness)
+    except OSError as e:
+        log.warning("could not set the niceness of process %s to %d: %s", pid or os.getpid(), niceness, e)
+
+
 def run_job(job: Job) -> int:
     """Run one run to its end; return the process exit code (0 done, 1 failed, 143 stopped)."""
+    if job.nice is not None:  # before any thread of this worker starts (the watcher, torch's)
+        lower_priority(job.nice)
     if job.remote:  # a fresh scratch folder: the dashboard's copy is the run's truth
         shutil.rmtree(job.run_dir, ignore_errors=True)
         job.run_dir.mkdir(parents=True, exist_ok=True)

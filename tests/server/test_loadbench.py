@@ -24,6 +24,7 @@ def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
         assert set(d["by_clients"]["4"]["route_p95_ms"]) == {"list", "run", "metrics", "compare"}
         assert d["load_avg_at_start"]["1m"] >= 0 and d["by_clients"]["1"]["load_avg_1m_at_start"] >= 0
         assert d["by_clients"]["4"]["server_cpu_ms_per_request"] > 0
+        assert d["worker_nice"] == 10  # APRIL_WORKER_NICE's default: the workers' priority is recorded
     assert data["errors"] == 0 and data["requests"] > 10, data
     assert data["read_p50_ms"] <= data["read_p95_ms"] <= data["read_p99_ms"]
     md = (tmp_path / "load.md").read_text()

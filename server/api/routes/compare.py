@@ -4,13 +4,16 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse, Response
+from sqlalchemy import Engine
+from starlette.concurrency import run_in_threadpool
 
 from server import crud
-from server.api.deps import INT64_MAX, FieldError, SessionDep
+from server.api.deps import INT64_MAX, FieldError
 from server.compare import CompareTable, to_csv
 from server.compare_cache import CACHE
+from server.db import read_session
 
 router = APIRouter(prefix="/compare", tags=["compare"])
 
@@ -21,14 +24,14 @@ router = APIRouter(prefix="/compare", tags=["compare"])
     responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}},
                      "description": "The table as JSON, or as CSV with format=csv."}},
 )  # fmt: skip
-def read_compare(
-    session: SessionDep,
+async def read_compare(
+    request: Request,
     group: Annotated[
         list[str], Query(description="Groups to compare (repeat or comma-separate); rows stay per group.")
     ] = [],  # noqa: B006
     ids: Annotated[list[str], Query(description="Run ids (repeat or comma-separate).")] = [],  # noqa: B006
     format: Literal["json", "csv"] = "json",
-) -> Response | CompareTable:
+) -> Response:
     """Succeeded runs of groups (or ids) aggregated per setting, beside the paper's figures."""
     try:
         wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
@@ -36,12 +39,22 @@ def read_compare(
         raise FieldError("ids", f"{','.join(ids)[:100]!r}: expected run ids, e.g. ids=3,4") from None
     if any(not 1 <= i <= INT64_MAX for i in wanted):
         raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
-    groups = crud.split_groups(session, group)
-    table = CACHE.table(session, groups=groups, ids=wanted)  # compare(), memoised on its exact inputs
     if format == "csv":
+        text = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, True)
         return PlainTextResponse(
-            to_csv(table),
+            text,
             media_type="text/csv",
             headers={"Content-Disposition": 'attachment; filename="compare.csv"'},
         )
-    return table
+    body = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, False)
+    return Response(body, media_type="application/json")
+
+
+def _compare(engine: Engine, group: list[str], ids: list[int], csv: bool) -> bytes | str:
+    """The table as CSV text, or its JSON (encoded once per table): compare(), memoised on its exact
+    inputs (server/compare_cache.py), in one read transaction."""
+    with read_session(engine) as session:
+        groups = crud.split_groups(session, group)
+        if csv:
+            return to_csv(CACHE.table(session, groups=groups, ids=ids))
+        return CACHE.json(session, groups=groups, ids=ids)

@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Header, HTTPException, Query
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
-from server.api.deps import INT64_MAX, HubDep, RunDep
+from server.api.deps import INT64_MAX, HubDep, RunDep, is_head
 
 router = APIRouter(tags=["events"])
 
@@ -47,17 +47,23 @@ KindsDep = Annotated[set[str] | None, Depends(event_kinds)]
 
 
 @router.get("/events", response_class=EventSourceResponse)
-async def all_events(hub: HubDep, resume: ResumeDep, kinds: KindsDep) -> AsyncIterator[ServerSentEvent]:
+async def all_events(
+    request: Request, hub: HubDep, resume: ResumeDep, kinds: KindsDep
+) -> AsyncIterator[ServerSentEvent]:
     """Every run's events."""
+    if is_head(request):  # the headers only: no subscription to the hub
+        return
     async for ev in hub.stream(run_id=None, last_event_id=resume, kinds=kinds):
         yield ev
 
 
 @router.get("/runs/{run_id}/events", response_class=EventSourceResponse)
 async def run_events(
-    run: RunDep, hub: HubDep, resume: ResumeDep, kinds: KindsDep
+    request: Request, run: RunDep, hub: HubDep, resume: ResumeDep, kinds: KindsDep
 ) -> AsyncIterator[ServerSentEvent]:
     """One run's events, starting with a `status` event of where it stands now."""
+    if is_head(request):  # the headers only: no subscription to the hub
+        return
     yield ServerSentEvent(event="status", data={"run_id": run.id, "status": run.status, "error": run.error,
                                                 "attempts": run.attempts, "snapshot": True})  # fmt: skip
     async for ev in hub.stream(run_id=run.id, last_event_id=resume, kinds=kinds):

@@ -2,23 +2,24 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
 from server import crud
-from server.api.deps import INT64_MAX, EngineDep, RunDep, SessionDep
+from server.api import cache
+from server.api.deps import INT64_MAX, RunDep, RunId, SessionDep
 from server.models import MetricsPublic
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["metrics"])
 
 
 @router.get("/metrics", response_model=MetricsPublic)
-def read_metrics(
-    run: RunDep,
-    engine: EngineDep,
+async def read_metrics(
+    run_id: RunId,
+    request: Request,
     keys: Annotated[
         list[str], Query(description="Keys to return (repeat or comma-separate); all if none.")
     ] = [],  # noqa: B006
@@ -31,14 +32,12 @@ def read_metrics(
 ) -> Response:
     """Metric series of a run by key, ordered by step."""
     wanted = [k for item in keys for k in item.split(",") if k]
-    series, last, downsampled = crud.read_metrics_json(
-        engine, run_id=run.id or 0, keys=wanted, since_step=since_step, max_points=max_points
-    )
-    # Assembled as text: SQLite already wrote the arrays (see crud.read_metrics_json).
-    body = (
-        f'{{"run_id":{run.id},"series":{series},"last_step":{json.dumps(last)},'
-        f'"downsampled":{json.dumps(downsampled)}}}'
-    )
+    body = await run_in_threadpool(  # memoised while the run writes no metrics (server/api/cache.py)
+        cache.metrics_body, request.app.state.engine, getattr(request.app.state, "bodies", None),
+        run_id=run_id, keys=wanted, since_step=since_step, max_points=max_points,
+    )  # fmt: skip
+    if body is None:
+        raise HTTPException(status_code=404, detail=f"run {run_id} not found")
     return Response(body, media_type="application/json")
 
 

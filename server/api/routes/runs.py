@@ -10,9 +10,11 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
+from starlette.concurrency import run_in_threadpool
 
 from server import crud
-from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, SessionDep, SettingsDep, wake_dispatcher
+from server.api import cache
+from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, RunId, SettingsDep, wake_dispatcher
 from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
 from server.presets import RunRequest
@@ -33,8 +35,8 @@ def create_run(body: RunRequest, engine: EngineDep, request: Request) -> RunPubl
 
 
 @router.get("", response_model=RunsPublic)
-def list_runs(
-    session: SessionDep,
+async def list_runs(
+    request: Request,
     status: Annotated[list[RunStatus], Query(description="Any of these states.")] = [],  # noqa: B006
     env: str | None = None,
     input: str | None = None,
@@ -56,12 +58,12 @@ def list_runs(
 ) -> Response:
     """A filtered, sorted page of runs and the total matching."""
     params = dict(parse_param(item) for item in param)
-    body = crud.list_runs_json(
-        session, status=[str(s) for s in status], env=env, input=input, group=group, n=n, m=m,
-        omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
+    body = await run_in_threadpool(  # RunsPublic, built as text in crud (one trip to the thread pool)
+        cache.runs_body, request.app.state.engine, status=[str(s) for s in status], env=env, input=input,
+        group=group, n=n, m=m, omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
         offset=offset, limit=limit, config=config,
     )  # fmt: skip
-    return Response(body, media_type="application/json")  # RunsPublic, built as text in crud
+    return Response(body, media_type="application/json")
 
 
 PARAM_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\[[0-9]{1,4}\])*")
@@ -88,10 +90,13 @@ def parse_param(item: str) -> tuple[str, Any]:
     return path, value
 
 
-@router.get("/{run_id}")
-def read_run(run: RunDep) -> RunPublic:
+@router.get("/{run_id}", response_model=RunPublic)
+async def read_run(run_id: RunId, request: Request) -> Response:
     """One run."""
-    return crud.to_public(run)
+    body = await run_in_threadpool(cache.run_body, request.app.state.engine, run_id=run_id)
+    if body is None:
+        raise HTTPException(status_code=404, detail=f"run {run_id} not found")
+    return Response(body, media_type="application/json")  # RunPublic, built as text in crud
 
 
 class CancelMany(BaseModel):

@@ -49,6 +49,7 @@ def test_options_and_wrong_methods_name_every_documented_method(server: Live) ->
     assert documented["/api/runs"] == {"GET", "POST"}  # two routes, one path: both in Allow
     checked = 0
     for path, methods in documented.items():
+        methods = methods | ({"HEAD"} if "GET" in methods else set())  # HEAD wherever GET (HeadAsGet)
         r = server.client.options(path)
         assert r.status_code == 204, (path, r.status_code, r.text[:300])
         assert _allow(r.headers["allow"]) == methods | {"OPTIONS"}, (path, r.headers["allow"])
