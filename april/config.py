@@ -255,8 +255,8 @@ class A2CConfig(Section):
         description="Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with "
         "replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay "
         "data pushes μ away from every worse-than-expected old action, without bound; under the "
-        "clamped version's hyper-parameters it collapsed after it first succeeded. The fair comparison "
-        "(both tuned on validation): `april bench agent --signed-tuning` (results/gt_agent.md).",
+        "clamped version's hyper-parameters it collapsed after it first succeeded, and tuned alike on the "
+        "validation resets it still does (best of 8 points 46.16 steps against 2.61 on validation, results/gt_agent_signed.md).",
     )
 
 
