@@ -42,7 +42,8 @@ BENCHES: dict[str, str] = {
 
 PRESET_HELP = (
     "A named recipe under the file and --set: quick (a perceived run in about a minute), fast (6-epoch "
-    "auto-encoder fits: faster, weaker perception), v1 (the recipe of the results up to 2026-12-16), default."
+    "auto-encoder fits: faster, weaker perception), goal (the decoder draws the goal: visible goal sliders), "
+    "v1 (the recipe of the results up to 2026-12-16), default."
 )
 
 

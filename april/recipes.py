@@ -15,6 +15,10 @@ benchmarks:
   steps.
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
+- ``goal``: L_r weighted toward what moves and toward the goal sphere (issue 26's candidate,
+  ``results/perception.md``): the decoder draws the goal, so the viewer's goal sliders move a
+  visible sphere (plain L1 draws none). Not the default yet: the policy's validation avg_len under
+  it has still to be checked over seeds, and the arm's reconstruction L1 is 1.12× the default's.
 """
 
 from __future__ import annotations
@@ -43,13 +47,21 @@ QUICK: dict[str, Any] = {
     "budget.eval_every": 0,
 }
 
-RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "fast": FAST, "quick": QUICK}
+GOAL: dict[str, Any] = {
+    "input": "perceived",  # a decoder to inspect: the policy reads the perceived state
+    "perception.recon_weight": 10.0,
+    "perception.goal_weight": 200.0,
+}
+
+RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "fast": FAST, "quick": QUICK, "goal": GOAL}
 
 DESCRIPTIONS: dict[str, str] = {
     "default": "The defaults: 30-epoch auto-encoder fit on supersampled frames.",
     "v1": "The recipe of the results up to 2026-12-16: 30-epoch auto-encoder fit, multisampled frames.",
     "fast": "A 6-epoch auto-encoder fit: 4.2× faster fits, 2.5× a Table 2 seed; weaker perception.",
     "quick": "A perceived reach run in about a minute here, smaller but still learning.",
+    "goal": "L_r weighted toward moving pixels and the goal: the decoder draws the goal, so the viewer's "
+    "goal sliders move it (issue 26; the policy check is still to do).",
 }
 
 

@@ -39,7 +39,23 @@ def test_default_is_the_defaults_and_v1_is_the_old_recipe():
     fast = load_config(preset="fast")
     assert fast.perception.epochs < v1.perception.epochs == RunConfig().perception.epochs
     assert RunConfig().env.antialias == fast.env.antialias == "supersample" != v1.env.antialias
-    assert set(RECIPES) >= {"default", "v1", "fast", "quick"}
+    assert set(RECIPES) >= {"default", "v1", "fast", "quick", "goal"}
+
+
+def test_goal_recipe_is_the_measured_candidate_and_only_changes_the_pixel_weights():
+    """``--preset goal`` is what ``april bench perception`` measures as issue 26's candidate (one
+    source): a perceived run that differs from the defaults in L_r's pixel weights alone."""
+    from april.bench.perception import GOAL_DRAWING
+
+    goal, plain = load_config(preset="goal"), RunConfig()
+    assert (goal.perception.recon_weight, goal.perception.goal_weight) == (10.0, 200.0) != (
+        plain.perception.recon_weight,
+        plain.perception.goal_weight,
+    )
+    assert GOAL_DRAWING == {"recon_weight": goal.perception.recon_weight, "goal_weight": goal.perception.goal_weight}
+    assert goal.input == "perceived"
+    rest = goal.model_copy(update={"perception": plain.perception, "input": plain.input})
+    assert rest == plain
 
 
 def test_unknown_preset_and_non_object_file_are_refused(tmp_path):

@@ -57,6 +57,7 @@ from april.envs.policies import oracle_action
 from april.envs.visibility import goal_pixels
 from april.metrics import SEMANTIC_NAMES, NullSink
 from april.perception import evaluate_perception, probe_r2, train_perception
+from april.recipes import GOAL as GOAL_RECIPE
 from april.replay import GOAL
 from april.results import markdown_table, write_results
 from april.splits import VALIDATION_SEED
@@ -65,7 +66,9 @@ from april.variants import fit_perception, perception_groups
 log = logging.getLogger(__name__)
 # Issue 26's best try so far (docs/design.md, Perception): moving pixels weighed 1 + 10 · min(|o − ō| / 0.1, 1),
 # +200 on goal-coloured pixels of the input or the reconstruction. Not the default: see the bench.
-GOAL_DRAWING: dict[str, float] = {"recon_weight": 10.0, "goal_weight": 200.0}
+GOAL_DRAWING: dict[str, float] = {  # --preset goal's perception fields
+    k.removeprefix("perception."): v for k, v in GOAL_RECIPE.items() if k.startswith("perception.")
+}
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
 

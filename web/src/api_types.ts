@@ -283,7 +283,7 @@ export interface paths {
         };
         /**
          * List Presets
-         * @description The named recipes (``kind`` ``recipe``: default, v1, fast, quick, laid under the defaults), then one
+         * @description The named recipes (``kind`` ``recipe``: default, v1, fast, quick, goal, laid under the defaults), then one
          *     RunConfig per row of the paper's Tables 2 and 3 (``kind`` ``table_row``, with the paper's number).
          */
         get: operations["list_presets_api_presets_get"];
@@ -310,7 +310,7 @@ export interface paths {
         put?: never;
         /**
          * Create Run
-         * @description Validate a RunConfig, store it and queue it. ``preset`` (default, v1, fast, quick) lays a named
+         * @description Validate a RunConfig, store it and queue it. ``preset`` (default, v1, fast, quick, goal) lays a named
          *     recipe under the fields given; an unknown one is refused (422 at ``preset``).
          */
         post: operations["create_run_api_runs_post"];
@@ -744,7 +744,7 @@ export interface components {
             lr: number;
             /**
              * Positive Advantage
-             * @description Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay data pushes μ away from every worse-than-expected old action, without bound; under the clamped version's hyper-parameters it collapsed after it first succeeded. The fair comparison (both tuned on validation): `april bench agent --signed-tuning` (results/gt_agent.md).
+             * @description Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay data pushes μ away from every worse-than-expected old action, without bound; under the clamped version's hyper-parameters it collapsed after it first succeeded, and tuned alike on the validation resets it still does (best of 8 points 46.16 steps against 2.61 on validation, results/gt_agent_signed.md).
              * @default true
              */
             positive_advantage: boolean;
@@ -2205,9 +2205,9 @@ export interface components {
             perception: components["schemas"]["PerceptionConfig"];
             /**
              * Preset
-             * @description A named recipe laid under the fields given: default, v1, fast, quick.
+             * @description A named recipe laid under the fields given: default, v1, fast, quick, goal.
              */
-            preset?: ("default" | "v1" | "fast" | "quick") | null;
+            preset?: ("default" | "v1" | "fast" | "quick" | "goal") | null;
             /**
              * @default {
              *       "capacity": 20000,
@@ -2925,7 +2925,7 @@ export interface operations {
     estimate_preset_api_estimate_get: {
         parameters: {
             query?: {
-                preset?: "default" | "v1" | "fast" | "quick";
+                preset?: "default" | "v1" | "fast" | "quick" | "goal";
             };
             header?: never;
             path?: never;

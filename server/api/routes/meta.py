@@ -63,7 +63,7 @@ def config_defaults() -> RunConfig:
 
 @router.get("/presets")
 def list_presets() -> list[Preset]:
-    """The named recipes (``kind`` ``recipe``: default, v1, fast, quick, laid under the defaults), then one
+    """The named recipes (``kind`` ``recipe``: default, v1, fast, quick, goal, laid under the defaults), then one
     RunConfig per row of the paper's Tables 2 and 3 (``kind`` ``table_row``, with the paper's number)."""
     return recipe_presets() + presets()
 
