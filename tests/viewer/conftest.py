@@ -103,3 +103,16 @@ def demo(tmp_path_factory):
     from benchmarks.viewer_demo import build_demo_db
 
     return build_demo_db(tmp_path_factory.mktemp("viewerdb"), episodes=2, max_steps=12)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Headless Debian Chromium with WebGL (swiftshader) for the viewer's 3-D scene."""
+    from playwright.sync_api import sync_playwright
+
+    from benchmarks.web import launch_chromium
+
+    with sync_playwright() as p:
+        b = launch_chromium(p, webgl=True)
+        yield b
+        b.close()

@@ -23,18 +23,11 @@ import pytest
 from viser import _messages as vm
 
 from benchmarks.viewer_demo import serve_dashboard
+from benchmarks.web import CHROMIUM as WEB_CHROMIUM
 from server.viewer.scene import ROOT
 from tests.web.conftest import ensure_web_dist
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = [
-    "--no-sandbox",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--no-first-run",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
+CHROMIUM = Path(WEB_CHROMIUM)
 
 SHOTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "viewer"
 
@@ -53,16 +46,6 @@ def dashboard(demo) -> Iterator[Any]:
     served by uvicorn in a thread, so the test can look at the viewer's sessions too."""
     with serve_dashboard(demo, web_dist=ensure_web_dist()) as app:
         yield app
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _row(frame, label: str, what: str):

@@ -25,7 +25,7 @@ from benchmarks.viewer_demo import DemoDB, build_demo_db, serve_dashboard
 from server.viewer.playback import UPSCALE
 from server.viewer.source import DatabaseSource
 from tests.support.goal_decoder import goal_decoder
-from tests.viewer.test_browser import ARGS, CHROMIUM, SHOTS
+from tests.viewer.test_browser import CHROMIUM, SHOTS
 
 pytestmark = [
     pytest.mark.browser,
@@ -81,16 +81,6 @@ def goal_demo(tmp_path_factory) -> DemoDB:
 def dashboard(goal_demo) -> Iterator[Any]:
     with serve_dashboard(goal_demo) as app:
         yield app
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS, headless=True)
-        yield b
-        b.close()
 
 
 def _session(viewer: Any, run: int, timeout: float = 120) -> Any:
