@@ -22,7 +22,7 @@ import pytest
 
 from april.decoder_checks import RED_MARGIN, centroid, goal_mask
 from benchmarks.viewer_demo import DemoDB, build_demo_db, serve_dashboard
-from server.viewer.playback import UPSCALE
+from server.viewer.playback import UPSCALE, upscale
 from server.viewer.source import DatabaseSource
 from tests.support.goal_decoder import goal_decoder
 from tests.viewer.test_browser import CHROMIUM, SHOTS
@@ -93,15 +93,32 @@ def _session(viewer: Any, run: int, timeout: float = 120) -> Any:
     raise AssertionError(f"no viewer session at run {run} after {timeout:.0f}s")
 
 
-def _server_red(session: Any) -> dict[str, float]:
-    """The same figures from the image the server last sent (upscaled, as the page gets it)."""
-    mask = goal_mask(session.sliders.decoded())
+def _red(image: np.ndarray) -> dict[str, float]:
+    """READ_RED's figures of an upscaled image (as the page gets it)."""
+    mask = goal_mask(image)
     c = centroid(mask)
     return {
         "n": int(mask.sum()),
         "cx": None if c is None else float(c[0]),
         "cy": None if c is None else float(c[1]),
     }
+
+
+def _server_red(session: Any) -> dict[str, float]:
+    """The figures of the image the server last sent."""
+    return _red(session.sliders.decoded())
+
+
+def _due_red(session: Any) -> dict[str, float]:
+    """The figures of the image the sliders' values now decode to (what the server must end up showing:
+    a slider's value lands before its callback has decoded it)."""
+    return _red(upscale(np.asarray(session.decoder.decode(session.sliders.latent()[None]))[0]))
+
+
+def _same(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
+    if a is None or a["n"] != b["n"]:
+        return False
+    return a["n"] == 0 or (abs(a["cx"] - b["cx"]) < 1e-6 and abs(a["cy"] - b["cy"]) < 1e-6)
 
 
 def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
@@ -140,15 +157,13 @@ def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
         while abs(float(gx.value) - target) > step / 2:  # the last key's update reached the server
             assert time.monotonic() < deadline, f"gx is {gx.value}, not {target}"
             time.sleep(0.05)
-        want = _server_red(session)
-        page.wait_for_function(  # the page shows the image the server decoded at that value
-            f"""(want) => {{ const r = ({READ_RED})({LABEL!r});
-              return r !== null && r.n === want.n && (r.n === 0 || (Math.abs(r.cx - want.cx) < 1e-6
-                && Math.abs(r.cy - want.cy) < 1e-6)); }}""",
-            arg=want,
-            timeout=60_000,
-        )
-        shown = page.evaluate(f"() => ({READ_RED})({LABEL!r})")
+        want = _due_red(session)
+        while True:  # the server decodes that value and the page shows the same image
+            shown = page.evaluate(f"() => ({READ_RED})({LABEL!r})")
+            if _same(_server_red(session), want) and _same(shown, want):
+                break
+            assert time.monotonic() < deadline, f"page {shown}, server {_server_red(session)}, due {want}"
+            time.sleep(0.1)
         n64 = shown["n"] / UPSCALE**2
         pos = None if not shown["n"] else float(np.array([shown["cx"], shown["cy"]]) @ direction) / UPSCALE
         seen.append((f, round(float(gx.value), 3), n64, pos))
