@@ -138,34 +138,6 @@ def to_public(run: Run) -> RunPublic:
     return RunPublic.model_validate(run, from_attributes=True)
 
 
-def _run_conditions(
-    *,
-    status: Sequence[str] = (),
-    env: str | None = None,
-    input: str | None = None,
-    group: str | None = None,
-    n: int | None = None,
-    m: int | None = None,
-    omega: float | None = None,
-    name: str | None = None,
-    params: dict[str, Any] | None = None,
-) -> list[Any]:
-    conds: list[Any] = []
-    if status:
-        conds.append(col(Run.status).in_(list(status)))
-    for column, value in ((Run.env, env), (Run.input, input), (Run.group, group), (Run.n, n), (Run.m, m)):
-        if value is not None:
-            conds.append(column == value)
-    if omega is not None:
-        conds.append(func.abs(col(Run.omega) - omega) < 1e-9)
-    if name:
-        conds.append(col(Run.name).contains(name))
-    for i, (path, value) in enumerate((params or {}).items()):
-        sql = text(f"json_extract(run.config, :p{i}) = :v{i}")
-        conds.append(sql.bindparams(**{f"p{i}": f"$.{path}", f"v{i}": value}))
-    return conds
-
-
 def _page(q: Any, sort: str, descending: bool, offset: int, limit: int) -> Any:
     order = col(getattr(Run, sort))
     q = q.order_by(
@@ -186,7 +158,8 @@ def list_runs(
     """A filtered, sorted page of runs and the total count. Filters: ``status`` (a list), ``env``,
     ``input``, ``group``, ``n``, ``m``, ``omega``, ``name`` (substring) and ``params``, any config
     field by dotted path (``{"a2c.lr": 0.001}``) through SQLite's ``json_extract``."""
-    conds = _run_conditions(**filters)
+    cond, args = _run_where(**filters)
+    conds = [text(cond).bindparams(**args)] if cond else []
     count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
     return list(session.exec(_page(select(Run).where(*conds), sort, descending, offset, limit))), int(count)
 
@@ -263,27 +236,30 @@ def _run_where(
     omega: float | None = None,
     name: str | None = None,
     params: dict[str, Any] | None = None,
-) -> tuple[str, list[Any]]:
-    """:func:`_run_conditions` as SQL text (`` WHERE …`` or '') and its parameters."""
+) -> tuple[str, dict[str, Any]]:
+    """The runs filters of :func:`list_runs` and :func:`list_runs_json` as one SQL condition ('' for
+    none) over the ``run`` table's own columns, with its named parameters (``:w0``, ``:w1``, …): the
+    ORM query binds it as ``text()``, the plain-SQL one hands it to the driver."""
     conds: list[str] = []
-    args: list[Any] = []
+    args: dict[str, Any] = {}
+
+    def arg(value: Any) -> str:
+        name = f"w{len(args)}"
+        args[name] = value
+        return f":{name}"
+
     if status:
-        conds.append(f"status IN ({','.join('?' * len(status))})")
-        args += [str(s) for s in status]
+        conds.append(f"status IN ({','.join(arg(str(s)) for s in status)})")
     for column, value in (("env", env), ("input", input), ('"group"', group), ("n", n), ("m", m)):
         if value is not None:
-            conds.append(f"{column} = ?")
-            args.append(value)
+            conds.append(f"{column} = {arg(value)}")
     if omega is not None:
-        conds.append("abs(omega - ?) < 1e-9")
-        args.append(omega)
+        conds.append(f"abs(omega - {arg(omega)}) < 1e-9")
     if name:
-        conds.append("name LIKE '%' || ? || '%'")  # as SQLAlchemy's contains(): no escaping
-        args.append(name)
+        conds.append(f"name LIKE '%' || {arg(name)} || '%'")  # as SQLAlchemy's contains(): no escaping
     for path, value in (params or {}).items():
-        conds.append("json_extract(config, ?) = ?")
-        args += [f"$.{path}", value]
-    return (" WHERE " + " AND ".join(conds) if conds else ""), args
+        conds.append(f"json_extract(config, {arg(f'$.{path}')}) = {arg(value)}")
+    return " AND ".join(conds), args
 
 
 def list_runs_json(
@@ -303,12 +279,13 @@ def list_runs_json(
     if sort not in SORTABLE:
         raise ValueError(f"sort: {sort!r} is not one of {SORTABLE}")
     conn = conn.connection() if isinstance(conn, Session) else conn
-    where, args = _run_where(**filters)
-    count = conn.exec_driver_sql(f"SELECT count(*) FROM run{where}", tuple(args)).scalar()
+    cond, args = _run_where(**filters)
+    where = f" WHERE {cond}" if cond else ""
+    count = conn.exec_driver_sql(f"SELECT count(*) FROM run{where}", args).scalar()
     way = "DESC" if descending else "ASC"
     sql = (f'SELECT {_RUN_COLUMNS_SQL}, final{", config" if config else ""} FROM run{where} '
-           f'ORDER BY "{sort}" {way}, id {way} LIMIT ? OFFSET ?')  # fmt: skip
-    rows = conn.exec_driver_sql(sql, (*args, limit, offset)).fetchall()
+           f'ORDER BY "{sort}" {way}, id {way} LIMIT :limit OFFSET :offset')  # fmt: skip
+    rows = conn.exec_driver_sql(sql, {**args, "limit": limit, "offset": offset}).fetchall()
     items = [_run_item(row, row[-1] if config else None) for row in rows]
     return f'{{"data":[{",".join(items)}],"count":{int(count or 0)}}}'
 
@@ -572,11 +549,8 @@ def fail_gone_external(session: Session, *, gone: Callable[[int], bool]) -> list
     gone — ``gone(id)``: its run lock file exists and no process holds it — become ``failed`` with
     :data:`GONE_EXTERNAL` as the error; returns their ids. A run whose lock cannot be seen (another
     machine's disk) is left as it is: not provably gone."""
-    ids: list[int] = []
-    q = select(Run).where(col(Run.status) == RunStatus.running, Run.executor == EXTERNAL_EXECUTOR)
-    for run in session.exec(q):
-        if gone(int(run.id or 0)):
-            ids.append(int(run.id or 0))
+    q = select(Run.id).where(col(Run.status) == RunStatus.running, Run.executor == EXTERNAL_EXECUTOR)
+    ids = [int(run_id) for run_id in session.exec(q).all() if run_id is not None and gone(int(run_id))]
     for run_id in ids:
         set_status(session, run_id=run_id, status=RunStatus.failed, error=GONE_EXTERNAL, only_from=[RunStatus.running])
     return ids
