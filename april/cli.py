@@ -132,7 +132,9 @@ def reproduce(
         typer.Option(
             min=1,
             max=64,
-            help="Seeds run at once, each in a process of its own (the torch threads split between them; at most one a core).",
+            help="Processes at once (at most one a core): seeds, each in a process of its own (the torch threads "
+            "split between them); with one seed to run, the rows that train a policy of their own run beside "
+            "its base run.",
         ),
     ] = 1,
     state: Annotated[

@@ -197,7 +197,7 @@ def _cpu_s(pid: int | None = None) -> float:
 
 async def _measure(base: str, clients: int, duration_s: float, ids: list[int], server_pid: int | None = None,
                    ) -> dict[str, Any]:  # fmt: skip
-    urls = _urls(ids, clients)
+    urls = _urls(ids, 0)  # the same requests at every client count (was seeded by the count: other runs)
     host, _, port = base.removeprefix("http://").partition(":")
     lat: list[tuple[str, float]] = []
     errors: list[str] = []

@@ -68,7 +68,10 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Quick]:
         settings = Settings(viewer=False, poll_s=0.1, web_dist=tmp / "no-web")
         # a loopback client and Host, as a browser on this machine (the guard refuses others)
         app = create_app(settings)
-        with TestClient(app, base_url="http://127.0.0.1", client=("127.0.0.1", 50000)) as client, ReproduceStore() as store:
+        with (
+            TestClient(app, base_url="http://127.0.0.1", client=("127.0.0.1", 50000)) as client,
+            ReproduceStore() as store,
+        ):
             t2 = main([2], store=store, **kw)[2]
             yield Quick({2: t2, 3: t3}, tmp, db, arts, wrote, client)
 
@@ -119,7 +122,10 @@ def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
         for r in data["rows"]:
             assert {"ci_low", "ci_high", "std_len", "budget"} <= set(r)
             assert r["std_len"] is None and r["ci_low"] is None  # one seed: no spread, no interval
-            assert len(r["episode_lengths"]) == 1 and len(r["episode_lengths"][0]) == TINY["budget.eval_episodes"]
+            assert (
+                len(r["episode_lengths"]) == 1
+                and len(r["episode_lengths"][0]) == TINY["budget.eval_episodes"]
+            )
             assert sum(r["episode_lengths"][0]) / TINY["budget.eval_episodes"] == pytest.approx(r["mean_len"])
             assert f"{r['mean_len']:.2f} [1 seed]" in md
         assert [c["claim"] for c in data["claims"]] == [c["claim"] for c in claims(table, data["rows"])]
@@ -296,9 +302,7 @@ def test_compare_api_gives_the_intervals_of_the_results_file(tmp_path: Path) -> 
         assert s["count"] == 2 and s["ci_episodes"] == TINY["budget.eval_episodes"]
         assert s["mean"] == pytest.approx(r["mean_len"]) and s["std"] == pytest.approx(r["std_len"])
         assert (s["ci_low"], s["ci_high"]) == pytest.approx((r["ci_low"], r["ci_high"]))
-        direct = stats.summarise(
-            [sum(e) / len(e) for e in r["episode_lengths"]], r["episode_lengths"]
-        )
+        direct = stats.summarise([sum(e) / len(e) for e in r["episode_lengths"]], r["episode_lengths"])
         assert (direct.ci_low, direct.ci_high) == pytest.approx((r["ci_low"], r["ci_high"]))
     head = next(csv.reader(csv_text.splitlines()))
     assert "final/avg_len_ci_low" in head and "final/avg_len_ci_high" in head
@@ -327,9 +331,43 @@ def test_parallel_seeds_are_kept_and_resumed(tmp_path: Path) -> None:
     assert not any((tmp_path / "w2").rglob("*.npz")), "a kept seed was run again"
     assert [r["per_seed"] for r in again] == [r["per_seed"] for r in first]
     meta = json.loads((tmp_path / "r2" / "table2_quick.json").read_text())
-    assert meta["kept_seeds"] == [0, 1] and "kept from an earlier one" in (
-        tmp_path / "r2" / "table2_quick.md"
-    ).read_text()
+    assert (
+        meta["kept_seeds"] == [0, 1]
+        and "kept from an earlier one" in (tmp_path / "r2" / "table2_quick.md").read_text()
+    )
     # another budget is another experiment: the kept seeds are not taken for it
     assert _load_seed(state, 2, 0, True, {**extra, "budget.iterations": 2}, "") is None
     assert _load_seed(state, 2, 0, True, extra, "") is not None
+
+
+@pytest.mark.timeout(900)
+def test_lanes_run_a_seeds_own_rows_beside_the_base_run_with_the_same_figures(tmp_path: Path) -> None:
+    """``run_seed(lanes=2)`` (``--jobs 2`` with one seed): the rows that train a policy of their own
+    run in a spawned process beside the base run (and in this one once its rows are done), and every
+    row's figures are the ones it gets when the rows run one after another."""
+    import os
+
+    from april.metrics import FINAL_LEN, FINAL_WALL_S
+    from april.reproduce.rows import table_rows
+    from april.reproduce.running import run_seed
+
+    extra = {**TINY, "budget.iterations": 1}
+    seen: dict[int, list[Any]] = {1: [], 2: []}
+    finals = {
+        lanes: run_seed(
+            3, 0, True, tmp_path / f"lanes{lanes}", extra=extra, on_row=seen[lanes].append, lanes=lanes
+        )  # fmt: skip
+        for lanes in (1, 2)
+    }
+    rows = table_rows(3)
+    assert set(finals[1]) == set(finals[2]) == set(rows)
+    for row in rows:
+        one, two = finals[1][row], finals[2][row]
+        assert two[FINAL_LEN] == one[FINAL_LEN], row.label
+        assert two["episode_lengths"] == one["episode_lengths"], row.label
+        assert two[FINAL_WALL_S] > 0
+    assert all(rep.pid == os.getpid() for rep in seen[1])
+    others = {rep.row for rep in seen[2] if rep.pid != os.getpid()}
+    assert others, "no row ran in another process"
+    assert all(not r.shares_base for r in others)  # the base run and the rows that reuse it stay here
+    assert {rep.row for rep in seen[2]} == set(rows)

@@ -49,6 +49,9 @@ _RL = (M.PHASE_IMAGINE, M.PHASE_RELABEL, M.PHASE_UPDATE)
 TARGETS = {"fit_perception_speedup": 4.0, "seed_speedup": 3.0, "table2_seed_s": 300.0, "table3_seed_s": 420.0}
 QUICK_TARGET_S, QUICK_TARGET_SUCCESS = 90.0, 0.9
 ORACLE_EPISODES = 30  # validation resets whose oracle frames measure the perceived error
+# a seed's rows run as `april reproduce --jobs 2` runs one seed: the rows that train a policy of their
+# own beside the base run (april.reproduce.run_seed's lanes), both recipes alike
+LANES = min(2, os.cpu_count() or 1)
 
 
 def row_key(row: Any) -> str:
@@ -108,7 +111,7 @@ def table_seed(
     t0 = time.perf_counter()
     run_table(
         table, 1, quick, extra=recipe_overrides(recipe_name, quick, device),
-        work_dir=work / f"t{table}-{recipe_name}-seed{seed}", seed_ids=[seed], on_row=on_row,
+        work_dir=work / f"t{table}-{recipe_name}-seed{seed}", seed_ids=[seed], on_row=on_row, jobs=LANES,
     )  # fmt: skip
     total = time.perf_counter() - t0
     for r in rows.values():  # a derived row's shared phases are its base's

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -45,6 +47,9 @@ class _PhaseTimer(NullSink):
         self.seconds: dict[str, float] = {}
         self.eval_lengths: dict[int, float] = {}
         self._phase, self._since, self._shown = "", time.perf_counter(), ""
+        # told (new phase, seconds so far) when the phase changes: how run_seed's lanes learn that
+        # the base run's exploration data is on disk
+        self.on_phase: Callable[[str, dict[str, float]], None] | None = None
 
     def episode(self, record: Any) -> None:
         if record.phase == "eval":
@@ -57,7 +62,10 @@ class _PhaseTimer(NullSink):
         now = time.perf_counter()
         if self._phase:
             self.seconds[self._phase] = self.seconds.get(self._phase, 0.0) + now - self._since
+        changed = phase != self._phase
         self._phase, self._since = phase, now
+        if changed and self.on_phase is not None:
+            self.on_phase(phase, self.seconds)
         if self.bar is not None:
             self.bar.set_postfix_str(f"{self.label} · {phase}", refresh=phase != self._shown)
             self._shown = phase
@@ -67,7 +75,7 @@ class _PhaseTimer(NullSink):
 class RowReport:
     """One finished (row, seed), for :func:`run_table`'s ``on_row``: its final metrics, the seconds
     it spent per phase (a derived row: its own fit and test only; ``base`` names the shared run it
-    re-used), and its run folder."""
+    re-used), its run folder and the process that ran it."""
 
     row: Row
     seed: int
@@ -75,6 +83,7 @@ class RowReport:
     phases: dict[str, float]
     run_dir: Path
     base: Row | None
+    pid: int = dataclasses.field(default_factory=os.getpid)  # the process that ran it (lanes)
 
 
 class StoredRow(Protocol):
@@ -191,82 +200,245 @@ def run_seed(
     tag: str = "",
     on_row: Callable[[RowReport], None] | None = None,
     threads: int | None = None,
+    lanes: int = 1,
+    store_factory: Callable[[], RowStore] | None = None,
 ) -> dict[Row, dict[str, Any]]:
     """Every row of one table for one seed, in ``work``: the final metrics of each row (with the test
     episodes' lengths under :data:`EPISODES`). ``threads`` replaces the rows' torch threads (parallel
-    seeds share the cores)."""
-    from april.pipeline import EXPLORE_DATA, run
+    seeds share the cores).
 
+    ``lanes`` > 1 runs the rows that train a policy of their own (the latent and budget-matched ones)
+    beside the shared base run, ``lanes`` at a time: once the base run's exploration is on disk, they
+    go to ``lanes − 1`` spawned processes, and the base run's process takes them too when its own rows
+    are done (one torch thread each; the auto-encoder on 2 threads is only ≈ 1.1× faster than on one,
+    so two rows on two cores finish sooner than one row on both). Every row runs exactly as it would
+    alone, so its figures are the same; a store then needs ``store_factory`` (each process opens its
+    own), else the rows run one after another."""
     rows = table_rows(table)
     out: dict[Row, dict[str, Any]] = {}
     base_row = next(r for r in rows if r.shares_base and r.input == "perceived")
     # The base run first (its exploration data is reused), then the partially semantic rows, then
     # the budget-matched ones (trained runs of their own).
     latent = sorted((r for r in rows if not r.semantic), key=lambda r: (r.input != "perceived", -(r.m or 0)))
-    order = [base_row, *latent, *(r for r in rows if r.semantic and not r.shares_base)]
-    explore_s, explore_file = 0.0, None
-    for row in order:
-        cfg = _threads(row_config(row, seed, quick, extra), threads)
-        with _stored(store, row, cfg, quick, tag=tag) as rec:
+    own = [*latent, *(r for r in rows if r.semantic and not r.shares_base)]
+    lanes = lanes if own and (store is None or store_factory is not None) else 1
+    if lanes > 1:
+        threads = 1
+    ctx = _OwnRows(table, seed, quick, work, extra, keep_dir, tag, threads)
+
+    def report(rep: RowReport, lengths: list[float]) -> None:
+        if on_row is not None:
+            on_row(rep)
+        out[rep.row] = {**rep.final, EPISODES: lengths}
+        if bar is not None:
+            bar.update(1)
+
+    if lanes <= 1:
+        base = ctx.run(base_row, store, bar, None, 0.0)
+        report(*base)
+        _derived_rows(ctx, rows, base_row, base[0], store, bar, report)
+        for row in own:
+            report(*ctx.run(row, store, bar, ctx.explore_file, ctx.explore_s))
+        return out
+    _with_lanes(ctx, rows, base_row, own, lanes, store, store_factory, bar, report)
+    return out
+
+
+@dataclass
+class _OwnRows:
+    """What every row of one seed needs to run (in this process or a spawned one)."""
+
+    table: int
+    seed: int
+    quick: bool
+    work: Path
+    extra: dict[str, Any] | None
+    keep_dir: Path | None
+    tag: str
+    threads: int | None
+    explore_file: Path | None = None  # the base run's exploration data, once on disk
+    explore_s: float = 0.0
+    base_rec: Any = None  # the base run's stored run (derived rows name it)
+
+    def run(
+        self,
+        row: Row,
+        store: RowStore | None,
+        bar: Any,
+        explore_file: Path | None,
+        explore_s: float,
+        on_explored: Callable[[Path, float], None] | None = None,
+    ) -> tuple[RowReport, list[float]]:
+        """One row's own run (the base row: ``explore_file`` None); its report and test lengths.
+        ``on_explored(file, seconds)`` hears when the base run's exploration data is on disk."""
+        from april.pipeline import EXPLORE_DATA, run
+
+        table, seed = self.table, self.seed
+        cfg = _threads(row_config(row, seed, self.quick, self.extra), self.threads)
+        with _stored(store, row, cfg, self.quick, tag=self.tag) as rec:
             run_dir = (
                 rec.run_dir
                 if rec is not None
-                else work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}{row.budget}"
+                else self.work / f"t{table}-seed{seed}-{row.input}-n{row.n}-m{row.m}-w{row.omega}{row.budget}"
             )
             run_dir.mkdir(parents=True, exist_ok=True)
             if explore_file is not None:  # same env, seed and explore config: same random episodes
                 shutil.copy(explore_file, run_dir / EXPLORE_DATA)
             timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
+            if explore_file is None and on_explored is not None:
+                timer.on_phase = lambda phase, secs: self._explored(
+                    run_dir / EXPLORE_DATA, phase, secs, on_explored
+                )
             sink = timer if rec is None else TeeSink(timer, rec.sink)
-            final = run(cfg, sink, run_dir, resume=row is not base_row)
+            final = run(cfg, sink, run_dir, resume=explore_file is not None)
             timer.progress("done", 1.0)
-            if keep_dir is not None and seed == 0 and not row.budget:
-                _keep_reconstructions(run_dir, keep_dir, table, row, tag)
+            if self.keep_dir is not None and seed == 0 and not row.budget:
+                _keep_reconstructions(run_dir, self.keep_dir, table, row, self.tag)
             final["renders"] = _renders(run_dir)
             if not row.semantic:
                 final[FINAL_WALL_S] += explore_s  # the exploration it reused (april.pipeline.run)
+            if explore_file is None:
+                self.explore_file = run_dir / EXPLORE_DATA
+                self.explore_s = timer.seconds.get(PHASE_EXPLORE, 0.0)
+                self.base_rec = rec
             if rec is not None:
                 rec.finish(final)
-        if on_row is not None:
-            on_row(RowReport(row, seed, dict(final), dict(timer.seconds), run_dir, None))
-        out[row] = {**final, EPISODES: timer.lengths()}
-        if bar is not None:
-            bar.update(1)
-        if row is not base_row:
+        return RowReport(row, seed, dict(final), dict(timer.seconds), run_dir, None), timer.lengths()
+
+    def _explored(
+        self, path: Path, phase: str, secs: dict[str, float], hook: Callable[[Path, float], None]
+    ) -> None:
+        """The base run left its exploration phase (so its data is saved): tell ``hook`` once."""
+        if phase != PHASE_EXPLORE and PHASE_EXPLORE in secs and self.explore_file is None and path.exists():
+            self.explore_file, self.explore_s = path, secs.get(PHASE_EXPLORE, 0.0)
+            hook(path, self.explore_s)
+
+
+def _derived_rows(
+    ctx: _OwnRows,
+    rows: list[Row],
+    base_row: Row,
+    base: RowReport,
+    store: RowStore | None,
+    bar: Any,
+    report: Callable[[RowReport, list[float]], None],
+) -> None:
+    """The rows that reuse the base run's s̄ policy (gt, further ω): their own fit and test."""
+    table, seed = ctx.table, ctx.seed
+    cfg = _threads(row_config(base_row, seed, ctx.quick, ctx.extra), ctx.threads)
+    final, run_dir = base.final, base.run_dir
+    timer_s = base.phases
+    shared = final[FINAL_WALL_S] - timer_s.get(PHASE_FIT_PERCEPTION, 0.0) - timer_s.get(PHASE_EVALUATE, 0.0)
+    rec = ctx.base_rec
+    for other in rows:
+        if not (other.shares_base and other is not base_row):
             continue
-        explore_s, explore_file = timer.seconds.get(PHASE_EXPLORE, 0.0), run_dir / EXPLORE_DATA
-        shared = (
-            final[FINAL_WALL_S]
-            - timer.seconds.get(PHASE_FIT_PERCEPTION, 0.0)
-            - timer.seconds.get(PHASE_EVALUATE, 0.0)
-        )
-        for other in rows:
-            if other.shares_base and other is not base_row:
-                own_cfg = _threads(row_config(other, seed, quick, extra), threads)
-                with _stored(store, other, own_cfg, quick, base=rec, tag=tag) as orec:
-                    own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
-                    otimer = _PhaseTimer(bar, f"table {table} seed {seed} {other.label}")
-                    res, own, lengths = _evaluate_semantic(
-                        other, cfg, run_dir, otimer, orec.sink if orec is not None else None, own_dir
-                    )
-                    otimer.progress("done", 1.0)
-                    if keep_dir is not None and seed == 0 and other.input != "gt":
-                        _keep_reconstructions(own_dir, keep_dir, table, other, tag)
-                    res[FINAL_WALL_S] = shared + own
-                    # gt needs no images: only the episodes its s̄ policy used (no perception ones)
-                    res[FINAL_SIM_EPISODES] = (
-                        final[FINAL_SIM_EPISODES] if other.input != "gt" else cfg.explore.episodes
-                    )
-                    res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
-                    res["renders"] = final["renders"] if other.input != "gt" else 0
-                    if orec is not None:
-                        orec.finish(res)
-                if on_row is not None:
-                    on_row(RowReport(other, seed, dict(res), dict(otimer.seconds), own_dir, row))
-                out[other] = {**res, EPISODES: lengths}
-                if bar is not None:
-                    bar.update(1)
-    return out
+        own_cfg = _threads(row_config(other, seed, ctx.quick, ctx.extra), ctx.threads)
+        with _stored(store, other, own_cfg, ctx.quick, base=rec, tag=ctx.tag) as orec:
+            own_dir = orec.run_dir if orec is not None else run_dir / f"omega{other.omega}"
+            otimer = _PhaseTimer(bar, f"table {table} seed {seed} {other.label}")
+            res, own, lengths = _evaluate_semantic(
+                other, cfg, run_dir, otimer, orec.sink if orec is not None else None, own_dir
+            )
+            otimer.progress("done", 1.0)
+            if ctx.keep_dir is not None and seed == 0 and other.input != "gt":
+                _keep_reconstructions(own_dir, ctx.keep_dir, table, other, ctx.tag)
+            res[FINAL_WALL_S] = shared + own
+            # gt needs no images: only the episodes its s̄ policy used (no perception ones)
+            res[FINAL_SIM_EPISODES] = (
+                final[FINAL_SIM_EPISODES] if other.input != "gt" else cfg.explore.episodes
+            )
+            res[FINAL_ORACLE_LEN] = final[FINAL_ORACLE_LEN]  # same test set
+            res["renders"] = final["renders"] if other.input != "gt" else 0
+            if orec is not None:
+                orec.finish(res)
+        report(RowReport(other, seed, dict(res), dict(otimer.seconds), own_dir, base_row), lengths)
+
+
+def _with_lanes(
+    ctx: _OwnRows,
+    rows: list[Row],
+    base_row: Row,
+    own: list[Row],
+    lanes: int,
+    store: RowStore | None,
+    store_factory: Callable[[], RowStore] | None,
+    bar: Any,
+    report: Callable[[RowReport, list[float]], None],
+) -> None:
+    """:func:`run_seed` with ``lanes`` > 1: the own rows in spawned processes beside the base run."""
+    import multiprocessing as mp
+    import threading
+    from concurrent.futures import Future, ProcessPoolExecutor
+
+    pending = list(own)
+    lock = threading.Lock()
+    futures: list[tuple[int, Future[Any]]] = []
+    closed = threading.Event()
+    pool = ProcessPoolExecutor(max_workers=lanes - 1, mp_context=mp.get_context("spawn"))
+
+    def pump() -> None:
+        """Hand pending rows to the pool while it has a free process."""
+        with lock:
+            if ctx.explore_file is None or closed.is_set():
+                return
+            while pending and sum(not f.done() for _, f in futures) < lanes - 1:
+                row = pending.pop(0)
+                fut = pool.submit(
+                    _row_job, ctx.table, rows.index(row), ctx.seed, ctx.quick, str(ctx.work), ctx.extra,
+                    str(ctx.keep_dir) if ctx.keep_dir else None, ctx.tag, str(ctx.explore_file),
+                    ctx.explore_s, store_factory,
+                )  # fmt: skip
+                futures.append((rows.index(row), fut))
+                fut.add_done_callback(lambda _f: threading.Thread(target=pump, daemon=True).start())
+
+    try:
+        base = ctx.run(base_row, store, bar, None, 0.0, on_explored=lambda _p, _s: pump())
+        report(*base)
+        pump()  # an exploration read back (no progress call) also lets the rows go
+        _derived_rows(ctx, rows, base_row, base[0], store, bar, report)
+        while True:  # this process is free: it takes rows too
+            with lock:
+                row = pending.pop(0) if pending else None
+            if row is None:
+                break
+            report(*ctx.run(row, store, bar, ctx.explore_file, ctx.explore_s))
+        done = 0
+        while done < len(futures) or pending:
+            with lock:
+                current = list(futures)
+            for index, fut in current[done:]:
+                rep, lengths = fut.result()  # a row that failed raises here, as in one process
+                report(dataclasses.replace(rep, row=rows[index]), lengths)  # this process's Row
+                done += 1
+            pump()
+    finally:
+        closed.set()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _row_job(
+    table: int,
+    row_index: int,
+    seed: int,
+    quick: bool,
+    work: str,
+    extra: dict[str, Any] | None,
+    keep_dir: str | None,
+    tag: str,
+    explore_file: str,
+    explore_s: float,
+    store_factory: Callable[[], RowStore] | None,
+) -> tuple[RowReport, list[float]]:
+    """One own row of a seed in a spawned process (:func:`_with_lanes`)."""
+    store = store_factory() if store_factory is not None else None
+    try:
+        ctx = _OwnRows(table, seed, quick, Path(work), extra, Path(keep_dir) if keep_dir else None, tag, 1)
+        return ctx.run(table_rows(table)[row_index], store, None, Path(explore_file), explore_s)
+    finally:
+        close = getattr(store, "close", None)
+        if close is not None:
+            close()
 
 
 def _threads(cfg: RunConfig, threads: int | None) -> RunConfig:
@@ -301,7 +473,8 @@ def run_table(
 
     ``jobs`` > 1 runs that many seeds at once, each in a process of its own (spawned; torch threads
     split between them), recording through ``store_factory()`` (a picklable callable) instead of
-    ``store``. ``state_dir`` keeps each finished seed's figures (:func:`seed_state_path`); a later call
+    ``store``; with one seed to run, its rows share the ``jobs`` processes instead (:func:`run_seed`'s
+    ``lanes``). ``state_dir`` keeps each finished seed's figures (:func:`seed_state_path`); a later call
     with the same folder and the same row configs takes them instead of running the seed again.
     """
     rows = table_rows(table)
@@ -329,11 +502,13 @@ def run_table(
         on_update(summaries())
     todo = [s for s in wanted if s not in done]
     if jobs <= 1 or len(todo) <= 1:
+        # one seed to run and several processes allowed: its rows share them (run_seed's lanes)
+        lanes = min(jobs, os.cpu_count() or 1) if len(todo) == 1 else 1
         with _workdir(work_dir) as work:
             for s in todo:
                 finals = run_seed(
                     table, s, quick, work, extra=extra, bar=bar, keep_dir=keep_dir, store=store, tag=tag,
-                    on_row=on_row,
+                    on_row=on_row, lanes=lanes, store_factory=store_factory,
                 )  # fmt: skip
                 finished(s, finals)
     else:
@@ -460,7 +635,6 @@ def _run_parallel(
 ) -> None:
     """``seeds`` in ``jobs`` spawned processes; the parent relays their progress and keeps the results."""
     import multiprocessing as mp
-    import os
     import threading
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
