@@ -354,15 +354,18 @@ class PerceptionConfig(Section):
         description="Encoder layer (0-based) whose map the soft-argmax reads (1: 16×16 at 64 px).",
     )
     epochs: int = Field(
-        30,
+        6,
         ge=0,
         le=10_000,
-        description="Training epochs over the frames. 30: at 6 (the recipe `fast`) the fits are 4.2× faster "
-        "but the perceived rows' validation avg_len went 3.46 → 6.69 (ω = 1, results/speed.md); on the "
-        "validation frames the goal error is 2.06 / 1.97 / 1.85 cm at 6 / 8 / 30 epochs (docs/design.md).",
+        description="Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster "
+        "than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len "
+        "4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, "
+        "and small batches are cheaper a step on a CPU.",
     )
-    batch_size: int = Field(64, ge=1, le=4096, description="Frames per step.")
-    lr: float = Field(3e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule).")
+    batch_size: int = Field(32, ge=1, le=4096, description="Frames per step (see epochs).")
+    lr: float = Field(
+        6e-3, gt=0.0, le=1.0, description="Peak Adam learning rate (one-cycle schedule; see epochs)."
+    )
     val_fraction: float = Field(
         0.1, ge=0.0, lt=1.0, description="Share of episodes held out to report the per-axis error."
     )

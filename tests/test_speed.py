@@ -36,10 +36,11 @@ def test_default_is_the_defaults_and_v1_is_the_old_recipe():
     assert load_config(preset="default") == RunConfig()
     v1 = load_config(preset="v1")
     assert v1.perception.epochs == 30 and v1.env.antialias == "msaa"
-    fast = load_config(preset="fast")
-    assert fast.perception.epochs < v1.perception.epochs == RunConfig().perception.epochs
-    assert RunConfig().env.antialias == fast.env.antialias == "supersample" != v1.env.antialias
-    assert set(RECIPES) >= {"default", "v1", "fast", "quick", "goal"}
+    assert (v1.perception.batch_size, v1.perception.lr) == (64, 3e-3)
+    new = RunConfig().perception
+    assert new.epochs < v1.perception.epochs and new.batch_size < v1.perception.batch_size
+    assert RunConfig().env.antialias == "supersample" != v1.env.antialias
+    assert set(RECIPES) >= {"default", "v1", "quick", "goal"}
 
 
 def test_goal_recipe_is_the_measured_candidate_and_only_changes_the_pixel_weights():
@@ -59,7 +60,7 @@ def test_goal_recipe_is_the_measured_candidate_and_only_changes_the_pixel_weight
 
 
 def test_unknown_preset_and_non_object_file_are_refused(tmp_path):
-    with pytest.raises(ConfigError, match="preset 'turbo'.*default, v1, fast, quick"):
+    with pytest.raises(ConfigError, match="preset 'turbo'.*default, v1, quick, goal"):
         load_config(preset="turbo")
     f = tmp_path / "list.json"
     f.write_text("[1, 2]")
@@ -124,7 +125,7 @@ def test_speed_bench_phase_grouping_and_summary():
                "quality": {"avg_len": 3.0, "success": 1.0}}  # fmt: skip
         return {"total_s": total, "rows": {"gt": row, "perceived_n6_m6_w1.0": dict(row)}}
 
-    per = {"v1": [seed(1000.0, 200.0), seed(800.0, 100.0)], "fast": [seed(300.0, 50.0), seed(200.0, 25.0)]}
+    per = {"v1": [seed(1000.0, 200.0), seed(800.0, 100.0)], "default": [seed(300.0, 50.0), seed(200.0, 25.0)]}
     quick = {"wall_s": 60.0, "avg_len": 3.0, "success": 0.95, "eval_episodes": 30}
     d = summarise(per, quick, None)
     assert d["seed_speedup"] == pytest.approx(900 / 250)

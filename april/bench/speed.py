@@ -1,11 +1,12 @@
 """`april bench speed`: one seed of Table 2 under the old recipe and the new, timed side by side.
 
-For each seed, Table 2's four rows run twice in this one process, first with the recipe ``v1`` (the
-results up to 2026-12-16, :mod:`april.recipes`) and then with ``fast``, exactly as
+For each seed, Table 2's four rows run twice in this one run, first with the recipe ``v1`` (the
+results up to 2026-12-16, :mod:`april.recipes`) and then with the defaults, exactly as
 ``april reproduce --table 2`` runs them (the s̄ policy trained once and shared by the gt and
 ω > 0 rows), except that every final evaluation uses the **validation** resets
 (:data:`april.splits.VALIDATION_SEED`), never the test ones. Then the ``quick`` preset's perceived
-run, and, with ``--table3``, Table 3's rows once under the new recipe (``fast``).
+run, and, with ``--table3``, Table 3's rows once under the new recipe (the defaults). Each seed's rows
+run as ``april reproduce --jobs 2`` runs one seed (:data:`LANES`).
 
 Keys (a contract, issue 20): ``rows.<row>.old_s`` / ``new_s`` (the row's wall seconds as the table
 reports them: a derived row's own fit and test plus the shared run), ``rows.<row>.phases``
@@ -43,7 +44,7 @@ from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 # torch, MuJoCo and gpytorch (april.pipeline, april.perception, april.bench.perception) are imported
 # inside the functions that time them, on purpose: the report helpers load without them (tests/test_speed.py).
 log = logging.getLogger(__name__)
-RECIPES = ("v1", "fast")  # old, new
+RECIPES = ("v1", "default")  # old, new
 PHASES = ("explore", "fit_gp", "fit_perception", "rl", "evaluate")
 _RL = (M.PHASE_IMAGINE, M.PHASE_RELABEL, M.PHASE_UPDATE)
 TARGETS = {"fit_perception_speedup": 4.0, "seed_speedup": 3.0, "table2_seed_s": 300.0, "table3_seed_s": 420.0}
@@ -159,7 +160,7 @@ def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool 
         t3 = None
         if table3:
             typer.echo("table 3 seed 0, new recipe …", err=True)
-            t3 = table_seed(3, 0, "fast", quick, dev, work, oracle)
+            t3 = table_seed(3, 0, "default", quick, dev, work, oracle)
     data = summarise(per, quick_run, t3)
     data.update(device=dev, seeds=seeds, quick=quick, load_avg_1m=load, threads=torch.get_num_threads(),
                 validation_seed=VALIDATION_SEED)  # fmt: skip
@@ -258,7 +259,8 @@ def report(d: dict[str, Any]) -> str:
     return "\n".join(
         [
             f"Table 2, {d['seeds']} seed(s), each row under the old recipe (`--preset v1`) and the new "
-            f"(`--preset fast`) in the same process on `{d['device']}`; final evaluations on the "
+            f"(the defaults) in the same process on `{d['device']}`, each seed's rows in {LANES} lanes (as "
+            f"`april reproduce --jobs {LANES}` runs one seed); final evaluations on the "
             f"{VALIDATION_EPISODES} validation resets from {d['validation_seed']}. 1-minute load average at "
             f"the start: {d['load_avg_1m']:.1f}{' — QUICK smoke budget, not a result' if d['quick'] else ''}.",
             "",

@@ -1514,8 +1514,8 @@ export interface components {
         PerceptionConfig: {
             /**
              * Batch Size
-             * @description Frames per step.
-             * @default 64
+             * @description Frames per step (see epochs).
+             * @default 32
              */
             batch_size: number;
             /**
@@ -1537,8 +1537,8 @@ export interface components {
             coord_channels: boolean;
             /**
              * Epochs
-             * @description Training epochs over the frames. 30: at 6 (the recipe `fast`) the fits are 4.2× faster but the perceived rows' validation avg_len went 3.46 → 6.69 (ω = 1, results/speed.md); on the validation frames the goal error is 2.06 / 1.97 / 1.85 cm at 6 / 8 / 30 epochs (docs/design.md).
-             * @default 30
+             * @description Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len 4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, and small batches are cheaper a step on a CPU.
+             * @default 6
              */
             epochs: number;
             /**
@@ -1609,8 +1609,8 @@ export interface components {
             latent_replay_all: boolean;
             /**
              * Lr
-             * @description Peak Adam learning rate (one-cycle schedule).
-             * @default 0.003
+             * @description Peak Adam learning rate (one-cycle schedule; see epochs).
+             * @default 0.006
              */
             lr: number;
             /**
@@ -1891,7 +1891,7 @@ export interface components {
             name: string;
             /**
              * @default {
-             *       "batch_size": 64,
+             *       "batch_size": 32,
              *       "channels": [
              *         16,
              *         32,
@@ -1899,7 +1899,7 @@ export interface components {
              *         64
              *       ],
              *       "coord_channels": true,
-             *       "epochs": 30,
+             *       "epochs": 6,
              *       "finetune": false,
              *       "finetune_epochs": 3,
              *       "finetune_every": 10,
@@ -1911,7 +1911,7 @@ export interface components {
              *       "kernel": 3,
              *       "latent_gp": true,
              *       "latent_replay_all": true,
-             *       "lr": 0.003,
+             *       "lr": 0.006,
              *       "m": 6,
              *       "mean_image": true,
              *       "n": 6,
@@ -2170,7 +2170,7 @@ export interface components {
             name: string;
             /**
              * @default {
-             *       "batch_size": 64,
+             *       "batch_size": 32,
              *       "channels": [
              *         16,
              *         32,
@@ -2178,7 +2178,7 @@ export interface components {
              *         64
              *       ],
              *       "coord_channels": true,
-             *       "epochs": 30,
+             *       "epochs": 6,
              *       "finetune": false,
              *       "finetune_epochs": 3,
              *       "finetune_every": 10,
@@ -2190,7 +2190,7 @@ export interface components {
              *       "kernel": 3,
              *       "latent_gp": true,
              *       "latent_replay_all": true,
-             *       "lr": 0.003,
+             *       "lr": 0.006,
              *       "m": 6,
              *       "mean_image": true,
              *       "n": 6,
@@ -2205,9 +2205,9 @@ export interface components {
             perception: components["schemas"]["PerceptionConfig"];
             /**
              * Preset
-             * @description A named recipe laid under the fields given: default, v1, fast, quick, goal.
+             * @description A named recipe laid under the fields given: default, v1, quick, goal.
              */
-            preset?: ("default" | "v1" | "fast" | "quick" | "goal") | null;
+            preset?: ("default" | "v1" | "quick" | "goal") | null;
             /**
              * @default {
              *       "capacity": 20000,
@@ -2476,7 +2476,7 @@ export interface components {
              *       "input": "gt",
              *       "name": "run",
              *       "perception": {
-             *         "batch_size": 64,
+             *         "batch_size": 32,
              *         "channels": [
              *           16,
              *           32,
@@ -2484,7 +2484,7 @@ export interface components {
              *           64
              *         ],
              *         "coord_channels": true,
-             *         "epochs": 30,
+             *         "epochs": 6,
              *         "finetune": false,
              *         "finetune_epochs": 3,
              *         "finetune_every": 10,
@@ -2496,7 +2496,7 @@ export interface components {
              *         "kernel": 3,
              *         "latent_gp": true,
              *         "latent_replay_all": true,
-             *         "lr": 0.003,
+             *         "lr": 0.006,
              *         "m": 6,
              *         "mean_image": true,
              *         "n": 6,
@@ -2925,7 +2925,7 @@ export interface operations {
     estimate_preset_api_estimate_get: {
         parameters: {
             query?: {
-                preset?: "default" | "v1" | "fast" | "quick" | "goal";
+                preset?: "default" | "v1" | "quick" | "goal";
             };
             header?: never;
             path?: never;
