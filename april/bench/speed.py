@@ -57,7 +57,8 @@ LANES = min(2, os.cpu_count() or 1)
 
 def row_key(row: Any) -> str:
     """``gt``, ``perceived_n6_m6_w1.0``, ...: a results key per Table 2 row."""
-    return row.input if row.n is None else f"{row.input}_n{row.n}_m{row.m}_w{row.omega}".replace("+", "_")
+    key = row.input if row.n is None else f"{row.input}_n{row.n}_m{row.m}_w{row.omega}".replace("+", "_")
+    return key + (f"_{row.budget}_budget" if row.budget else "")
 
 
 def phase_seconds(seconds: dict[str, float]) -> dict[str, float]:

@@ -19,12 +19,16 @@ from __future__ import annotations
 import json
 import threading
 from collections import OrderedDict
-from collections.abc import Hashable, Sequence
+from collections.abc import Callable, Hashable, Sequence
+from typing import Any, TypeVar
 
+from fastapi import Request
 from sqlalchemy import Engine
+from starlette.concurrency import run_in_threadpool
 
 from server import crud
 
+T = TypeVar("T")
 MAX_BYTES = 64 << 20  # of bodies kept, least recently used dropped first
 MAX_BODY_BYTES = 8 << 20  # a larger answer (a long series asked for in full) is not kept
 
@@ -62,6 +66,16 @@ class BodyCache:
 
     def __len__(self) -> int:
         return len(self._bodies)
+
+
+async def answer(request: Request, fn: Callable[..., T], *args: Any, **kw: Any) -> T:
+    """``fn(*args, **kw)``, a polled read's whole blocking work: on the event loop itself when
+    ``inline_reads`` (the default: one short read transaction costs less than the trip to a thread
+    and back), else in the thread pool."""
+    settings = getattr(request.app.state, "settings", None)
+    if settings is not None and settings.inline_reads:
+        return fn(*args, **kw)
+    return await run_in_threadpool(fn, *args, **kw)
 
 
 def metrics_body(

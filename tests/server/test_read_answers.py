@@ -197,3 +197,33 @@ def test_the_compare_json_is_encoded_once_and_follows_writes(live: Live, engine:
     three = live.client.get("/api/compare", params={"group": "json-cmp"})
     assert three.json() == direct() and three.json() != one.json()
     assert len(three.json()["rows"][0]["runs"]) == 3
+
+
+def test_polled_reads_run_on_the_loop_unless_told_and_answer_the_same(live: Live, engine: Engine) -> None:
+    """``APRIL_INLINE_READS`` (default on): the four polled reads run on the event loop's own thread;
+    off, in the thread pool; the bytes are the same either way."""
+    import asyncio
+    import threading
+    from types import SimpleNamespace
+
+    from server.api import cache
+
+    run_id = live.client.post("/api/runs", json={"name": "inline", "group": "g-inline"}).json()["id"]
+    with write_session(engine) as s:
+        crud.add_metrics(s, run_id=run_id, points=[("a", i, float(i), 0.0) for i in range(20)])
+    urls = ["/api/runs?config=false", f"/api/runs/{run_id}", f"/api/runs/{run_id}/metrics",
+            "/api/compare?group=g-inline"]  # fmt: skip
+    settings = live.app.state.settings  # type: ignore[union-attr]
+    assert settings.inline_reads
+    inline = [live.client.get(u) for u in urls]
+    live.app.state.settings = settings.model_copy(update={"inline_reads": False})  # type: ignore[union-attr]
+    try:
+        threaded = [live.client.get(u) for u in urls]
+        request = SimpleNamespace(app=live.app)
+        off = asyncio.run(cache.answer(request, threading.get_ident))  # type: ignore[arg-type]
+    finally:
+        live.app.state.settings = settings  # type: ignore[union-attr]
+    on = asyncio.run(cache.answer(request, threading.get_ident))  # type: ignore[arg-type]
+    assert [r.status_code for r in inline] == [200] * 4
+    assert [r.content for r in inline] == [r.content for r in threaded]
+    assert on == threading.get_ident() != off

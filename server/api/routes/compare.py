@@ -7,9 +7,9 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 from sqlalchemy import Engine
-from starlette.concurrency import run_in_threadpool
 
 from server import crud
+from server.api import cache
 from server.api.deps import INT64_MAX, FieldError
 from server.compare import CompareTable, to_csv
 from server.compare_cache import CACHE
@@ -40,13 +40,13 @@ async def read_compare(
     if any(not 1 <= i <= INT64_MAX for i in wanted):
         raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
     if format == "csv":
-        text = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, True)
+        text = await cache.answer(request, _compare, request.app.state.engine, group, wanted, True)
         return PlainTextResponse(
             text,
             media_type="text/csv",
             headers={"Content-Disposition": 'attachment; filename="compare.csv"'},
         )
-    body = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, False)
+    body = await cache.answer(request, _compare, request.app.state.engine, group, wanted, False)
     return Response(body, media_type="application/json")
 
 

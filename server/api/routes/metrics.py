@@ -6,7 +6,6 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import Response
-from starlette.concurrency import run_in_threadpool
 
 from server import crud
 from server.api import cache
@@ -32,8 +31,8 @@ async def read_metrics(
 ) -> Response:
     """Metric series of a run by key, ordered by step."""
     wanted = [k for item in keys for k in item.split(",") if k]
-    body = await run_in_threadpool(  # memoised while the run writes no metrics (server/api/cache.py)
-        cache.metrics_body, request.app.state.engine, getattr(request.app.state, "bodies", None),
+    body = await cache.answer(  # memoised while the run writes no metrics (server/api/cache.py)
+        request, cache.metrics_body, request.app.state.engine, getattr(request.app.state, "bodies", None),
         run_id=run_id, keys=wanted, since_step=since_step, max_points=max_points,
     )  # fmt: skip
     if body is None:

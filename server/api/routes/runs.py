@@ -10,7 +10,6 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
-from starlette.concurrency import run_in_threadpool
 
 from server import crud
 from server.api import cache
@@ -58,8 +57,8 @@ async def list_runs(
 ) -> Response:
     """A filtered, sorted page of runs and the total matching."""
     params = dict(parse_param(item) for item in param)
-    body = await run_in_threadpool(  # RunsPublic, built as text in crud (one trip to the thread pool)
-        cache.runs_body, request.app.state.engine, status=[str(s) for s in status], env=env, input=input,
+    body = await cache.answer(  # RunsPublic, built as text in crud (one read transaction)
+        request, cache.runs_body, request.app.state.engine, status=[str(s) for s in status], env=env, input=input,
         group=group, n=n, m=m, omega=omega, name=name, params=params, sort=sort, descending=order == "desc",
         offset=offset, limit=limit, config=config,
     )  # fmt: skip
@@ -93,7 +92,7 @@ def parse_param(item: str) -> tuple[str, Any]:
 @router.get("/{run_id}", response_model=RunPublic)
 async def read_run(run_id: RunId, request: Request) -> Response:
     """One run."""
-    body = await run_in_threadpool(cache.run_body, request.app.state.engine, run_id=run_id)
+    body = await cache.answer(request, cache.run_body, request.app.state.engine, run_id=run_id)
     if body is None:
         raise HTTPException(status_code=404, detail=f"run {run_id} not found")
     return Response(body, media_type="application/json")  # RunPublic, built as text in crud
