@@ -339,6 +339,13 @@ class PerceptionConfig(Section):
         description="Extra L_r weight of the goal sphere's pixels (the scene's only red, in the input or in "
         "the reconstruction; the mask is free on frames we render). Off by default: see recon_weight.",
     )
+    weights_decoder_only: bool = Field(
+        False,
+        description="With recon_weight or goal_weight set: the weighted L_r trains the decoder alone, and the "
+        "encoder learns from eq. 9's plain mean (and L_c) as without weights, so what the policy reads is "
+        "not pulled toward drawing the goal (issue 26: the weights reaching the encoder cost the s̄ policy's "
+        "validation avg_len). One more decoder pass a step.",
+    )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
     )

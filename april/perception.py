@@ -229,6 +229,35 @@ def vp_losses(
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
 
+def step_loss(
+    net: AutoEncoder, x: torch.Tensor, s_norm: torch.Tensor, cfg: PerceptionConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(L_VP, L_r, L_c) of one batch, to backpropagate. With pixel weights and
+    ``weights_decoder_only``, L_VP = L_r^plain + L_r^weighted + ω·L_c where the plain mean reaches
+    the encoder only (through a decoder it cannot change) and the weighted one the decoder only
+    (from a latent it cannot move): the encoder's gradient is the unweighted loss's, the decoder's the
+    weighted loss's. The L_r returned is the weighted one."""
+    m, omega = cfg.m, cfg.omega
+    if not (cfg.weights_decoder_only and (cfg.recon_weight > 0 or cfg.goal_weight > 0)):
+        z, x_hat = net(x)
+        w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
+        return vp_losses(x, x_hat, z, s_norm, m, omega, cfg.recon_loss, w)
+    z = net.encode(x)
+    decoder = [*net.dec_fc.parameters(), *net.dec_up.parameters()]
+    for prm in decoder:
+        prm.requires_grad_(False)
+    try:
+        x_plain = net.decode(z)
+    finally:
+        for prm in decoder:
+            prm.requires_grad_(True)
+    _, l_plain, l_c = vp_losses(x, x_plain, z, s_norm, m, omega, cfg.recon_loss)
+    x_hat = net.decode(z.detach())
+    w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
+    _, l_r, _ = vp_losses(x, x_hat, z, s_norm, m, omega, cfg.recon_loss, w)
+    return l_plain + l_r + omega * l_c, l_r, l_c
+
+
 def to_tensor(images: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor:
     """(B, H, W, 3) uint8 → (B, 3, H, W) float in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float() / 255.0
@@ -486,9 +515,7 @@ def train_perception(
         for i in range(0, len(perm), cfg.batch_size):
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
-            z, x_hat = net(x)
-            w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
-            loss, l_r, l_c = vp_losses(x, x_hat, z, s, m, cfg.omega, cfg.recon_loss, w)
+            loss, l_r, l_c = step_loss(net, x, s, cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

@@ -14,11 +14,11 @@ benchmarks:
   the perceived rows' avg_len, which it did not.)
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
-- ``goal``: L_r weighted toward what moves and toward the goal sphere (issue 26's candidate,
-  ``results/perception.md``): the decoder draws the goal, so the viewer's goal sliders move a
-  visible sphere (plain L1 draws none). Not the default: the s̄ policy's validation avg_len on its
-  perceived state is 5.01 against 4.27 under the plain loss (3 seeds, the same policy and frames per
-  seed, worse on each; docs/design.md, Perception); it is for inspecting the decoder.
+- ``goal``: L_r weighted toward what moves and toward the goal sphere, on the decoder only (issue
+  26's candidate, ``results/perception.md``): the decoder draws the goal, so the viewer's goal
+  sliders move a visible sphere (plain L1 draws none). Not the default: the s̄ policy's validation
+  avg_len on its perceived state is 4.48 against 4.27 under the plain loss (3 seeds, the same policy
+  and frames per seed; 5.01 with the weights reaching the encoder too; docs/design.md, Perception).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ GOAL: dict[str, Any] = {
     "input": "perceived",  # a decoder to inspect: the policy reads the perceived state
     "perception.recon_weight": 10.0,
     "perception.goal_weight": 200.0,
+    "perception.weights_decoder_only": True,
 }
 
 RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK, "goal": GOAL}
@@ -57,7 +58,7 @@ DESCRIPTIONS: dict[str, str] = {
     "v1": "The recipe of the results up to 2026-12-16: 30 epochs at batch 64, multisampled frames.",
     "quick": "A perceived reach run in about a minute here, smaller but still learning.",
     "goal": "L_r weighted toward moving pixels and the goal: the decoder draws the goal, so the viewer's "
-    "goal sliders move it (issue 26); the policy's avg_len is worse under it.",
+    "goal sliders move it (issue 26); the policy's avg_len is a little worse under it.",
 }
 
 

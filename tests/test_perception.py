@@ -290,3 +290,34 @@ def test_hidden_goal_split_counts_each_side() -> None:
     assert np.isnan(hidden_goal_split(err[:2], px[:2], 0.05)["err_hidden_m"])
     with pytest.raises(ValueError, match="hidden_goal_split: \\(6,\\) errors against \\(5,\\)"):
         hidden_goal_split(err, px[:5], 0.05)
+
+
+def test_weights_on_the_decoder_only_leave_the_encoder_as_the_plain_loss_trains_it() -> None:
+    """``perception.weights_decoder_only``: the weighted L_r (issue 26) trains the decoder alone; the
+    encoder gets exactly the gradient of eq. 9's plain mean (and L_c), the decoder exactly the
+    gradient it gets when the weights reach both."""
+    from april.perception import step_loss
+
+    torch.manual_seed(0)
+    x = torch.rand(8, 3, 32, 32)
+    x[:, 0, 10:14, 10:14], x[:, 1:, 10:14, 10:14] = 0.9, 0.1  # a red goal sphere in every frame
+    s = torch.randn(8, 6)
+    base = PerceptionConfig(n=6, m=6, channels=(8, 16), hidden=16)
+    weights = {"recon_weight": 10.0, "goal_weight": 200.0}
+    net = AutoEncoder(base, 32)
+
+    def grads(**kw: object) -> dict[str, torch.Tensor]:
+        net.zero_grad(set_to_none=True)
+        step_loss(net, x, s, base.model_copy(update=kw))[0].backward()
+        return {k: p.grad.clone() for k, p in net.named_parameters() if p.grad is not None}
+
+    plain, both, dec_only = grads(), grads(**weights), grads(**weights, weights_decoder_only=True)
+    encoder = [k for k in plain if k.startswith(("enc_", "keypoints"))]
+    decoder = [k for k in plain if k.startswith(("dec_fc", "dec_up"))]
+    assert encoder and decoder and set(dec_only) == set(plain)
+    for k in encoder:
+        assert torch.allclose(dec_only[k], plain[k], atol=1e-7), k
+    for k in decoder:
+        assert torch.allclose(dec_only[k], both[k], atol=1e-7), k
+    assert any(not torch.allclose(both[k], plain[k], atol=1e-6) for k in encoder)  # the weights matter
+    assert all(p.requires_grad for p in net.parameters())  # the decoder is trainable again after

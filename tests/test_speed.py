@@ -53,7 +53,8 @@ def test_goal_recipe_is_the_measured_candidate_and_only_changes_the_pixel_weight
         plain.perception.recon_weight,
         plain.perception.goal_weight,
     )
-    assert GOAL_DRAWING == {"recon_weight": goal.perception.recon_weight, "goal_weight": goal.perception.goal_weight}
+    assert GOAL_DRAWING == {"recon_weight": goal.perception.recon_weight, "goal_weight": goal.perception.goal_weight,
+                            "weights_decoder_only": goal.perception.weights_decoder_only is True}  # fmt: skip
     assert goal.input == "perceived"
     rest = goal.model_copy(update={"perception": plain.perception, "input": plain.input})
     assert rest == plain

@@ -65,8 +65,9 @@ from april.variants import fit_perception, perception_groups
 
 log = logging.getLogger(__name__)
 # Issue 26's best try so far (docs/design.md, Perception): moving pixels weighed 1 + 10 · min(|o − ō| / 0.1, 1),
-# +200 on goal-coloured pixels of the input or the reconstruction. Not the default: see the bench.
-GOAL_DRAWING: dict[str, float] = {  # --preset goal's perception fields
+# +200 on goal-coloured pixels of the input or the reconstruction, the weighted L_r training the decoder
+# only. Not the default: see the bench.
+GOAL_DRAWING: dict[str, Any] = {  # --preset goal's perception fields
     k.removeprefix("perception."): v for k, v in GOAL_RECIPE.items() if k.startswith("perception.")
 }
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
@@ -286,7 +287,7 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
     w = d["candidate_recipe"]
     return (
         "\n## Does the decoder draw the goal? (issue 26)\n\nThe default (eq. 9's plain L1) and the candidate "
-        f"(`perception.recon_weight={w['recon_weight']:g}`, `perception.goal_weight={w['goal_weight']:g}`), "
+        f"({', '.join(f'`perception.{k}={v}`' for k, v in w.items())}), "
         "fitted on the same frames; measured on the validation oracle frames above (the input shows "
         f"{d['default']['input_goal_px']:.1f} goal pixels a frame). `false_goal_px`: goal-coloured pixels a "
         "frame where the input has none; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"

@@ -1668,6 +1668,12 @@ export interface components {
              * @default 0.1
              */
             val_fraction: number;
+            /**
+             * Weights Decoder Only
+             * @description With recon_weight or goal_weight set: the weighted L_r trains the decoder alone, and the encoder learns from eq. 9's plain mean (and L_c) as without weights, so what the policy reads is not pulled toward drawing the goal (issue 26: the weights reaching the encoder cost the s̄ policy's validation avg_len). One more decoder pass a step.
+             * @default false
+             */
+            weights_decoder_only: boolean;
         };
         /**
          * Preset
@@ -1920,7 +1926,8 @@ export interface components {
              *       "recon_weight": 0,
              *       "softmax_level": 1,
              *       "spatial_softmax": true,
-             *       "val_fraction": 0.1
+             *       "val_fraction": 0.1,
+             *       "weights_decoder_only": false
              *     }
              */
             perception: components["schemas"]["PerceptionConfig"];
@@ -2199,7 +2206,8 @@ export interface components {
              *       "recon_weight": 0,
              *       "softmax_level": 1,
              *       "spatial_softmax": true,
-             *       "val_fraction": 0.1
+             *       "val_fraction": 0.1,
+             *       "weights_decoder_only": false
              *     }
              */
             perception: components["schemas"]["PerceptionConfig"];
@@ -2505,7 +2513,8 @@ export interface components {
              *         "recon_weight": 0,
              *         "softmax_level": 1,
              *         "spatial_softmax": true,
-             *         "val_fraction": 0.1
+             *         "val_fraction": 0.1,
+             *         "weights_decoder_only": false
              *       },
              *       "replay": {
              *         "capacity": 20000,
