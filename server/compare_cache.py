@@ -56,13 +56,25 @@ class CompareCache:
         The inputs and the table are read in the session's one transaction (one WAL snapshot)."""
         return self._table(session, crud.compare_inputs(session, groups=groups, ids=ids), groups, ids)
 
-    def json(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes:
-        """The JSON of :meth:`table` as the route sends it, encoded once per table."""
-        key = crud.compare_inputs(session, groups=groups, ids=ids)
+    def cached_json(
+        self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()
+    ) -> bytes | None:
+        """:meth:`json` when it is already kept (a read of the inputs, no bootstrap), else None."""
+        return self._cached(crud.compare_inputs(session, groups=groups, ids=ids))
+
+    def _cached(self, key: tuple[Any, ...]) -> bytes | None:
         with self._lock:
             body = self._json.get(key)
         if body is not None and key in self._tables:
             self._get(key)  # counts the hit, keeps the table recent
+            return body
+        return None
+
+    def json(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes:
+        """The JSON of :meth:`table` as the route sends it, encoded once per table."""
+        key = crud.compare_inputs(session, groups=groups, ids=ids)
+        body = self._cached(key)
+        if body is not None:
             return body
         table = self._table(session, key, groups, ids)
         body = _TABLE_JSON.dump_json(table, by_alias=True)

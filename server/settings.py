@@ -70,9 +70,10 @@ class Settings(BaseSettings):
     )
     inline_reads: bool = Field(
         True,
-        description="Answer the polled reads (runs list, one run, metrics, compare) on the event loop itself "
-        "instead of a thread: each is one short read transaction (WAL readers never wait for a writer), and "
-        "the hand-over to a thread and back cost more CPU than the read (docs/reliability.md, Load).",
+        description="Answer the polled reads (runs list, one run, metrics, a compare table already computed) on "
+        "the event loop itself instead of a thread: each is one short read transaction (WAL readers never wait "
+        "for a writer), and the hand-over to a thread and back cost more CPU than the read (docs/reliability.md, "
+        "Load). A new compare table (its bootstrap) is always computed in the thread pool.",
     )
     log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
     # --- workers on other machines (the ingestion API, docs/server.md "Workers anywhere") ---------

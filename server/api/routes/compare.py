@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import PlainTextResponse, Response
 from sqlalchemy import Engine
+from starlette.concurrency import run_in_threadpool
 
 from server import crud
 from server.api import cache
@@ -39,15 +40,25 @@ async def read_compare(
         raise FieldError("ids", f"{','.join(ids)[:100]!r}: expected run ids, e.g. ids=3,4") from None
     if any(not 1 <= i <= INT64_MAX for i in wanted):
         raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
-    if format == "csv":
-        text = await cache.answer(request, _compare, request.app.state.engine, group, wanted, True)
+    if format == "csv":  # a download: computed in the thread pool
+        text = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, True)
         return PlainTextResponse(
             text,
             media_type="text/csv",
             headers={"Content-Disposition": 'attachment; filename="compare.csv"'},
         )
-    body = await cache.answer(request, _compare, request.app.state.engine, group, wanted, False)
+    # a table already computed is sent from the event loop; a new one (the bootstrap: up to seconds)
+    # is computed in the thread pool, so an unseen group or id list never holds the other requests
+    body = await cache.answer(request, _cached_compare, request.app.state.engine, group, wanted)
+    if body is None:
+        body = await run_in_threadpool(_compare, request.app.state.engine, group, wanted, False)
     return Response(body, media_type="application/json")
+
+
+def _cached_compare(engine: Engine, group: list[str], ids: list[int]) -> bytes | None:
+    """The table's JSON if it is kept (server/compare_cache.py), else None: no bootstrap here."""
+    with read_session(engine) as session:
+        return CACHE.cached_json(session, groups=crud.split_groups(session, group), ids=ids)
 
 
 def _compare(engine: Engine, group: list[str], ids: list[int], csv: bool) -> bytes | str:
