@@ -234,11 +234,11 @@ def run_seed(
             bar.update(1)
 
     if lanes <= 1:
-        base = ctx.run(base_row, store, bar, None, 0.0)
+        base = ctx.run(base_row, store, bar, base=True)
         report(*base)
         _derived_rows(ctx, rows, base_row, base[0], store, bar, report)
         for row in own:
-            report(*ctx.run(row, store, bar, ctx.explore_file, ctx.explore_s))
+            report(*ctx.run(row, store, bar))
         return out
     _with_lanes(ctx, rows, base_row, own, lanes, store, store_factory, bar, report)
     return out
@@ -265,12 +265,13 @@ class _OwnRows:
         row: Row,
         store: RowStore | None,
         bar: Any,
-        explore_file: Path | None,
-        explore_s: float,
+        *,
+        base: bool = False,
         on_explored: Callable[[Path, float], None] | None = None,
     ) -> tuple[RowReport, list[float]]:
-        """One row's own run (the base row: ``explore_file`` None); its report and test lengths.
-        ``on_explored(file, seconds)`` hears when the base run's exploration data is on disk."""
+        """One row's own run, its report and test lengths: the ``base`` run explores (and
+        ``on_explored(file, seconds)`` hears when that data is on disk); the others reuse it."""
+        explore_file, explore_s = (None, 0.0) if base else (self.explore_file, self.explore_s)
         from april.pipeline import EXPLORE_DATA, run
 
         table, seed = self.table, self.seed
@@ -393,7 +394,7 @@ def _with_lanes(
                 fut.add_done_callback(lambda _f: threading.Thread(target=pump, daemon=True).start())
 
     try:
-        base = ctx.run(base_row, store, bar, None, 0.0, on_explored=lambda _p, _s: pump())
+        base = ctx.run(base_row, store, bar, base=True, on_explored=lambda _p, _s: pump())
         report(*base)
         pump()  # an exploration read back (no progress call) also lets the rows go
         _derived_rows(ctx, rows, base_row, base[0], store, bar, report)
@@ -402,7 +403,7 @@ def _with_lanes(
                 row = pending.pop(0) if pending else None
             if row is None:
                 break
-            report(*ctx.run(row, store, bar, ctx.explore_file, ctx.explore_s))
+            report(*ctx.run(row, store, bar))
         done = 0
         while done < len(futures) or pending:
             with lock:
@@ -433,8 +434,9 @@ def _row_job(
     """One own row of a seed in a spawned process (:func:`_with_lanes`)."""
     store = store_factory() if store_factory is not None else None
     try:
-        ctx = _OwnRows(table, seed, quick, Path(work), extra, Path(keep_dir) if keep_dir else None, tag, 1)
-        return ctx.run(table_rows(table)[row_index], store, None, Path(explore_file), explore_s)
+        ctx = _OwnRows(table, seed, quick, Path(work), extra, Path(keep_dir) if keep_dir else None, tag, 1,
+                       Path(explore_file), explore_s)  # fmt: skip
+        return ctx.run(table_rows(table)[row_index], store, None)
     finally:
         close = getattr(store, "close", None)
         if close is not None:
