@@ -179,12 +179,20 @@ def test_valid_fuzzed_configs_train_one_tiny_iteration_and_invalid_ones_name_the
     assert {"a2c.gamma", "input", "env.name", "perception.m", "her.k", "use_gp"} <= set(TRAINABLE)
     outcomes: dict[str, list[Any]] = {"trained": [], "refused": []}
     fields = st.dictionaries(st.sampled_from(sorted(TRAINABLE)), st.none(), min_size=1, max_size=4)
+    # A cross-field rule broken on top of the drawn fields in some examples (n drawn, m above it; fine-tuning
+    # with no simulator episodes): without it whether any example met a rule hung on the field count.
+    broken_rules = st.one_of(
+        st.integers(1, 15).flatmap(lambda n: st.integers(n + 1, 16).map(lambda m: {"perception.n": n, "perception.m": m})),
+        st.just({"input": "perceived", "perception.finetune": True, "budget.sim_per_iter": 0}),
+    )  # fmt: skip
 
     @given(data=st.data())
     @settings(max_examples=10, deadline=None, derandomize=True, database=None,
               suppress_health_check=list(HealthCheck))  # fmt: skip
     def one(data: st.DataObject) -> None:
         flat = {path: data.draw(TRAINABLE[path], label=path) for path in data.draw(fields, label="fields")}
+        broken = data.draw(st.one_of(st.none(), broken_rules), label="broken rule")
+        flat.update(broken or {})
         body = _merge(TINY_TRAIN, _tree(flat))
         r = live.client.post("/api/runs", json={**body, "name": "fuzzed"})
         assert r.status_code in (201, 422), (flat, r.status_code, r.text[:500])
@@ -193,7 +201,10 @@ def test_valid_fuzzed_configs_train_one_tiny_iteration_and_invalid_ones_name_the
             detail = r.json()["detail"]
             assert detail and all(d["field"] and d["reason"] for d in detail), r.text
             outcomes["refused"].append((flat, [d["field"] for d in detail]))
+            if broken:  # the broken rule's own field is named (the drawn fields may add their own)
+                assert {"perception.m", "perception.finetune"} & {d["field"] for d in detail}, (flat, detail)
             return
+        assert not broken, (flat, "stored a config that breaks a cross-field rule")
         cfg = RunConfig.model_validate(live.client.get(f"/api/runs/{r.json()['id']}").json()["config"])
         for path, value in flat.items():  # stored as sent
             got: Any = cfg.model_dump(mode="json")
