@@ -346,6 +346,29 @@ class PerceptionConfig(Section):
         "not pulled toward drawing the goal (issue 26: the weights reaching the encoder cost the s̄ policy's "
         "validation avg_len). One more decoder pass a step.",
     )
+    draw_epochs: int = Field(
+        3,
+        ge=0,
+        le=100,
+        description="Epochs of the drawing decoder (issue 26): after the fit, a copy of its decoder is trained "
+        "on the frozen encoder's latents under pixel weights draw_recon_weight / draw_goal_weight, and "
+        "decoding (the viewer's sliders, reconstructions) uses it; the encoder and the fit's own decoder, "
+        "which the policy and fine-tuning use, are exactly those of the plain fit. 0: decode with the "
+        "fit's own decoder, which leaves the 5-pixel goal sphere out (docs/design.md, Perception).",
+    )
+    draw_lr: float = Field(
+        0.02,
+        gt=0.0,
+        le=1.0,
+        description="Peak learning rate of the drawing decoder (one-cycle over draw_epochs): the fit's decoder "
+        "has settled on leaving the goal out, and at the fit's own lr it stays so for epochs.",
+    )
+    draw_recon_weight: float = Field(
+        10.0, ge=0.0, le=1000.0, description="The drawing decoder's recon_weight (moving pixels; see draw_epochs)."
+    )
+    draw_goal_weight: float = Field(
+        200.0, ge=0.0, le=10_000.0, description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs)."
+    )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
     )

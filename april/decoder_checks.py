@@ -88,9 +88,10 @@ def goal_image_directions(env: Any, offset: float = 0.1) -> dict[int, np.ndarray
 
 
 def goal_sweep_corr(
-    model: Any, latents: np.ndarray, directions: dict[int, np.ndarray], steps: int = 9
+    model: Any, latents: np.ndarray, directions: dict[int, np.ndarray], steps: int = 9, *, drawn: bool = True
 ) -> float:
-    """Mean over goal dims and latents of corr(swept value, decoded centroid · image direction)."""
+    """Mean over goal dims and latents of corr(swept value, decoded centroid · image direction);
+    ``drawn=False`` decodes with the fit's own decoder instead of its drawing one."""
     if model.m < 6:
         return float("nan")
     scores = []
@@ -100,7 +101,7 @@ def goal_sweep_corr(
             values = np.linspace(lo, hi, steps)
             sweep = np.repeat(z[None], steps, axis=0)
             sweep[:, d] = values
-            imgs = model.decode(sweep)[..., :3]
+            imgs = model.decode(sweep, drawn=drawn)[..., :3]
             pts = [centroid(goal_mask(img)) for img in imgs]
             keep = [i for i, p in enumerate(pts) if p is not None]
             if len(keep) < 3:

@@ -27,6 +27,7 @@ Departures from the paper, each a config field (:class:`april.config.PerceptionC
 
 from __future__ import annotations
 
+import copy
 import io
 import logging
 import math
@@ -162,6 +163,7 @@ class AutoEncoder(nn.Module):
         return z, self.decode(z)
 
 
+DRAW_EPOCH_COST = 0.75  # a drawing-decoder epoch's time in fit epochs (the decoder is most of a step; latents once)
 SALIENT_SCALE = 0.1  # |o − ō| (max over a view's channels) at which a pixel gets the whole extra weight
 GOAL_RED_MARGIN = 60 / 255  # a goal-coloured pixel: red above both other channels by this (april.decoder_checks)
 
@@ -258,6 +260,13 @@ def step_loss(
     return l_plain + l_r + omega * l_c, l_r, l_c
 
 
+def _draw_loss(drawer: AutoEncoder, x: torch.Tensor, z: torch.Tensor, cfg: PerceptionConfig) -> torch.Tensor:
+    """The drawing decoder's L_r: its reconstruction of ``x`` from ``z`` under the draw pixel weights."""
+    x_hat = drawer.decode(z)
+    w = pixel_weights(x, drawer.mean_image, cfg.draw_recon_weight, cfg.draw_goal_weight, x_hat)
+    return vp_losses(x, x_hat, z, z, 0, 0.0, cfg.recon_loss, w)[1]
+
+
 def to_tensor(images: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor:
     """(B, H, W, 3) uint8 → (B, 3, H, W) float in [0, 1]."""
     return torch.from_numpy(np.ascontiguousarray(images)).to(device).permute(0, 3, 1, 2).float() / 255.0
@@ -293,6 +302,7 @@ class PerceptionModel:
         self.semantic_range = np.asarray(semantic_range, dtype=np.float64).reshape(self.m, 2)
         self.latent_mean = np.asarray(latent_mean, dtype=np.float64)
         self.latent_std = np.asarray(latent_std, dtype=np.float64)
+        self.drawer: AutoEncoder | None = None  # the drawing decoder (fit_drawing_decoder), if fitted
 
     @property
     def device(self) -> torch.device:
@@ -328,16 +338,18 @@ class PerceptionModel:
         return self._to_metres(np.concatenate(out) if out else np.zeros((0, self.n)))
 
     @torch.inference_mode()
-    def decode(self, latents: np.ndarray, batch: int = 256) -> np.ndarray:
-        """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, C) uint8."""
+    def decode(self, latents: np.ndarray, batch: int = 256, *, drawn: bool = True) -> np.ndarray:
+        """φ_dec: (B, n) in the units ``encode`` returns → (B, H, W, C) uint8. With a drawing decoder
+        (``perception.draw_epochs``) that one, unless ``drawn=False``: then the fit's own."""
         lat = np.asarray(latents, dtype=np.float64)
         if lat.ndim == 1:
-            return self.decode(lat[None], batch)[0]
+            return self.decode(lat[None], batch, drawn=drawn)[0]
         if lat.ndim != 2 or lat.shape[1] != self.n:
             raise ValueError(f"decode: latents must be (B, {self.n}), got {lat.shape}")
         z = torch.as_tensor(self._from_metres(lat), dtype=torch.float32, device=self.device)
-        self.net.eval()
-        return np.concatenate([to_images(self.net.decode(z[i : i + batch])) for i in range(0, len(z), batch)])
+        net = self.drawer if drawn and self.drawer is not None else self.net
+        net.eval()
+        return np.concatenate([to_images(net.decode(z[i : i + batch])) for i in range(0, len(z), batch)])
 
     def save(self, path: str | Path) -> Path:
         p = Path(path)
@@ -353,6 +365,7 @@ class PerceptionModel:
                 "semantic_range": self.semantic_range.tolist(),
                 "latent_mean": self.latent_mean.tolist(),
                 "latent_std": self.latent_std.tolist(),
+                **({"draw_state_dict": _decoder_state(self.drawer)} if self.drawer is not None else {}),
             },
             p,
         )
@@ -365,7 +378,7 @@ class PerceptionModel:
         net = AutoEncoder(cfg, int(blob["image_size"]), int(blob.get("channels", 3)))
         net.load_state_dict(blob["state_dict"])
         net.to(device)
-        return cls(
+        model = cls(
             net,
             blob["s_mean"],
             blob["s_std"],
@@ -373,6 +386,65 @@ class PerceptionModel:
             blob["latent_mean"],
             blob["latent_std"],
         )
+        if "draw_state_dict" in blob:  # files from before issue 26's drawing decoder have none
+            drawer = copy.deepcopy(net)
+            drawer.load_state_dict({**net.state_dict(), **blob["draw_state_dict"]})
+            model.drawer = drawer.eval()
+        return model
+
+
+def _decoder_params(net: AutoEncoder) -> list[nn.Parameter]:
+    return [*net.dec_fc.parameters(), *net.dec_up.parameters()]
+
+
+def _decoder_state(net: AutoEncoder) -> dict[str, torch.Tensor]:
+    return {k: v.cpu() for k, v in net.state_dict().items() if k.startswith(("dec_fc.", "dec_up."))}
+
+
+def fit_drawing_decoder(
+    net: AutoEncoder,
+    x_train: torch.Tensor,
+    cfg: PerceptionConfig,
+    seed: int,
+    device: str | torch.device = "cpu",
+    epochs: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> AutoEncoder:
+    """The drawing decoder (``perception.draw_epochs``, issue 26): a copy of ``net`` whose decoder, started
+    from the trained one, learns under pixel weights (:func:`pixel_weights`: ``draw_recon_weight`` on what
+    moves, ``draw_goal_weight`` on the goal sphere's pixels) from the latents of ``net``'s encoder, computed
+    once and held fixed. ``net`` is not changed, and nothing here draws from torch's global generator (the
+    order of frames comes from a generator of its own), so a run with it trains the same policy as a run
+    without. ``x_train`` (N, C, H, W) in [0, 1] on the CPU."""
+    n_epochs = cfg.draw_epochs if epochs is None else epochs
+    drawer = copy.deepcopy(net).to(device)
+    for prm in drawer.parameters():
+        prm.requires_grad_(False)
+    params = _decoder_params(drawer)
+    for prm in params:
+        prm.requires_grad_(True)
+    net.eval()
+    with torch.no_grad():
+        z_all = torch.cat([net.encode(x_train[i : i + 256].to(device)).cpu() for i in range(0, len(x_train), 256)])
+    opt = torch.optim.Adam(params, lr=cfg.draw_lr)
+    steps_per_epoch = max(1, math.ceil(len(x_train) / cfg.batch_size))
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=cfg.draw_lr, total_steps=max(1, n_epochs * steps_per_epoch), pct_start=0.15
+    )
+    rng = np.random.default_rng([seed, 26])
+    drawer.train()
+    for epoch in range(n_epochs):
+        perm = torch.as_tensor(rng.permutation(len(x_train)))
+        for i in range(0, len(perm), cfg.batch_size):
+            idx = perm[i : i + cfg.batch_size]
+            l_r = _draw_loss(drawer, x_train[idx].to(device), z_all[idx].to(device), cfg)
+            opt.zero_grad(set_to_none=True)
+            l_r.backward()
+            opt.step()
+            sched.step()
+        if progress is not None:
+            progress(epoch + 1)
+    return drawer.eval()
 
 
 @dataclass
@@ -501,8 +573,10 @@ def train_perception(
     s_norm_all = (states[:, :m] - s_mean) / s_std
     x_all = to_tensor(frames)  # float32 copy of the frames; 3000 64² frames ≈ 150 MB
     s_all = torch.as_tensor(s_norm_all, dtype=torch.float32)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     n_epochs = cfg.epochs if epochs is None else epochs
+    draw_epochs = cfg.draw_epochs if epochs is None else min(cfg.draw_epochs, epochs)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    work = n_epochs + DRAW_EPOCH_COST * draw_epochs  # for the progress bar: a drawing epoch is cheaper
     steps_per_epoch = max(1, math.ceil(len(tr) / cfg.batch_size))
     total = max(1, n_epochs * steps_per_epoch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=total, pct_start=0.15)
@@ -526,7 +600,7 @@ def train_perception(
         sink.metric(PERC_LOSS, loss_ep, step_offset + epoch)
         sink.metric(PERC_LOSS_RECON, l_r_ep, step_offset + epoch)
         sink.metric(PERC_LOSS_COND, l_c_ep, step_offset + epoch)
-        frac = (epoch + 1) / n_epochs
+        frac = (epoch + 1) / work
         report_progress(  # the run's fraction: this fit's share of it (a fine-tune's is held)
             sink, PHASE_FIT_PERCEPTION, frac, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}"
         )
@@ -534,14 +608,27 @@ def train_perception(
             progress(frac)
     net.eval()
     model = _finish(net, frames[tr], states[tr], s_mean, s_std)
+    fit_s = time.perf_counter() - t0
+    if draw_epochs > 0:
+
+        def drawn(epoch: int) -> None:
+            frac = (n_epochs + DRAW_EPOCH_COST * epoch) / work
+            report_progress(sink, PHASE_FIT_PERCEPTION, frac, f"drawing decoder, epoch {epoch}/{draw_epochs}")
+            if progress is not None:
+                progress(frac)
+
+        x_tr = x_all[torch.as_tensor(tr)]
+        model.drawer = fit_drawing_decoder(net, x_tr, cfg, seed, device, draw_epochs, drawn)
     report: dict[str, Any] = {
         "loss": loss_ep,
         "loss_recon": l_r_ep,
         "loss_cond": l_c_ep,
         "epochs": n_epochs,
+        "draw_epochs": draw_epochs,
         "train_frames": int(len(tr)),
         "val_frames": int(len(split.val)),
         "fit_s": time.perf_counter() - t0,
+        "draw_s": time.perf_counter() - t0 - fit_s,
     }
     if groups is not None:
         report["val_groups"] = sorted(np.unique(np.asarray(groups)[split.val]).tolist())

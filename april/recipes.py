@@ -14,11 +14,10 @@ benchmarks:
   the perceived rows' avg_len, which it did not.)
 - ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
   (the quick preset of issue 20; ``april bench speed`` measures it).
-- ``goal``: L_r weighted toward what moves and toward the goal sphere, on the decoder only (issue
-  26's candidate, ``results/perception.md``): the decoder draws the goal, so the viewer's goal
-  sliders move a visible sphere (plain L1 draws none). Not the default: the s̄ policy's validation
-  avg_len on its perceived state is 4.48 against 4.27 under the plain loss (3 seeds, the same policy
-  and frames per seed; 5.01 with the weights reaching the encoder too; docs/design.md, Perception).
+
+(The recipe ``goal``, issue 26's goal-weighted L_r on the main decoder, is gone too: every perceived
+fit now trains a drawing decoder beside its own, ``perception.draw_epochs``, so the viewer's goal
+sliders move a visible sphere by default and the policy reads the plain fit's encoder.)
 """
 
 from __future__ import annotations
@@ -32,6 +31,7 @@ V1: dict[str, Any] = {
     "perception.lr": 3e-3,
     "perception.recon_weight": 0.0,
     "perception.goal_weight": 0.0,
+    "perception.draw_epochs": 0,  # decoded with the fit's own decoder, as then
 }
 
 QUICK: dict[str, Any] = {
@@ -44,21 +44,12 @@ QUICK: dict[str, Any] = {
     "budget.eval_every": 0,
 }
 
-GOAL: dict[str, Any] = {
-    "input": "perceived",  # a decoder to inspect: the policy reads the perceived state
-    "perception.recon_weight": 10.0,
-    "perception.goal_weight": 200.0,
-    "perception.weights_decoder_only": True,
-}
-
-RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK, "goal": GOAL}
+RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK}
 
 DESCRIPTIONS: dict[str, str] = {
     "default": "The defaults: a 6-epoch auto-encoder fit at batch 32 on supersampled frames.",
     "v1": "The recipe of the results up to 2026-12-16: 30 epochs at batch 64, multisampled frames.",
     "quick": "A perceived reach run in about a minute here, smaller but still learning.",
-    "goal": "L_r weighted toward moving pixels and the goal: the decoder draws the goal, so the viewer's "
-    "goal sliders move it (issue 26); the policy's avg_len is a little worse under it.",
 }
 
 

@@ -321,3 +321,40 @@ def test_weights_on_the_decoder_only_leave_the_encoder_as_the_plain_loss_trains_
         assert torch.allclose(dec_only[k], both[k], atol=1e-7), k
     assert any(not torch.allclose(both[k], plain[k], atol=1e-6) for k in encoder)  # the weights matter
     assert all(p.requires_grad for p in net.parameters())  # the decoder is trainable again after
+
+
+def test_the_drawing_decoder_leaves_the_fit_as_it_was_and_survives_a_save(tmp_path: Path) -> None:
+    """``perception.draw_epochs`` (issue 26): the encoder, the fit's own decoder, the
+    latent statistics and torch's global generator come out of a fit with a drawing decoder exactly as
+    without one (so the policy a run trains is the same); decoding uses the drawing decoder unless told
+    ``drawn=False``, and a saved model keeps it; a file from before it loads with none."""
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(48, 32, 32, 3), dtype=np.uint8)
+    states = rng.normal(size=(48, 6))
+    fits = {}
+    for name, extra in (("plain", {"draw_epochs": 0}), ("d2", {"draw_epochs": 2})):
+        cfg = PerceptionConfig(n=6, m=6, epochs=2, batch_size=16, val_fraction=0.0, **SMALL, **extra)
+        model, report = train_perception(frames, states, cfg, seed=4, out_dir=tmp_path / name)
+        fits[name] = (model, report, torch.rand(3))  # the next draw from the global generator
+    (plain, plain_report, plain_next), (drawn, drawn_report, drawn_next) = fits["plain"], fits["d2"]
+    assert plain.drawer is None and drawn.drawer is not None
+    assert (plain_report["draw_epochs"], drawn_report["draw_epochs"]) == (0, 2) and drawn_report["draw_s"] > 0
+    for k, v in plain.net.state_dict().items():
+        assert torch.equal(v, drawn.net.state_dict()[k]), k
+    assert torch.equal(plain_next, drawn_next)
+    np.testing.assert_array_equal(plain.latent_mean, drawn.latent_mean)
+    z = drawn.encode(frames[:5])
+    np.testing.assert_array_equal(z, plain.encode(frames[:5]))
+    np.testing.assert_array_equal(drawn.decode(z, drawn=False), plain.decode(z))
+    assert not np.array_equal(drawn.decode(z), plain.decode(z))  # the drawing decoder learnt
+    decoder_keys = {k for k in drawn.drawer.state_dict() if k.startswith(("dec_fc", "dec_up"))}
+    assert decoder_keys and all(  # it changed the decoder only
+        torch.equal(v, drawn.net.state_dict()[k]) for k, v in drawn.drawer.state_dict().items() if k not in decoder_keys
+    )
+    loaded = PerceptionModel.load(tmp_path / "d2" / ARTIFACT_MODEL)
+    np.testing.assert_array_equal(loaded.decode(z), drawn.decode(z))
+    np.testing.assert_array_equal(loaded.decode(z, drawn=False), plain.decode(z))
+    old = torch.load(tmp_path / "d2" / ARTIFACT_MODEL, weights_only=True)
+    del old["draw_state_dict"]
+    torch.save(old, tmp_path / "old.pt")
+    assert PerceptionModel.load(tmp_path / "old.pt").drawer is None

@@ -40,28 +40,12 @@ def test_default_is_the_defaults_and_v1_is_the_old_recipe():
     new = RunConfig().perception
     assert new.epochs < v1.perception.epochs and new.batch_size < v1.perception.batch_size
     assert RunConfig().env.antialias == "supersample" != v1.env.antialias
-    assert set(RECIPES) >= {"default", "v1", "quick", "goal"}
-
-
-def test_goal_recipe_is_the_measured_candidate_and_only_changes_the_pixel_weights():
-    """``--preset goal`` is what ``april bench perception`` measures as issue 26's candidate (one
-    source): a perceived run that differs from the defaults in L_r's pixel weights alone."""
-    from april.bench.perception import GOAL_DRAWING
-
-    goal, plain = load_config(preset="goal"), RunConfig()
-    assert (goal.perception.recon_weight, goal.perception.goal_weight) == (10.0, 200.0) != (
-        plain.perception.recon_weight,
-        plain.perception.goal_weight,
-    )
-    assert GOAL_DRAWING == {"recon_weight": goal.perception.recon_weight, "goal_weight": goal.perception.goal_weight,
-                            "weights_decoder_only": goal.perception.weights_decoder_only is True}  # fmt: skip
-    assert goal.input == "perceived"
-    rest = goal.model_copy(update={"perception": plain.perception, "input": plain.input})
-    assert rest == plain
+    assert set(RECIPES) == {"default", "v1", "quick"}
+    assert v1.perception.draw_epochs == 0 < new.draw_epochs  # v1 decoded with the fit's own decoder
 
 
 def test_unknown_preset_and_non_object_file_are_refused(tmp_path):
-    with pytest.raises(ConfigError, match="preset 'turbo'.*default, v1, quick, goal"):
+    with pytest.raises(ConfigError, match="preset 'turbo'.*default, v1, quick"):
         load_config(preset="turbo")
     f = tmp_path / "list.json"
     f.write_text("[1, 2]")

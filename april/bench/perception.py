@@ -28,11 +28,12 @@ goal the arm or the box hides entirely (0 visible pixels, :func:`april.envs.visi
 first frame's goal error (Euclidean, metres) with the share farther off than the success radius,
 for visible and for hidden goals (:func:`hidden_goal_split`).
 ``decoder`` (issue 26: does the decoder draw the goal?): on the same validation oracle frames, the
-default auto-encoder (eq. 9's plain L1) and the goal-weighted candidate (:data:`GOAL_DRAWING`, fitted
-on the same frames in the same run), each with ``goal_pixel_recall``, ``false_goal_px`` (goal-coloured
-pixels a frame where the input has none), ``goal_sweep_corr`` (20 latents), ``arm_l1`` and the
-perceived gripper / goal error; top-level ``goal_pixel_recall``, ``goal_sweep_corr`` (the candidate's)
-and ``arm_l1_ratio`` (candidate / default) are issue 26's keys (:mod:`april.decoder_checks`).
+default fit's own decoder (``default``: eq. 9's plain L1, what decoding was before) and its drawing
+decoder (``candidate``: ``perception.draw_epochs`` on the same encoder, what decoding is now), each
+with ``goal_pixel_recall``, ``false_goal_px`` (goal-coloured pixels a frame where the input has none),
+``goal_sweep_corr`` (20 latents) and ``arm_l1``; the perceived gripper / goal error is the encoder's,
+the same for both. Top-level ``goal_pixel_recall``, ``goal_sweep_corr`` (the drawing decoder's) and
+``arm_l1_ratio`` (drawing / own) are issue 26's keys (:mod:`april.decoder_checks`).
 Writes results/perception.json and results/perception.md.
 """
 
@@ -57,19 +58,12 @@ from april.envs.policies import oracle_action
 from april.envs.visibility import goal_pixels
 from april.metrics import SEMANTIC_NAMES, NullSink
 from april.perception import evaluate_perception, probe_r2, train_perception
-from april.recipes import GOAL as GOAL_RECIPE
 from april.replay import GOAL
 from april.results import markdown_table, write_results
 from april.splits import VALIDATION_SEED
 from april.variants import fit_perception, perception_groups
 
 log = logging.getLogger(__name__)
-# Issue 26's best try so far (docs/design.md, Perception): moving pixels weighed 1 + 10 · min(|o − ō| / 0.1, 1),
-# +200 on goal-coloured pixels of the input or the reconstruction, the weighted L_r training the decoder
-# only. Not the default: see the bench.
-GOAL_DRAWING: dict[str, Any] = {  # --preset goal's perception fields
-    k.removeprefix("perception."): v for k, v in GOAL_RECIPE.items() if k.startswith("perception.")
-}
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
 
@@ -174,7 +168,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     test_err = evaluate_perception(model, test_frames, test_states)
     rand_err = evaluate_perception(model, rand.images, rand.states)
     decoder = decoder_section(
-        model, frames, states, perception_groups(ds), cfg, test_frames, test_states, quick
+        model, frames, cfg, report["draw_s"], test_frames, test_states, quick
     )
     data = {
         "oracle_err_m": test_err,
@@ -231,16 +225,15 @@ def run(quick: bool = False) -> dict[str, Any]:
 def decoder_section(
     model: Any,
     frames: np.ndarray,
-    states: np.ndarray,
-    groups: np.ndarray,
     cfg: PerceptionConfig,
+    draw_s: float,
     val_frames: np.ndarray,
     val_states: np.ndarray,
     quick: bool,
 ) -> dict[str, Any]:
-    """Issue 26's figures for the default ``model`` and the :data:`GOAL_DRAWING` candidate (module doc)."""
-    candidate_cfg = cfg.model_copy(update=GOAL_DRAWING)
-    candidate, report = train_perception(frames, states, candidate_cfg, seed=0, groups=groups)
+    """Issue 26's figures for the default ``model``'s own decoder and its drawing decoder (module doc)."""
+    if model.drawer is None:
+        raise ValueError("decoder_section: the model has no drawing decoder (perception.draw_epochs = 0)")
     env = make(EnvConfig())
     try:
         directions = goal_image_directions(env)
@@ -248,16 +241,18 @@ def decoder_section(
         env.close()
     mean = frames.mean(axis=0)
     pick = np.linspace(0, len(val_frames) - 1, 4 if quick else 20).astype(int)
-    out: dict[str, Any] = {"candidate_recipe": dict(GOAL_DRAWING), "candidate_fit_s": report["fit_s"]}
-    for name, m in (("default", model), ("candidate", candidate)):
-        recon = m.decode(m.encode(val_frames))
+    recipe = {k: getattr(cfg, k) for k in ("draw_epochs", "draw_recon_weight", "draw_goal_weight")}
+    out: dict[str, Any] = {"candidate_recipe": recipe, "candidate_fit_s": draw_s}
+    err = evaluate_perception(model, val_frames, val_states)
+    z, z_pick = model.encode(val_frames), model.encode(val_frames[pick])
+    for name, drawn in (("default", False), ("candidate", True)):
+        recon = model.decode(z, drawn=drawn)
         false_px = goal_mask(recon[..., :3]) & ~goal_mask(val_frames[..., :3])
-        err = evaluate_perception(m, val_frames, val_states)
         out[name] = {
             "goal_pixel_recall": goal_pixel_recall(val_frames[..., :3], recon[..., :3]),
             "false_goal_px": float(false_px.sum() / len(val_frames)),
             "input_goal_px": float(goal_mask(val_frames[..., :3]).sum() / len(val_frames)),
-            "goal_sweep_corr": goal_sweep_corr(m, m.encode(val_frames[pick]), directions),
+            "goal_sweep_corr": goal_sweep_corr(model, z_pick, directions, drawn=drawn),
             "arm_l1": arm_l1(val_frames[..., :3], recon[..., :3], mean[..., :3]),
             "gripper_err_cm": 100 * float(np.mean([err[k] for k in ("x", "y", "z")])),
             "goal_err_cm": 100 * float(np.mean([err[k] for k in ("gx", "gy", "gz")])),
@@ -277,7 +272,8 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
         "gripper_err_cm",
         "goal_err_cm",
     )
-    rows = [{"recipe": name, **{k: d[name][k] for k in keys}} for name in ("default", "candidate")]
+    names = {"default": "the fit's own decoder", "candidate": "the drawing decoder"}
+    rows = [{"decoder": label, **{k: d[name][k] for k in keys}} for name, label in names.items()]
     checks = [
         f"- [{'x' if ok else ' '}] {k} {d[k]:.2f} {'≥' if k != 'arm_l1_ratio' else '≤'} {t}"
         + ("" if ok else f" (gap {d[k] - t:+.2f})")
@@ -286,13 +282,15 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
     ]
     w = d["candidate_recipe"]
     return (
-        "\n## Does the decoder draw the goal? (issue 26)\n\nThe default (eq. 9's plain L1) and the candidate "
-        f"({', '.join(f'`perception.{k}={v}`' for k, v in w.items())}), "
-        "fitted on the same frames; measured on the validation oracle frames above (the input shows "
+        "\n## Does the decoder draw the goal? (issue 26)\n\nThe default fit's own decoder (eq. 9's plain L1, "
+        "what decoding was before) and its drawing decoder on the same encoder "
+        f"({', '.join(f'`perception.{k}={v}`' for k, v in w.items())}; {d['candidate_fit_s']:.0f} s); "
+        "measured on the validation oracle frames above (the input shows "
         f"{d['default']['input_goal_px']:.1f} goal pixels a frame). `false_goal_px`: goal-coloured pixels a "
         "frame where the input has none; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"
         + markdown_table(rows)
-        + "\nTargets (the candidate; `arm_l1_ratio` = candidate / default):\n\n"
+        + "\nTargets (the drawing decoder; `arm_l1_ratio` = drawing / own; the errors in cm are the "
+        "encoder's, shared):\n\n"
         + "\n".join(checks)
         + "\n"
     )

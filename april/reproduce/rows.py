@@ -187,6 +187,12 @@ def table_name(table: int, quick: bool, tag: str = "") -> str:
     return f"table{table}{'_' + tag if tag else ''}{'_quick' if quick else ''}"
 
 
+# The tables read the encoder alone: a row fits no drawing decoder (issue 26's, for the viewer; it leaves
+# the encoder and so every figure as it is, tests/test_perception.py, and would add 3 decoder epochs to
+# each perceived row). A variant may set it (`--set perception.draw_epochs=3 --tag drawn`).
+TABLES: dict[str, Any] = {"perception.draw_epochs": 0}
+
+
 def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = None) -> RunConfig:
     """The RunConfig of one row and seed (for a semantic row: the shared base run)."""
     ov: dict[str, Any] = {
@@ -194,6 +200,7 @@ def row_config(row: Row, seed: int, quick: bool, extra: dict[str, Any] | None = 
         "seed": seed,
         "name": f"t{row.table}-{row.input}",
         "threads": 2,
+        **TABLES,
     }
     if row.semantic:
         ov.update(

@@ -1,15 +1,16 @@
 """A goal-drawing decoder for issue 26's tests (tests/test_decoder_goal.py, tests/viewer/test_goal_*.py).
 
-One short seeded fit of the default auto-encoder (n = m = 6, ω = 1) on `reach` with issue 26's
-candidate L_r weights set explicitly (:data:`CANDIDATE`: ``recon_weight`` 10, ``goal_weight`` 200, the
-recipe ``april bench perception`` measured as ``GOAL_DRAWING``; not the config's defaults, which stay
-eq. 9's plain mean), trained once per test process (:func:`goal_decoder`, cached) whichever module
-asks first, plus what the tests read it with: held-out frames, the image direction each goal axis
-takes, and the decoded sphere's pixels (:mod:`april.decoder_checks`).
+One short seeded fit of the default auto-encoder (n = m = 6, ω = 1, eq. 9's plain L1) on `reach` with
+its default drawing decoder (``perception.draw_epochs``, ``draw_lr``, ``draw_recon_weight``,
+``draw_goal_weight``: what ``april bench perception`` measures), trained once per test process
+(:func:`goal_decoder`, cached) whichever module asks first, plus what the tests read it with: held-out
+frames, the image direction each goal axis takes, and the decoded sphere's pixels
+(:mod:`april.decoder_checks`). ``model.decode(..., drawn=False)`` is the fit's own decoder, which
+draws no goal.
 
-Sized to be short (≈ 50 s of one core: 1,500 frames rendered in ≈ 10 s, 10 epochs in ≈ 37 s) and still
-draw the goal: 12 random episodes of 25 steps, each step rendered with 4 re-placed goals. Under the
-plain loss the same fit draws no goal pixel at all (tests/test_decoder_goal.py's doc has the figures).
+Sized to be short (1,500 frames rendered in ≈ 10 s, 10 epochs and the drawing decoder in ≈ 45 s of
+one core) and still draw the goal: 12 random episodes of 25 steps, each step rendered with 4
+re-placed goals.
 """
 
 from __future__ import annotations
@@ -24,8 +25,10 @@ from scipy.ndimage import binary_dilation
 from april.config import EnvConfig, PerceptionConfig
 from april.decoder_checks import centroid, goal_image_directions, goal_mask
 
-CANDIDATE: dict[str, float] = {"recon_weight": 10.0, "goal_weight": 200.0}
-FIT = {"epochs": 10, "batch_size": 16, "val_fraction": 0.0}  # the default network, a short schedule
+DRAWING = ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")  # the defaults, reported
+# The default network on a short schedule; the drawing decoder gets as many steps as a default run's
+# (1,500 frames × 6 epochs / batch 16 ≈ 560; a default run: 5,400 × 3 / 32 ≈ 510), its other settings default.
+FIT = {"epochs": 10, "batch_size": 16, "val_fraction": 0.0, "draw_epochs": 6}
 TRAIN = {"episodes": 12, "max_steps": 25, "goal_resamples": 4, "seed": 11}
 HELD_OUT = {"episodes": 3, "max_steps": 10, "goal_resamples": 3, "seed": 500}  # other resets, other goals
 NEAR_PX = 3  # a drawn goal pixel within this many pixels of one of the input's is the sphere, not "elsewhere"
@@ -37,7 +40,7 @@ class GoalDecoder:
     """The trained model, its held-out frames and the goal axes' image directions (module doc)."""
 
     model: Any  # april.perception.PerceptionModel
-    weights: dict[str, float]
+    drawing: dict[str, float]  # the drawing decoder's settings (the config's defaults)
     frames: np.ndarray  # held-out (N, 64, 64, 3) uint8
     states: np.ndarray  # their s̄
     directions: dict[int, np.ndarray]  # goal dim → unit (col, row) image direction
@@ -45,11 +48,9 @@ class GoalDecoder:
     train_frames: int
 
 
-@functools.lru_cache(maxsize=2)
-def goal_decoder(
-    recon_weight: float = CANDIDATE["recon_weight"], goal_weight: float = CANDIDATE["goal_weight"]
-) -> GoalDecoder:
-    """Fit once per process and weights (module doc); every caller gets the same object."""
+@functools.lru_cache(maxsize=1)
+def goal_decoder() -> GoalDecoder:
+    """Fit once per process (module doc); every caller gets the same object."""
     import torch
 
     from april.envs import make
@@ -64,7 +65,7 @@ def goal_decoder(
         goal_resamples=TRAIN["goal_resamples"],
     )
     frames, states = ds.perception_frames()
-    cfg = PerceptionConfig(n=6, m=6, omega=1.0, recon_weight=recon_weight, goal_weight=goal_weight, **FIT)
+    cfg = PerceptionConfig(n=6, m=6, omega=1.0, **FIT)
     model, report = train_perception(frames, states, cfg, seed=0)
     held = collect_random(
         EnvConfig(max_steps=HELD_OUT["max_steps"]),
@@ -80,7 +81,7 @@ def goal_decoder(
         env.close()
     return GoalDecoder(
         model=model,
-        weights={"recon_weight": recon_weight, "goal_weight": goal_weight},
+        drawing={k: getattr(cfg, k) for k in DRAWING},
         frames=held_frames,
         states=held_states,
         directions=directions,

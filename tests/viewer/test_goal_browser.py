@@ -2,8 +2,8 @@
 
 The dashboard (the real app with its viewer, served by uvicorn; no web UI: the viewer's own page,
 opened through the dashboard's proxy at ``/viewer/?run=…``) runs over a demo database on `reach`
-whose perceived run's ``perception.pt`` is the goal-drawing decoder of tests/support/goal_decoder.py
-(the candidate L_r weights; the run's config carries the same perception section). Chromium presses
+whose perceived run's ``perception.pt`` is the short default fit of tests/support/goal_decoder.py
+with its drawing decoder (the run's config carries the same perception section). Chromium presses
 the gx slider's arrow keys to a quarter, the middle and three quarters of its range, and each time
 reads the pixels of the decoded image the page shows (drawn into a canvas): its goal-coloured
 pixels (r − max(g, b) > 60, :mod:`april.decoder_checks`) are there, they are the ones of the image
@@ -133,7 +133,7 @@ def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
     page.goto(f"{info['url']}/?run={run}&tab=goalsliders01")
     page.get_by_text("Latent sliders").first.wait_for(timeout=120_000)
     session = _session(dashboard.state.viewer, run)
-    assert session.decoder.cfg.goal_weight > 0  # the goal-drawing decoder, not the demo's own
+    assert session.decoder.drawer is not None  # the goal-drawing decoder, not the demo's own
     slider = page.locator(
         "xpath=//*[normalize-space(text())='gx (m)']/ancestor::*[.//*[@role='slider']][1]//*[@role='slider']"
     ).first

@@ -1,7 +1,7 @@
 """Issue 26 in the viewer: with a goal-drawing decoder the goal sliders move a red sphere in the
 decoded image the panel shows (the browser sees the same: test_goal_browser.py).
 
-The decoder is tests/support/goal_decoder.py's (the candidate L_r weights, set explicitly); the
+The decoder is tests/support/goal_decoder.py's (a short default fit, its drawing decoder); the
 sliders start at φ_enc of the first frame of an oracle episode on `reach`, as the viewer's do when
 it opens an episode, and each goal slider is set at a quarter, the middle and three quarters of its
 range: the shown image's red pixels (the goal's colour rule, :mod:`april.decoder_checks`) are there

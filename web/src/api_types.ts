@@ -310,7 +310,7 @@ export interface paths {
         put?: never;
         /**
          * Create Run
-         * @description Validate a RunConfig, store it and queue it. ``preset`` (default, v1, fast, quick, goal) lays a named
+         * @description Validate a RunConfig, store it and queue it. ``preset`` (default, v1, quick: april.recipes) lays a named
          *     recipe under the fields given; an unknown one is refused (422 at ``preset``).
          */
         post: operations["create_run_api_runs_post"];
@@ -1536,6 +1536,30 @@ export interface components {
              */
             coord_channels: boolean;
             /**
+             * Draw Epochs
+             * @description Epochs of the drawing decoder (issue 26): after the fit, a copy of its decoder is trained on the frozen encoder's latents under pixel weights draw_recon_weight / draw_goal_weight, and decoding (the viewer's sliders, reconstructions) uses it; the encoder and the fit's own decoder, which the policy and fine-tuning use, are exactly those of the plain fit. 0: decode with the fit's own decoder, which leaves the 5-pixel goal sphere out (docs/design.md, Perception).
+             * @default 3
+             */
+            draw_epochs: number;
+            /**
+             * Draw Goal Weight
+             * @description The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs).
+             * @default 200
+             */
+            draw_goal_weight: number;
+            /**
+             * Draw Lr
+             * @description Peak learning rate of the drawing decoder (one-cycle over draw_epochs): the fit's decoder has settled on leaving the goal out, and at the fit's own lr it stays so for epochs.
+             * @default 0.02
+             */
+            draw_lr: number;
+            /**
+             * Draw Recon Weight
+             * @description The drawing decoder's recon_weight (moving pixels; see draw_epochs).
+             * @default 10
+             */
+            draw_recon_weight: number;
+            /**
              * Epochs
              * @description Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len 4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, and small batches are cheaper a step on a CPU.
              * @default 6
@@ -1905,6 +1929,10 @@ export interface components {
              *         64
              *       ],
              *       "coord_channels": true,
+             *       "draw_epochs": 3,
+             *       "draw_goal_weight": 200,
+             *       "draw_lr": 0.02,
+             *       "draw_recon_weight": 10,
              *       "epochs": 6,
              *       "finetune": false,
              *       "finetune_epochs": 3,
@@ -2185,6 +2213,10 @@ export interface components {
              *         64
              *       ],
              *       "coord_channels": true,
+             *       "draw_epochs": 3,
+             *       "draw_goal_weight": 200,
+             *       "draw_lr": 0.02,
+             *       "draw_recon_weight": 10,
              *       "epochs": 6,
              *       "finetune": false,
              *       "finetune_epochs": 3,
@@ -2213,9 +2245,9 @@ export interface components {
             perception: components["schemas"]["PerceptionConfig"];
             /**
              * Preset
-             * @description A named recipe laid under the fields given: default, v1, quick, goal.
+             * @description A named recipe laid under the fields given: default, v1, quick.
              */
-            preset?: ("default" | "v1" | "quick" | "goal") | null;
+            preset?: ("default" | "v1" | "quick") | null;
             /**
              * @default {
              *       "capacity": 20000,
@@ -2492,6 +2524,10 @@ export interface components {
              *           64
              *         ],
              *         "coord_channels": true,
+             *         "draw_epochs": 3,
+             *         "draw_goal_weight": 200,
+             *         "draw_lr": 0.02,
+             *         "draw_recon_weight": 10,
              *         "epochs": 6,
              *         "finetune": false,
              *         "finetune_epochs": 3,
@@ -2934,7 +2970,7 @@ export interface operations {
     estimate_preset_api_estimate_get: {
         parameters: {
             query?: {
-                preset?: "default" | "v1" | "quick" | "goal";
+                preset?: "default" | "v1" | "quick";
             };
             header?: never;
             path?: never;

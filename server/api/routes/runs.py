@@ -23,7 +23,7 @@ router = APIRouter(prefix="/runs", tags=["runs"])
 
 @router.post("", status_code=201)
 def create_run(body: RunRequest, engine: EngineDep, request: Request) -> RunPublic:
-    """Validate a RunConfig, store it and queue it. ``preset`` (default, v1, fast, quick, goal) lays a named
+    """Validate a RunConfig, store it and queue it. ``preset`` (default, v1, quick: april.recipes) lays a named
     recipe under the fields given; an unknown one is refused (422 at ``preset``)."""
     cfg = body.resolve()
     with write_session(engine) as session:
