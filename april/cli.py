@@ -205,6 +205,10 @@ def bench(
     seeds: Annotated[int | None, typer.Option(min=1, max=20, help="speed: seeds of Table 2 per recipe.")] = None,
     device: Annotated[str | None, typer.Option(help="speed: auto, cpu or cuda.")] = None,
     table3: Annotated[bool, typer.Option(help="speed: also time Table 3's seed on the new recipe.")] = False,
+    only: Annotated[
+        str | None,
+        typer.Option(help="speed: re-measure only these parts (quick, table3; comma-separated), the rest kept."),
+    ] = None,
     signed_tuning: Annotated[
         bool, typer.Option(help="agent: tune the signed and clamped advantage alike on validation, then test both.")
     ] = False,
@@ -214,7 +218,8 @@ def bench(
         _fail(f"bench: unknown benchmark {name!r}; allowed: {', '.join(BENCHES)}")
     module, func = BENCHES[name].split(":")
     fn = getattr(importlib.import_module(module), func)
-    given = {"seeds": seeds, "device": device, "table3": table3 or None, "signed_tuning": signed_tuning or None}
+    given = {"seeds": seeds, "device": device, "table3": table3 or None, "only": only,
+             "signed_tuning": signed_tuning or None}  # fmt: skip
     takes = inspect.signature(fn).parameters
     extra = {k: v for k, v in given.items() if v is not None}
     refused = [k for k in extra if k not in takes]

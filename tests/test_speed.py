@@ -178,3 +178,34 @@ def test_train_refuses_an_unknown_preset_before_anything_runs(tmp_path):
     res = CliRunner().invoke(app, ["train", "--preset", "turbo", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "preset 'turbo'" in res.output
     assert not any(tmp_path.iterdir())
+
+
+def test_only_re_measures_the_named_part_and_carries_every_other_figure(tmp_path):
+    """``april bench speed --only quick``: the quick preset is run again (here at the bench's smoke
+    size) and replaces its figures; every other figure is the earlier run's, byte for byte, and the
+    report says which run each comes from. A part it does not know, or no earlier run, is refused."""
+    import json
+
+    from april.bench.speed import PHASES, remeasure, report, summarise
+    from april.results import write_results
+
+    row = {"wall_s": 100.0, "phases": dict.fromkeys(PHASES, 1.0), "quality": {"avg_len": 3.0, "success": 1.0}}
+    per = {"v1": [{"total_s": 900.0, "rows": {"gt": row}}], "default": [{"total_s": 300.0, "rows": {"gt": row}}]}
+    earlier = summarise(per, {"wall_s": 1e6, "avg_len": 9.0, "success": 0.1, "eval_episodes": 30}, None)
+    earlier.update(device="cpu", seeds=1, quick=True, load_avg_1m=0.0, validation_seed=50_000)
+    with pytest.raises(ValueError, match="needs .*speed_quick.json"):
+        remeasure("speed_quick", "quick", True, "cpu", results_dir=tmp_path)
+    write_results("speed_quick", earlier, report(earlier), command="april bench speed --quick", results_dir=tmp_path)
+    with pytest.raises(ValueError, match="--only: one or more of quick, table3"):
+        remeasure("speed_quick", "quick,turbo", True, "cpu", results_dir=tmp_path)
+    before = json.loads((tmp_path / "speed_quick.json").read_text())
+    remeasure("speed_quick", "quick", True, "cpu", results_dir=tmp_path)
+    after = json.loads((tmp_path / "speed_quick.json").read_text())
+    qp = after["quick_preset"]
+    assert 0 < qp["wall_s"] < 1e6 and qp["eval_episodes"] == 5 and 0 <= qp["success"] <= 1  # measured now
+    for key in ("rows", "seed_s", "fit_perception_speedup", "quality", "table3_new_s"):
+        assert after[key] == before[key], key
+    assert after["measured"] == {"command": "april bench speed --quick", "date": before["meta"]["date"]}
+    assert set(after["remeasured"]) == {"quick"}
+    text = (tmp_path / "speed_quick.md").read_text()
+    assert "`quick` re-measured on" in text and f"full run of {before['meta']['date']}" in text

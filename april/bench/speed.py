@@ -139,14 +139,24 @@ def quick_preset_run(device: str, quick: bool, work: Path) -> dict[str, Any]:
             "eval_episodes": cfg.budget.eval_episodes}  # fmt: skip
 
 
-def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool = False) -> dict[str, Any]:
-    """Time both recipes on ``seeds`` seeds of Table 2; write results/speed{_cuda,_quick}.{json,md}."""
+PARTS = ("quick", "table3")  # what `--only` re-measures on its own
+
+
+def run(
+    quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool = False, only: str | None = None
+) -> dict[str, Any]:
+    """Time both recipes on ``seeds`` seeds of Table 2; write results/speed{_cuda,_quick}.{json,md}.
+    ``only`` (``quick``, ``table3`` or both, comma-separated): re-measure those parts alone and carry
+    the rest from the results file already there (:func:`remeasure`)."""
     import torch
 
     from april.bench.perception import oracle_frames
     from april.pipeline import resolve_device
 
     dev = resolve_device(device)
+    name = "speed" + ("_cuda" if dev == "cuda" else "") + ("_quick" if quick else "")
+    if only is not None:
+        return remeasure(name, only, quick, dev)
     load = os.getloadavg()[0]
     oracle = oracle_frames(EnvConfig(), 3 if quick else ORACLE_EPISODES, VALIDATION_SEED)
     per: dict[str, list[dict[str, Any]]] = {r: [] for r in RECIPES}
@@ -165,8 +175,43 @@ def run(quick: bool = False, seeds: int = 1, device: str = "auto", table3: bool 
     data = summarise(per, quick_run, t3)
     data.update(device=dev, seeds=seeds, quick=quick, load_avg_1m=load, threads=torch.get_num_threads(),
                 validation_seed=VALIDATION_SEED)  # fmt: skip
-    name = "speed" + ("_cuda" if dev == "cuda" else "") + ("_quick" if quick else "")
     write_results(name, data, report(data), title="Speed: old and new recipe, side by side")
+    typer.echo(report(data))
+    return data
+
+
+def remeasure(name: str, only: str, quick: bool, dev: str, results_dir: Path | None = None) -> dict[str, Any]:
+    """Re-measure the parts named in ``only`` (:data:`PARTS`) after a change that touches them alone,
+    keep every other figure of results/NAME.json as its run measured it, and say which figures come
+    from which run (``remeasured``: part → date, command and load; ``measured``: the full run's)."""
+    from april.bench.perception import oracle_frames
+    from april.results import RESULTS_DIR, meta
+
+    parts = [p.strip() for p in only.split(",") if p.strip()]
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown or not parts:
+        raise ValueError(f"--only: one or more of {', '.join(PARTS)}, comma-separated; got {only!r}")
+    path = Path(results_dir or RESULTS_DIR) / f"{name}.json"
+    if not path.is_file():
+        raise ValueError(f"--only needs {path} from a full `april bench speed` run to carry the rest from")
+    import json
+
+    data = json.loads(path.read_text())
+    old_meta = data.pop("meta")
+    data.setdefault("measured", {k: old_meta[k] for k in ("command", "date")})
+    stamp = {**meta(), "load_avg_1m": os.getloadavg()[0]}
+    with tempfile.TemporaryDirectory(prefix="april-bench-speed-") as tmp:
+        work = Path(tmp)
+        if "quick" in parts:
+            typer.echo("the quick preset …", err=True)
+            data["quick_preset"] = quick_preset_run(dev, quick, work)
+        if "table3" in parts:
+            typer.echo("table 3 seed 0, new recipe …", err=True)
+            oracle = oracle_frames(EnvConfig(), 3 if quick else ORACLE_EPISODES, VALIDATION_SEED)
+            data["table3_new"] = table_seed(3, 0, "default", quick, dev, work, oracle)
+            data["table3_new_s"] = data["table3_new"]["total_s"]
+    data.setdefault("remeasured", {}).update({p: {k: stamp[k] for k in ("command", "date", "load_avg_1m")} for p in parts})
+    write_results(name, data, report(data), title="Speed: old and new recipe, side by side", results_dir=results_dir)
     typer.echo(report(data))
     return data
 
@@ -257,8 +302,14 @@ def report(d: dict[str, Any]) -> str:
         )
     else:
         lines.append("- [ ] Table 3 seed ≤ 7 min: not measured in this run (`--table3`)")
+    again = [
+        f"- `{part}` re-measured on {r['date']} (`{r['command']}`, 1-minute load average {r['load_avg_1m']:.1f}); "
+        f"every other figure from the full run of {d['measured']['date']} (`{d['measured']['command']}`)."
+        for part, r in d.get("remeasured", {}).items()
+    ]
     return "\n".join(
         [
+            *([*again, ""] if again else []),
             f"Table 2, {d['seeds']} seed(s), each row under the old recipe (`--preset v1`) and the new "
             f"(the defaults) in the same process on `{d['device']}`, each seed's rows in {LANES} lanes (as "
             f"`april reproduce --jobs {LANES}` runs one seed); final evaluations on the "
