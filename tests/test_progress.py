@@ -87,4 +87,6 @@ def test_a_real_small_run_moves_only_forward_and_ends_done(input_: str, tmp_path
     if input_ != "gt":  # the auto-encoder's epochs climb through its share, not the whole bar
         start = 0.27  # explore and fit_gp first, for every input (one loop)
         fit = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("epoch")]
-        assert fit and max(fit) == pytest.approx(start + 0.35) and min(fit) > start
+        drawing = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("drawing decoder")]
+        assert fit and drawing and min(fit) > start and max(fit) < min(drawing)  # then the drawing decoder's
+        assert max(drawing) == pytest.approx(start + 0.35)
