@@ -9,6 +9,7 @@ not hide, and nothing else; tested). The same rule reads inputs and reconstructi
   the correlation between the swept value and the decoded sphere's centroid along the image
   direction that world axis takes (measured on renders, :func:`goal_image_directions`); a latent
   whose decodes show no sphere scores 0;
+- :func:`far_goal_px`: red drawn away from the input's sphere (more than 3 pixels off), a frame;
 - :func:`arm_l1`: the reconstruction L1 on the pixels that differ from the mean image and are not
   goal-coloured (the arm, the box): what a goal-weighted loss must not make worse.
 
@@ -37,6 +38,19 @@ def goal_pixel_recall(inputs: np.ndarray, recons: np.ndarray) -> float:
     m_in, m_out = goal_mask(inputs), goal_mask(recons)
     n = int(m_in.sum())
     return float((m_in & m_out).sum() / n) if n else float("nan")
+
+
+NEAR_PX = 3  # a drawn goal pixel within this many pixels of one of the input's is the sphere, drawn larger
+
+
+def far_goal_px(inputs: np.ndarray, recons: np.ndarray, near: int = NEAR_PX) -> float:
+    """Goal-coloured pixels a frame that the reconstructions draw farther than ``near`` pixels from
+    every goal pixel of their input: red drawn elsewhere, or where the goal is hidden."""
+    from scipy.ndimage import binary_dilation
+
+    m_in, m_out = goal_mask(inputs), goal_mask(recons)
+    close = np.stack([binary_dilation(m, iterations=near) if m.any() else m for m in m_in])
+    return float((m_out & ~close).sum() / max(1, len(m_in)))
 
 
 def arm_l1(inputs: np.ndarray, recons: np.ndarray, mean_image: np.ndarray) -> float:

@@ -7,7 +7,14 @@ import pytest
 import torch
 
 from april.config import EnvConfig
-from april.decoder_checks import arm_l1, centroid, goal_image_directions, goal_mask, goal_pixel_recall
+from april.decoder_checks import (
+    arm_l1,
+    centroid,
+    far_goal_px,
+    goal_image_directions,
+    goal_mask,
+    goal_pixel_recall,
+)
 from april.envs import make
 from april.envs.visibility import goal_pixels
 from april.perception import pixel_weights, vp_losses
@@ -71,3 +78,16 @@ def test_weighted_l1_weighs_moving_pixels_and_keeps_the_plain_mean_at_zero():
     assert float(weighted) == pytest.approx(0.5 * 10 / (10 + 15))  # weighted mean: 10 of 25 weight
     _, exact, _ = vp_losses(x, x, z, s, 6, 1.0, weight=w)
     assert float(exact) == 0.0
+
+
+def test_far_goal_pixels_count_red_away_from_the_inputs_sphere_only():
+    """A sphere drawn a pixel larger is not "elsewhere"; red 10 pixels off, or in a frame whose input
+    shows no goal, is — per frame."""
+    inputs = np.zeros((2, 32, 32, 3), np.uint8)
+    inputs[0, 10:12, 10:12, 0] = 255  # frame 0 shows a 2×2 sphere; frame 1 none
+    recons = np.zeros_like(inputs)
+    recons[0, 9:13, 9:13, 0] = 255  # drawn larger: 16 red pixels, all within 3 of the input's
+    assert far_goal_px(inputs, recons) == 0.0
+    recons[0, 25, 25, 0] = 255  # one far off in frame 0
+    recons[1, 5:7, 5, 0] = 255  # two where the input has no goal
+    assert far_goal_px(inputs, recons) == pytest.approx(3 / 2)

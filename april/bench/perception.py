@@ -31,7 +31,8 @@ for visible and for hidden goals (:func:`hidden_goal_split`).
 default fit's own decoder (``default``: eq. 9's plain L1, what decoding was before) and its drawing
 decoder (``candidate``: ``perception.draw_epochs`` on the same encoder, what decoding is now), each
 with ``goal_pixel_recall``, ``false_goal_px`` (goal-coloured pixels a frame where the input has none),
-``goal_sweep_corr`` (20 latents) and ``arm_l1``; the perceived gripper / goal error is the encoder's,
+``far_goal_px`` (those farther than 3 pixels from the input's sphere), ``goal_sweep_corr`` (20 latents)
+and ``arm_l1``; the perceived gripper / goal error is the encoder's,
 the same for both. Top-level ``goal_pixel_recall``, ``goal_sweep_corr`` (the drawing decoder's) and
 ``arm_l1_ratio`` (drawing / own) are issue 26's keys (:mod:`april.decoder_checks`).
 Writes results/perception.json and results/perception.md.
@@ -51,7 +52,14 @@ import torch
 import typer
 
 from april.config import EnvConfig, ExploreConfig, PerceptionConfig, load_config
-from april.decoder_checks import arm_l1, goal_image_directions, goal_mask, goal_pixel_recall, goal_sweep_corr
+from april.decoder_checks import (
+    arm_l1,
+    far_goal_px,
+    goal_image_directions,
+    goal_mask,
+    goal_pixel_recall,
+    goal_sweep_corr,
+)
 from april.envs import make
 from april.envs.dataset import collect_random, explore_options
 from april.envs.policies import oracle_action
@@ -241,7 +249,7 @@ def decoder_section(
         env.close()
     mean = frames.mean(axis=0)
     pick = np.linspace(0, len(val_frames) - 1, 4 if quick else 20).astype(int)
-    recipe = {k: getattr(cfg, k) for k in ("draw_epochs", "draw_recon_weight", "draw_goal_weight")}
+    recipe = {k: getattr(cfg, k) for k in ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")}
     out: dict[str, Any] = {"candidate_recipe": recipe, "candidate_fit_s": draw_s}
     err = evaluate_perception(model, val_frames, val_states)
     z, z_pick = model.encode(val_frames), model.encode(val_frames[pick])
@@ -251,6 +259,7 @@ def decoder_section(
         out[name] = {
             "goal_pixel_recall": goal_pixel_recall(val_frames[..., :3], recon[..., :3]),
             "false_goal_px": float(false_px.sum() / len(val_frames)),
+            "far_goal_px": far_goal_px(val_frames[..., :3], recon[..., :3]),
             "input_goal_px": float(goal_mask(val_frames[..., :3]).sum() / len(val_frames)),
             "goal_sweep_corr": goal_sweep_corr(model, z_pick, directions, drawn=drawn),
             "arm_l1": arm_l1(val_frames[..., :3], recon[..., :3], mean[..., :3]),
@@ -267,6 +276,7 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
     keys = (
         "goal_pixel_recall",
         "false_goal_px",
+        "far_goal_px",
         "goal_sweep_corr",
         "arm_l1",
         "gripper_err_cm",
@@ -287,7 +297,8 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
         f"({', '.join(f'`perception.{k}={v}`' for k, v in w.items())}; {d['candidate_fit_s']:.0f} s); "
         "measured on the validation oracle frames above (the input shows "
         f"{d['default']['input_goal_px']:.1f} goal pixels a frame). `false_goal_px`: goal-coloured pixels a "
-        "frame where the input has none; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"
+        "frame where the input has none (most of them a sphere drawn a pixel or two larger); `far_goal_px`: those "
+        "more than 3 pixels from the input's sphere; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"
         + markdown_table(rows)
         + "\nTargets (the drawing decoder; `arm_l1_ratio` = drawing / own; the errors in cm are the "
         "encoder's, shared):\n\n"

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.ndimage import binary_dilation
 
 from april.config import EnvConfig, PerceptionConfig
-from april.decoder_checks import centroid, goal_image_directions, goal_mask
+from april.decoder_checks import NEAR_PX, centroid, far_goal_px, goal_image_directions, goal_mask
 
 DRAWING = ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")  # the defaults, reported
 # The default network on a short schedule; the drawing decoder gets as many steps as a default run's
@@ -31,7 +31,6 @@ DRAWING = ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")  #
 FIT = {"epochs": 10, "batch_size": 16, "val_fraction": 0.0, "draw_epochs": 6}
 TRAIN = {"episodes": 12, "max_steps": 25, "goal_resamples": 4, "seed": 11}
 HELD_OUT = {"episodes": 3, "max_steps": 10, "goal_resamples": 3, "seed": 500}  # other resets, other goals
-NEAR_PX = 3  # a drawn goal pixel within this many pixels of one of the input's is the sphere, not "elsewhere"
 SWEEP_POINTS = 7
 
 
@@ -100,7 +99,7 @@ def drawing_figures(inputs: np.ndarray, recons: np.ndarray) -> dict[str, float]:
     n = len(inputs)
     return {
         "recall": float((m_in & m_out).sum() / max(1, m_in.sum())),
-        "far_px": float((m_out & ~near).sum() / n),
+        "far_px": far_goal_px(inputs[..., :3], recons[..., :3]),
         "near_px": float((m_out & near & ~m_in).sum() / n),
         "input_px": float(m_in.sum() / n),
     }
