@@ -219,4 +219,5 @@ def test_valid_fuzzed_configs_train_one_tiny_iteration_and_invalid_ones_name_the
         outcomes["trained"].append(flat)
 
     one()
+    print(f"fuzzed: {len(outcomes['trained'])} trained, refused at {[f for _, f in outcomes['refused']]}")  # noqa: T201
     assert len(outcomes["trained"]) >= 3 and outcomes["refused"], outcomes
