@@ -141,7 +141,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         report_progress(sink, PHASE_FIT_PERCEPTION, 0.0,
                         f"auto-encoder n={p.n} m={p.m}" if src.perceived else "not needed for input=gt")  # fmt: skip
         model = (
-            fit_perception(cfg, ds, sink, run_dir, device, reuse=ckpt is not None)[0]
+            fit_perception(cfg, ds, sink, run_dir, device, reuse=ckpt is not None, same_fit=resume)[0]
             if src.perceived
             else None
         )
@@ -273,10 +273,10 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
 
 
 def _explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: bool, resumed: bool) -> Dataset:
-    """The exploration data: read back from the run folder when resuming (a latent run: whenever
+    """The exploration data: read back from the run folder when resuming (an image input: whenever
     it is what this config would collect), else collected (frames only for perceived inputs)."""
     path = run_dir / EXPLORE_DATA
-    if src.latent:
+    if src.perceived:  # rendered data (april reproduce's rows copy the base run's): the same episodes
         ds = _reuse_explore(path, cfg) if resume else None
     else:
         ds = Dataset.load(path) if resumed and path.exists() else None

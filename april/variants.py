@@ -43,6 +43,8 @@ what it is trained on, and which data feed Ω. One training loop runs them all
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -242,6 +244,18 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
 # --- the perception phase ---------------------------------------------------------------------
 
 
+FIT_KEY = "perception_fit.json"  # beside perception.pt: what fitted it (fit_key)
+
+
+def fit_key(cfg: RunConfig, frames: np.ndarray, states: np.ndarray, device: str) -> dict[str, Any]:
+    """Everything a fit's result hangs on: its config, seed, torch threads and device, and a digest of
+    the frames and states it learns from (the fit is deterministic given these)."""
+    digest = hashlib.sha1(np.ascontiguousarray(frames).data)
+    digest.update(np.ascontiguousarray(states).data)
+    return {"perception": cfg.perception.model_dump(mode="json"), "seed": cfg.seed, "threads": cfg.threads,
+            "device": device, "data": digest.hexdigest()}  # fmt: skip
+
+
 def fit_perception(
     cfg: RunConfig,
     ds: Dataset,
@@ -250,6 +264,7 @@ def fit_perception(
     device: str = "cpu",
     *,
     reuse: bool = False,
+    same_fit: bool = False,
     init: PerceptionModel | None = None,
     kept: SimFrames | None = None,
     round_: int = 0,
@@ -259,6 +274,9 @@ def fit_perception(
 
     - ``reuse`` (a resumed run) with a ``perception.pt`` in ``run_dir``: that model, not refitted
       (report empty).
+    - ``same_fit`` with a ``perception.pt`` whose :data:`FIT_KEY` says it was fitted exactly as this
+      fit would be (:func:`fit_key`; ``april reproduce`` copies the base run's into a row whose fit is
+      the same): that model, not refitted (report ``{"reused": True}``). Every fit writes its key.
     - ``round_`` ≥ 1 with ``init``: §3.2's fine-tune number ``round_`` — ``init`` trained further on
       the exploration frames and the RL simulator frames in ``kept``, ``perception.finetune_epochs``
       epochs at ``perception.finetune_lr`` from its own normaliser; the metrics continue the fit's
@@ -272,12 +290,24 @@ def fit_perception(
     groups = perception_groups(ds)
     p = cfg.perception
     if round_ == 0:
+        key = fit_key(cfg, frames, states, device)
+        key_path = None if run_dir is None else Path(run_dir) / FIT_KEY
         sink.metric(PERC_FRAMES, float(len(frames)), 0)
-        return train_perception(
+        if same_fit and path is not None and path.exists() and key_path is not None and key_path.exists():
+            if json.loads(key_path.read_text()) == key:
+                log.info("perception: %s was fitted as this run would fit it; not refitted", path)
+                sink.artifact(ARTIFACT_MODEL, path)
+                return PerceptionModel.load(path, device=device), {"reused": True}
+        fitted = train_perception(
             frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
         )
+        if key_path is not None:
+            key_path.write_text(json.dumps(key))
+        return fitted
     if init is None:
         raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")
+    if run_dir is not None:  # perception.pt is about to be a fine-tuned model: no round-0 fit's any more
+        (Path(run_dir) / FIT_KEY).unlink(missing_ok=True)
     if kept is not None and kept.frames:
         f2, s2, g2 = kept.stacked()
         frames, states = np.concatenate([frames, f2]), np.concatenate([states, s2])

@@ -298,3 +298,37 @@ def test_an_interrupted_run_closes_its_training_env(
     with pytest.raises(Interrupt):
         run(_kind_config(kind), DiesAtIteration(2), tmp_path)
     assert len(envs.made) == 1 and envs.open() == 0
+
+
+def test_a_run_takes_a_fit_made_exactly_as_its_own_would_be_and_refits_otherwise(tmp_path: Path) -> None:
+    """``april reproduce`` copies the base run's exploration, ``perception.pt`` and the key of how it
+    was fitted into the budget-matched row's folder (same perception config, longer RL budget): that
+    run reads the data and the model back instead of collecting and fitting again, and ends with the
+    same figures as a run that fits its own; a run whose fit differs (another ω) fits its own."""
+    from april.variants import FIT_KEY
+
+    perceived = {**TINY, "input": "perceived", "perception": {"epochs": 1, "draw_epochs": 1}}
+    base = tmp_path / "base"
+    run(load_config(None, perceived), MemorySink(), base, resume=False)
+    assert (base / FIT_KEY).is_file()
+    longer = {**perceived, "budget": {**TINY["budget"], "iterations": 3}}
+
+    def with_base_files(name: str, cfg: dict) -> tuple[dict, MemorySink, Path]:
+        d = tmp_path / name
+        d.mkdir()
+        for f in (EXPLORE_DATA, "perception.pt", FIT_KEY):
+            (d / f).write_bytes((base / f).read_bytes())
+        sink = MemorySink()
+        return run(load_config(None, cfg), sink, d, resume=True), sink, d
+
+    own_sink = MemorySink()
+    own = run(load_config(None, longer), own_sink, tmp_path / "own", resume=False)
+    reused, sink, d = with_base_files("reused", longer)
+    assert not any(k == M.PERC_LOSS for k, _, _ in sink.metrics)  # no epoch was trained
+    assert any(k == M.PERC_LOSS for k, _, _ in own_sink.metrics)
+    assert (d / "perception.pt").read_bytes() == (base / "perception.pt").read_bytes()
+    for k in (M.FINAL_LEN, M.FINAL_SUCCESS):
+        assert reused[k] == own[k], k
+    other, other_sink, d = with_base_files("other", {**longer, "perception": {**longer["perception"], "omega": 0.5}})
+    assert any(k == M.PERC_LOSS for k, _, _ in other_sink.metrics)  # refitted
+    assert json.loads((d / FIT_KEY).read_text())["perception"]["omega"] == 0.5

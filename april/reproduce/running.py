@@ -244,6 +244,19 @@ def run_seed(
     return out
 
 
+def _copy_fit(base_dir: Path, run_dir: Path) -> None:
+    """The base run's auto-encoder and the key saying how it was fitted, when both are there:
+    :func:`april.pipeline.run` takes it only if this row would fit it exactly so
+    (:func:`april.variants.fit_key`: config, seed, threads, device, data), else fits its own."""
+    from april.perception import ARTIFACT_MODEL, ARTIFACT_RECONSTRUCTIONS
+    from april.variants import FIT_KEY
+
+    if (base_dir / ARTIFACT_MODEL).is_file() and (base_dir / FIT_KEY).is_file():
+        for name in (ARTIFACT_MODEL, FIT_KEY, ARTIFACT_RECONSTRUCTIONS):
+            if (base_dir / name).is_file():
+                shutil.copy(base_dir / name, run_dir / name)
+
+
 @dataclass
 class _OwnRows:
     """What every row of one seed needs to run (in this process or a spawned one)."""
@@ -285,6 +298,8 @@ class _OwnRows:
             run_dir.mkdir(parents=True, exist_ok=True)
             if explore_file is not None:  # same env, seed and explore config: same random episodes
                 shutil.copy(explore_file, run_dir / EXPLORE_DATA)
+                if row.semantic:  # the budget-matched row: the base run's fit, if done, is its own too
+                    _copy_fit(explore_file.parent, run_dir)
             timer = _PhaseTimer(bar, f"table {table} seed {seed} {row.label}")
             if explore_file is None and on_explored is not None:
                 timer.on_phase = lambda phase, secs: self._explored(
