@@ -199,18 +199,24 @@ def remeasure(name: str, only: str, quick: bool, dev: str, results_dir: Path | N
     data = json.loads(path.read_text())
     old_meta = data.pop("meta")
     data.setdefault("measured", {k: old_meta[k] for k in ("command", "date")})
-    stamp = {**meta(), "load_avg_1m": os.getloadavg()[0]}
+    again = data.setdefault("remeasured", {})
+
+    def stamp(part: str) -> None:  # when the part starts, and the machine's load then
+        m = meta()
+        again[part] = {"command": m["command"], "date": m["date"], "load_avg_1m": os.getloadavg()[0]}
+
     with tempfile.TemporaryDirectory(prefix="april-bench-speed-") as tmp:
         work = Path(tmp)
         if "quick" in parts:
             typer.echo("the quick preset …", err=True)
+            stamp("quick")
             data["quick_preset"] = quick_preset_run(dev, quick, work)
         if "table3" in parts:
             typer.echo("table 3 seed 0, new recipe …", err=True)
+            stamp("table3")
             oracle = oracle_frames(EnvConfig(), 3 if quick else ORACLE_EPISODES, VALIDATION_SEED)
             data["table3_new"] = table_seed(3, 0, "default", quick, dev, work, oracle)
             data["table3_new_s"] = data["table3_new"]["total_s"]
-    data.setdefault("remeasured", {}).update({p: {k: stamp[k] for k in ("command", "date", "load_avg_1m")} for p in parts})
     write_results(name, data, report(data), title="Speed: old and new recipe, side by side", results_dir=results_dir)
     typer.echo(report(data))
     return data
