@@ -329,8 +329,9 @@ class PerceptionConfig(Section):
         description="Weight of the moving pixels in L_r (eq. 9, issue 26): each pixel weighs 1 + "
         "recon_weight · min(|o − ō| / 0.1, 1) (ō the training frames' mean image: what moves weighs more) "
         "+ goal_weight on the goal sphere's pixels, and L_r is the weighted mean. 0 and 0 (the default): "
-        "the paper's plain mean, under which the decoder never draws the 5-pixel goal sphere; the tries "
-        "so far are in docs/design.md (Perception).",
+        "the paper's plain mean, under which the fit's decoder never draws the 5-pixel goal sphere; the "
+        "default draws it with a decoder of its own instead (draw_epochs), which leaves the encoder alone "
+        "(docs/design.md, Perception).",
     )
     goal_weight: float = Field(
         0.0,
