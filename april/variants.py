@@ -230,7 +230,11 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     """The run folder's exploration data when it is what this config would collect, else None."""
     if not path.exists():
         return None
-    ds = Dataset.load(path)
+    try:
+        ds = Dataset.load(path)
+    except Exception as e:  # noqa: BLE001 - a file it cannot read is one to collect again, not a failed run
+        log.warning("exploration data %s unreadable (%s: %s); collecting it again", path, type(e).__name__, e)
+        return None
     options = recorded_options(cfg.env, **explore_options(cfg.explore))
     same = (
         ds.env_config == cfg.env.model_copy(update={"render": True})

@@ -332,3 +332,16 @@ def test_a_run_takes_a_fit_made_exactly_as_its_own_would_be_and_refits_otherwise
     other, other_sink, d = with_base_files("other", {**longer, "perception": {**longer["perception"], "omega": 0.5}})
     assert any(k == M.PERC_LOSS for k, _, _ in other_sink.metrics)  # refitted
     assert json.loads((d / FIT_KEY).read_text())["perception"]["omega"] == 0.5
+
+
+def test_an_unreadable_exploration_file_is_collected_again_not_a_failed_run(tmp_path: Path) -> None:
+    """A run killed while writing its exploration data (the file is written whole since, but an older
+    one may be truncated) restarts by collecting it again; what it saves reads back."""
+    from april.envs.dataset import Dataset
+
+    cfg = load_config(None, {**TINY, "input": "perceived", "perception": {"epochs": 1, "draw_epochs": 0}})
+    (tmp_path / EXPLORE_DATA).write_bytes(b"PK\x03\x04 truncated")
+    final = run(cfg, MemorySink(), tmp_path, resume=True)
+    assert np.isfinite(final[M.FINAL_LEN])
+    assert Dataset.load(tmp_path / EXPLORE_DATA).n_episodes == cfg.explore_total
+    assert not list(tmp_path.glob("*.part"))

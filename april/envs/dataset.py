@@ -12,6 +12,7 @@ Saved as one ``.npz`` with the env config (JSON) beside the arrays.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -89,16 +90,21 @@ class Dataset:
         return imgs, sts
 
     def save(self, path: str | Path) -> Path:
+        """Write ``path`` whole or not at all (a temporary file moved into place): a run killed while
+        saving leaves no truncated file that a restart would read back."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _SCALARS}
-        np.savez_compressed(
-            p,
-            **arrays,
-            renders=np.array(self.renders),
-            **{k: np.array(getattr(self, k)) for k in _OPTIONS},
-            env_config=np.array(self.env_config.model_dump_json()),
-        )
+        tmp = p.with_name(p.name + ".part")
+        with open(tmp, "wb") as f:
+            np.savez_compressed(
+                f,
+                **arrays,
+                renders=np.array(self.renders),
+                **{k: np.array(getattr(self, k)) for k in _OPTIONS},
+                env_config=np.array(self.env_config.model_dump_json()),
+            )
+        os.replace(tmp, p)
         return p
 
     @classmethod
