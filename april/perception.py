@@ -31,6 +31,7 @@ import copy
 import io
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -352,8 +353,10 @@ class PerceptionModel:
         return np.concatenate([to_images(net.decode(z[i : i + batch])) for i in range(0, len(z), batch)])
 
     def save(self, path: str | Path) -> Path:
+        """Write ``path`` whole or not at all (a temporary file moved into place)."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(p.name + ".part")
         torch.save(
             {
                 "config": self.cfg.model_dump_json(),
@@ -367,8 +370,9 @@ class PerceptionModel:
                 "latent_std": self.latent_std.tolist(),
                 **({"draw_state_dict": _decoder_state(self.drawer)} if self.drawer is not None else {}),
             },
-            p,
+            tmp,
         )
+        os.replace(tmp, p)
         return p
 
     @classmethod
