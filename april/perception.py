@@ -246,7 +246,7 @@ def step_loss(
         w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
         return vp_losses(x, x_hat, z, s_norm, m, omega, cfg.recon_loss, w)
     z = net.encode(x)
-    decoder = [*net.dec_fc.parameters(), *net.dec_up.parameters()]
+    decoder = _decoder_params(net)
     for prm in decoder:
         prm.requires_grad_(False)
     try:
@@ -330,13 +330,18 @@ class PerceptionModel:
                 f"encode: images must be (B, {self.image_size}, {self.image_size}, {self.channels}) uint8, "
                 f"got {imgs.shape}"
             )
+        return self._to_metres(self._latents(imgs, batch))
+
+    @torch.inference_mode()
+    def _latents(self, imgs: np.ndarray, batch: int = 256) -> np.ndarray:
+        """φ_enc in the network's own units, (B, n) float32 (``encode`` converts to metres)."""
         if self.net.training:
             self.net.eval()
         out = [
             self.net.encode(to_tensor(imgs[i : i + batch], self.device)).cpu().numpy()
             for i in range(0, len(imgs), batch)
         ]
-        return self._to_metres(np.concatenate(out) if out else np.zeros((0, self.n)))
+        return np.concatenate(out) if out else np.zeros((0, self.n), dtype=np.float32)
 
     @torch.inference_mode()
     def decode(self, latents: np.ndarray, batch: int = 256, *, drawn: bool = True) -> np.ndarray:
@@ -407,7 +412,9 @@ def _decoder_state(net: AutoEncoder) -> dict[str, torch.Tensor]:
 
 def fit_drawing_decoder(
     net: AutoEncoder,
-    x_train: torch.Tensor,
+    x_all: torch.Tensor,
+    index: np.ndarray,
+    z_train: np.ndarray,
     cfg: PerceptionConfig,
     seed: int,
     device: str | torch.device = "cpu",
@@ -416,10 +423,11 @@ def fit_drawing_decoder(
 ) -> AutoEncoder:
     """The drawing decoder (``perception.draw_epochs``, issue 26): a copy of ``net`` whose decoder, started
     from the trained one, learns under pixel weights (:func:`pixel_weights`: ``draw_recon_weight`` on what
-    moves, ``draw_goal_weight`` on the goal sphere's pixels) from the latents of ``net``'s encoder, computed
-    once and held fixed. ``net`` is not changed, and nothing here draws from torch's global generator (the
-    order of frames comes from a generator of its own), so a run with it trains the same policy as a run
-    without. ``x_train`` (N, C, H, W) in [0, 1] on the CPU."""
+    moves, ``draw_goal_weight`` on the goal sphere's pixels) from ``z_train``, the latents of ``net``'s
+    encoder for the frames ``x_all[index]`` (held fixed; :func:`_finish` computes them). ``net`` is not
+    changed, and nothing here draws from torch's global generator (the order of frames comes from a
+    generator of its own), so a run with it trains the same policy as a run without. ``x_all``
+    (N, C, H, W) in [0, 1] on the CPU."""
     n_epochs = cfg.draw_epochs if epochs is None else epochs
     drawer = copy.deepcopy(net).to(device)
     for prm in drawer.parameters():
@@ -427,21 +435,20 @@ def fit_drawing_decoder(
     params = _decoder_params(drawer)
     for prm in params:
         prm.requires_grad_(True)
-    net.eval()
-    with torch.no_grad():
-        z_all = torch.cat([net.encode(x_train[i : i + 256].to(device)).cpu() for i in range(0, len(x_train), 256)])
+    index = torch.as_tensor(np.asarray(index))
+    z_all = torch.from_numpy(np.ascontiguousarray(z_train, dtype=np.float32))
     opt = torch.optim.Adam(params, lr=cfg.draw_lr)
-    steps_per_epoch = max(1, math.ceil(len(x_train) / cfg.batch_size))
+    steps_per_epoch = max(1, math.ceil(len(index) / cfg.batch_size))
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=cfg.draw_lr, total_steps=max(1, n_epochs * steps_per_epoch), pct_start=0.15
     )
     rng = np.random.default_rng([seed, 26])
     drawer.train()
     for epoch in range(n_epochs):
-        perm = torch.as_tensor(rng.permutation(len(x_train)))
+        perm = torch.as_tensor(rng.permutation(len(index)))
         for i in range(0, len(perm), cfg.batch_size):
             idx = perm[i : i + cfg.batch_size]
-            l_r = _draw_loss(drawer, x_train[idx].to(device), z_all[idx].to(device), cfg)
+            l_r = _draw_loss(drawer, x_all[index[idx]].to(device), z_all[idx].to(device), cfg)
             opt.zero_grad(set_to_none=True)
             l_r.backward()
             opt.step()
@@ -611,7 +618,7 @@ def train_perception(
         if progress is not None:
             progress(frac)
     net.eval()
-    model = _finish(net, frames[tr], states[tr], s_mean, s_std)
+    model, z_train = _finish(net, frames[tr], states[tr], s_mean, s_std)
     fit_s = time.perf_counter() - t0
     if draw_epochs > 0:
 
@@ -621,8 +628,7 @@ def train_perception(
             if progress is not None:
                 progress(frac)
 
-        x_tr = x_all[torch.as_tensor(tr)]
-        model.drawer = fit_drawing_decoder(net, x_tr, cfg, seed, device, draw_epochs, drawn)
+        model.drawer = fit_drawing_decoder(net, x_all, tr, z_train, cfg, seed, device, draw_epochs, drawn)
     report: dict[str, Any] = {
         "loss": loss_ep,
         "loss_recon": l_r_ep,
@@ -670,10 +676,13 @@ def train_perception(
 
 def _finish(
     net: AutoEncoder, frames: np.ndarray, states: np.ndarray, s_mean: np.ndarray, s_std: np.ndarray
-) -> PerceptionModel:
+) -> tuple[PerceptionModel, np.ndarray]:
+    """The model with its latent statistics over ``frames``, and those frames' latents in the
+    network's units (the drawing decoder learns from them)."""
     m = net.cfg.m
     model = PerceptionModel(net, s_mean, s_std, np.zeros((m, 2)), np.zeros(net.cfg.n), np.ones(net.cfg.n))
-    lat = model.encode(frames)
+    z = model._latents(frames)
+    lat = model._to_metres(z)
     model.latent_mean, model.latent_std = lat.mean(axis=0), lat.std(axis=0)
     model.semantic_range = np.stack([states[:, :m].min(axis=0), states[:, :m].max(axis=0)], axis=1)
-    return model
+    return model, z

@@ -260,6 +260,14 @@ def fit_key(cfg: RunConfig, frames: np.ndarray, states: np.ndarray, device: str)
             "device": device, "data": digest.hexdigest()}  # fmt: skip
 
 
+def _read_key(path: Path) -> dict[str, Any] | None:
+    """A fit's key as written, None where there is none or it cannot be read (then it is refitted)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def fit_perception(
     cfg: RunConfig,
     ds: Dataset,
@@ -294,19 +302,18 @@ def fit_perception(
     groups = perception_groups(ds)
     p = cfg.perception
     if round_ == 0:
-        key = fit_key(cfg, frames, states, device)
-        key_path = None if run_dir is None else Path(run_dir) / FIT_KEY
         sink.metric(PERC_FRAMES, float(len(frames)), 0)
-        if same_fit and path is not None and path.exists() and key_path is not None and key_path.exists():
-            if json.loads(key_path.read_text()) == key:
-                log.info("perception: %s was fitted as this run would fit it; not refitted", path)
-                sink.artifact(ARTIFACT_MODEL, path)
-                return PerceptionModel.load(path, device=device), {"reused": True}
+        if path is None:  # nowhere to keep a fit: nothing to reuse or record
+            return train_perception(frames, states, p, sink, seed=cfg.seed, groups=groups, device=device)
+        key, key_path = fit_key(cfg, frames, states, device), path.with_name(FIT_KEY)
+        if same_fit and path.exists() and _read_key(key_path) == key:
+            log.info("perception: %s was fitted as this run would fit it; not refitted", path)
+            sink.artifact(ARTIFACT_MODEL, path)
+            return PerceptionModel.load(path, device=device), {"reused": True}
         fitted = train_perception(
             frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
         )
-        if key_path is not None:
-            key_path.write_text(json.dumps(key))
+        key_path.write_text(json.dumps(key))
         return fitted
     if init is None:
         raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")

@@ -23,6 +23,7 @@ go to ``results/speed_cuda.*``; ``--quick`` is a smoke run of this benchmark (``
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import tempfile
@@ -194,8 +195,6 @@ def remeasure(name: str, only: str, quick: bool, dev: str, results_dir: Path | N
     path = Path(results_dir or RESULTS_DIR) / f"{name}.json"
     if not path.is_file():
         raise ValueError(f"--only needs {path} from a full `april bench speed` run to carry the rest from")
-    import json
-
     data = json.loads(path.read_text())
     old_meta = data.pop("meta")
     data.setdefault("measured", {k: old_meta[k] for k in ("command", "date")})
