@@ -27,7 +27,7 @@ web: setup
 # web/src/api_types.ts from the server's OpenAPI schema (openapi-typescript; committed, so a fresh
 # clone builds the page without Python): run after changing server/models.py or a route
 types: setup
-	@[ -d web/node_modules ] || (cd web && npm ci --no-audit --no-fund)
+	@[ -f web/node_modules/.package-lock.json ] || (cd web && npm ci --no-audit --no-fund)  # written last: an interrupted install is redone
 	$(BIN)/python scripts/gen_types.py
 
 run: system setup web

@@ -57,6 +57,7 @@ LIVE_SEED = 20_000  # the live env's first reset (arm start, goal, box); any see
 DEFAULT_LIVE_FPS = 10
 MAX_LIVE_FPS = 60
 GIZMO_SCALE = 0.12
+START_TIMEOUT_S = 300.0  # a start is 1-12 s here (quiet / three busy loops beside it)
 
 
 class LivePolicy:
@@ -427,7 +428,9 @@ class LivePanel:
                 flush=self.flush,
                 fps=lambda: float(self.fps.value),
             )
-            live.wait_ready()
+            if not live.wait_ready(START_TIMEOUT_S):  # never go on without a goal to put a gizmo on
+                live.error = f"the live env did not start in {START_TIMEOUT_S:.0f} s (the machine is busy)"
+                self.status.content = f"**{live.error}**; press Start again"
             if live.error is not None:
                 live.close()
                 return None

@@ -141,7 +141,11 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     switch_ms = viewer_frame.evaluate("() => window.__aprilShownAt") - clicked_at
     assert viewer_frame.evaluate("() => window.__aprilMark") == "loaded once"  # the same document
     assert iframe.get_attribute("src") == src  # the iframe was not navigated
-    assert viewer_frame.evaluate("() => location.search") == f"?run={run}&episode={second}&tab={tab.group(1)}"
+    # the tab's address follows once the page's POST is answered, which may come after the label
+    want, deadline = f"?run={run}&episode={second}&tab={tab.group(1)}", time.monotonic() + 20
+    while (search := viewer_frame.evaluate("() => location.search")) != want and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert search == want
     assert len(dashboard.state.viewer.app.sessions) == connections  # no new viser connection
     assert page.locator(f'tr[data-episode="{second}"]').get_attribute("class") == "selected"
     session = _session_at(dashboard.state.viewer, run, second)
@@ -203,11 +207,14 @@ def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(browser, 
     start = frame.get_by_role("button", name="Start live policy")
     start.wait_for(timeout=60_000)
     session = _session_at(dashboard.state.viewer, run)
+    clicked = time.monotonic()
     start.click()
-    deadline = time.monotonic() + 60
     while session.live.live is None or not session.live.gizmos:
-        assert time.monotonic() < deadline, "the live policy did not start"
+        waited = time.monotonic() - clicked
+        # 1 s here, 10-12 s with three busy loops beside it; over 60 s once on a loaded CI machine
+        assert waited < 180, f"the live policy did not start in {waited:.0f} s: {session.live.status.content}"
         time.sleep(0.1)
+    print(f"live policy started {time.monotonic() - clicked:.1f} s after the click")  # noqa: T201
     live = session.live.live
     target = live.goal + np.array([0.05, 0.04, -0.02])
     # the message a drag of the goal's gizmo sends, handed to the tab's connection as viser's

@@ -91,3 +91,22 @@ def test_a_ground_truth_run_acts_on_the_state_and_says_so(api_dashboard, live_de
             first_qpos = live._rec["qpos"][0]
         np.testing.assert_allclose(first_qpos, live._start[0])
         np.testing.assert_allclose(live.env.goal, target)
+
+
+def test_a_start_that_outlasts_its_wait_says_so_and_a_second_press_starts(
+    api_dashboard, live_demo, monkeypatch
+) -> None:
+    from server.viewer import live as live_module
+
+    run = live_demo.gt_run
+    with _client(api_dashboard, run, "livetest03") as c:
+        s = session_for_tab(api_dashboard, "livetest03")
+        c.wait_for(lambda: any(g.label == "Start live policy" for g in c.gui.values()), what="the live panel")
+        monkeypatch.setattr(live_module, "START_TIMEOUT_S", 0.0)  # no env starts in no time
+        c.click("Start live policy")
+        c.wait_for(lambda: "did not start" in s.live.status.content, timeout=30, what="the busy message")
+        assert s.live.live is None and not s.live.gizmos and GOAL not in c.transform_controls
+        monkeypatch.setattr(live_module, "START_TIMEOUT_S", 300.0)
+        c.click("Start live policy")
+        c.wait_for(lambda: GOAL in c.transform_controls, timeout=60, what="the goal's transform controls")
+        assert s.live.live is not None and s.live.live.goal is not None

@@ -37,8 +37,8 @@ def npm_ready() -> str | None:
     """Why the web tests cannot run here (no npm / no node_modules), or None."""
     if shutil.which("npm") is None:
         return "npm is not installed (Node 20+ is needed for the web UI)"
-    if not (WEB / "node_modules").is_dir():
-        return "web/node_modules is missing: run `make web` (npm ci && npm run build)"
+    if not (WEB / "node_modules" / ".package-lock.json").is_file():  # npm writes it last
+        return "web/node_modules is missing or half installed: run `make web` (npm ci && npm run build)"
     return None
 
 
