@@ -116,3 +116,12 @@ def browser():
         b = launch_chromium(p, webgl=True)
         yield b
         b.close()
+
+
+@pytest.fixture
+def page(browser):
+    """A 1400×1000 page, closed however its test ends: a page left open keeps its WebGL scene
+    rendering in software and slows every test after it on a 2-core machine."""
+    p = browser.new_page(viewport={"width": 1400, "height": 1000})
+    yield p
+    p.close()

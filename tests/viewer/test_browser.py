@@ -68,12 +68,11 @@ def _session_at(viewer: Any, run: int, episode: int | None = None, timeout: floa
     raise AssertionError(f"no viewer session at run {run} episode {episode} after {timeout:.0f}s")
 
 
-def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(browser, dashboard, demo) -> None:
+def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page, dashboard, demo) -> None:
     run = demo.perceived_run
     first, second = demo.episodes[run][:2]
     info = httpx.get(f"{dashboard.url}/api/viewer").json()
     assert info["available"] and info["url"] == f"{dashboard.url}/viewer", info  # proxied, same origin
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"{dashboard.url}/#/runs/{run}")
@@ -167,12 +166,10 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(brow
     assert session.playback.t == steps
     page.screenshot(path=str(SHOTS / "run-page-viewer-played.png"))
     assert not errors, errors
-    page.close()
 
 
-def test_values_are_rounded_with_a_legend_and_labelled_reconstructions(browser, dashboard, demo) -> None:
+def test_values_are_rounded_with_a_legend_and_labelled_reconstructions(page, dashboard, demo) -> None:
     run = demo.perceived_run
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.goto(f"{dashboard.url}/#/runs/{run}")
     # the reconstructions grid says which column is which
     cols = page.locator(".recon .recon-cols").first
@@ -196,12 +193,10 @@ def test_values_are_rounded_with_a_legend_and_labelled_reconstructions(browser, 
     long = [v for v in values if re.fullmatch(r"-?\d+\.\d{4,}", v)]
     assert values and not long, long  # every shown number is rounded (sliders: 1 mm steps)
     assert session.scene.perceived_goal.visible  # drawn larger than the true goal, translucent
-    page.close()
 
 
-def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(browser, dashboard, demo) -> None:
+def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(page, dashboard, demo) -> None:
     run = demo.perceived_run
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.goto(f"{dashboard.url}/#/runs/{run}")
     frame = page.frame_locator("#viewer iframe")
     start = frame.get_by_role("button", name="Start live policy")
@@ -246,4 +241,3 @@ def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(browser, 
     eps = httpx.get(f"{dashboard.url}/api/runs/{run}/episodes", params={"phase": "live"}).json()
     assert len(eps) == 1 and eps[0]["id"] == session.live.recorded[-1] and eps[0]["length"] >= 3
     page.screenshot(path=str(SHOTS / "run-page-viewer-live.png"))
-    page.close()

@@ -122,12 +122,11 @@ def _same(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
 
 
 def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
-    browser, dashboard, goal_demo
+    page, dashboard, goal_demo
 ) -> None:
     run = goal_demo.perceived_run
     info = httpx.get(f"{dashboard.url}/api/viewer").json()
     assert info["available"], info
-    page = browser.new_page(viewport={"width": 1400, "height": 1000})
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     page.goto(f"{info['url']}/?run={run}&tab=goalsliders01")
@@ -174,4 +173,3 @@ def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
     pos = [p for *_, p in seen]
     assert all(b - a >= MIN_STEP_PX for a, b in zip(pos, pos[1:], strict=False)), seen
     assert not errors, errors
-    page.close()
