@@ -242,39 +242,41 @@ def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     run = post_run(live, name="narrow-window-run")  # a row for the Runs page (cancelled at once)
     live.client.post(f"/api/runs/{run['id']}/cancel")
     ctx = browser.new_context(viewport={"width": 420, "height": 800})
-    page = ctx.new_page()
-    page.goto(f"{live.url}/#/launch")
-    page.wait_for_selector('[name="perception.omega"]')
-    # nothing wider than the window but the tables' own scroll boxes
-    overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
-    assert overflow <= 1, f"the launch page is {overflow}px wider than a 420px window"
-    # every form control has a label the browser associates with it
-    unlabelled = page.evaluate(
-        "[...document.querySelectorAll('form.launch input, form.launch select')]"
-        ".filter(e => e.type !== 'radio' && !(e.labels && e.labels.length)).map(e => e.name)"
-    )
-    assert unlabelled == []
-    # the form is usable from the keyboard: Tab reaches the ω field, typing sets it
-    page.focus('[name="perception.m"]')
-    page.keyboard.press("Tab")
-    assert page.evaluate("document.activeElement.name") == "perception.omega"
-    page.keyboard.type("0.5")
-    shot(page, "launch-narrow")
-    wait_status(live, run["id"], {"cancelled"}, timeout=60)
-    page.goto(f"{live.url}/#/runs")
-    page.wait_for_selector(f'tr.run[data-id="{run["id"]}"][data-status="cancelled"]')
-    # on a phone the status and progress of every run stay in view (config columns give way)
-    prog = page.locator(f'tr.run[data-id="{run["id"]}"] td.prog')
-    box = None
-    for _ in range(20):  # a live redraw may replace the row between two looks
-        prog.wait_for(state="visible")
-        box = prog.bounding_box()
-        if box is not None:
-            break
-        time.sleep(0.1)
-    assert box is not None and box["x"] + box["width"] <= 420, box
-    shot(page, "runs-narrow")
-    ctx.close()
+    try:  # closed however the test ends
+        page = ctx.new_page()
+        page.goto(f"{live.url}/#/launch")
+        page.wait_for_selector('[name="perception.omega"]')
+        # nothing wider than the window but the tables' own scroll boxes
+        overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+        assert overflow <= 1, f"the launch page is {overflow}px wider than a 420px window"
+        # every form control has a label the browser associates with it
+        unlabelled = page.evaluate(
+            "[...document.querySelectorAll('form.launch input, form.launch select')]"
+            ".filter(e => e.type !== 'radio' && !(e.labels && e.labels.length)).map(e => e.name)"
+        )
+        assert unlabelled == []
+        # the form is usable from the keyboard: Tab reaches the ω field, typing sets it
+        page.focus('[name="perception.m"]')
+        page.keyboard.press("Tab")
+        assert page.evaluate("document.activeElement.name") == "perception.omega"
+        page.keyboard.type("0.5")
+        shot(page, "launch-narrow")
+        wait_status(live, run["id"], {"cancelled"}, timeout=60)
+        page.goto(f"{live.url}/#/runs")
+        page.wait_for_selector(f'tr.run[data-id="{run["id"]}"][data-status="cancelled"]')
+        # on a phone the status and progress of every run stay in view (config columns give way)
+        prog = page.locator(f'tr.run[data-id="{run["id"]}"] td.prog')
+        box = None
+        for _ in range(20):  # a live redraw may replace the row between two looks
+            prog.wait_for(state="visible")
+            box = prog.bounding_box()
+            if box is not None:
+                break
+            time.sleep(0.1)
+        assert box is not None and box["x"] + box["width"] <= 420, box
+        shot(page, "runs-narrow")
+    finally:
+        ctx.close()
 
 
 def cancel_all(live: Any, group: str) -> None:
