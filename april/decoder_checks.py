@@ -43,14 +43,17 @@ def goal_pixel_recall(inputs: np.ndarray, recons: np.ndarray) -> float:
 NEAR_PX = 3  # a drawn goal pixel within this many pixels of one of the input's is the sphere, drawn larger
 
 
+def near_goal(inputs: np.ndarray, near: int = NEAR_PX) -> np.ndarray:
+    """(N, H, W) bool: the pixels within ``near`` of a goal-coloured pixel of their input."""
+    from scipy.ndimage import binary_dilation
+
+    return np.stack([binary_dilation(m, iterations=near) if m.any() else m for m in goal_mask(inputs)])
+
+
 def far_goal_px(inputs: np.ndarray, recons: np.ndarray, near: int = NEAR_PX) -> float:
     """Goal-coloured pixels a frame that the reconstructions draw farther than ``near`` pixels from
     every goal pixel of their input: red drawn elsewhere, or where the goal is hidden."""
-    from scipy.ndimage import binary_dilation
-
-    m_in, m_out = goal_mask(inputs), goal_mask(recons)
-    close = np.stack([binary_dilation(m, iterations=near) if m.any() else m for m in m_in])
-    return float((m_out & ~close).sum() / max(1, len(m_in)))
+    return float((goal_mask(recons) & ~near_goal(inputs, near)).sum() / max(1, len(inputs)))
 
 
 def arm_l1(inputs: np.ndarray, recons: np.ndarray, mean_image: np.ndarray) -> float:

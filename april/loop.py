@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from april.config import A2CConfig, RunConfig
 from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, evaluate, rollout_sim
+from april.files import written_whole
 from april.gp import GPDynamics
 from april.metrics import (
     EVAL_LEN,
@@ -267,19 +267,18 @@ def save_checkpoint(
 ) -> Path:
     """Write ``policy.pt`` atomically: networks, optimiser, counters, generator state, config."""
     path = run_dir / CHECKPOINT
-    tmp = path.with_suffix(".tmp")
-    torch.save(
-        {
-            "iteration": iteration,
-            "a2c": agent.state_dict(),
-            "rng": json.dumps(rng.bit_generator.state),
-            "counts": dict(counts),
-            "wall_s": wall_s,
-            "config": json.dumps(_config_key(cfg), sort_keys=True),
-        },
-        tmp,
-    )
-    os.replace(tmp, path)
+    with written_whole(path) as tmp:
+        torch.save(
+            {
+                "iteration": iteration,
+                "a2c": agent.state_dict(),
+                "rng": json.dumps(rng.bit_generator.state),
+                "counts": dict(counts),
+                "wall_s": wall_s,
+                "config": json.dumps(_config_key(cfg), sort_keys=True),
+            },
+            tmp,
+        )
     return path
 
 

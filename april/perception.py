@@ -31,7 +31,6 @@ import copy
 import io
 import logging
 import math
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ import torch
 from torch import nn
 
 from april.config import PerceptionConfig
+from april.files import written_whole
 from april.metrics import (
     PERC_ERR_PREFIX,
     PERC_LOSS,
@@ -360,24 +360,22 @@ class PerceptionModel:
     def save(self, path: str | Path) -> Path:
         """Write ``path`` whole or not at all (a temporary file moved into place)."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        tmp = p.with_name(p.name + ".part")
-        torch.save(
-            {
-                "config": self.cfg.model_dump_json(),
-                "image_size": self.image_size,
-                "channels": self.channels,
-                "state_dict": {k: v.cpu() for k, v in self.net.state_dict().items()},
-                "s_mean": self.s_mean.tolist(),
-                "s_std": self.s_std.tolist(),
-                "semantic_range": self.semantic_range.tolist(),
-                "latent_mean": self.latent_mean.tolist(),
-                "latent_std": self.latent_std.tolist(),
-                **({"draw_state_dict": _decoder_state(self.drawer)} if self.drawer is not None else {}),
-            },
-            tmp,
-        )
-        os.replace(tmp, p)
+        with written_whole(p) as tmp:
+            torch.save(
+                {
+                    "config": self.cfg.model_dump_json(),
+                    "image_size": self.image_size,
+                    "channels": self.channels,
+                    "state_dict": {k: v.cpu() for k, v in self.net.state_dict().items()},
+                    "s_mean": self.s_mean.tolist(),
+                    "s_std": self.s_std.tolist(),
+                    "semantic_range": self.semantic_range.tolist(),
+                    "latent_mean": self.latent_mean.tolist(),
+                    "latent_std": self.latent_std.tolist(),
+                    **({"draw_state_dict": _decoder_state(self.drawer)} if self.drawer is not None else {}),
+                },
+                tmp,
+            )
         return p
 
     @classmethod
@@ -637,8 +635,8 @@ def train_perception(
         "draw_epochs": draw_epochs,
         "train_frames": int(len(tr)),
         "val_frames": int(len(split.val)),
-        "fit_s": time.perf_counter() - t0,
-        "draw_s": time.perf_counter() - t0 - fit_s,
+        "fit_s": (total_s := time.perf_counter() - t0),  # the drawing decoder's time included
+        "draw_s": total_s - fit_s,
     }
     if groups is not None:
         report["val_groups"] = sorted(np.unique(np.asarray(groups)[split.val]).tolist())

@@ -56,6 +56,7 @@ from april.config import RLInput, RunConfig
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, observe_gt
+from april.files import write_text_whole
 from april.loop import dataset_episodes
 from april.metrics import PERC_FRAMES, EpisodeRecord, Sink
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
@@ -313,7 +314,7 @@ def fit_perception(
         fitted = train_perception(
             frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
         )
-        key_path.write_text(json.dumps(key))
+        write_text_whole(key_path, json.dumps(key))
         return fitted
     if init is None:
         raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")

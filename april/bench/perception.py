@@ -175,9 +175,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             out_png.write_bytes(grid.read_bytes())
     test_err = evaluate_perception(model, test_frames, test_states)
     rand_err = evaluate_perception(model, rand.images, rand.states)
-    decoder = decoder_section(
-        model, frames, cfg, report["draw_s"], test_frames, test_states, quick
-    )
+    decoder = decoder_section(model, frames, cfg, report["draw_s"], test_frames, test_err, quick)
     data = {
         "oracle_err_m": test_err,
         "random_err_m": rand_err,
@@ -236,10 +234,11 @@ def decoder_section(
     cfg: PerceptionConfig,
     draw_s: float,
     val_frames: np.ndarray,
-    val_states: np.ndarray,
+    err: dict[str, float],
     quick: bool,
 ) -> dict[str, Any]:
-    """Issue 26's figures for the default ``model``'s own decoder and its drawing decoder (module doc)."""
+    """Issue 26's figures for the default ``model``'s own decoder and its drawing decoder (module doc);
+    ``err``: the encoder's errors on ``val_frames`` (:func:`evaluate_perception`), which both share."""
     if model.drawer is None:
         raise ValueError("decoder_section: the model has no drawing decoder (perception.draw_epochs = 0)")
     env = make(EnvConfig())
@@ -251,7 +250,6 @@ def decoder_section(
     pick = np.linspace(0, len(val_frames) - 1, 4 if quick else 20).astype(int)
     recipe = {k: getattr(cfg, k) for k in ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")}
     out: dict[str, Any] = {"candidate_recipe": recipe, "candidate_fit_s": draw_s}
-    err = evaluate_perception(model, val_frames, val_states)
     z, z_pick = model.encode(val_frames), model.encode(val_frames[pick])
     for name, drawn in (("default", False), ("candidate", True)):
         recon = model.decode(z, drawn=drawn)

@@ -12,7 +12,6 @@ Saved as one ``.npz`` with the env config (JSON) beside the arrays.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -23,6 +22,7 @@ import numpy as np
 from april.config import EnvConfig, ExploreConfig
 from april.envs import REGISTRY, make
 from april.envs.policies import random_action
+from april.files import written_whole
 
 # how the goal re-renders were drawn (recorded_options), with the type each is read back as
 _OPTIONS: dict[str, type] = {"near_fraction": float, "near_radius": float, "obstacle_resample": bool}
@@ -93,10 +93,8 @@ class Dataset:
         """Write ``path`` whole or not at all (a temporary file moved into place): a run killed while
         saving leaves no truncated file that a restart would read back."""
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
         arrays = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _SCALARS}
-        tmp = p.with_name(p.name + ".part")
-        with open(tmp, "wb") as f:
+        with written_whole(p) as tmp, open(tmp, "wb") as f:  # a file object: savez would add ".npz"
             np.savez_compressed(
                 f,
                 **arrays,
@@ -104,7 +102,6 @@ class Dataset:
                 **{k: np.array(getattr(self, k)) for k in _OPTIONS},
                 env_config=np.array(self.env_config.model_dump_json()),
             )
-        os.replace(tmp, p)
         return p
 
     @classmethod

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from april.config import RunConfig
+from april.files import write_text_whole
 from april.metrics import (
     FINAL_LEN,
     FINAL_ORACLE_LEN,
@@ -560,7 +561,6 @@ def _save_seed(
     finals: dict[Row, dict[str, Any]],
 ) -> None:
     path = seed_state_path(state_dir, table, seed, quick, tag)
-    path.parent.mkdir(parents=True, exist_ok=True)
     rows = table_rows(table)
     data = {
         "table": table,
@@ -568,9 +568,7 @@ def _save_seed(
         "fingerprint": _fingerprint(table, seed, quick, extra),
         "finals": [finals[r] for r in rows],
     }
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(data))
-    tmp.replace(path)
+    write_text_whole(path, json.dumps(data))
 
 
 def _load_seed(

@@ -132,6 +132,10 @@ class LivePolicy:
             body = mujoco.mj_name2id(self.env.model, mujoco.mjtObj.mjOBJ_BODY, "obstacle0")
             self._box_body = body if body >= 0 else None
             self.box = None if self._box_body is None else self.env.model.body_pos[body].copy()
+            if self._closed.is_set():  # given up on while it started (LivePanel.start): draw nothing
+                self.env.close()
+                self._ready.set()
+                return
             self._begin(obs)
             self.done = True  # the first frame is drawn; it steps once the goal is dragged (or Reset)
             self._ready.set()

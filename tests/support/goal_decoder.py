@@ -20,10 +20,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import binary_dilation
 
 from april.config import EnvConfig, PerceptionConfig
-from april.decoder_checks import NEAR_PX, centroid, far_goal_px, goal_image_directions, goal_mask
+from april.decoder_checks import centroid, goal_image_directions, goal_mask, near_goal
 
 DRAWING = ("draw_epochs", "draw_lr", "draw_recon_weight", "draw_goal_weight")  # the defaults, reported
 # The default network on a short schedule; the drawing decoder gets as many steps as a default run's
@@ -92,14 +91,14 @@ def goal_decoder() -> GoalDecoder:
 def drawing_figures(inputs: np.ndarray, recons: np.ndarray) -> dict[str, float]:
     """Goal pixels of reconstructions against their inputs: ``recall`` (the share of the inputs' goal
     pixels drawn goal-coloured), ``far_px`` (goal-coloured pixels a frame farther than
-    :data:`NEAR_PX` from every goal pixel of the input: red drawn elsewhere, or where the goal is
+    :data:`april.decoder_checks.NEAR_PX` from every goal pixel of the input: red drawn elsewhere, or where the goal is
     hidden), ``near_px`` (the rest: the sphere drawn a pixel larger or off), ``input_px``."""
     m_in, m_out = goal_mask(inputs[..., :3]), goal_mask(recons[..., :3])
-    near = np.stack([binary_dilation(m, iterations=NEAR_PX) if m.any() else m for m in m_in])
+    near = near_goal(inputs[..., :3])
     n = len(inputs)
     return {
         "recall": float((m_in & m_out).sum() / max(1, m_in.sum())),
-        "far_px": far_goal_px(inputs[..., :3], recons[..., :3]),
+        "far_px": float((m_out & ~near).sum() / n),
         "near_px": float((m_out & near & ~m_in).sum() / n),
         "input_px": float(m_in.sum() / n),
     }
