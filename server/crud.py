@@ -561,7 +561,9 @@ def delete_run(session: Session, *, run: Run) -> None:
     for table in (Metric, Episode, Artifact, Event):
         session.exec(delete(table).where(table.run_id == run.id))  # type: ignore[call-overload]
     session.delete(run)
-    add_event(session, run_id=None, kind="deleted", data={"run_id": run.id})
+    # named by the run's id like its other events: a client streaming this run hears it (and its
+    # stream ends there: server.events.EventHub.stream); the all-runs stream as before
+    add_event(session, run_id=run.id, kind="deleted", data={"run_id": run.id})
 
 
 def update_progress(session: Session, *, run_id: int, phase: str, fraction: float, message: str) -> None:

@@ -23,6 +23,7 @@ from server import crud
 from server.db import read_session
 
 log = logging.getLogger(__name__)
+DELETED = "deleted"  # the last event of a run's stream (server.crud.delete_run)
 
 
 @dataclass(frozen=True)
@@ -100,7 +101,8 @@ class EventHub:
     async def stream(
         self, *, run_id: int | None, last_event_id: int | None, kinds: set[str] | None = None
     ) -> AsyncIterator[ServerSentEvent]:
-        """Events for one run (or all): the missed ones after ``last_event_id``, then live ones."""
+        """Events for one run (or all): the missed ones after ``last_event_id``, then live ones. A
+        run's stream ends after its ``deleted`` event (sent whatever ``kinds`` asks for)."""
         if self.closing:
             return
         q: asyncio.Queue[Item | None] = asyncio.Queue(self.queue_size + 1)
@@ -113,8 +115,11 @@ class EventHub:
                 while True:  # replay from the table, in pages
                     backlog = await anyio.to_thread.run_sync(self._fetch, seen, run_id)
                     for it in backlog:
-                        if it.kind and (kinds is None or it.kind in kinds):
+                        last = run_id is not None and it.kind == DELETED
+                        if it.kind and (kinds is None or it.kind in kinds or last):
                             yield it.sse()
+                        if last:
+                            return
                         seen = it.id
                     if len(backlog) < 2000:
                         break
@@ -126,7 +131,10 @@ class EventHub:
                 if it.id <= seen or (run_id is not None and it.run_id != run_id):
                     continue
                 seen = it.id
-                if kinds is None or it.kind in kinds:
+                last = run_id is not None and it.kind == DELETED  # the run is gone: nothing follows
+                if kinds is None or it.kind in kinds or last:
                     yield it.sse()
+                if last:
+                    return
         finally:
             self._subs.discard(q)

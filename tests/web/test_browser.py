@@ -238,6 +238,21 @@ def test_cancel_and_delete_from_the_table(live: Any, page: Any) -> None:
     assert live.client.get(f"/api/runs/{big['id']}").status_code == 404
 
 
+def test_a_run_page_open_while_its_run_is_deleted_elsewhere_says_so(live: Any, page: Any) -> None:
+    run = post_run(live, name="deleted-elsewhere")
+    live.client.post(f"/api/runs/{run['id']}/cancel")
+    wait_status(live, run["id"], {"cancelled"}, timeout=60)
+    page.goto(f"{live.url}/#/runs/{run['id']}")
+    page.wait_for_selector('.run-actions button[data-act="delete"]', timeout=30_000)
+    page.wait_for_selector(".conn.ok", timeout=30_000)  # its stream is open
+    assert live.client.delete(f"/api/runs/{run['id']}").status_code == 204  # another client deletes it
+    status = page.locator(".run-status .error", has_text=f"Run {run['id']} was deleted")
+    status.wait_for(timeout=30_000)  # in place of the run's own status ("cancelled by request")
+    assert "gone" in status.inner_text()
+    assert page.locator(".run-actions button").count() == 0  # nothing left to act on
+    shot(page, "run-deleted-elsewhere")
+
+
 def test_narrow_window_and_keyboard(live: Any, browser: Any) -> None:
     run = post_run(live, name="narrow-window-run")  # a row for the Runs page (cancelled at once)
     live.client.post(f"/api/runs/{run['id']}/cancel")

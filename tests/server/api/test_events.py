@@ -6,6 +6,7 @@ import threading
 import time
 
 import httpx
+import pytest
 
 from april.metrics import RL_LOSS
 from server.db import make_engine
@@ -84,3 +85,19 @@ def test_status_changes_are_streamed(live: Live) -> None:
                 break
     assert got == ["cancelled"]
     assert live.client.get("/api/events", headers={"Last-Event-ID": "x"}).status_code == 400
+
+
+@pytest.mark.timeout(60)  # a stream that never ends (keep-alive pings) fails here, not at the suite's 600 s
+def test_a_run_deleted_while_a_client_streams_it_ends_its_stream_with_a_deleted_event(live: Live) -> None:
+    run_id = live.client.post("/api/runs", json={"name": "deleted-while-streamed"}).json()["id"]
+    live.client.post(f"/api/runs/{run_id}/cancel")
+    with httpx.Client(base_url=live.url, timeout=httpx.Timeout(10, read=20)) as c:
+        # a client asking for metrics only still hears that the run is gone
+        with c.stream("GET", f"/api/runs/{run_id}/events", params={"kinds": "metrics"}) as r:
+            events = sse_events(r)
+            assert next(events).event == "status"
+            assert next(events).event == "ready"
+            assert live.client.delete(f"/api/runs/{run_id}").status_code == 204
+            rest = list(events)  # the stream ends (a read timeout here would raise)
+        assert [(ev.event, ev.data) for ev in rest] == [("deleted", {"run_id": run_id})]
+        assert c.get(f"/api/runs/{run_id}/events").status_code == 404  # a reconnect is told

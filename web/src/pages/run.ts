@@ -27,6 +27,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
   const store = new MetricStore();
   const charts = new Map<string, Chart>();
   let run: Run | null = null;
+  let gone = false; // deleted elsewhere while this page was open (its `deleted` event): nothing redraws it
   let smoothing = Number(localStorage.getItem("april.smoothing") ?? "0");
   let xAxis: "step" | "wall" = (localStorage.getItem("april.xaxis") as "step" | "wall") ?? "step";
   let closed = false;
@@ -202,10 +203,12 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
 
   async function loadRun(): Promise<void> {
     try {
-      run = await get<Run>(`/api/runs/${id}`);
+      const got = await get<Run>(`/api/runs/${id}`);
+      if (gone) return;
+      run = got;
       drawRun();
     } catch (e) {
-      $(".run-status").innerHTML = errorBox(`Run ${id}: ${(e as ApiError).message}`);
+      if (!gone) $(".run-status").innerHTML = errorBox(`Run ${id}: ${(e as ApiError).message}`);
     }
   }
 
@@ -352,6 +355,15 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       }
     } else if (ev.kind === "episode") refreshEpisodes();
     else if (ev.kind === "artifact") refreshArtifacts();
+    else if (ev.kind === "deleted") {
+      // deleted elsewhere (another tab, the API): its stream has ended; say so instead of a stale page
+      gone = true;
+      unsubscribe();
+      $(".run-actions").innerHTML = "";
+      $(".run-status").innerHTML = errorBox(
+        `Run ${id} was deleted (from another tab or client): its metrics, episodes and artifacts are gone.`,
+      );
+    }
   });
 
   root.addEventListener("click", (e) => {
