@@ -5,21 +5,38 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: system setup web types run test test-fast lint bench clean screenshot
+.PHONY: system setup lock web types run test test-fast lint bench clean screenshot
 
 # the system packages (Mesa EGL, Chromium, docker-compose): installed as root, named otherwise
 system:
 	@bash scripts/setup-system.sh
 
+# The Python side installs exactly uv.lock (every package, transitive ones too, pinned with hashes):
+# uv is bootstrapped from scripts/uv-bootstrap.txt (exported from the lock, hashes checked), then
+# `uv sync --frozen` installs the lock and the project, resolving nothing. `make lock` re-resolves.
+export UV_PYTHON_DOWNLOADS := never
+export UV_PROJECT_ENVIRONMENT := $(VENV)
+UV := $(BIN)/uv
+
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install --upgrade pip
 
-$(VENV)/.installed: pyproject.toml | $(BIN)/python
-	$(BIN)/pip install -e ".[test,ray]"
+$(UV): scripts/uv-bootstrap.txt | $(BIN)/python
+	$(BIN)/python -m pip install -q --disable-pip-version-check --require-hashes --no-deps -r scripts/uv-bootstrap.txt
+	touch $@
+
+$(VENV)/.installed: uv.lock pyproject.toml | $(UV)
+	$(UV) sync --frozen --all-extras --python $(BIN)/python
 	touch $@
 
 setup: $(VENV)/.installed
+
+# re-resolve every package to the newest inside pyproject's ranges (docs/development.md: the upgrade routine)
+lock: | $(UV)
+	$(UV) lock --upgrade
+	$(UV) export --frozen --only-group dev --no-emit-project --format requirements-txt -o scripts/uv-bootstrap.txt
+	$(UV) sync --frozen --all-extras --python $(BIN)/python
+	touch $(VENV)/.installed
 
 web: setup
 	@if [ -f web/package.json ]; then cd web && npm ci --no-audit --no-fund && npm run build; fi

@@ -56,12 +56,32 @@ def machine() -> str:
     )
 
 
-def meta(command: str | None = None) -> dict[str, str]:
+# the packages whose versions decide the figures (numerics, simulator, statistics); `python` too
+FIGURE_PACKAGES = ("torch", "gpytorch", "linear_operator", "mujoco", "gymnasium-robotics", "numpy", "scipy")
+
+
+def versions() -> dict[str, str]:
+    """The running environment's versions of FIGURE_PACKAGES and Python, read from the installed
+    distributions (``importlib.metadata``), so a results file says what made it: ``uv.lock`` pins
+    them, and a figure reproduces to the digit only under the same ones on the same CPU model."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in FIGURE_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def meta(command: str | None = None) -> dict[str, Any]:
     cmd = command or "april " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     return {
         "command": cmd,
         "date": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "machine": machine(),
+        "versions": versions(),
     }
 
 
@@ -110,7 +130,8 @@ def write_results(
     jpath.write_text(json.dumps({"meta": m, **data}, indent=2, default=float) + "\n")
     header = (
         f"# {title or name}\n\n"
-        f"- command: `{m['command']}`\n- date: {m['date']}\n- machine: {m['machine']}\n\n"
+        f"- command: `{m['command']}`\n- date: {m['date']}\n- machine: {m['machine']}\n"
+        f"- versions: {', '.join(f'{k} {v}' for k, v in m['versions'].items())}\n\n"
     )
     mpath.write_text(header + body_md.rstrip() + "\n")
     return jpath, mpath

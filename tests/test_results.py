@@ -58,3 +58,16 @@ def test_every_committed_table_names_the_test_split():
     for p in tables:
         meta = json.loads(p.read_text())["meta"]
         assert meta.get("split") == "test" and meta["test_seeds"]["count"] > 0, p.name
+
+
+def test_every_results_file_records_the_versions_that_decide_its_figures(tmp_path):
+    import json
+    from importlib import metadata
+
+    from april.results import FIGURE_PACKAGES, write_results
+
+    jpath, mpath = write_results("probe", {"x": 1}, "body", command="april bench probe", results_dir=tmp_path)
+    got = json.loads(jpath.read_text())["meta"]["versions"]
+    assert set(got) == {"python", *FIGURE_PACKAGES}
+    assert got["torch"] == metadata.version("torch") and got["mujoco"] == metadata.version("mujoco")
+    assert f"torch {got['torch']}" in mpath.read_text()
