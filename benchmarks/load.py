@@ -52,9 +52,9 @@ def _pct(values: list[float], q: float) -> float:
 
 def seed(db_url: str, runs: int = 200, with_metrics: int = 20, points: int = 5000) -> list[int]:
     """A database of finished runs (some with long metric series); returns their ids."""
-    from server import crud
-    from server.db import init_db, make_engine, write_session
     from server.models import RunStatus
+    from server.store import crud
+    from server.store.db import init_db, make_engine, write_session
 
     engine = make_engine(db_url)
     init_db(engine)

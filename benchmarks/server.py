@@ -63,9 +63,8 @@ def _pct(values: list[float], q: float) -> float:
 
 def _claimed_run(db_url: str, name: str) -> tuple[int, str]:
     """A run claimed as the dispatcher claims one, with its attempt's run token."""
-    from server import crud
-    from server.db import make_engine, write_session
-    from server.store import hash_token, make_run_token
+    from server.store import crud, hash_token, make_run_token
+    from server.store.db import make_engine, write_session
 
     run_id = _new_run(db_url, name)
     engine = make_engine(db_url)
@@ -99,9 +98,9 @@ def _http_writer(url: str, run_id: int, token: str, points: int, out: Any) -> No
 
 def _seed_runs(db_url: str, count: int) -> None:
     """``count`` finished and queued runs over both envs, several ω/m settings and seeds."""
-    from server import crud
-    from server.db import init_db, make_engine, write_session
     from server.models import RunStatus
+    from server.store import crud
+    from server.store.db import init_db, make_engine, write_session
 
     engine = make_engine(db_url)
     init_db(engine)
@@ -123,8 +122,8 @@ def _seed_runs(db_url: str, count: int) -> None:
 
 
 def _new_run(db_url: str, name: str) -> int:
-    from server import crud
-    from server.db import make_engine, write_session
+    from server.store import crud
+    from server.store.db import make_engine, write_session
 
     engine = make_engine(db_url)
     with write_session(engine) as s:
@@ -134,8 +133,8 @@ def _new_run(db_url: str, name: str) -> int:
 
 
 def _seed_metrics(db_url: str, run_id: int, keys: int, steps: int) -> None:
-    from server.db import make_engine
     from server.jobs.sink import DBSink
+    from server.store.db import make_engine
 
     engine = make_engine(db_url)
     sink = DBSink(engine, run_id, Path(tempfile.gettempdir()), max_batch=20_000, background=False)
@@ -148,8 +147,8 @@ def _seed_metrics(db_url: str, run_id: int, keys: int, steps: int) -> None:
 
 def _writer(db_url: str, run_id: int, points: int, out: Any) -> None:
     """A worker-like process: ``points`` metric calls through the real DBSink, as fast as it can."""
-    from server.db import make_engine
     from server.jobs.sink import DBSink
+    from server.store.db import make_engine
 
     engine = make_engine(db_url)
     sink = DBSink(engine, run_id, Path(tempfile.gettempdir()))
@@ -163,8 +162,8 @@ def _writer(db_url: str, run_id: int, points: int, out: Any) -> None:
 
 def _ticker(db_url: str, run_id: int, count: int, period_s: float) -> None:
     """Reports one metric every ``period_s`` through the sink's background flush (no explicit flush)."""
-    from server.db import make_engine
     from server.jobs.sink import DBSink
+    from server.store.db import make_engine
 
     engine = make_engine(db_url)
     sink = DBSink(engine, run_id, Path(tempfile.gettempdir()))

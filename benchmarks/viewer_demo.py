@@ -149,10 +149,10 @@ def build_demo_db(
     from april.envs.dataset import collect_random
     from april.gp import GPDynamics
     from april.perception import train_perception
-    from server import crud
-    from server.db import init_db, make_engine, write_session
     from server.jobs.sink import DBSink
     from server.models import Episode
+    from server.store import crud
+    from server.store.db import init_db, make_engine, write_session
 
     root = Path(root)
     url = f"sqlite:///{root / 'experiments.db'}"
@@ -206,7 +206,7 @@ def build_demo_db(
                 sink.artifact("reconstructions.png", run_dir / "reconstructions.png")
         sink.artifact("policy.pt", write_policy(cfgs[key], recs, arts / str(run_id)))
         sink.close()
-        from server.db import read_session
+        from server.store.db import read_session
 
         with read_session(engine) as s:
             out[run_id] = [int(e.id) for e in crud.list_episodes(s, run_id=run_id) if isinstance(e, Episode)]

@@ -58,9 +58,9 @@ def launch_chromium(playwright: Any, webgl: bool = False) -> Any:
 # --- seeding ----------------------------------------------------------------------------------
 def seed_runs(db_url: str, count: int, seed: int = 0) -> list[int]:
     """Store ``count`` runs of varied configs and states (most succeeded with final metrics)."""
-    from server import crud
-    from server.db import init_db, make_engine, write_session
     from server.models import RunStatus
+    from server.store import crud
+    from server.store.db import init_db, make_engine, write_session
 
     rng = random.Random(seed)
     engine = make_engine(db_url)
@@ -102,9 +102,9 @@ def seed_runs(db_url: str, count: int, seed: int = 0) -> list[int]:
 
 def start_running(db_url: str, run_ids: list[int]) -> None:
     """Mark runs ``running`` (the dispatcher is off: the streams below play their workers)."""
-    from server import crud
-    from server.db import make_engine, write_session
     from server.models import RunStatus
+    from server.store import crud
+    from server.store.db import make_engine, write_session
 
     engine = make_engine(db_url)
     with write_session(engine) as session:
@@ -116,8 +116,8 @@ def start_running(db_url: str, run_ids: list[int]) -> None:
 def stream(db_url: str, folder: Path, run_id: int, seconds: float, steps_per_s: float, stop: threading.Event,
            out: dict[str, int]) -> None:  # fmt: skip
     """Write 12 metric keys and a progress report per step through the worker's DBSink."""
-    from server.db import make_engine
     from server.jobs.sink import DBSink
+    from server.store.db import make_engine
 
     engine = make_engine(db_url)
     sink = DBSink(engine, run_id, folder / str(run_id))

@@ -3,7 +3,7 @@
 :func:`server.compare.compare` bootstraps a 95% interval for every row of the table, thousands of
 resamples each: about three quarters of the CPU the dashboard spent under 50 polling clients. Its
 result is a pure function of what it reads (the bootstrap is seeded), and
-:func:`server.crud.compare_inputs` reads exactly those values — every succeeded run's grouping
+:func:`server.store.crud.compare_inputs` reads exactly those values — every succeeded run's grouping
 columns, name and final metrics, and their final-evaluation episode lengths — in a few milliseconds.
 So a table is computed once per distinct input and served again while nothing it depends on has
 changed; a finished, renamed, deleted or re-evaluated run changes the inputs and so the table.
@@ -23,8 +23,8 @@ from typing import Any
 from pydantic import TypeAdapter
 from sqlmodel import Session
 
-from server import crud
 from server.compare import CompareTable, compare
+from server.store import crud
 
 _TABLE_JSON = TypeAdapter(CompareTable)  # as FastAPI answers a route whose response_model it is
 

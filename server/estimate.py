@@ -11,7 +11,7 @@ events the server logged: explore, fit_gp, fit_perception, rl, evaluate), with t
 3. else none: "no earlier run of this kind".
 
 One small read query per call over the newest ``SCAN`` succeeded runs of the env and input, plus
-their progress events; kept apart from ``server.crud`` so it can move behind the store later.
+their progress events; kept apart from ``server.store.crud`` so it can move behind the store later.
 """
 
 from __future__ import annotations

@@ -19,17 +19,17 @@ import anyio
 from fastapi.sse import ServerSentEvent
 from sqlalchemy import Engine
 
-from server import crud
-from server.db import read_session
+from server.store import crud
+from server.store.db import read_session
 
 log = logging.getLogger(__name__)
-DELETED = "deleted"  # the last event of a run's stream (server.crud.delete_run)
+DELETED = "deleted"  # the last event of a run's stream (server.store.crud.delete_run)
 
 
 @dataclass(frozen=True)
 class Item:
     """One event as streamed: id, run, kind and its JSON payload (as stored; a ``metrics`` event's
-    points as SQLite assembles them from the rows, :func:`server.crud.events_after`)."""
+    points as SQLite assembles them from the rows, :func:`server.store.crud.events_after`)."""
 
     id: int
     run_id: int | None

@@ -34,13 +34,13 @@ from server.api.cache import BodyCache
 from server.api.deps import HEAD_SCOPE_KEY
 from server.api.main import api_router
 from server.auth import TokenMiddleware, install_log_redaction
-from server.db import init_db, make_engine
 from server.events import EventHub
 from server.guard import GuardMiddleware
 from server.jobs.dispatcher import Dispatcher
 from server.jobs.executors import make_executor
 from server.lock import LockHeld, acquire_server_lock
 from server.settings import Settings
+from server.store.db import init_db, make_engine
 from server.web import mount_web, page_csp
 
 log = logging.getLogger(__name__)

@@ -134,7 +134,7 @@ class Metric(SQLModel, table=True):
     """One metric point (key, step, value) of a run; keys are the names in april/metrics.py.
 
     Stored once: the ``metrics`` event that announced it holds no copy, the row names the event
-    (``event_id``) and the event stream reads the points from here (:func:`server.crud.events_after`)."""
+    (``event_id``) and the event stream reads the points from here (:func:`server.store.crud.events_after`)."""
 
     # Covering: a run's series are read straight off the index, in key, step order.
     __table_args__ = (Index("ix_metric_cover", "run_id", "key", "step", "value", "wall_time"),)

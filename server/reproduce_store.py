@@ -4,7 +4,7 @@
 imports this module; the CLI does, unless ``--no-db``). Per (row, seed) it makes one run in group
 ``reproduce-table<N>`` (``-<tag>`` for a variant, ``-quick`` for ``--quick``), created ``running`` with executor
 ``reproduce`` and never queued, so no dispatcher picks it up (nor re-queues it at a restart, see
-:func:`server.crud.interrupt_orphans`). Its folder is ``<artifacts_dir>/<id>``, the server's own
+:func:`server.store.crud.interrupt_orphans`). Its folder is ``<artifacts_dir>/<id>``, the server's own
 layout, so the run page, artifacts and the 3-D viewer work as for a dashboard run.
 
 - A trained run (the shared s̄ base run, the latent-input rows) streams its metrics, episodes,
@@ -17,7 +17,7 @@ layout, so the run page, artifacts and the 3-D viewer work as for a dashboard ru
 
 The database and artifacts folder are the server's (:class:`server.settings.Settings`:
 ``APRIL_DATABASE_URL``, ``APRIL_ARTIFACTS_DIR``) unless given; the schema is made or migrated by
-:func:`server.db.init_db`, and every write is a short ``BEGIN IMMEDIATE`` transaction, so a
+:func:`server.store.db.init_db`, and every write is a short ``BEGIN IMMEDIATE`` transaction, so a
 dashboard on the same file sees the runs appear (status, metric and episode events for SSE).
 """
 
@@ -36,12 +36,12 @@ from typing import Any
 from april.config import RunConfig
 from april.metrics import FINAL_LEN, FINAL_SUCCESS, PHASE_EVALUATE
 from april.reproduce import Row
-from server import crud
-from server.db import init_db, make_engine, write_session
 from server.jobs.sink import DBSink
 from server.lock import abandoned, acquire_run_lock, run_lock_path
 from server.models import Run, RunStatus, utcnow
 from server.settings import Settings
+from server.store import crud
+from server.store.db import init_db, make_engine, write_session
 
 log = logging.getLogger(__name__)
 
@@ -170,7 +170,7 @@ class StoredRun:
 
 def fail_gone_rows(engine: Any, artifacts_dir: Path) -> list[int]:
     """Mark ``failed`` (with the reason) the reproduce rows left ``running`` by a killed
-    ``april reproduce`` (:func:`server.crud.fail_gone_external`); their reports are kept."""
+    ``april reproduce`` (:func:`server.store.crud.fail_gone_external`); their reports are kept."""
     with write_session(engine) as session:
         ids = crud.fail_gone_external(
             session, gone=lambda run_id: abandoned(run_lock_path(Path(artifacts_dir) / str(run_id)))

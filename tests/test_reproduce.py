@@ -21,12 +21,12 @@ from april.cli import app, reproduce_store
 from april.config import ConfigError
 from april.reproduce import CLAIMS, COLUMNS, LATENT, ROWS, check_overrides, claims, main, row_config
 from april.splits import TEST_SEED, VALIDATION_EPISODES, VALIDATION_SEED
-from server import crud
-from server.db import make_engine, read_session, write_session
 from server.main import create_app
 from server.models import RunStatus
 from server.reproduce_store import EXECUTOR, ReproduceStore, group_name
 from server.settings import Settings
+from server.store import crud
+from server.store.db import make_engine, read_session, write_session
 
 TINY = {
     "env.max_steps": 15,

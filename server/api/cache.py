@@ -6,7 +6,7 @@ read transaction): the route only validates its parameters and sends the bytes b
 
 ``GET /api/runs/{id}/metrics`` is memoised in a :class:`BodyCache` on the app (``app.state.bodies``)
 under a key that provably changes whenever the answer could: the run's newest event id
-(:func:`server.crud.run_change_mark`) — every write of a run's metric rows appends an event of that
+(:func:`server.store.crud.run_change_mark`) — every write of a run's metric rows appends an event of that
 run in the same transaction, and event ids are never reused — together with the request's keys,
 ``since_step`` and ``max_points``. The mark and the series are read in one transaction, so a body is
 stored under the mark of the snapshot it was read from. A run with no event left (pruned) is never
@@ -26,7 +26,7 @@ from fastapi import Request
 from sqlalchemy import Engine
 from starlette.concurrency import run_in_threadpool
 
-from server import crud
+from server.store import crud
 
 T = TypeVar("T")
 MAX_BYTES = 64 << 20  # of bodies kept, least recently used dropped first
@@ -119,6 +119,6 @@ def run_body(engine: Engine, *, run_id: int) -> bytes | None:
 
 
 def runs_body(engine: Engine, **query: object) -> bytes:
-    """The JSON of a :class:`~server.models.RunsPublic` for ``GET /api/runs`` (:func:`server.crud.list_runs_json`)."""
+    """The JSON of a :class:`~server.models.RunsPublic` for ``GET /api/runs`` (:func:`server.store.crud.list_runs_json`)."""
     with engine.connect() as conn:  # the count and the page of one snapshot
         return crud.list_runs_json(conn, **query).encode()  # type: ignore[arg-type]

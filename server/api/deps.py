@@ -9,10 +9,10 @@ from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy import Engine
 from sqlmodel import Session
 
-from server import crud
 from server.events import EventHub
 from server.models import Run
 from server.settings import Settings
+from server.store import crud
 
 INT64_MAX = 2**63 - 1  # SQLite's INTEGER: a larger id, offset or step is refused (422), not sent to it
 
@@ -37,7 +37,7 @@ def is_head(request: Request) -> bool:
 
 
 def get_db(request: Request) -> Iterator[Session]:
-    """A read session on the app's engine (writes go through ``server.db.write_session``)."""
+    """A read session on the app's engine (writes go through ``server.store.db.write_session``)."""
     with Session(request.app.state.engine, expire_on_commit=False) as session:
         yield session
 

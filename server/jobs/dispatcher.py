@@ -16,14 +16,13 @@ import time
 
 from sqlalchemy import Engine
 
-from server import crud
-from server.db import read_session, write_session
 from server.jobs.executor import Executor, JobExit
 from server.jobs.worker import EXIT_LOCKED, Job, log_tail
 from server.lock import abandoned, is_locked, run_lock_path
 from server.models import RunStatus
 from server.settings import Settings
-from server.store import hash_token, make_run_token
+from server.store import crud, hash_token, make_run_token
+from server.store.db import read_session, write_session
 
 log = logging.getLogger(__name__)
 

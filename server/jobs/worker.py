@@ -31,11 +31,11 @@ from typing import Any
 from pydantic import ValidationError
 
 from april.config import RunConfig, format_validation_error
-from server.db import make_engine
 from server.jobs.http_store import HTTPStore
 from server.jobs.sink import RunStopped, StoreSink
 from server.lock import LockHeld, acquire_run_lock
 from server.store import SQLStore, parse_run_token
+from server.store.db import make_engine
 
 log = logging.getLogger(__name__)
 
@@ -326,7 +326,7 @@ class CheckpointUnreadable(ValueError):
 def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
-    dashboard's copy, for a remote worker); see :func:`server.crud.forget_after`."""
+    dashboard's copy, for a remote worker); see :func:`server.store.crud.forget_after`."""
     from april.pipeline import CHECKPOINT, load_checkpoint  # lazy on purpose: torch (see _core)
 
     path = job.run_dir / CHECKPOINT

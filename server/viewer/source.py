@@ -1,6 +1,6 @@
 """Where the viewer reads runs, episodes and artifacts: the server's SQLite database, or memory.
 
-:class:`DatabaseSource` reads the dashboard's own tables through ``server.crud`` (read-only
+:class:`DatabaseSource` reads the dashboard's own tables through ``server.store.crud`` (read-only
 sessions, so it never blocks a writer): a run's config JSON, its episodes (the
 ``EpisodeRecord`` JSON in ``episode.data``, frames in the ``.npz`` at ``episode.frames_path``),
 and its artifacts by name (``perception.pt``, ``gp.pt``). :class:`MemorySource` holds the same
@@ -20,10 +20,10 @@ import numpy as np
 
 from april.config import RunConfig
 from april.metrics import EpisodeRecord
-from server import crud
-from server.db import make_engine, read_session
 from server.jobs.sink import DBSink
 from server.models import Episode
+from server.store import crud
+from server.store.db import make_engine, read_session
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ def sort_episodes(eps: list[EpisodeInfo]) -> list[EpisodeInfo]:
 
 
 class DatabaseSource:
-    """Reads the dashboard's SQLite database through ``server.crud`` (see module doc)."""
+    """Reads the dashboard's SQLite database through ``server.store.crud`` (see module doc)."""
 
     def __init__(self, database_url: str, artifacts_dir: str | Path | None = None) -> None:
         self.engine = make_engine(database_url)

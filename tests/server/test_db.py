@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import inspect, text
 
-from server.db import SCHEMA_VERSION, init_db, make_engine, read_session, schema_version, write_session
+from server.store.db import SCHEMA_VERSION, init_db, make_engine, read_session, schema_version, write_session
 
 # The v1 schema as the first server wrote it (no schema_version table, no run.heartbeat_at,
 # no episode.frames_path): a newer server must open it without losing a row.
@@ -110,7 +110,7 @@ def test_newer_database_is_refused(tmp_path: Path) -> None:
 def test_a_runs_stored_progress_never_goes_down(tmp_path: Path) -> None:
     """A resumed attempt reports from 0 again: the run (and its events) keep the furthest point."""
     from april.config import RunConfig
-    from server import crud
+    from server.store import crud
 
     engine = make_engine(f"sqlite:///{tmp_path / 'p.db'}")
     init_db(engine)

@@ -9,8 +9,8 @@ import time
 import httpx
 from fastapi.routing import iter_route_contexts
 
-from server.db import write_session
 from server.models import RunStatus
+from server.store.db import write_session
 from tests.support.server import Live
 
 SAME_HEADERS = ("content-type", "content-length", "allow", "content-disposition")
@@ -27,7 +27,7 @@ def _get_paths(live: Live) -> list[str]:
 
 
 def test_every_get_route_answers_head_with_the_gets_headers_and_no_body(live: Live) -> None:
-    from server import crud
+    from server.store import crud
 
     run_id = live.client.post("/api/runs", json={"name": "one run", "group": "g"}).json()["id"]
     assert run_id == 1

@@ -17,13 +17,13 @@ import pytest
 from sqlalchemy.schema import CreateIndex, CreateTable
 from sqlmodel import SQLModel
 
-from server import crud
-from server.db import SCHEMA_VERSION, init_db, make_engine, read_session, write_session
 from server.lock import LockHeld, acquire_run_lock, acquire_server_lock, is_locked, run_lock_path
 from server.main import create_app
 from server.models import Run, RunStatus
 from server.reproduce_store import ReproduceStore
 from server.settings import REPO_ROOT, Settings
+from server.store import crud
+from server.store.db import SCHEMA_VERSION, init_db, make_engine, read_session, write_session
 from tests.support.server import Live, ThreadServer, sse_events
 
 

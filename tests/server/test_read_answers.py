@@ -12,10 +12,10 @@ import pytest
 from sqlalchemy import Engine
 
 from april.config import RunConfig
-from server import crud
 from server.api.cache import BodyCache, metrics_body
-from server.db import make_engine, read_session, write_session
 from server.models import RunStatus
+from server.store import crud
+from server.store.db import make_engine, read_session, write_session
 from tests.support.server import Live
 
 

@@ -59,7 +59,7 @@ def sse_events(response: httpx.Response) -> Iterator[SSE]:
 
 def stored_counts(database_url: str, run_id: int) -> tuple[int, int, int]:
     """(metric, episode, artifact) rows the dashboard's database holds for ``run_id``."""
-    from server.db import make_engine, read_session
+    from server.store.db import make_engine, read_session
 
     engine = make_engine(database_url)
     with read_session(engine) as s:

@@ -8,10 +8,10 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import FileResponse, PlainTextResponse
 
-from server import crud
 from server.api.deps import RunDep, SessionDep, SettingsDep
 from server.jobs.worker import log_tail
 from server.models import ArtifactPublic
+from server.store import crud
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["artifacts"])
 

@@ -9,12 +9,12 @@ from fastapi.responses import PlainTextResponse, Response
 from sqlalchemy import Engine
 from starlette.concurrency import run_in_threadpool
 
-from server import crud
 from server.api import cache
 from server.api.deps import INT64_MAX, FieldError
 from server.compare import CompareTable, to_csv
 from server.compare_cache import CACHE
-from server.db import read_session
+from server.store import crud
+from server.store.db import read_session
 
 router = APIRouter(prefix="/compare", tags=["compare"])
 

@@ -17,9 +17,9 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse
 
-from server import crud
 from server.api.deps import INT64_MAX, RunDep, SessionDep, SettingsDep
 from server.models import Episode, EpisodePublic
+from server.store import crud
 
 router = APIRouter(prefix="/runs/{run_id}/episodes", tags=["episodes"])
 

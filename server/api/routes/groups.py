@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 from pydantic import BaseModel
 
-from server import crud
 from server.api.deps import SessionDep
+from server.store import crud
 
 router = APIRouter(prefix="/groups", tags=["compare"])
 

@@ -27,10 +27,8 @@ from fastapi.responses import FileResponse
 from sqlmodel import Session
 from starlette.requests import ClientDisconnect
 
-from server import crud
 from server.api.deps import EngineDep, RunId, SettingsDep
 from server.api.routes.artifacts import check_name
-from server.db import read_session, write_session
 from server.models import (
     FinishIn,
     IngestBatch,
@@ -46,11 +44,13 @@ from server.store import (
     ArtifactRow,
     Batch,
     apply_batch,
+    crud,
     finish_run,
     parse_run_token,
     run_files,
     token_matches,
 )
+from server.store.db import read_session, write_session
 
 router = APIRouter(prefix="/ingest/runs/{run_id}", tags=["ingest"])
 

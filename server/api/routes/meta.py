@@ -10,9 +10,9 @@ from pydantic import BaseModel
 
 from april.config import RunConfig
 from server.api.deps import SessionDep
-from server.db import SCHEMA_VERSION
 from server.estimate import Estimate, estimate
 from server.presets import Preset, RecipeName, RunRequest, presets, recipe_presets
+from server.store.db import SCHEMA_VERSION
 
 router = APIRouter(tags=["meta"])
 

@@ -7,10 +7,10 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import Response
 
-from server import crud
 from server.api import cache
 from server.api.deps import INT64_MAX, RunDep, RunId, SessionDep
 from server.models import MetricsPublic
+from server.store import crud
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["metrics"])
 

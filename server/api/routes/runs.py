@@ -11,12 +11,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from server import crud
 from server.api import cache
 from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, RunId, SettingsDep, wake_dispatcher
-from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
 from server.presets import RunRequest
+from server.store import crud
+from server.store.db import write_session
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 

@@ -10,11 +10,11 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
 from april.config import ConfigError, RunConfig, _set_path, format_validation_error
-from server import crud
 from server.api.deps import EngineDep, FieldError, wake_dispatcher
-from server.db import write_session
 from server.models import SweepCreate, SweepPublic
 from server.presets import table_presets
+from server.store import crud
+from server.store.db import write_session
 
 router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 

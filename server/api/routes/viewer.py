@@ -13,9 +13,9 @@ import anyio
 from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server import crud
 from server.api.deps import INT64_MAX, SessionDep
 from server.models import Episode
+from server.store import crud
 
 router = APIRouter(prefix="/viewer", tags=["meta"])
 

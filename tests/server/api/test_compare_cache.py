@@ -8,11 +8,11 @@ import json
 
 from april.config import RunConfig
 from april.metrics import FINAL_LEN, FINAL_SUCCESS
-from server import crud
 from server.compare import compare
 from server.compare_cache import CACHE, CompareCache
-from server.db import make_engine, read_session, write_session
 from server.models import Run, RunStatus
+from server.store import crud
+from server.store.db import make_engine, read_session, write_session
 from tests.support.server import Live
 
 

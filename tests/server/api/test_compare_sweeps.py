@@ -9,9 +9,9 @@ import statistics
 
 from april.config import RunConfig
 from april.metrics import FINAL_LEN, FINAL_SUCCESS
-from server import crud
-from server.db import make_engine, write_session
 from server.models import RunStatus
+from server.store import crud
+from server.store.db import make_engine, write_session
 from tests.support.server import Live
 
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from april.metrics import EVAL_LEN, RL_LOSS, EpisodeRecord
-from server import crud
-from server.db import make_engine, read_session
 from server.jobs.sink import DBSink
+from server.store import crud
+from server.store.db import make_engine, read_session
 from tests.support.server import Live
 
 

@@ -9,8 +9,8 @@ import httpx
 import pytest
 
 from april.metrics import RL_LOSS
-from server.db import make_engine
 from server.jobs.sink import DBSink
+from server.store.db import make_engine
 from tests.support.server import Live, sse_events
 
 

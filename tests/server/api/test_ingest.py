@@ -12,12 +12,11 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server import crud
-from server.db import init_db, make_engine, write_session
 from server.jobs.http_store import HTTPStore
 from server.jobs.sink import ReportError, StoreSink
 from server.settings import Settings
-from server.store import hash_token, make_run_token
+from server.store import crud, hash_token, make_run_token
+from server.store.db import init_db, make_engine, write_session
 from tests.support.server import Live, ThreadServer, sse_events, stored_counts
 
 USER_TOKEN = "user-token-0123456789abcdef"

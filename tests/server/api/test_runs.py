@@ -65,9 +65,9 @@ def test_create_read_list_filter_sort_page(live: Live) -> None:
 
 
 def test_listed_runs_equal_their_detail(live: Live) -> None:
-    from server import crud
-    from server.db import make_engine, write_session
     from server.models import RunStatus
+    from server.store import crud
+    from server.store.db import make_engine, write_session
 
     a = live.client.post("/api/runs", json={"name": "plain"}).json()
     b = live.client.post("/api/runs", json={"name": "done", "input": "perceived"}).json()

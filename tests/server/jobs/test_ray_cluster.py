@@ -20,9 +20,9 @@ from pathlib import Path
 
 import pytest
 
-from server import crud
-from server.db import make_engine, read_session
 from server.settings import Settings
+from server.store import crud
+from server.store.db import make_engine, read_session
 from tests.support.runs import event_points, long_run, metric_count, wait_for
 from tests.support.server import TINY, ThreadServer, free_port, stored_counts
 

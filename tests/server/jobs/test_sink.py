@@ -10,9 +10,9 @@ import pytest
 from sqlalchemy.exc import OperationalError
 
 from april.config import RunConfig
-from server import crud
-from server.db import init_db, make_engine, read_session, write_session
 from server.jobs.sink import DBSink
+from server.store import crud
+from server.store.db import init_db, make_engine, read_session, write_session
 
 
 def _write(url: str, run_id: int, points: int, out: mp.Queue) -> None:

@@ -1,6 +1,6 @@
 """Database operations, keyword-only, one transaction each (the full-stack template's crud module).
 
-Writes take a session from :func:`server.db.write_session` (BEGIN IMMEDIATE); every state change
+Writes take a session from :func:`server.store.db.write_session` (BEGIN IMMEDIATE); every state change
 also appends an :class:`~server.models.Event` in the same transaction, which is what SSE streams.
 """
 
@@ -472,7 +472,9 @@ def request_cancel(session: Session, *, run: Run) -> Run:
     return run
 
 
-def cancel_many(session: Session, *, run_ids: Sequence[int] = (), group: str | None = None) -> tuple[list[int], list[int]]:
+def cancel_many(
+    session: Session, *, run_ids: Sequence[int] = (), group: str | None = None
+) -> tuple[list[int], list[int]]:
     """Cancel every run not yet ended among ``run_ids`` and in ``group``, queued ones first (so
     stopping a running one cannot hand its slot to a run about to be cancelled); (cancelled, skipped)."""
     conds: list[Any] = []
@@ -552,7 +554,13 @@ def fail_gone_external(session: Session, *, gone: Callable[[int], bool]) -> list
     q = select(Run.id).where(col(Run.status) == RunStatus.running, Run.executor == EXTERNAL_EXECUTOR)
     ids = [int(run_id) for run_id in session.exec(q).all() if run_id is not None and gone(int(run_id))]
     for run_id in ids:
-        set_status(session, run_id=run_id, status=RunStatus.failed, error=GONE_EXTERNAL, only_from=[RunStatus.running])
+        set_status(
+            session,
+            run_id=run_id,
+            status=RunStatus.failed,
+            error=GONE_EXTERNAL,
+            only_from=[RunStatus.running],
+        )
     return ids
 
 
@@ -736,7 +744,9 @@ def add_episodes(session: Session, *, run_id: int, rows: Sequence[dict[str, Any]
     for row in rows:
         session.add(Episode(run_id=run_id, **row))
     phases = sorted({str(r["phase"]) for r in rows})
-    add_event(session, run_id=run_id, kind="episode", data={"run_id": run_id, "count": len(rows), "phases": phases})
+    add_event(
+        session, run_id=run_id, kind="episode", data={"run_id": run_id, "count": len(rows), "phases": phases}
+    )
 
 
 def get_episode(session: Session, *, run_id: int, episode_id: int) -> Episode | None:

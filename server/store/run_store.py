@@ -5,7 +5,7 @@ A worker (``server.jobs.worker``) and its sink (``server.jobs.sink.StoreSink``) 
 batches of metric points, episodes, progress and artifact records, put and fetch the run folder's
 files, and report the outcome. Two implementations:
 
-- :class:`SQLStore` (here): the dashboard's SQLite file, through :mod:`server.crud` (the one module
+- :class:`SQLStore` (here): the dashboard's SQLite file, through :mod:`server.store.crud` (the one module
   that holds SQL). The local executor's workers use it, and so does the ingestion API: a batch that
   arrives over HTTP is applied by the same :func:`apply_batch` a local worker's sink calls.
 - :class:`server.jobs.http_store.HTTPStore`: the ingestion API of a dashboard anywhere, for workers
@@ -29,9 +29,9 @@ from typing import Any, Protocol
 
 from sqlalchemy import Engine
 
-from server import crud
-from server.db import read_session, write_session
 from server.models import TERMINAL, EpisodeIn, MetricPoint, ProgressIn, RunStart, RunStatus
+from server.store import crud
+from server.store.db import read_session, write_session
 
 log = logging.getLogger(__name__)
 
@@ -138,12 +138,14 @@ def file_row(name: str, path: Path) -> ArtifactRow:
 
 
 def episode_row(ep: EpisodeIn, run_dir: Path) -> dict[str, Any]:
-    """An episode as :func:`server.crud.add_episodes` stores it (frames: a path in the run folder)."""
+    """An episode as :func:`server.store.crud.add_episodes` stores it (frames: a path in the run folder)."""
     return {"phase": ep.phase, "index": ep.index, "length": ep.length, "success": ep.success,
             "data": json.dumps(ep.data), "frames_path": str(run_dir / ep.frames) if ep.frames else None}  # fmt: skip
 
 
-def apply_batch(session: Any, *, run_id: int, run_dir: Path, batch: Batch, resume_after: int | None = None) -> None:
+def apply_batch(
+    session: Any, *, run_id: int, run_dir: Path, batch: Batch, resume_after: int | None = None
+) -> None:
     """Store a batch in the caller's write transaction: the one path every report takes, from a local
     sink (:class:`SQLStore`) or over HTTP (the ingestion route). Artifact paths are the caller's to
     confine (the route records ``run_dir / name``)."""
@@ -157,7 +159,9 @@ def apply_batch(session: Any, *, run_id: int, run_dir: Path, batch: Batch, resum
         crud.update_progress(session, run_id=run_id, phase=p.phase, fraction=p.fraction, message=p.message)
 
 
-def finish_run(session: Any, *, run_id: int, final: dict[str, float | None] | None, error: str | None) -> bool:
+def finish_run(
+    session: Any, *, run_id: int, final: dict[str, float | None] | None, error: str | None
+) -> bool:
     """``succeeded`` with ``final`` (or ``failed`` with ``error``) if the run is still running."""
     if error is not None:
         moved = crud.set_status(session, run_id=run_id, status=RunStatus.failed, error=error,
