@@ -49,8 +49,10 @@ class TokenMiddleware:
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         path = scope.get("path", "")
-        if scope["type"] not in ("http", "websocket") or path in OPEN_PATHS or (
-            scope["type"] == "http" and path.startswith(RUN_TOKEN_PREFIX)
+        if (
+            scope["type"] not in ("http", "websocket")
+            or path in OPEN_PATHS
+            or (scope["type"] == "http" and path.startswith(RUN_TOKEN_PREFIX))
         ):
             await self.app(scope, receive, send)
             return

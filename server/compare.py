@@ -28,12 +28,13 @@ from collections.abc import Sequence
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
-from sqlmodel import Session, col, select
 
 from april import stats
 from april.metrics import FINAL_LEN, FINAL_SUCCESS
-from server.models import Episode, Run, RunStatus
+from server.models import RunStatus
 from server.presets import PAPER, RowKey, row_key
+from server.store import crud
+from server.store.crud import CompareInputs, CompareRun
 
 # every field is in every answer, defaults included: the schema says so (web/src/api_types.ts)
 ANSWER = ConfigDict(json_schema_serialization_defaults_required=True)
@@ -92,26 +93,13 @@ def _stat(values: list[float], episodes: list[list[float]] | None = None, interv
     )
 
 
-def _eval_lengths(session: Session, run_ids: list[int]) -> dict[int, dict[int, float]]:
-    """The final-evaluation episode lengths stored per run, by episode index."""
-    out: dict[int, dict[int, float]] = {}
-    if not run_ids:
-        return out
-    q = select(Episode.run_id, Episode.index, Episode.length).where(
-        col(Episode.run_id).in_(run_ids), Episode.phase == "eval"
-    )
-    for run_id, index, length in session.exec(q):
-        out.setdefault(int(run_id), {})[int(index)] = float(length)
-    return out
-
-
 def _episode_matrix(
-    runs: list[Run], finals: list[dict[str, Any]], lengths: dict[int, dict[int, float]]
+    runs: list[CompareRun], finals: list[dict[str, Any]], lengths: dict[int, dict[int, float]]
 ) -> list[list[float]] | None:
     """The runs' test episodes (seed order) when every run has the same ones and they make its figure."""
     rows, indices = [], None
     for run, final in zip(runs, finals, strict=True):
-        eps = lengths.get(int(run.id or 0), {})
+        eps = lengths.get(run.id, {})
         if not eps or final.get(FINAL_LEN) is None or (indices is not None and set(eps) != indices):
             return None
         indices = set(eps)
@@ -123,17 +111,20 @@ def _episode_matrix(
 
 
 def compare(
-    session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = (), group: str | None = None
+    db: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = (), group: str | None = None
 ) -> CompareTable:
-    """Aggregate the succeeded runs of ``groups`` (or the given ids; all if neither); module doc."""
-    wanted = list(dict.fromkeys([*groups, *([group] if group is not None else [])]))
-    q = select(Run).where(Run.status == RunStatus.succeeded)
-    if wanted:
-        q = q.where(col(Run.group).in_(wanted))
-    if ids:
-        q = q.where(col(Run.id).in_(list(ids)))
-    grouped: dict[tuple[str | None, RowKey], list[Run]] = {}
-    for run in session.exec(q.order_by(col(Run.id))):
+    """Aggregate the succeeded runs of ``groups`` (or the given ids; all if neither); module doc.
+    ``db``: a store session or connection."""
+    wanted = [*groups, *([group] if group is not None else [])]
+    return compare_table(crud.compare_inputs(db, groups=wanted, ids=ids))
+
+
+def compare_table(inputs: CompareInputs) -> CompareTable:
+    """The table of :func:`compare`, a pure function of its inputs (:class:`~server.store.crud.CompareInputs`,
+    which are also its cache key: :mod:`server.compare_cache`)."""
+    wanted = list(inputs.groups)
+    grouped: dict[tuple[str | None, RowKey], list[CompareRun]] = {}
+    for run in inputs.runs:
         tag = run.group if wanted else None
         grouped.setdefault((tag, row_key(run.env, run.input, run.n, run.m, run.omega)), []).append(run)
     paper_order = {k: i for i, k in enumerate(PAPER)}
@@ -148,11 +139,11 @@ def compare(
     )
     rows: list[CompareRow] = []
     names: set[str] = set()
-    lengths = _eval_lengths(session, [int(r.id or 0) for runs in grouped.values() for r in runs])
+    lengths = inputs.lengths()
     for tag, key in keys:
         # seed order (then id): the order april reproduce resamples a row's seeds in
-        runs = sorted(grouped[(tag, key)], key=lambda r: (r.seed, r.id or 0))
-        by_id = sorted(runs, key=lambda r: r.id or 0)
+        runs = sorted(grouped[(tag, key)], key=lambda r: (r.seed, r.id))
+        by_id = sorted(runs, key=lambda r: r.id)
         finals = [json.loads(r.final) if r.final else {} for r in runs]
         metric_names = sorted({k for f in finals for k in f})
         names.update(metric_names)
@@ -168,7 +159,7 @@ def compare(
         rows.append(
             CompareRow(
                 group=tag, env=env, input=inp, n=n, m=m, omega=w,
-                runs=[int(r.id or 0) for r in by_id], run_names=[r.name for r in by_id],
+                runs=[r.id for r in by_id], run_names=[r.name for r in by_id],
                 seeds=sorted(r.seed for r in runs),
                 metrics=figures, paper_table=table, paper_avg_len=paper,
             )
@@ -275,45 +266,45 @@ class Sensitivity(BaseModel):
     failed: int
 
 
-def sensitivity(session: Session, *, group: str, metric: str, x: SensitivityX) -> Sensitivity:
+def sensitivity(db: Any, *, group: str, metric: str, x: SensitivityX) -> Sensitivity:
     """The sensitivity of ``metric`` to ``x`` over the succeeded runs of ``group`` (class docs).
 
     Raises :class:`UnknownGroup` for a group without runs and :class:`UnknownMetric` for a metric no
     finished run of the group reported (with the ones it did)."""
-    runs = list(session.exec(select(Run).where(Run.group == group).order_by(col(Run.id))))
+    runs = crud.group_runs(db, group=group)
     if not runs:
         raise UnknownGroup(f"group {group!r} has no runs")
     done = [r for r in runs if r.status == RunStatus.succeeded]
-    finals = {int(r.id or 0): json.loads(r.final) if r.final else {} for r in done}
+    finals = {r.id: json.loads(r.final) if r.final else {} for r in done}
     known = sorted({k for f in finals.values() for k, v in f.items() if v is not None})
     if done and metric not in known:
         raise UnknownMetric(
             f"{metric[:100]!r} is no final metric of group {group!r}'s finished runs; one of: {', '.join(known)}",
             known,
         )
-    lines: dict[tuple[Any, ...], dict[float, list[Run]]] = {}
+    lines: dict[tuple[Any, ...], dict[float, list[CompareRun]]] = {}
     skipped = 0
     for r in done:
-        if r.n is None or r.m is None or r.omega is None or finals[int(r.id or 0)].get(metric) is None:
+        if r.n is None or r.m is None or r.omega is None or finals[r.id].get(metric) is None:
             skipped += 1
             continue
         line = (r.env, r.input, r.n, r.m, None) if x == "omega" else (r.env, r.input, None, None, r.omega)
         at = float(r.omega) if x == "omega" else float(r.n - r.m)
         lines.setdefault(line, {}).setdefault(at, []).append(r)
-    lengths = _eval_lengths(session, [int(r.id or 0) for r in done]) if metric == FINAL_LEN else {}
+    lengths = crud.eval_lengths(db, run_ids=[r.id for r in done]) if metric == FINAL_LEN else {}
     out: list[SensitivityLine] = []
     for (env, inp, n, m, w), points in sorted(lines.items(), key=lambda kv: json.dumps(kv[0])):
         pts: list[SensitivityPoint] = []
         for at in sorted(points):
-            group_runs = sorted(points[at], key=lambda r: (r.seed, r.id or 0))  # seed order, as compare
-            fs = [finals[int(r.id or 0)] for r in group_runs]
+            group_runs = sorted(points[at], key=lambda r: (r.seed, r.id))  # seed order, as compare
+            fs = [finals[r.id] for r in group_runs]
             values = [float(f[metric]) for f in fs]
             episodes = _episode_matrix(group_runs, fs, lengths) if metric == FINAL_LEN else None
             s = stats.summarise(values, episodes)
             pts.append(
                 SensitivityPoint(
                     x=at, mean=s.mean, std=s.std, ci_low=s.ci_low, ci_high=s.ci_high, count=s.seeds,
-                    ci_episodes=s.episodes, run_ids=[int(r.id or 0) for r in group_runs],
+                    ci_episodes=s.episodes, run_ids=[r.id for r in group_runs],
                     run_names=[r.name for r in group_runs], seeds=[r.seed for r in group_runs],
                 )
             )  # fmt: skip

@@ -1,12 +1,14 @@
 """The comparison table, memoised on its exact inputs (issue 23's load: the read routes stay fast).
 
 :func:`server.compare.compare` bootstraps a 95% interval for every row of the table, thousands of
-resamples each: about three quarters of the CPU the dashboard spent under 50 polling clients. Its
-result is a pure function of what it reads (the bootstrap is seeded), and
-:func:`server.store.crud.compare_inputs` reads exactly those values — every succeeded run's grouping
-columns, name and final metrics, and their final-evaluation episode lengths — in a few milliseconds.
-So a table is computed once per distinct input and served again while nothing it depends on has
-changed; a finished, renamed, deleted or re-evaluated run changes the inputs and so the table.
+resamples each: about three quarters of the CPU the dashboard spent under 50 polling clients. The
+table is :func:`server.compare.compare_table` of a :class:`~server.store.crud.CompareInputs`, a pure
+function of it (the bootstrap is seeded), and :func:`server.store.crud.compare_inputs` is the one
+read of those inputs — every succeeded run's grouping columns, name and final metrics, and their
+final-evaluation episode lengths — in a few milliseconds. The inputs are the key and a table is
+computed from the very inputs it is stored under, so the key cannot miss a value the table reads
+(issue 38: the key used to be a second query mirroring by hand what the table read). A finished,
+renamed, deleted or re-evaluated run changes the inputs and so the table.
 
 The key is the inputs themselves (not a digest), so a hit is never a wrong table. Concurrent
 requests for the same inputs wait for one computation instead of each running the bootstrap. The
@@ -21,10 +23,10 @@ from collections.abc import Sequence
 from typing import Any
 
 from pydantic import TypeAdapter
-from sqlmodel import Session
 
-from server.compare import CompareTable, compare
+from server.compare import CompareTable, compare_table
 from server.store import crud
+from server.store.crud import CompareInputs
 
 _TABLE_JSON = TypeAdapter(CompareTable)  # as FastAPI answers a route whose response_model it is
 
@@ -36,13 +38,13 @@ class CompareCache:
 
     def __init__(self, size: int = MAX_TABLES) -> None:
         self.size = size
-        self._tables: OrderedDict[tuple[Any, ...], CompareTable] = OrderedDict()
+        self._tables: OrderedDict[CompareInputs, CompareTable] = OrderedDict()
         self._lock = threading.Lock()
-        self._computing: dict[tuple[Any, ...], threading.Lock] = {}
-        self._json: dict[tuple[Any, ...], bytes] = {}  # the JSON of the tables kept, by the same key
+        self._computing: dict[CompareInputs, threading.Lock] = {}
+        self._json: dict[CompareInputs, bytes] = {}  # the JSON of the tables kept, by the same key
         self.hits = self.misses = 0
 
-    def _get(self, key: tuple[Any, ...]) -> CompareTable | None:
+    def _get(self, key: CompareInputs) -> CompareTable | None:
         with self._lock:
             table = self._tables.get(key)
             if table is not None:
@@ -50,19 +52,16 @@ class CompareCache:
                 self.hits += 1
             return table
 
-    def table(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> CompareTable:
-        """``compare(session, groups=groups, ids=ids)``, computed only for inputs not seen before.
+    def table(self, db: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> CompareTable:
+        """``compare(db, groups=groups, ids=ids)``, computed only for inputs not seen before
+        (``db``: a store session or connection)."""
+        return self._table(crud.compare_inputs(db, groups=groups, ids=ids))
 
-        The inputs and the table are read in the session's one transaction (one WAL snapshot)."""
-        return self._table(session, crud.compare_inputs(session, groups=groups, ids=ids), groups, ids)
-
-    def cached_json(
-        self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()
-    ) -> bytes | None:
+    def cached_json(self, db: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes | None:
         """:meth:`json` when it is already kept (a read of the inputs, no bootstrap), else None."""
-        return self._cached(crud.compare_inputs(session, groups=groups, ids=ids))
+        return self._cached(crud.compare_inputs(db, groups=groups, ids=ids))
 
-    def _cached(self, key: tuple[Any, ...]) -> bytes | None:
+    def _cached(self, key: CompareInputs) -> bytes | None:
         with self._lock:
             body = self._json.get(key)
         if body is not None and key in self._tables:
@@ -70,22 +69,20 @@ class CompareCache:
             return body
         return None
 
-    def json(self, session: Session, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes:
+    def json(self, db: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> bytes:
         """The JSON of :meth:`table` as the route sends it, encoded once per table."""
-        key = crud.compare_inputs(session, groups=groups, ids=ids)
+        key = crud.compare_inputs(db, groups=groups, ids=ids)
         body = self._cached(key)
         if body is not None:
             return body
-        table = self._table(session, key, groups, ids)
+        table = self._table(key)
         body = _TABLE_JSON.dump_json(table, by_alias=True)
         with self._lock:
             if key in self._tables:
                 self._json[key] = body
         return body
 
-    def _table(
-        self, session: Session, key: tuple[Any, ...], groups: Sequence[str], ids: Sequence[int]
-    ) -> CompareTable:
+    def _table(self, key: CompareInputs) -> CompareTable:
         table = self._get(key)
         if table is not None:
             return table
@@ -95,7 +92,7 @@ class CompareCache:
             table = self._get(key)
             if table is not None:
                 return table
-            table = compare(session, groups=groups, ids=ids)
+            table = compare_table(key)  # from the key itself: exactly the values it is stored under
             with self._lock:
                 self.misses += 1
                 self._tables[key] = table

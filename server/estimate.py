@@ -11,7 +11,8 @@ events the server logged: explore, fit_gp, fit_perception, rl, evaluate), with t
 3. else none: "no earlier run of this kind".
 
 One small read query per call over the newest ``SCAN`` succeeded runs of the env and input, plus
-their progress events; kept apart from ``server.store.crud`` so it can move behind the store later.
+their progress events, both in the store (:func:`server.store.crud.finished_runs_like`,
+:func:`server.store.crud.progress_events`).
 """
 
 from __future__ import annotations
@@ -21,12 +22,12 @@ import statistics
 from typing import Any
 
 from pydantic import BaseModel, ValidationError
-from sqlmodel import Session, col, select
 
 from april.config import RunConfig
 from april.metrics import FINAL_WALL_S, LOOP_PHASES, PHASE_DONE
 from april.recipes import RECIPES
-from server.models import Event, Run, RunStatus
+from server.models import Run
+from server.store import crud
 
 IGNORED = ("name", "group", "seed", "device", "threads")
 BUDGET_KEYS = tuple(
@@ -79,14 +80,10 @@ def _wall(run: Run) -> float | None:
     return None
 
 
-def phase_seconds(session: Session, run_ids: list[int]) -> dict[int, dict[str, float]]:
+def phase_seconds(db: Any, run_ids: list[int]) -> dict[int, dict[str, float]]:
     """Seconds per phase of each run, from the times of its progress events (a phase lasts from its
     first event to the next phase's; imagine, relabel and update are ``rl``)."""
-    rows = session.exec(
-        select(Event.run_id, Event.data, Event.created_at)
-        .where(col(Event.run_id).in_(run_ids), Event.kind == "progress")
-        .order_by(col(Event.id))
-    ).all()
+    rows = crud.progress_events(db, run_ids=run_ids)
     by_run: dict[int, list[tuple[str, float]]] = {}
     for run_id, data, t in rows:
         phase = str(json.loads(data).get("phase", ""))
@@ -109,15 +106,9 @@ def _plural(n: int) -> str:
     return f"{n} earlier run{'' if n == 1 else 's'}"
 
 
-def estimate(session: Session, cfg: RunConfig) -> Estimate:
+def estimate(db: Any, cfg: RunConfig) -> Estimate:
     """The median wall time (and phase seconds) of the newest finished runs like ``cfg``."""
-    candidates = session.exec(
-        select(Run)
-        .where(Run.status == RunStatus.succeeded, Run.env == str(cfg.env.name), Run.input == str(cfg.input),
-               Run.executor != "reproduce")  # fmt: skip
-        .order_by(col(Run.id).desc())
-        .limit(SCAN)
-    ).all()
+    candidates = crud.finished_runs_like(db, env=str(cfg.env.name), input=str(cfg.input), limit=SCAN)
     want_kind, want_budget = kind_key(cfg), budget_key(cfg)
     same: list[tuple[Run, float]] = []
     similar: list[tuple[Run, float]] = []
@@ -141,7 +132,7 @@ def estimate(session: Session, cfg: RunConfig) -> Estimate:
         return Estimate(seconds=None, runs=0, match="none", basis="no earlier run of this kind")
     ids = [r.id or 0 for r, _ in chosen]
     seconds = statistics.median(w for _, w in chosen)
-    per_run = phase_seconds(session, ids)
+    per_run = phase_seconds(db, ids)
     phases = (
         {p: round(statistics.median(s[p] for s in per_run.values()), 3) for p in PHASES} if per_run else {}
     )

@@ -38,9 +38,10 @@ from server.events import EventHub
 from server.guard import GuardMiddleware
 from server.jobs.dispatcher import Dispatcher
 from server.jobs.executors import make_executor
-from server.lock import LockHeld, acquire_server_lock
+from server.lock import LockHeld
 from server.settings import Settings
 from server.store.db import init_db, make_engine
+from server.store.owner import acquire_owner_lock
 from server.web import mount_web, page_csp
 
 log = logging.getLogger(__name__)
@@ -88,7 +89,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await anyio.to_thread.run_sync(_start_viewer, app, settings)
     # The comparison's bootstrap imports scipy.stats on first use (about 1 s of CPU): done here, beside
     # the first requests, rather than inside one of them while its clients wait.
-    threading.Thread(target=importlib.import_module, args=("scipy.stats",), name="warm-imports", daemon=True).start()
+    threading.Thread(
+        target=importlib.import_module, args=("scipy.stats",), name="warm-imports", daemon=True
+    ).start()
     try:
         yield
     finally:
@@ -232,10 +235,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     settings.check()
     install_log_redaction()
-    # One server per database file, taken before anything opens it; held until the lifespan ends.
-    db_lock = None
-    if settings.db_path is not None:
-        db_lock = acquire_server_lock(settings.db_path, f"APRiL Lab server, port {settings.port}")
+    # One server per database (a file lock, or PostgreSQL's advisory lock), taken before anything
+    # opens it; held until the lifespan ends.
+    db_lock = acquire_owner_lock(
+        settings.database_url, settings.db_path, f"APRiL Lab server, port {settings.port}"
+    )
     app = FastAPI(
         title="APRiL Lab",
         summary="Queue, run, watch and compare Auto-Perceptive RL experiments.",

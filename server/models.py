@@ -174,7 +174,10 @@ class MetricsPublic(BaseModel):
 class Episode(SQLModel, table=True):
     """One reported episode: its summary columns plus the full trajectory as JSON."""
 
-    __table_args__ = (Index("ix_episode_run_phase_index", "run_id", "phase", "index"), {"sqlite_autoincrement": True})
+    __table_args__ = (
+        Index("ix_episode_run_phase_index", "run_id", "phase", "index"),
+        {"sqlite_autoincrement": True},
+    )
 
     id: int | None = Field(default=None, primary_key=True)
     run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")

@@ -66,8 +66,13 @@ class RunRequest(RunConfig):
 def recipe_presets() -> list[Preset]:
     """Every named recipe of :mod:`april.recipes`, laid under the defaults."""
     return [
-        Preset(id=name, kind="recipe", label=f"Recipe {name}", description=DESCRIPTIONS.get(name, ""),
-               config=load_config(preset=name))  # fmt: skip
+        Preset(
+            id=name,
+            kind="recipe",
+            label=f"Recipe {name}",
+            description=DESCRIPTIONS.get(name, ""),
+            config=load_config(preset=name),
+        )  # fmt: skip
         for name in RECIPES
     ]
 

@@ -38,7 +38,7 @@ from april.metrics import FINAL_LEN, FINAL_SUCCESS, PHASE_EVALUATE
 from april.reproduce import Row
 from server.jobs.sink import DBSink
 from server.lock import abandoned, acquire_run_lock, run_lock_path
-from server.models import Run, RunStatus, utcnow
+from server.models import RunStatus
 from server.settings import Settings
 from server.store import crud
 from server.store.db import init_db, make_engine, write_session
@@ -197,33 +197,14 @@ class ReproduceStore:
         """A new ``running`` run for ``row`` (``base``: the run whose policy a derived row evaluates;
         ``tag``: the variant, which names the group)."""
         stored = stored_config(row, cfg, quick, tag)
-        now = utcnow()
         message = (
             "april reproduce"
             if base is None
             else f"april reproduce: evaluates the s̄ policy of run {base.run_id} (shared, not retrained)"
         )
         with write_session(self.engine) as session:
-            run = Run(
-                **crud.run_columns(stored),
-                config=stored.model_dump_json(),
-                status=RunStatus.running,
-                executor=EXECUTOR,
-                worker=f"{socket.gethostname()}:{os.getpid()}",
-                attempts=1,
-                started_at=now,
-                heartbeat_at=now,
-                message=message,
-            )
-            session.add(run)
-            session.flush()
-            run_id = int(run.id or 0)
-            crud.add_event(
-                session,
-                run_id=run_id,
-                kind="status",
-                data={"run_id": run_id, "status": RunStatus.running, "error": None, "attempts": 1},
-            )
+            run_id = crud.create_external_run(session, cfg=stored, executor=EXECUTOR, message=message,
+                                              worker=f"{socket.gethostname()}:{os.getpid()}")  # fmt: skip
         self.run_ids.append(run_id)
         return StoredRun(self, run_id, self._fresh_dir(run_id), stored, base)
 

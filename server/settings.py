@@ -51,7 +51,8 @@ class Settings(BaseSettings):
     poll_s: float = Field(0.25, gt=0.0, le=10.0, description="Dispatcher poll interval in seconds.")
     cancel_grace_s: float = Field(3.0, ge=0.0, le=60.0, description="SIGTERM→SIGKILL grace on cancel.")
     token: str | None = Field(
-        None, description=f"API token (at least {MIN_TOKEN_LENGTH} characters); required for every route but "
+        None,
+        description=f"API token (at least {MIN_TOKEN_LENGTH} characters); required for every route but "
         "/api/health.",
     )
     cors_origins: list[str] = Field(default_factory=list, description="Allowed CORS origins (none: off).")
@@ -65,7 +66,9 @@ class Settings(BaseSettings):
     )
     web_dist: Path = Field(WEB_DIST, description="Built web UI served at / when the folder exists.")
     threads: int = Field(
-        4, ge=1, le=256,
+        4,
+        ge=1,
+        le=256,
         description="Threads serving blocking routes (database reads) at once; more only contend.",
     )
     inline_reads: bool = Field(
@@ -78,25 +81,38 @@ class Settings(BaseSettings):
     log_tail_lines: int = Field(40, ge=1, le=10_000, description="Log lines kept in a failed run's error.")
     # --- workers on other machines (the ingestion API, docs/server.md "Workers anywhere") ---------
     public_url: str | None = Field(
-        None, description="The dashboard's URL as workers reach it (`http://dashboard:8000`); none: "
+        None,
+        description="The dashboard's URL as workers reach it (`http://dashboard:8000`); none: "
         "`http://127.0.0.1:<port>` (workers on this machine).",
     )
     worker_reports: Literal["auto", "direct", "http"] = Field(
-        "auto", description="How workers report: `direct` writes the database file (the local executor's "
+        "auto",
+        description="How workers report: `direct` writes the database file (the local executor's "
         "default), `http` the ingestion API with a run token (the ray executor's workers always do).",
     )
     worker_give_up_s: float = Field(
-        60.0, gt=0.0, le=86_400.0, description="How long an HTTP worker retries while the dashboard is away "
-        "before failing its run.",
+        60.0,
+        gt=0.0,
+        le=86_400.0,
+        description="How long an HTTP worker retries while the dashboard is away before failing its run.",
     )
     max_upload_bytes: int = Field(
-        1 << 30, ge=1024, le=1 << 40, description="Largest file a worker may upload (checkpoints, frames).",
+        1 << 30,
+        ge=1024,
+        le=1 << 40,
+        description="Largest file a worker may upload (checkpoints, frames).",
     )
     ray_cpus_per_thread: float = Field(
-        1.0, gt=0.0, le=64.0, description="Ray CPUs a run asks for per torch thread (`threads` in its config).",
+        1.0,
+        gt=0.0,
+        le=64.0,
+        description="Ray CPUs a run asks for per torch thread (`threads` in its config).",
     )
     ray_gpus_per_run: float = Field(
-        0.0, ge=0.0, le=16.0, description="Ray GPUs a run with `device` auto asks for (fractional allowed; "
+        0.0,
+        ge=0.0,
+        le=16.0,
+        description="Ray GPUs a run with `device` auto asks for (fractional allowed; "
         "`device=cuda` asks for at least 1; `cpu`: none).",
     )
 

@@ -7,12 +7,12 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Path, Request
 from sqlalchemy import Engine
-from sqlmodel import Session
 
 from server.events import EventHub
 from server.models import Run
 from server.settings import Settings
 from server.store import crud
+from server.store.db import Session, read_session
 
 INT64_MAX = 2**63 - 1  # SQLite's INTEGER: a larger id, offset or step is refused (422), not sent to it
 
@@ -38,7 +38,7 @@ def is_head(request: Request) -> bool:
 
 def get_db(request: Request) -> Iterator[Session]:
     """A read session on the app's engine (writes go through ``server.store.db.write_session``)."""
-    with Session(request.app.state.engine, expire_on_commit=False) as session:
+    with read_session(request.app.state.engine) as session:
         yield session
 
 

@@ -115,7 +115,9 @@ class HTTPStore:
                 try:
                     with self.client.stream("GET", f"/files/{quote(name)}") as r:
                         if not r.is_success:
-                            raise ReportError(f"run {self.run_id}: download of {name!r} refused: HTTP {r.status_code}")
+                            raise ReportError(
+                                f"run {self.run_id}: download of {name!r} refused: HTTP {r.status_code}"
+                            )
                         with open(part, "wb") as f:
                             for block in r.iter_bytes(CHUNK):
                                 f.write(block)
@@ -149,7 +151,9 @@ class HTTPStore:
         except ReportError:
             raise
         except Exception as e:
-            raise ReportError(f"run {self.run_id}: batch {body.seq} not acknowledged: {type(e).__name__}: {e}") from e
+            raise ReportError(
+                f"run {self.run_id}: batch {body.seq} not acknowledged: {type(e).__name__}: {e}"
+            ) from e
         self.seq = body.seq
         return reply
 

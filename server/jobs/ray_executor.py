@@ -46,7 +46,9 @@ class RayExecutor:
 
     def submit(self, job: Job) -> str:
         if job.database_url or job.artifacts_dir or not job.dashboard_url:
-            raise ValueError(f"run {job.run_id}: a Ray job reports over HTTP (dashboard URL + run token only)")
+            raise ValueError(
+                f"run {job.run_id}: a Ray job reports over HTTP (dashboard URL + run token only)"
+            )
         ref = self._remote.options(num_cpus=job.num_cpus, num_gpus=job.num_gpus).remote(job)
         self._refs[job.run_id] = ref
         return f"ray:{ref.task_id().hex()}"

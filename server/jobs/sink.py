@@ -156,7 +156,9 @@ class StoreSink:
             except Exception:  # the main thread's next flush reports it
                 log.exception("background flush of run %d failed", self.run_id)
 
-    def _take(self) -> tuple[list[MetricPoint], list[EpisodeIn], list[tuple[str, Path]], list[tuple[str, float, str]]]:
+    def _take(
+        self,
+    ) -> tuple[list[MetricPoint], list[EpisodeIn], list[tuple[str, Path]], list[tuple[str, float, str]]]:
         with self._lock:
             metrics, self._metrics = self._metrics[: self.max_batch], self._metrics[self.max_batch :]
             episodes = self._episodes[:MAX_EPISODES_PER_BATCH]

@@ -92,7 +92,9 @@ class Job:
         """The :class:`~server.store.RunStore` this job reports to."""
         if self.remote:
             assert self.dashboard_url is not None and self.run_token is not None
-            return HTTPStore(self.dashboard_url, self.run_id, self.run_token, self.run_dir, give_up_s=self.give_up_s)
+            return HTTPStore(
+                self.dashboard_url, self.run_id, self.run_token, self.run_dir, give_up_s=self.give_up_s
+            )
         if not self.database_url:
             raise ValueError(f"job of run {self.run_id} names neither a database nor a dashboard URL")
         return SQLStore(make_engine(self.database_url), self.run_id, self.run_dir, owns_engine=True)
@@ -246,7 +248,14 @@ def _execute(job: Job, store: Any) -> int:
     except ValidationError as e:
         raise ValueError(f"the stored config no longer validates:\n{format_validation_error(e)}") from None
     where = f"reports to {job.dashboard_url}" if job.remote else "writes the database"
-    log.info("run %d (%s) starting, attempt %d, pid %d, %s", job.run_id, cfg.name, start.attempt, os.getpid(), where)
+    log.info(
+        "run %d (%s) starting, attempt %d, pid %d, %s",
+        job.run_id,
+        cfg.name,
+        start.attempt,
+        os.getpid(),
+        where,
+    )
     after = _forget_after_checkpoint(store, job, cfg) if start.attempt > 1 else None
     return _core(job, store, cfg, after)
 
@@ -315,8 +324,10 @@ def _disk_full(run_dir: Path, e: BaseException) -> str:
     if not enospc and (free is None or free >= LOW_DISK_BYTES):
         return ""
     left = f"{free} bytes free" if free is not None else "no space left"
-    return (f"disk full: the file system holding {run_dir} has {left}; free space and retry (the run "
-            "resumes from its last complete checkpoint).\n")
+    return (
+        f"disk full: the file system holding {run_dir} has {left}; free space and retry (the run "
+        "resumes from its last complete checkpoint).\n"
+    )
 
 
 class CheckpointUnreadable(ValueError):

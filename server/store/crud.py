@@ -1,7 +1,10 @@
 """Database operations, keyword-only, one transaction each (the full-stack template's crud module).
 
-Writes take a session from :func:`server.store.db.write_session` (BEGIN IMMEDIATE); every state change
-also appends an :class:`~server.models.Event` in the same transaction, which is what SSE streams.
+Writes take a session from :func:`server.store.db.write_session` (the write lock up front); every
+state change also appends an :class:`~server.models.Event` in the same transaction, which is what SSE
+streams. Every statement is a SQLAlchemy expression that SQLite and PostgreSQL both compile; the few
+things the two spell differently (a config field by JSON path, JSON arrays built in SQL) are the
+constructs of :mod:`server.store.dialect`.
 """
 
 from __future__ import annotations
@@ -13,7 +16,8 @@ from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any, NamedTuple
 
-from sqlalchemy import Engine, func, text, update
+from sqlalchemy import Engine, String, exists, func, insert, type_coerce, update
+from sqlalchemy.engine import Connection
 from sqlmodel import Session, col, delete, select
 
 from april.config import RLInput, RunConfig
@@ -29,6 +33,7 @@ from server.models import (
     RunStatus,
     utcnow,
 )
+from server.store.dialect import json_agg, json_equals, json_row
 
 EXTERNAL_EXECUTOR = "reproduce"  # runs `april reproduce` records itself; never queued
 SORTABLE = ("id", "created_at", "started_at", "finished_at", "name", "status", "seed", "n", "m", "omega")
@@ -55,23 +60,18 @@ def events_after(
 ) -> list[StoredEvent]:
     """Events with id > ``after_id`` (optionally of one run), oldest first; a ``metrics`` event whose
     points have all been forgotten has ``data`` None."""
-    where, args = "id > ?", [after_id]
+    conn = _conn(session)
+    q = select(E.c.id, E.c.run_id, E.c.kind, E.c.data).where(E.c.id > after_id)
     if run_id is not None:
-        where += " AND run_id = ?"
-        args.append(run_id)
-    conn = session.connection()
-    rows = conn.exec_driver_sql(
-        f"SELECT id, run_id, kind, data FROM event WHERE {where} ORDER BY id LIMIT ?", (*args, limit)
-    ).fetchall()
+        q = q.where(E.c.run_id == run_id)
+    rows = conn.execute(q.order_by(E.c.id).limit(limit)).all()
     metric_ids = [r[0] for r in rows if r[2] == "metrics"]
     points: dict[int, str] = {}
     for i in range(0, len(metric_ids), 500):
         chunk = metric_ids[i : i + 500]
-        points.update(conn.exec_driver_sql(
-            "SELECT event_id, json_group_array(json_array(key, step, value, wall_time)) FROM metric "
-            f"INDEXED BY ix_metric_event_id WHERE event_id IN ({','.join('?' * len(chunk))}) GROUP BY event_id",
-            tuple(chunk),
-        ).fetchall())  # fmt: skip
+        agg = json_agg(json_row(M.c.key, M.c.step, M.c.value, M.c.wall_time), M.c.id)
+        q = select(M.c.event_id, agg).where(M.c.event_id.in_(chunk)).group_by(M.c.event_id)
+        points.update(conn.execute(q).tuples().all())  # SQLite: off ix_metric_event_id, id order
     out: list[StoredEvent] = []
     for event_id, rid, kind, data in rows:
         if kind == "metrics":
@@ -103,6 +103,14 @@ def _status_event(session: Session, run: Run) -> None:
 
 
 # --- runs -------------------------------------------------------------------------------------
+R, E, M, EP = Run.__table__, Event.__table__, Metric.__table__, Episode.__table__  # Core tables
+
+
+def _conn(db: Session | Connection) -> Connection:
+    """The Connection of a Session (its transaction), or the Connection itself."""
+    return db.connection() if isinstance(db, Session) else db
+
+
 def run_columns(cfg: RunConfig) -> dict[str, Any]:
     """The denormalised, filterable columns of a config (n, m, ω only where perception is used)."""
     perceives = cfg.input != RLInput.gt
@@ -126,6 +134,23 @@ def create_run(session: Session, *, cfg: RunConfig) -> Run:
     session.flush()
     _status_event(session, run)
     return run
+
+
+def ping(db: Session | Connection) -> None:
+    """One round trip to the database (the health check)."""
+    _conn(db).execute(select(1))
+
+
+def create_external_run(session: Session, *, cfg: RunConfig, executor: str, worker: str, message: str) -> int:
+    """A run another process executes outside the queue (``april reproduce``): stored ``running``
+    at attempt 1, with its status event; its id."""
+    now = utcnow()
+    run = Run(**run_columns(cfg), config=cfg.model_dump_json(), status=RunStatus.running, executor=executor,
+              worker=worker, attempts=1, started_at=now, heartbeat_at=now, message=message)  # fmt: skip
+    session.add(run)
+    session.flush()
+    _status_event(session, run)
+    return int(run.id or 0)
 
 
 def get_run(session: Session, *, run_id: int) -> Run | None:
@@ -157,9 +182,8 @@ def list_runs(
 ) -> tuple[list[Run], int]:
     """A filtered, sorted page of runs and the total count. Filters: ``status`` (a list), ``env``,
     ``input``, ``group``, ``n``, ``m``, ``omega``, ``name`` (substring) and ``params``, any config
-    field by dotted path (``{"a2c.lr": 0.001}``) through SQLite's ``json_extract``."""
-    cond, args = _run_where(**filters)
-    conds = [text(cond).bindparams(**args)] if cond else []
+    field by dotted path (``{"a2c.lr": 0.001}``) through the JSON type (:func:`_run_where`)."""
+    conds = _run_where(**filters)
     count = session.exec(select(func.count()).select_from(Run).where(*conds)).one()
     return list(session.exec(_page(select(Run).where(*conds), sort, descending, offset, limit))), int(count)
 
@@ -174,20 +198,21 @@ def _json_value(v: Any) -> Any:
 
 
 # --- the read routes' answers as JSON text (issue 23) ----------------------------------------
-# The routes the dashboard polls read with plain SQL on a driver connection and build their JSON
-# from the driver's values: no ORM objects, no statement compilation, no pydantic round trip.
+# The routes the dashboard polls read with Core statements (compiled once, then cached by
+# SQLAlchemy) and build their JSON from the driver's values: no ORM objects, no pydantic round trip.
 # ``conn`` is a SQLAlchemy Connection (``engine.connect()`` or ``session.connection()``); every
-# statement of one call runs in its one transaction (one WAL snapshot).
-_RUN_COLUMNS_SQL = ", ".join(f'"{c}"' for c in _PUBLIC_COLUMNS)
+# statement of one call runs in its one transaction (one snapshot).
 _TIME_COLUMNS = frozenset({"created_at", "started_at", "finished_at"})
 _TIME_AT = [i for i, c in enumerate(_PUBLIC_COLUMNS) if c in _TIME_COLUMNS]
 _BOOL_AT = [i for i, c in enumerate(_PUBLIC_COLUMNS) if c == "cancel_requested"]
+# the times as the driver hands them over (SQLite: its text, parsed by _stored_time; PostgreSQL: datetimes)
+_RUN_ITEM_COLUMNS = [type_coerce(R.c[c], String) if c in _TIME_COLUMNS else R.c[c] for c in _PUBLIC_COLUMNS]
 
 
 def _stored_time(v: Any) -> str | None:
-    """A DATETIME column as SQLite holds it (SQLAlchemy writes UTC as ``YYYY-MM-DD HH:MM:SS.ffffff``)
+    """A DATETIME column as the driver gives it: SQLite's text (SQLAlchemy writes UTC as ``YYYY-MM-DD HH:MM:SS.ffffff``)
     → the API's text, the same as :func:`_json_value` of the parsed value (``…T20:19:46.123456Z``,
-    no fraction when it is 0). Any other stored shape is parsed and formatted the long way."""
+    no fraction when it is 0). Any other shape (PostgreSQL's datetime) is formatted the long way."""
     if v is None:
         return None
     if isinstance(v, str) and len(v) == 26 and v[10] == " " and v[19] == "." and v[4] == v[7] == "-":
@@ -225,6 +250,15 @@ def _encode_run_item(row: Sequence[Any], config: str | None) -> str:
     return f'{head[:-1]},"final":{final or "null"},"config":{config or "null"}}}'
 
 
+def _config_path(path: str) -> tuple[str | int, ...]:
+    """``a2c.lr`` → ("a2c", "lr"); ``env.camera.extra_azimuths[0]`` → (…, "extra_azimuths", 0)."""
+    out: list[str | int] = []
+    for part in path.split("."):
+        name, *items = part.split("[")
+        out += [name, *(int(i.rstrip("]")) for i in items)]
+    return tuple(p for p in out if p != "")
+
+
 def _run_where(
     *,
     status: Sequence[str] = (),
@@ -236,30 +270,23 @@ def _run_where(
     omega: float | None = None,
     name: str | None = None,
     params: dict[str, Any] | None = None,
-) -> tuple[str, dict[str, Any]]:
-    """The runs filters of :func:`list_runs` and :func:`list_runs_json` as one SQL condition ('' for
-    none) over the ``run`` table's own columns, with its named parameters (``:w0``, ``:w1``, …): the
-    ORM query binds it as ``text()``, the plain-SQL one hands it to the driver."""
-    conds: list[str] = []
-    args: dict[str, Any] = {}
-
-    def arg(value: Any) -> str:
-        name = f"w{len(args)}"
-        args[name] = value
-        return f":{name}"
-
+) -> list[Any]:
+    """The runs filters of :func:`list_runs` and :func:`list_runs_json`: conditions over the ``run``
+    table's own columns and its config (a field by dotted path, compared as JSON values:
+    :func:`server.store.dialect.json_equals`)."""
+    conds: list[Any] = []
     if status:
-        conds.append(f"status IN ({','.join(arg(str(s)) for s in status)})")
-    for column, value in (("env", env), ("input", input), ('"group"', group), ("n", n), ("m", m)):
+        conds.append(R.c.status.in_([str(s) for s in status]))
+    for column, value in (("env", env), ("input", input), ("group", group), ("n", n), ("m", m)):
         if value is not None:
-            conds.append(f"{column} = {arg(value)}")
+            conds.append(R.c[column] == value)
     if omega is not None:
-        conds.append(f"abs(omega - {arg(omega)}) < 1e-9")
+        conds.append(func.abs(R.c.omega - omega) < 1e-9)
     if name:
-        conds.append(f"name LIKE '%' || {arg(name)} || '%'")  # as SQLAlchemy's contains(): no escaping
+        conds.append(R.c.name.icontains(name))  # case-insensitive on both (SQLite's LIKE is, PG's is not)
     for path, value in (params or {}).items():
-        conds.append(f"json_extract(config, {arg(f'$.{path}')}) = {arg(value)}")
-    return " AND ".join(conds), args
+        conds.append(json_equals(R.c.config, _config_path(path), value))
+    return conds
 
 
 def list_runs_json(
@@ -278,14 +305,13 @@ def list_runs_json(
     Session (its connection)."""
     if sort not in SORTABLE:
         raise ValueError(f"sort: {sort!r} is not one of {SORTABLE}")
-    conn = conn.connection() if isinstance(conn, Session) else conn
-    cond, args = _run_where(**filters)
-    where = f" WHERE {cond}" if cond else ""
-    count = conn.exec_driver_sql(f"SELECT count(*) FROM run{where}", args).scalar()
-    way = "DESC" if descending else "ASC"
-    sql = (f'SELECT {_RUN_COLUMNS_SQL}, final{", config" if config else ""} FROM run{where} '
-           f'ORDER BY "{sort}" {way}, id {way} LIMIT :limit OFFSET :offset')  # fmt: skip
-    rows = conn.exec_driver_sql(sql, {**args, "limit": limit, "offset": offset}).fetchall()
+    conn = _conn(conn)
+    conds = _run_where(**filters)
+    count = conn.execute(select(func.count()).select_from(R).where(*conds)).scalar()
+    cols = [*_RUN_ITEM_COLUMNS, R.c.final, *([R.c.config] if config else [])]
+    way = (lambda c: c.desc()) if descending else (lambda c: c.asc())
+    q = select(*cols).where(*conds).order_by(way(R.c[sort]), way(R.c.id)).limit(limit).offset(offset)
+    rows = conn.execute(q).all()
     items = [_run_item(row, row[-1] if config else None) for row in rows]
     return f'{{"data":[{",".join(items)}],"count":{int(count or 0)}}}'
 
@@ -293,9 +319,9 @@ def list_runs_json(
 def run_json(conn: Any, *, run_id: int) -> str | None:
     """One run as the JSON text of a :class:`~server.models.RunPublic` (config included: the same
     item as :func:`list_runs_json`'s), or None when there is no such run."""
-    row = conn.exec_driver_sql(
-        f"SELECT {_RUN_COLUMNS_SQL}, final, config FROM run WHERE id = ?", (run_id,)
-    ).first()
+    row = (
+        _conn(conn).execute(select(*_RUN_ITEM_COLUMNS, R.c.final, R.c.config).where(R.c.id == run_id)).first()
+    )
     return None if row is None else _run_item(row, row[-1])
 
 
@@ -308,9 +334,8 @@ def run_change_mark(conn: Any, *, run_id: int) -> tuple[bool, int | None]:
     same the run's metrics are the same; :mod:`server.api.cache` keys the metrics answer on it.
     (Pruning drops the oldest events only: it can take a run's newest event solely together with all
     its older ones, and None is never cached.)"""
-    row = conn.exec_driver_sql(
-        "SELECT (SELECT max(id) FROM event WHERE run_id = ?) FROM run WHERE id = ?", (run_id, run_id)
-    ).first()
+    newest = select(func.max(E.c.id)).where(E.c.run_id == run_id).scalar_subquery()
+    row = _conn(conn).execute(select(newest).where(R.c.id == run_id)).first()
     if row is None:
         return False, None
     return True, None if row[0] is None else int(row[0])
@@ -343,33 +368,98 @@ def split_groups(session: Session, items: Iterable[str]) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def compare_inputs(session: Any, *, groups: Sequence[str] = (), ids: Sequence[int] = ()) -> tuple[Any, ...]:
-    """Every stored value :func:`server.compare.compare` reads for these groups / ids, as one hashable
-    tuple: the succeeded runs' (id, group, env, input, n, m, ω, seed, name, final) and their
-    final-evaluation episodes' (run_id, index, length). Equal inputs give an equal table, so this is
-    the exact key of :mod:`server.compare_cache` (read in the same snapshot as the table). Plain SQL
-    (it is read on every request of the comparison). ``session``: a Session or a Connection."""
-    conn = session.connection() if isinstance(session, Session) else session
-    where = "status = ?"
-    args: list[Any] = [str(RunStatus.succeeded)]
+class CompareRun(NamedTuple):
+    """What the comparison reads of one run (the columns it groups by, names and aggregates)."""
+
+    id: int
+    group: str
+    env: str
+    input: str
+    n: int | None
+    m: int | None
+    omega: float | None
+    seed: int
+    name: str
+    final: str | None  # JSON text of the final metrics
+    status: str
+
+
+class CompareInputs(NamedTuple):
+    """Everything :func:`server.compare.compare_table` reads, read by :func:`compare_inputs` in one
+    snapshot: the groups and ids asked for, the succeeded runs (id order) and their
+    final-evaluation episodes ``(run_id, index, length)`` (sorted). Hashable: it is itself the key of
+    :mod:`server.compare_cache`, and the table is computed from it alone, so key and table cannot
+    disagree."""
+
+    groups: tuple[str, ...]
+    ids: tuple[int, ...]
+    runs: tuple[CompareRun, ...]
+    eval_episodes: tuple[tuple[int, int, int], ...]
+
+    def lengths(self) -> dict[int, dict[int, float]]:
+        """The final-evaluation episode lengths per run, by episode index."""
+        return _lengths_by_run(self.eval_episodes)
+
+
+_COMPARE_COLUMNS = [R.c[f] for f in CompareRun._fields]
+
+
+def _lengths_by_run(rows: Iterable[tuple[int, int, int]]) -> dict[int, dict[int, float]]:
+    out: dict[int, dict[int, float]] = {}
+    for run_id, index, length in rows:
+        out.setdefault(int(run_id), {})[int(index)] = float(length)
+    return out
+
+
+def _eval_episodes(conn: Connection, runs: Any) -> tuple[tuple[int, int, int], ...]:
+    """The ``eval`` episodes ``(run_id, index, length)`` of ``runs`` (ids, or a subquery selecting them)."""
+    q = select(EP.c.run_id, EP.c.index, EP.c.length).where(EP.c.phase == "eval", EP.c.run_id.in_(runs))
+    return tuple(sorted((int(r), int(i), int(n)) for r, i, n in conn.execute(q).all()))
+
+
+def compare_inputs(
+    db: Session | Connection, *, groups: Sequence[str] = (), ids: Sequence[int] = ()
+) -> CompareInputs:
+    """The comparison's inputs for these groups / ids (all succeeded runs if neither): the one read
+    of the values the table is computed from (:class:`CompareInputs`)."""
+    conn = _conn(db)
+    groups, ids = tuple(dict.fromkeys(groups)), tuple(int(i) for i in ids)
+    conds = [R.c.status == str(RunStatus.succeeded)]
     if groups:
-        where += f' AND "group" IN ({",".join("?" * len(groups))})'
-        args += list(groups)
+        conds.append(R.c.group.in_(groups))
     if ids:
-        where += f" AND id IN ({','.join('?' * len(ids))})"
-        args += [int(i) for i in ids]
-    runs = tuple(tuple(r) for r in conn.exec_driver_sql(
-        f'SELECT id, "group", env, input, n, m, omega, seed, name, final FROM run WHERE {where} ORDER BY id',
-        tuple(args),
-    ).fetchall())  # fmt: skip
-    episodes: tuple[Any, ...] = ()
-    if runs:
-        episodes = tuple(sorted(tuple(e) for e in conn.exec_driver_sql(
-            'SELECT run_id, "index", length FROM episode WHERE phase = ? AND run_id IN '
-            f"(SELECT id FROM run WHERE {where})",
-            ("eval", *args),
-        ).fetchall()))  # fmt: skip
-    return (tuple(groups), tuple(ids), runs, episodes)
+        conds.append(R.c.id.in_(ids))
+    rows = conn.execute(select(*_COMPARE_COLUMNS).where(*conds).order_by(R.c.id)).all()
+    runs = tuple(CompareRun(*r) for r in rows)
+    episodes = _eval_episodes(conn, select(R.c.id).where(*conds)) if runs else ()
+    return CompareInputs(groups, ids, runs, episodes)
+
+
+def group_runs(db: Session | Connection, *, group: str) -> list[CompareRun]:
+    """Every run of ``group`` (any status), id order: what the sensitivity view reads."""
+    rows = _conn(db).execute(select(*_COMPARE_COLUMNS).where(R.c.group == group).order_by(R.c.id)).all()
+    return [CompareRun(*r) for r in rows]
+
+
+def eval_lengths(db: Session | Connection, *, run_ids: Sequence[int]) -> dict[int, dict[int, float]]:
+    """The final-evaluation episode lengths stored per run, by episode index."""
+    return _lengths_by_run(_eval_episodes(_conn(db), list(run_ids))) if run_ids else {}
+
+
+def finished_runs_like(session: Session, *, env: str, input: str, limit: int) -> list[Run]:
+    """The newest ``limit`` succeeded runs of this env and RL input, not ``april reproduce``'s
+    (:mod:`server.estimate`)."""
+    q = select(Run).where(Run.status == RunStatus.succeeded, Run.env == env, Run.input == input,
+                          Run.executor != EXTERNAL_EXECUTOR)  # fmt: skip
+    return list(session.exec(q.order_by(col(Run.id).desc()).limit(limit)).all())
+
+
+def progress_events(db: Session | Connection, *, run_ids: Sequence[int]) -> list[tuple[int, str, float]]:
+    """``(run_id, data, created_at)`` of these runs' progress events, oldest first."""
+    q = select(E.c.run_id, E.c.data, E.c.created_at).where(
+        E.c.run_id.in_(list(run_ids)), E.c.kind == "progress"
+    )
+    return [(int(r), d, float(t)) for r, d, t in _conn(db).execute(q.order_by(E.c.id)).all()]
 
 
 def claim_next_run(session: Session, *, executor: str) -> Run | None:
@@ -438,11 +528,15 @@ def set_run_token(session: Session, *, run: Run, token_hash: str) -> None:
 
 def take_batch_seq(session: Session, *, run: Run, seq: int) -> bool:
     """In the caller's write transaction: True (and ``seq`` recorded) when this batch is the next
-    one of the run's attempt; False when it was stored before (a retry after a lost reply)."""
-    if seq <= run.ingest_seq:
+    one of the run's attempt; False when it was stored before (a retry after a lost reply). One
+    conditional UPDATE, so two copies of a batch can never both pass."""
+    session.flush()  # the run's pending changes first (set_run_token's reset of the sequence)
+    moved = session.connection().execute(
+        update(R).where(R.c.id == run.id, R.c.ingest_seq < seq).values(ingest_seq=seq)
+    )
+    if not moved.rowcount:
         return False
     run.ingest_seq = seq
-    session.add(run)
     return True
 
 
@@ -622,20 +716,18 @@ def add_metrics(
                   created_at=time.time())  # fmt: skip
     session.add(event)
     session.flush()
-    session.connection().exec_driver_sql(
-        "INSERT INTO metric (run_id, key, step, value, wall_time, event_id) VALUES (?, ?, ?, ?, ?, ?)",
-        [(run_id, p.key, p.step, p.value, p.t, event.id) for p in rows],
-    )
+    session.connection().execute(
+        insert(M),
+        [{"run_id": run_id, "key": p.key, "step": p.step, "value": p.value, "wall_time": p.t,
+          "event_id": event.id} for p in rows],
+    )  # fmt: skip
     return int(event.id or 0)
 
 
 def _drop_empty_metric_events(session: Session, *, run_id: int) -> None:
     """Delete a run's ``metrics`` events none of whose points is left in the table."""
-    session.connection().exec_driver_sql(
-        "DELETE FROM event WHERE run_id = ? AND kind = 'metrics' AND NOT EXISTS "
-        "(SELECT 1 FROM metric WHERE metric.event_id = event.id)",
-        (run_id,),
-    )
+    announced = exists().where(M.c.event_id == E.c.id)
+    session.connection().execute(delete(E).where(E.c.run_id == run_id, E.c.kind == "metrics", ~announced))
 
 
 def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, int]]) -> int:
@@ -644,9 +736,7 @@ def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, 
     conn = session.connection()
     gone = 0
     for key, step in points:
-        result = conn.exec_driver_sql(
-            "DELETE FROM metric WHERE run_id = ? AND key = ? AND step = ?", (run_id, key, int(step))
-        )
+        result = conn.execute(delete(M).where(M.c.run_id == run_id, M.c.key == key, M.c.step == int(step)))
         gone += int(result.rowcount or 0)
     if gone:
         _drop_empty_metric_events(session, run_id=run_id)
@@ -659,9 +749,9 @@ def forget_after(session: Session, *, run_id: int, after: int) -> int:
     ``episode`` events go), and append a ``status`` event with ``resumed_after_step`` telling live
     clients to cut their series the same way. Return how many metric rows went."""
     conn = session.connection()
-    gone = conn.exec_driver_sql("DELETE FROM metric WHERE run_id = ? AND step > ?", (run_id, int(after)))
-    conn.exec_driver_sql("DELETE FROM episode WHERE run_id = ?", (run_id,))
-    conn.exec_driver_sql("DELETE FROM event WHERE run_id = ? AND kind = 'episode'", (run_id,))
+    gone = conn.execute(delete(M).where(M.c.run_id == run_id, M.c.step > int(after)))
+    conn.execute(delete(EP).where(EP.c.run_id == run_id))
+    conn.execute(delete(E).where(E.c.run_id == run_id, E.c.kind == "episode"))
     _drop_empty_metric_events(session, run_id=run_id)
     add_event(session, run_id=run_id, kind="status",
               data={"run_id": run_id, "status": "running", "resumed_after_step": int(after)})  # fmt: skip
@@ -679,27 +769,27 @@ def read_metrics_json(
     """A run's series as the JSON text of ``{key: {"steps", "values", "wall_time"}}``, the last step
     and whether any series was downsampled.
 
-    SQLite builds each array itself (``json_group_array`` over the covering index
-    ``(run_id, key, step, value, wall_time)``, which hands rows over in key, step order), so 100k
-    points cost no Python object per point. Values are rendered with SQLite's 15 significant digits.
+    The database builds each array itself (:class:`server.store.dialect.json_agg`: SQLite over the
+    covering index ``(run_id, key, step, value, wall_time)``, which hands rows over in key, step
+    order; PostgreSQL ordered by step), so 100k points cost no Python object per point. Values are
+    rendered as the database writes numbers (SQLite: 15 significant digits; PostgreSQL: shortest exact).
     A series longer than ``max_points`` is strided down (every k-th point; the last is kept).
     ``engine``: an Engine, or a Connection to read in its transaction.
     """
-    where = "run_id = ?"
-    args: list[Any] = [run_id]
+    q = select(
+        M.c.key, json_agg(M.c.step, M.c.step, M.c.id), json_agg(M.c.value, M.c.step, M.c.id),
+        json_agg(M.c.wall_time, M.c.step, M.c.id), func.max(M.c.step), func.count(),
+    ).where(M.c.run_id == run_id)  # fmt: skip
     if keys:
-        where += f" AND key IN ({','.join('?' * len(keys))})"
-        args += list(keys)
+        q = q.where(M.c.key.in_(list(keys)))
     if since_step is not None:
-        where += " AND step > ?"
-        args.append(since_step)
-    agg = "json_group_array(step), json_group_array(value), json_group_array(wall_time), max(step), count(*)"
-    sql = f"SELECT key, {agg} FROM metric INDEXED BY ix_metric_cover WHERE {where} GROUP BY key"
+        q = q.where(M.c.step > since_step)
+    q = q.group_by(M.c.key).order_by(M.c.key)  # SQLite: off ix_metric_cover (the one index led by run_id)
     if isinstance(engine, Engine):
         with engine.connect() as conn:
-            rows = conn.exec_driver_sql(sql, tuple(args)).fetchall()
+            rows = conn.execute(q).all()
     else:  # a Connection: read in its transaction
-        rows = engine.exec_driver_sql(sql, tuple(args)).fetchall()
+        rows = engine.execute(q).all()
     parts, downsampled = [], False
     for key, steps, values, wall, _last, n in rows:
         if max_points and n > max_points:  # only long series are parsed, strided and re-encoded
@@ -750,7 +840,7 @@ def add_episodes(session: Session, *, run_id: int, rows: Sequence[dict[str, Any]
 
 
 def get_episode(session: Session, *, run_id: int, episode_id: int) -> Episode | None:
-    """One episode of a run, or None."""
+    """One episode of a run, or None (also for an episode of another run)."""
     e = session.get(Episode, episode_id)
     return e if e is not None and e.run_id == run_id else None
 

@@ -1,13 +1,24 @@
-"""The SQLite engine: WAL, ``busy_timeout``, ``BEGIN IMMEDIATE`` writes, versioned schema.
+"""The engine: SQLite (the embedded default) or PostgreSQL, read and write sessions, versioned schema.
 
-Every process (the server and each worker) makes its own engine with :func:`make_engine`. Reads
-begin DEFERRED so they never wait for a writer (WAL readers see a snapshot); writes go through
-:func:`write_session`, whose transactions begin IMMEDIATE so two writers queue on the
-``busy_timeout`` instead of failing with "database is locked" when a read lock would need upgrading.
+Every process (the server and each worker) makes its own engine with :func:`make_engine` from one
+URL (``APRIL_DATABASE_URL``): ``sqlite:///…`` or ``postgresql+psycopg://…``. Both give the store the
+same two guarantees, each in its dialect's terms:
+
+- **Writes queue, one at a time.** SQLite: :func:`write_session` transactions begin IMMEDIATE, so
+  two writers wait on the ``busy_timeout`` instead of failing with "database is locked".
+  PostgreSQL: each write transaction first takes the transaction-level advisory lock
+  :data:`WRITE_LOCK_KEY`, so writers also go one at a time. That is what keeps the event log's ids
+  in commit order on both: a reader that sees event N sees every event below N (the SSE stream's
+  resume after an id relies on it; with concurrent writers a PostgreSQL sequence hands out ids in
+  one order and commits them in another).
+- **A read sees one snapshot.** SQLite in WAL mode (DEFERRED reads never block a writer);
+  PostgreSQL reads at REPEATABLE READ (writes at READ COMMITTED, after their lock).
 
 The schema is made once, by :func:`init_db`, before any worker starts. ``schema_version`` holds the
-version; :data:`MIGRATIONS` upgrades an older database in place, so a newer server opens an older
-file without losing anything.
+version; :data:`MIGRATIONS` upgrades an older SQLite file in place, so a newer server opens an older
+file without losing anything. PostgreSQL support began at version 5: a PostgreSQL database is made
+at the current version and has no older versions to migrate (a later migration must be written for
+both dialects, in SQLAlchemy expressions).
 """
 
 from __future__ import annotations
@@ -19,27 +30,39 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, event, inspect, text
+from sqlalchemy import Engine, event, func, insert, inspect, select, update
 from sqlalchemy.engine import Connection
 from sqlalchemy.schema import CreateIndex, CreateTable
 from sqlmodel import Session, SQLModel, create_engine
 
 from server import models  # noqa: F401  (registers the tables)
+from server.models import SchemaVersion
 
 log = logging.getLogger(__name__)
 
 BUSY_TIMEOUT_MS = 30_000
 SCHEMA_VERSION = 5
+WRITE_LOCK_KEY = 0x41505257  # "APRW": PostgreSQL's transaction-level lock every write takes first
+
+
+def is_sqlite(engine: Engine | Connection) -> bool:
+    return engine.dialect.name == "sqlite"
 
 
 def make_engine(url: str) -> Engine:
-    """An engine whose connections use WAL, a 30 s busy timeout and foreign keys."""
-    if url.startswith("sqlite:///") and not url.endswith(":memory:"):
-        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
+    """An engine for ``url``: SQLite with WAL, a 30 s busy timeout and foreign keys, or PostgreSQL
+    (psycopg) with REPEATABLE READ reads and UTC timestamps."""
     # No cap on connections beyond the 20 kept: a sync route's session keeps its connection until its
     # response is serialised, which FastAPI does in the same thread pool; a capped pool let a burst of
     # more clients than connections hold every connection while every thread waited for one, and all
-    # requests hung (issue 23). SQLite connections are cheap; those past 20 close when returned.
+    # requests hung (issue 23). Connections past 20 close when returned.
+    if not url.startswith("sqlite"):
+        return create_engine(
+            url, pool_size=20, max_overflow=-1, pool_pre_ping=True, isolation_level="REPEATABLE READ",
+            connect_args={"options": "-c timezone=UTC"},
+        )  # fmt: skip
+    if url.startswith("sqlite:///") and not url.endswith(":memory:"):
+        Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(
         url, connect_args={"check_same_thread": False, "timeout": BUSY_TIMEOUT_MS / 1000}, pool_size=20,
         max_overflow=-1,
@@ -64,24 +87,42 @@ def make_engine(url: str) -> Engine:
 
 
 def writer(engine: Engine) -> Engine:
-    """The same engine with transactions that begin IMMEDIATE (take the write lock up front)."""
-    return engine.execution_options(sqlite_begin="IMMEDIATE")
+    """The same engine with write transactions: IMMEDIATE on SQLite (the write lock up front), READ
+    COMMITTED on PostgreSQL (each statement sees what the writers before it committed)."""
+    if is_sqlite(engine):
+        return engine.execution_options(sqlite_begin="IMMEDIATE")
+    return engine.execution_options(isolation_level="READ COMMITTED")
+
+
+def begin_write(conn: Connection) -> None:
+    """Take the write lock in ``conn``'s transaction (PostgreSQL; SQLite's BEGIN IMMEDIATE took it)."""
+    if is_sqlite(conn):
+        return
+    conn.execute(select(func.pg_advisory_xact_lock(WRITE_LOCK_KEY)))
 
 
 @contextmanager
 def write_session(engine: Engine) -> Iterator[Session]:
-    """A short write transaction: ``BEGIN IMMEDIATE`` … ``COMMIT`` (rolled back on error)."""
+    """A short write transaction: the write lock first (module doc), ``COMMIT`` at the end (rolled
+    back on error)."""
     with Session(writer(engine), expire_on_commit=False) as session:
         with session.begin():
-            session.connection()  # emit BEGIN IMMEDIATE now: the write lock is held from here on
+            begin_write(session.connection())  # the write lock is held from here on
             yield session
 
 
 @contextmanager
 def read_session(engine: Engine) -> Iterator[Session]:
-    """A read-only session (DEFERRED: sees one WAL snapshot, never blocks writers)."""
+    """A read-only session (one snapshot, never blocks writers)."""
     with Session(engine, expire_on_commit=False) as session:
         yield session
+
+
+@contextmanager
+def read_connection(engine: Engine) -> Iterator[Connection]:
+    """A read-only connection: every statement in it reads one snapshot."""
+    with engine.connect() as conn:
+        yield conn
 
 
 # --- schema versions --------------------------------------------------------------------------
@@ -219,8 +260,8 @@ def schema_version(engine: Engine) -> int | None:
     with engine.connect() as conn:
         if not inspect(conn).has_table("schema_version"):
             return None
-        row = conn.execute(text("SELECT version FROM schema_version WHERE id = 1")).first()
-        return int(row[0]) if row else None
+        version = conn.execute(select(SchemaVersion.version).where(SchemaVersion.id == 1)).scalar()
+        return None if version is None else int(version)
 
 
 def init_db(engine: Engine) -> int:
@@ -241,6 +282,11 @@ def init_db(engine: Engine) -> int:
         )
     if found == 0:
         SQLModel.metadata.create_all(engine)
+    elif found < SCHEMA_VERSION and not is_sqlite(engine):
+        raise RuntimeError(
+            f"database schema version {found} on {engine.dialect.name}: versions before 5 only ever "
+            "existed as SQLite files, so there is no migration for it; point APRIL_DATABASE_URL at a new database"
+        )
     else:
         for version in range(found + 1, SCHEMA_VERSION + 1):
             with _foreign_keys_off(engine) as conn, conn.begin():
@@ -248,11 +294,8 @@ def init_db(engine: Engine) -> int:
             log.info("migrated database schema %d → %d", version - 1, version)
         SQLModel.metadata.create_all(engine)  # tables new since `found`; existing ones are kept
     with writer(engine).begin() as conn:
-        conn.execute(
-            text(
-                "INSERT INTO schema_version (id, version) VALUES (1, :v) "
-                "ON CONFLICT(id) DO UPDATE SET version=:v"
-            ),
-            {"v": SCHEMA_VERSION},
-        )
+        begin_write(conn)
+        table = SchemaVersion.__table__
+        if conn.execute(update(table).where(table.c.id == 1).values(version=SCHEMA_VERSION)).rowcount == 0:
+            conn.execute(insert(table).values(id=1, version=SCHEMA_VERSION))
     return found

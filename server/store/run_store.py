@@ -29,7 +29,7 @@ from typing import Any, Protocol
 
 from sqlalchemy import Engine
 
-from server.models import TERMINAL, EpisodeIn, MetricPoint, ProgressIn, RunStart, RunStatus
+from server.models import EpisodeIn, MetricPoint, ProgressIn, RunStart, RunStatus
 from server.store import crud
 from server.store.db import read_session, write_session
 
@@ -229,7 +229,3 @@ def run_files(run_dir: Path) -> list[tuple[str, Path]]:
                 continue
             out.append(((rel_root / f).as_posix(), Path(root) / f))
     return sorted(out)
-
-
-def is_ended(status: str) -> bool:
-    return status in TERMINAL

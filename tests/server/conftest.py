@@ -1,5 +1,6 @@
 """Fixtures: a real uvicorn server on a free loopback port, over a real SQLite file in tmp_path
-(the helpers behind them are in :mod:`tests.support.server`)."""
+(the helpers behind them are in :mod:`tests.support.server`), and a real PostgreSQL server for the
+session (:mod:`tests.support.postgres`) with a fresh database per test that asks for one."""
 
 from __future__ import annotations
 
@@ -10,7 +11,39 @@ from typing import Any
 import pytest
 
 from server.settings import Settings
+from tests.support.postgres import PostgresServer, PostgresUnavailable
 from tests.support.server import Live, ThreadServer, free_port
+
+BACKENDS = ("sqlite", "postgres")
+
+
+@pytest.fixture(scope="session")
+def pg_server() -> Iterator[PostgresServer]:
+    """One PostgreSQL server for the test session. Where it cannot start, every test that needs it
+    fails with the reason (never a silent skip)."""
+    try:
+        server = PostgresServer().start()
+    except PostgresUnavailable as e:
+        pytest.fail(f"PostgreSQL could not be started for the Postgres tests: {e}", pytrace=False)
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def pg_url(pg_server: PostgresServer) -> Iterator[str]:
+    """A fresh, empty database on the session's PostgreSQL server, dropped after the test."""
+    url = pg_server.create_database()
+    yield url
+    pg_server.drop_database(url)
+
+
+@pytest.fixture(params=BACKENDS)
+def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    """The store's database on each backend in turn: a SQLite file in tmp_path, then a fresh
+    PostgreSQL database."""
+    if request.param == "sqlite":
+        return f"sqlite:///{tmp_path / 'experiments.db'}"
+    return str(request.getfixturevalue("pg_url"))
 
 
 @pytest.fixture

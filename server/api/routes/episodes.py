@@ -48,8 +48,8 @@ def list_episodes(
 
 
 def _episode(session: SessionDep, run_id: int, episode_id: int) -> Episode:
-    e = session.get(Episode, episode_id)
-    if e is None or e.run_id != run_id:
+    e = crud.get_episode(session, run_id=run_id, episode_id=episode_id)
+    if e is None:
         raise HTTPException(404, detail=f"episode {episode_id} of run {run_id} not found")
     return e
 
@@ -61,7 +61,9 @@ def read_episode(run: RunDep, episode_id: EpisodeId, session: SessionDep) -> Epi
 
 
 @router.get("/{episode_id}/frames", response_class=FileResponse)
-def read_frames(run: RunDep, episode_id: EpisodeId, session: SessionDep, settings: SettingsDep) -> FileResponse:
+def read_frames(
+    run: RunDep, episode_id: EpisodeId, session: SessionDep, settings: SettingsDep
+) -> FileResponse:
     """The episode's observation frames as an .npz (array ``frames``, (T+1, H, W, 3 · views) uint8)."""
     e = _episode(session, run.id or 0, episode_id)
     if not e.frames_path or not Path(e.frames_path).is_file():

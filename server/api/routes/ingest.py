@@ -24,7 +24,6 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, HTTPException, Request
 from fastapi.responses import FileResponse
-from sqlmodel import Session
 from starlette.requests import ClientDisconnect
 
 from server.api.deps import EngineDep, RunId, SettingsDep
@@ -50,7 +49,7 @@ from server.store import (
     run_files,
     token_matches,
 )
-from server.store.db import read_session, write_session
+from server.store.db import Session, read_session, write_session
 
 router = APIRouter(prefix="/ingest/runs/{run_id}", tags=["ingest"])
 
@@ -70,14 +69,18 @@ def authorised(session: Session, run_id: int, authorization: str | None, *, ende
     """The run this request's token may report to, or the refusal (401/403/409) saying why."""
     token = _token(authorization)
     parsed = parse_run_token(token)
-    wrong = HTTPException(401, detail=f"run token wrong for run {run_id}", headers={"WWW-Authenticate": "Bearer"})
+    wrong = HTTPException(
+        401, detail=f"run token wrong for run {run_id}", headers={"WWW-Authenticate": "Bearer"}
+    )
     if parsed is None:
         raise wrong
     token_run, attempt = parsed
     if token_run != run_id:
         other = crud.get_run(session, run_id=token_run)
         if other is not None and token_matches(token, other.token_hash):
-            raise HTTPException(403, detail=f"this token is run {token_run}'s; it may not report to run {run_id}")
+            raise HTTPException(
+                403, detail=f"this token is run {token_run}'s; it may not report to run {run_id}"
+            )
         raise wrong
     run = crud.get_run(session, run_id=run_id)
     if run is None:
@@ -107,7 +110,9 @@ def start(run_id: RunId, engine: EngineDep, authorization: AuthHeader = None) ->
 
     with read_session(engine) as session:
         run = authorised(session, run_id, authorization)
-        return RunStart(run_id=run_id, attempt=run.attempts, config=json.loads(run.config), ingest_seq=run.ingest_seq)
+        return RunStart(
+            run_id=run_id, attempt=run.attempts, config=json.loads(run.config), ingest_seq=run.ingest_seq
+        )
 
 
 @router.post("/batch")
@@ -137,7 +142,9 @@ def batch(run_id: RunId, body: IngestBatch, engine: EngineDep, settings: Setting
                 seq=body.seq, metrics=points, episodes=body.episodes, artifacts=arts,
                 progress=[ProgressIn.model_validate(p) for p in body.progress], replace_upto=body.replace_upto,
             ))  # fmt: skip
-        return IngestReply(seq=body.seq, stored=stored, cancel_requested=bool(run.cancel_requested), dropped=dropped)
+        return IngestReply(
+            seq=body.seq, stored=stored, cancel_requested=bool(run.cancel_requested), dropped=dropped
+        )
 
 
 @router.put("/files/{name:path}")
@@ -167,7 +174,9 @@ async def put_file(run_id: RunId, name: str, request: Request, engine: EngineDep
                 digest.update(block)
                 f.write(block)
         os.replace(part, path)
-    except ClientDisconnect:  # the guard cut a chunked body past the limit (it answered 413), or the worker went
+    except (
+        ClientDisconnect
+    ):  # the guard cut a chunked body past the limit (it answered 413), or the worker went
         raise HTTPException(400, detail=f"upload of {name!r} interrupted; nothing stored") from None
     finally:
         if part.exists():
@@ -176,7 +185,9 @@ async def put_file(run_id: RunId, name: str, request: Request, engine: EngineDep
 
 
 @router.get("/files")
-def list_files(run_id: RunId, engine: EngineDep, settings: SettingsDep, authorization: AuthHeader = None) -> list[RunFile]:
+def list_files(
+    run_id: RunId, engine: EngineDep, settings: SettingsDep, authorization: AuthHeader = None
+) -> list[RunFile]:
     """The run folder's files a resumed attempt downloads first (not the episode frames)."""
     with read_session(engine) as session:
         authorised(session, run_id, authorization)
@@ -196,7 +207,9 @@ def get_file(run_id: RunId, name: str, engine: EngineDep, settings: SettingsDep,
 
 
 @router.post("/finish")
-def finish(run_id: RunId, body: FinishIn, engine: EngineDep, authorization: AuthHeader = None) -> dict[str, Any]:
+def finish(
+    run_id: RunId, body: FinishIn, engine: EngineDep, authorization: AuthHeader = None
+) -> dict[str, Any]:
     """The worker's outcome; sent again after a lost reply, the same outcome is acknowledged."""
     with write_session(engine) as session:
         run = authorised(session, run_id, authorization, ended_ok=True)

@@ -12,6 +12,7 @@ from april.config import RunConfig
 from server.api.deps import SessionDep
 from server.estimate import Estimate, estimate
 from server.presets import Preset, RecipeName, RunRequest, presets, recipe_presets
+from server.store import crud
 from server.store.db import SCHEMA_VERSION
 
 router = APIRouter(tags=["meta"])
@@ -43,7 +44,7 @@ class ViewerInfo(BaseModel):
 @router.get("/health")
 def health(session: SessionDep, request: Request) -> Health:
     """Liveness and the database's schema version (no token needed)."""
-    session.connection().exec_driver_sql("SELECT 1")
+    crud.ping(session)
     s = request.app.state.settings
     return Health(status="ok", schema_version=SCHEMA_VERSION, executor=s.executor,
                   dispatcher=getattr(request.app.state, "dispatcher", None) is not None)  # fmt: skip

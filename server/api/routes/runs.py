@@ -81,7 +81,9 @@ def parse_param(item: str) -> tuple[str, Any]:
     except (json.JSONDecodeError, RecursionError):
         value = raw
     if isinstance(value, dict | list):
-        raise FieldError("param", f"{path}: compare with a number, string, true, false or null, not {raw[:60]}")
+        raise FieldError(
+            "param", f"{path}: compare with a number, string, true, false or null, not {raw[:60]}"
+        )
     if isinstance(value, float) and not math.isfinite(value):
         raise FieldError("param", f"{path}: {raw[:40]} is not a finite number")
     if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT64_MAX:

@@ -65,7 +65,9 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
         try:
             configs.append(RunConfig.model_validate(tree))
         except ValidationError as e:
-            raise FieldError("grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}") from None
+            raise FieldError(
+                "grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}"
+            ) from None
     return group, configs
 
 

@@ -14,7 +14,6 @@ from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.api.deps import INT64_MAX, SessionDep
-from server.models import Episode
 from server.store import crud
 
 router = APIRouter(prefix="/viewer", tags=["meta"])
@@ -59,8 +58,7 @@ async def show(body: ViewerShow, session: SessionDep, request: Request) -> Viewe
     if crud.get_run(session, run_id=body.run) is None:
         raise HTTPException(404, detail=f"run {body.run} not found")
     if body.episode is not None:
-        ep = session.get(Episode, body.episode)
-        if ep is None or ep.run_id != body.run:
+        if crud.get_episode(session, run_id=body.run, episode_id=body.episode) is None:
             raise HTTPException(404, detail=f"episode {body.episode} is not one of run {body.run}'s episodes")
     shown = await anyio.to_thread.run_sync(handle.app.show, body.tab, body.run, body.episode)
     return ViewerShown(status="shown" if shown else "pending", run=body.run, episode=body.episode)
