@@ -839,10 +839,10 @@ def add_episodes(session: Session, *, run_id: int, rows: Sequence[dict[str, Any]
     )
 
 
-def get_episode(session: Session, *, run_id: int, episode_id: int) -> Episode | None:
-    """One episode of a run, or None (also for an episode of another run)."""
+def get_episode(session: Session, *, episode_id: int, run_id: int | None = None) -> Episode | None:
+    """One episode (of run ``run_id`` when given), or None (also for an episode of another run)."""
     e = session.get(Episode, episode_id)
-    return e if e is not None and e.run_id == run_id else None
+    return e if e is not None and (run_id is None or e.run_id == run_id) else None
 
 
 def list_episodes(

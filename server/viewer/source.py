@@ -21,7 +21,6 @@ import numpy as np
 from april.config import RunConfig
 from april.metrics import EpisodeRecord
 from server.jobs.sink import DBSink
-from server.models import Episode
 from server.store import crud
 from server.store.db import make_engine, read_session
 
@@ -144,7 +143,7 @@ class DatabaseSource:
 
     def episode(self, episode_id: int) -> EpisodeRecord:
         with read_session(self.engine) as s:
-            row = s.get(Episode, episode_id)
+            row = crud.get_episode(s, episode_id=episode_id)
             if row is None:
                 raise KeyError(f"viewer: no episode with id {episode_id}; pick one from the run's list")
             data, frames_path = json.loads(row.data), row.frames_path
