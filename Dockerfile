@@ -10,7 +10,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY april ./april
 COPY server ./server
-RUN pip install ".[ray]"
+RUN pip install ".[ray,postgres]"
 COPY web ./web
 RUN if [ -f web/package.json ]; then cd web && npm ci --no-audit --no-fund && npm run build; fi
 

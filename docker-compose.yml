@@ -9,6 +9,13 @@
 # per-run token, reports over HTTP (/api/ingest) and uploads its files; a resumed run downloads its
 # checkpoint first, so it may resume on any worker. GPU workers: uncomment `deploy.resources` below
 # (needs the NVIDIA container toolkit) and set APRIL_RAY_GPUS_PER_RUN (e.g. 0.5: two runs per GPU).
+#
+# PostgreSQL instead of the SQLite file (issue 38): `docker compose --profile postgres up
+# postgres dashboard-pg ray-head ray-worker` starts a PostgreSQL 15 server (its data in the
+# `april-pg` volume, reachable only on the compose network) and a dashboard on it at
+# 127.0.0.1:8001, the same image and settings but APRIL_DATABASE_URL=postgresql+psycopg://….
+# The Ray workers are the same workers: they never open the database (each job carries its
+# dashboard's URL, APRIL_PUBLIC_URL), so one pool serves either dashboard. Set APRIL_PG_PASSWORD.
 services:
   dashboard:
     build: .
@@ -29,6 +36,44 @@ services:
       - april-data:/data
     depends_on:
       - ray-head
+
+  postgres:
+    profiles: ["postgres"]
+    image: postgres:15
+    environment:
+      POSTGRES_USER: april
+      POSTGRES_DB: april
+      POSTGRES_PASSWORD: ${APRIL_PG_PASSWORD:-april-change-me}
+    volumes:
+      - april-pg:/var/lib/postgresql/data
+    healthcheck:
+      test: ["CMD-SHELL", "pg_isready -U april -d april"]
+      interval: 5s
+      timeout: 5s
+      retries: 12
+
+  dashboard-pg:
+    profiles: ["postgres"]
+    image: april-lab:latest
+    command: ["april", "serve", "--host", "0.0.0.0", "--port", "8000"]
+    environment:
+      APRIL_DATABASE_URL: postgresql+psycopg://april:${APRIL_PG_PASSWORD:-april-change-me}@postgres:5432/april
+      APRIL_ARTIFACTS_DIR: /data/artifacts
+      APRIL_EXECUTOR: ray
+      APRIL_RAY_ADDRESS: ray-head:6379
+      APRIL_PUBLIC_URL: http://dashboard-pg:8000
+      APRIL_CONCURRENCY: ${APRIL_CONCURRENCY:-4}
+      APRIL_RAY_GPUS_PER_RUN: ${APRIL_RAY_GPUS_PER_RUN:-0}
+      APRIL_TOKEN: ${APRIL_TOKEN:?set APRIL_TOKEN to protect the dashboard}
+    ports:
+      - "127.0.0.1:8001:8000"
+    volumes:
+      - april-pg-artifacts:/data
+    depends_on:
+      postgres:
+        condition: service_healthy
+      ray-head:
+        condition: service_started
 
   ray-head:
     image: april-lab:latest
@@ -55,3 +100,5 @@ services:
 
 volumes:
   april-data:
+  april-pg:
+  april-pg-artifacts:

@@ -1,9 +1,13 @@
-"""`april bench server`: the server's targets of issue 6, measured through real HTTP on a real SQLite file.
+"""`april bench server`: the server's targets of issue 6, measured through real HTTP on a real SQLite file,
+and its read and ingest figures again on a real PostgreSQL (issue 38).
 
 - ``list_runs_p95_ms``: ``GET /api/runs`` with a filter (status, env) over 1,000 runs, returning all
   that match (limit 1000); p95 over repeated requests. Target < 100 ms.
-- ``read_100k_metrics_ms``: ``GET /api/runs/{id}/metrics`` of a run holding 100,000 points (10 keys
-  × 10,000 steps); the median over repeated reads. Target < 300 ms.
+- ``read_100k_metrics_cold_ms``: ``GET /api/runs/{id}/metrics`` of a run holding 100,000 points (10
+  keys × 10,000 steps), each read the first after a write to the run (one more point through its
+  sink: the server's memoised answer is stale, so the database is read); the median over repeats.
+  Target < 300 ms. ``read_100k_metrics_cached_ms``: the same read repeated with no write between
+  (the server's memoised answer); the median.
 - ``ingest_points_per_s``: two spawned writer processes (the worker's own :class:`DBSink`) write
   metrics as fast as they can while 20 reader threads poll the API every 0.2 s (10 read a writer's
   new points with ``since_step``, 10 list runs); points in the database / wall time. Target ≥ 5,000.
@@ -20,6 +24,14 @@
 
 The server is ``python -m server`` in a subprocess (dispatcher and viewer off), so its event loop
 does not share a GIL with the load generators.
+
+``backend``: the read and ingest figures — ``list_p95_ms``, ``read_100k_metrics_cold_ms``,
+``read_100k_metrics_cached_ms``, ``ingest_pts_per_s``, ``lost`` — on each backend, ``sqlite`` (the
+run above) and ``postgres``: the same server, seed and load on a fresh database of a PostgreSQL
+server this command starts in a temporary folder (:mod:`benchmarks.postgres`; fsync on,
+``synchronous_commit=off`` — like SQLite's ``synchronous=NORMAL`` in WAL mode, a commit is not
+waited on to reach the disk). Targets: PostgreSQL's reads within 2× of SQLite's, ingest ≥ 5,000
+points/s and 0 lost on both.
 """
 
 from __future__ import annotations
@@ -46,7 +58,7 @@ log = logging.getLogger(__name__)
 
 TARGETS = {
     "list_runs_p95_ms": ("<", 100.0),
-    "read_100k_metrics_ms": ("<", 300.0),
+    "read_100k_metrics_cold_ms": ("<", 300.0),
     "ingest_points_per_s": (">=", 5000.0),
     "lost_points": ("==", 0),
     "locked_errors": ("==", 0),
@@ -228,6 +240,140 @@ def _reader(url: str, run_id: int | None, stop: threading.Event, stats: dict[str
             stop.wait(0.2)
 
 
+def _runs_and_reads(srv: ServerProcess, client: httpx.Client, n_runs: int, metric_steps: int,
+                    repeats: int) -> dict[str, Any]:  # fmt: skip
+    """Seed ``n_runs`` runs; the filtered list's times; 100k points read cold and cached."""
+    _seed_runs(srv.db_url, n_runs)
+    params = {"status": "succeeded", "env": "reach", "limit": 1000}
+    matched = client.get("/api/runs", params=params).json()["count"]
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        r = client.get("/api/runs", params=params)
+        times.append((time.perf_counter() - t) * 1000)
+        assert r.status_code == 200
+    page = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        client.get("/api/runs", params={"status": "succeeded", "omega": 0.5, "limit": 50})
+        page.append((time.perf_counter() - t) * 1000)
+    data: dict[str, Any] = dict(
+        runs_in_db=n_runs, list_runs_matched=matched, list_runs_p95_ms=_pct(times, 0.95),
+        list_runs_median_ms=statistics.median(times), list_page50_p95_ms=_pct(page, 0.95),
+    )  # fmt: skip
+
+    big = _new_run(srv.db_url, "big")
+    _seed_metrics(srv.db_url, big, 10, metric_steps)
+    from server.jobs.sink import DBSink
+    from server.store.db import make_engine
+
+    engine = make_engine(srv.db_url)
+    sink = DBSink(engine, big, Path(tempfile.gettempdir()), background=False)
+    cold, cached = [], []
+    for i in range(max(repeats // 10, 5)):
+        sink.metric("bench/touch", float(i), i)
+        sink.flush()  # the run's last write: the next read is the first after it
+        t = time.perf_counter()
+        body = client.get(f"/api/runs/{big}/metrics").content
+        cold.append((time.perf_counter() - t) * 1000)
+        for _ in range(4):
+            t = time.perf_counter()
+            client.get(f"/api/runs/{big}/metrics")
+            cached.append((time.perf_counter() - t) * 1000)
+    sink.close()
+    engine.dispose()
+    got = sum(len(s["steps"]) for k, s in json.loads(body)["series"].items() if k != "bench/touch")
+    data.update(read_points=got, read_100k_metrics_cold_ms=statistics.median(cold),
+                read_100k_metrics_cold_max_ms=max(cold), read_100k_metrics_cached_ms=statistics.median(cached),
+                read_bytes=len(body))  # fmt: skip
+    return data
+
+
+def _ingest(srv: ServerProcess, client: httpx.Client, ingest_points: int, ctx: Any,
+            sse_count: int | None) -> dict[str, Any]:  # fmt: skip
+    """Ingest from 2 writer processes while 20 clients read (and, with ``sse_count``, the SSE probe listens)."""
+    writers = [_new_run(srv.db_url, f"writer-{i}") for i in range(2)]
+    stop = threading.Event()
+    stats: dict[str, Any] = {"latency_ms": [], "requests": 0, "errors": 0, "locked": 0}
+    readers = [threading.Thread(target=_reader, args=(srv.url, writers[i % 2] if i < 10 else None, stop, stats),
+                                daemon=True) for i in range(20)]  # fmt: skip
+    for th in readers:
+        th.start()
+    time.sleep(1.0)
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_writer, args=(srv.db_url, w, ingest_points // 2, out)) for w in writers]
+    load_lat: list[float] = []
+    probe = None
+    if sse_count:
+        probe = threading.Thread(target=lambda: load_lat.extend(_sse_probe(srv, sse_count, ctx)), daemon=True)
+    t0 = time.perf_counter()
+    for p in procs:
+        p.start()
+    if probe is not None:
+        probe.start()
+    reports = [out.get(timeout=600) for _ in procs]
+    wall = time.perf_counter() - t0
+    for p in procs:
+        p.join(timeout=60)
+    if probe is not None:
+        probe.join(timeout=120)
+    stop.set()
+    for th in readers:
+        th.join(timeout=30)
+    # throughput over the writers' own time: the slower writer's span from its first call
+    span = max(r["seconds"] for r in reports)
+    stored = sum(
+        sum(len(s["steps"]) for s in client.get(f"/api/runs/{w}/metrics").json()["series"].values())
+        for w in writers
+    )
+    locked = sum(r["locked_errors"] for r in reports) + stats["locked"]
+    data = dict(
+        ingest_points=ingest_points, ingest_points_stored=stored, ingest_points_per_s=stored / span,
+        ingest_wall_s=wall, lost_points=ingest_points - stored, locked_errors=locked,
+        reader_requests=stats["requests"], reader_errors=stats["errors"],
+        reader_p95_ms=_pct(stats["latency_ms"], 0.95) if stats["latency_ms"] else None,
+    )  # fmt: skip
+    if sse_count:
+        data["sse_latency_under_load_ms"] = _pct(load_lat, 0.95) if load_lat else None
+    return data
+
+
+def _backend_figures(data: dict[str, Any]) -> dict[str, Any]:
+    """The figures compared across backends (module doc), under the issue's names."""
+    return {
+        "list_p95_ms": data["list_runs_p95_ms"],
+        "read_100k_metrics_cold_ms": data["read_100k_metrics_cold_ms"],
+        "read_100k_metrics_cached_ms": data["read_100k_metrics_cached_ms"],
+        "ingest_pts_per_s": data["ingest_points_per_s"],
+        "lost": data["lost_points"],
+        "locked_errors": data["locked_errors"],
+        "reader_errors": data["reader_errors"],
+        "read_points": data["read_points"],
+        "list_runs_matched": data["list_runs_matched"],
+    }
+
+
+def _on_postgres(
+    n_runs: int, metric_steps: int, ingest_points: int, repeats: int, ctx: Any
+) -> dict[str, Any]:
+    """The read and ingest figures on a fresh PostgreSQL database, the same server and load."""
+    from benchmarks.postgres import PostgresServer
+
+    durable = {"synchronous_commit": "off"}  # fsync on (module doc)
+    with (
+        tempfile.TemporaryDirectory(prefix="april-bench-server-pg-") as tmp,
+        PostgresServer(settings=durable) as pg,
+    ):
+        url = pg.create_database("bench")
+        with ServerProcess.in_folder(Path(tmp), database_url=url, dispatcher=False) as srv:
+            client = httpx.Client(base_url=srv.url, timeout=30)
+            data = _runs_and_reads(srv, client, n_runs, metric_steps, repeats)
+            data.update(_ingest(srv, client, ingest_points, ctx, sse_count=None))
+            client.close()
+    data["load_avg_1m_at_end"] = round(os.getloadavg()[0], 2)
+    return data
+
+
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure every target; write results/server.json and .md (``server_quick`` with ``quick``)."""
     n_runs, metric_steps, ingest_points, sse_count, repeats = (
@@ -239,37 +385,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         tempfile.TemporaryDirectory(prefix="april-bench-server-") as tmp,
         ServerProcess.in_folder(Path(tmp), db_name="bench.db", dispatcher=False) as srv,
     ):
-        _seed_runs(srv.db_url, n_runs)
         client = httpx.Client(base_url=srv.url, timeout=30)
-
-        # 1. list runs with a filter
-        params = {"status": "succeeded", "env": "reach", "limit": 1000}
-        matched = client.get("/api/runs", params=params).json()["count"]
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            r = client.get("/api/runs", params=params)
-            times.append((time.perf_counter() - t) * 1000)
-            assert r.status_code == 200
-        page = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            client.get("/api/runs", params={"status": "succeeded", "omega": 0.5, "limit": 50})
-            page.append((time.perf_counter() - t) * 1000)
-        data.update(runs_in_db=n_runs, list_runs_matched=matched, list_runs_p95_ms=_pct(times, 0.95),
-                    list_runs_median_ms=statistics.median(times), list_page50_p95_ms=_pct(page, 0.95))  # fmt: skip
-
-        # 2. read 100k metric points of one run
-        big = _new_run(srv.db_url, "big")
-        _seed_metrics(srv.db_url, big, 10, metric_steps)
-        times = []
-        for _ in range(max(repeats // 4, 5)):
-            t = time.perf_counter()
-            body = client.get(f"/api/runs/{big}/metrics").content
-            times.append((time.perf_counter() - t) * 1000)
-        got = sum(len(s["steps"]) for s in json.loads(body)["series"].values())
-        data.update(read_points=got, read_100k_metrics_ms=statistics.median(times), read_100k_metrics_max_ms=max(times),
-                    read_bytes=len(body))  # fmt: skip
+        # 1-2. list runs with a filter; read 100k metric points of one run, cold and cached
+        data.update(_runs_and_reads(srv, client, n_runs, metric_steps, repeats))
 
         # 3. SSE latency, idle
         lat = _sse_probe(srv, sse_count, ctx)
@@ -277,44 +395,7 @@ def run(quick: bool = False) -> dict[str, Any]:
                     sse_latency_max_ms=max(lat), sse_samples=len(lat))  # fmt: skip
 
         # 4. ingest from 2 writers while 20 clients read (and the SSE probe listens)
-        writers = [_new_run(srv.db_url, f"writer-{i}") for i in range(2)]
-        stop = threading.Event()
-        stats: dict[str, Any] = {"latency_ms": [], "requests": 0, "errors": 0, "locked": 0}
-        readers = [threading.Thread(target=_reader, args=(srv.url, writers[i % 2] if i < 10 else None, stop, stats),
-                                    daemon=True) for i in range(20)]  # fmt: skip
-        for th in readers:
-            th.start()
-        time.sleep(1.0)
-        out = ctx.Queue()
-        procs = [ctx.Process(target=_writer, args=(srv.db_url, w, ingest_points // 2, out)) for w in writers]
-        load_lat: list[float] = []
-        probe = threading.Thread(target=lambda: load_lat.extend(_sse_probe(srv, sse_count, ctx)), daemon=True)
-        t0 = time.perf_counter()
-        for p in procs:
-            p.start()
-        probe.start()
-        reports = [out.get(timeout=600) for _ in procs]
-        wall = time.perf_counter() - t0 - max(0.0, 0.0)
-        for p in procs:
-            p.join(timeout=60)
-        probe.join(timeout=120)
-        stop.set()
-        for th in readers:
-            th.join(timeout=30)
-        # throughput over the writers' own time: the slower writer's span from its first call
-        span = max(r["seconds"] for r in reports)
-        stored = sum(
-            sum(len(s["steps"]) for s in client.get(f"/api/runs/{w}/metrics").json()["series"].values())
-            for w in writers
-        )
-        locked = sum(r["locked_errors"] for r in reports) + stats["locked"]
-        data.update(
-            ingest_points=ingest_points, ingest_points_stored=stored, ingest_points_per_s=stored / span,
-            ingest_wall_s=wall, lost_points=ingest_points - stored, locked_errors=locked,
-            reader_requests=stats["requests"], reader_errors=stats["errors"],
-            reader_p95_ms=_pct(stats["latency_ms"], 0.95) if stats["latency_ms"] else None,
-            sse_latency_under_load_ms=_pct(load_lat, 0.95) if load_lat else None,
-        )  # fmt: skip
+        data.update(_ingest(srv, client, ingest_points, ctx, sse_count))
         # 5. HTTP ingestion (the ingestion API), then again with a dashboard restart in the middle
         http_points = ingest_points // 2
         run_a, token_a = _claimed_run(srv.db_url, "http-writer")
@@ -353,6 +434,15 @@ def run(quick: bool = False) -> dict[str, Any]:
             http_restart_mid_stream=0 < before_restart < http_points and rep_b["retries"] > 0,
         )  # fmt: skip
         client.close()
+    data["load_avg_1m_after_sqlite"] = round(os.getloadavg()[0], 2)
+
+    # 6. the read and ingest figures again on PostgreSQL
+    pg = _on_postgres(n_runs, metric_steps, ingest_points, repeats, ctx)
+    data["backend"] = {"sqlite": _backend_figures(data), "postgres": {**_backend_figures(pg),
+                       "load_avg_1m_at_end": pg["load_avg_1m_at_end"]}}  # fmt: skip
+    sq, pq = data["backend"]["sqlite"], data["backend"]["postgres"]
+    data["postgres_cold_read_ratio"] = pq["read_100k_metrics_cold_ms"] / sq["read_100k_metrics_cold_ms"]
+    data["postgres_list_ratio"] = pq["list_p95_ms"] / sq["list_p95_ms"]
 
     rows = []
     for key, (op, target) in TARGETS.items():
@@ -362,13 +452,33 @@ def run(quick: bool = False) -> dict[str, Any]:
         rows.append(
             {"figure": key, "value": value, "target": f"{op} {target:g}", "met": "yes" if ok else "NO"}
         )
-    extra = [{"figure": k, "value": v} for k, v in data.items() if k not in TARGETS and not k.endswith("_ok")]
+    pg_targets = {
+        "read_100k_metrics_cold_ms": ("<", 300.0),
+        "ingest_pts_per_s": (">=", 5000.0),
+        "lost": ("==", 0),
+    }
+    for key, (op, target) in pg_targets.items():
+        value = pq[key]
+        ok = {"<": value < target, ">=": value >= target, "==": value == target}[op]
+        rows.append({"figure": f"postgres {key}", "value": value, "target": f"{op} {target:g}",
+                     "met": "yes" if ok else "NO"})  # fmt: skip
+    for key in ("postgres_cold_read_ratio", "postgres_list_ratio"):
+        rows.append(
+            {"figure": key, "value": data[key], "target": "<= 2", "met": "yes" if data[key] <= 2 else "NO"}
+        )
+    backends = [{"figure": k, "sqlite": sq[k], "postgres": pq[k]} for k in sq]
+    extra = [{"figure": k, "value": v} for k, v in data.items()
+             if k not in TARGETS and not k.endswith("_ok") and k != "backend"]  # fmt: skip
     body = (
-        "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off; "
-        f"the machine's 1-minute load average at the start: {data['load_avg_1m_at_start']} on {os.cpu_count()} "
+        "Measured through real HTTP against `python -m server` on a SQLite file (WAL), dispatcher off, then "
+        "its read and ingest figures on a PostgreSQL database (a server this command started); "
+        f"the machine's 1-minute load average at the start: {data['load_avg_1m_at_start']}, after the SQLite "
+        f"part {data['load_avg_1m_after_sqlite']}, at the end {pq['load_avg_1m_at_end']}, on {os.cpu_count()} "
         "CPUs (it may be shared).\n"
         "See `benchmarks/server.py` for what each figure measures.\n\n## Targets\n\n"
         + markdown_table(rows, ["figure", "value", "target", "met"])
+        + "\n## Both backends\n\n"
+        + markdown_table(backends, ["figure", "sqlite", "postgres"])
         + "\n## Details\n\n"
         + markdown_table(extra, ["figure", "value"])
     )

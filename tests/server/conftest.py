@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
+from benchmarks.postgres import PostgresServer, PostgresUnavailable
 from server.settings import Settings
-from tests.support.postgres import PostgresServer, PostgresUnavailable
 from tests.support.server import Live, ThreadServer, free_port
 
 BACKENDS = ("sqlite", "postgres")

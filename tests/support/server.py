@@ -59,12 +59,14 @@ def sse_events(response: httpx.Response) -> Iterator[SSE]:
 
 def stored_counts(database_url: str, run_id: int) -> tuple[int, int, int]:
     """(metric, episode, artifact) rows the dashboard's database holds for ``run_id``."""
-    from server.store.db import make_engine, read_session
+    from sqlalchemy import func, select
+
+    from server.models import Artifact, Episode, Metric
+    from server.store.db import make_engine, read_connection
 
     engine = make_engine(database_url)
-    with read_session(engine) as s:
-        c = s.connection()
-        got = tuple(int(c.exec_driver_sql(f"SELECT count(*) FROM {t} WHERE run_id = ?", (run_id,)).scalar() or 0)
-                    for t in ("metric", "episode", "artifact"))  # fmt: skip
+    with read_connection(engine) as c:
+        m, e, a = (int(c.execute(select(func.count()).where(t.__table__.c.run_id == run_id)).scalar() or 0)
+                   for t in (Metric, Episode, Artifact))  # fmt: skip
     engine.dispose()
-    return got  # type: ignore[return-value]
+    return m, e, a

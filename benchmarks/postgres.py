@@ -1,4 +1,4 @@
-"""A real PostgreSQL server for a test run (and ``april bench server``), made from the machine's
+"""A real PostgreSQL server for a test run and ``april bench server``, made from the machine's
 binaries in a temporary folder: ``initdb`` then ``pg_ctl start`` on a free loopback port, trust
 authentication for the ``postgres`` role, stopped and removed at the end.
 
