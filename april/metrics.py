@@ -81,7 +81,7 @@ def begin_progress(sink: Sink, shares: Shares, message: str = "") -> None:
     """A run's first report (explore, 0): remember its phase shares and start its floor at 0."""
     track = _Track(shares)
     try:
-        sink._april_progress = track  # type: ignore[attr-defined]
+        sink._april_progress = track  # type: ignore[attr-defined]  # a Sink is a Protocol: the tracker rides on the instance
     except AttributeError:  # a sink with __slots__: mapped, not clamped
         pass
     sink.progress(PHASE_EXPLORE, 0.0, message)
@@ -95,7 +95,7 @@ def report_progress(sink: Sink, phase: str, fraction: float, message: str = "") 
     if not isinstance(track, _Track):
         track = _Track(SHARES_PERCEIVED)  # a phase run on its own (a benchmark): never clamped before
         try:
-            sink._april_progress = track  # type: ignore[attr-defined]
+            sink._april_progress = track  # type: ignore[attr-defined]  # a Sink is a Protocol: the tracker rides on the instance
         except AttributeError:
             pass
     f = max(run_fraction(track.shares, phase, fraction), track.floor)

@@ -249,7 +249,7 @@ def _live_step(client: Any, session: Any, drags: int) -> dict[str, Any]:
 
 def run(quick: bool = False) -> dict[str, Any]:
     """Measure and write results/viewer.{json,md}; return the figures."""
-    from benchmarks.viewer_demo import build_demo_db, serve_dashboard
+    from benchmarks.viewer_demo import build_demo_db, serve_dashboard, wait_ready
     from benchmarks.viser_client import ViserWsClient
     from server.viewer.app import ViewerApp
 
@@ -271,7 +271,7 @@ def run(quick: bool = False) -> dict[str, Any]:
             with ViserWsClient(
                 handle.url, headers=handle.headers, search=f"?run={run_id}&episode={eps[0]}&tab={tab}"
             ) as client:
-                (session,) = viewer.wait_ready(1)
+                (session,) = wait_ready(viewer, 1)
                 client.wait_for(lambda: any(g.label == "gx (m)" for g in client.gui.values()), what="sliders")
                 out = _slider_latency(client, session, moves=40 if quick else 200)
                 out.update(_playback_fps(client, session))

@@ -212,3 +212,15 @@ def build_demo_db(
             out[run_id] = [int(e.id) for e in crud.list_episodes(s, run_id=run_id) if isinstance(e, Episode)]
     engine.dispose()
     return DemoDB(url, arts, ids["gt"], ids["perceived"], out)
+
+
+def wait_ready(app: Any, count: int = 1, timeout: float = 30.0) -> list[Any]:
+    """Block until ``count`` sessions of a :class:`server.viewer.app.ViewerApp` have finished their
+    first selection (the app notifies its ``_ready`` condition then); the ready sessions (tests, bench)."""
+    with app._ready:
+        ok = app._ready.wait_for(lambda: sum(getattr(s, "ready", False) for s in app.sessions.values()) >= count,
+                                 timeout)  # fmt: skip
+    ready = [s for s in app.sessions.values() if getattr(s, "ready", False)]
+    if not ok:
+        raise TimeoutError(f"viewer: {len(ready)} of {count} clients ready after {timeout:.0f}s")
+    return ready

@@ -278,7 +278,7 @@ class AprilServer(uvicorn.Server):
 
     async def startup(self, sockets: Any = None) -> None:
         await super().startup(sockets)
-        app: FastAPI = self.config.app  # type: ignore[assignment]
+        app: FastAPI = self.config.app  # type: ignore[assignment]  # uvicorn types config.app as any ASGI app; ours is the FastAPI one
         settings: Settings = app.state.settings
         bound = [sock.getsockname()[1] for s in self.servers for sock in s.sockets]
         base = f"http://{settings.host}:{bound[0] if bound else settings.port}"
@@ -292,7 +292,7 @@ class AprilServer(uvicorn.Server):
             log.info("web UI not built (no %s/index.html): run `make web`", settings.web_dist)
 
     async def shutdown(self, sockets: Any = None) -> None:
-        hub = getattr(self.config.app.state, "hub", None)  # type: ignore[attr-defined]
+        hub = getattr(self.config.app.state, "hub", None)  # type: ignore[attr-defined]  # an ASGI app has no .state in uvicorn's types; ours is FastAPI
         if hub is not None:
             hub.close_streams()
         await super().shutdown(sockets)

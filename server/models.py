@@ -88,7 +88,7 @@ class RunPublic(RunBase):
     """A run as the API returns it (config and final metrics parsed)."""
 
     # every field is in every answer: the schema says so (web/src/api_types.ts has no optional fields)
-    model_config = {"json_schema_serialization_defaults_required": True}  # type: ignore[assignment]
+    model_config = {"json_schema_serialization_defaults_required": True}  # type: ignore[assignment]  # a plain dict where SQLModel declares its own config type
 
     id: int
     status: RunStatus
@@ -351,7 +351,7 @@ class FinishIn(BaseModel):
 
 
 # --- the metric catalogue (april.metrics.CATALOGUE): keys, labels and units served to the page ------
-MetricKey = Literal[tuple(m.key for m in CATALOGUE)]  # type: ignore[valid-type]
+MetricKey = Literal[tuple(m.key for m in CATALOGUE)]  # type: ignore[valid-type]  # a Literal built at import from the catalogue
 
 
 class MetricInfoPublic(BaseModel):

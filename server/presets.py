@@ -35,14 +35,14 @@ class Preset(BaseModel):
     config: RunConfig
 
 
-RecipeName = Literal[tuple(RECIPES)]  # type: ignore[valid-type]
+RecipeName = Literal[tuple(RECIPES)]  # type: ignore[valid-type]  # a Literal built at import from the recipes
 
 
 class RunRequest(RunConfig):
     """``POST /api/runs`` and ``POST /api/estimate``: a RunConfig, optionally with ``preset``, a named
     recipe (:mod:`april.recipes`) laid under the fields given (``{"preset": "quick", "seed": 3}``)."""
 
-    preset: RecipeName | None = Field(  # type: ignore[valid-type]
+    preset: RecipeName | None = Field(  # type: ignore[valid-type]  # RecipeName: a Literal built at import
         None, description=f"A named recipe laid under the fields given: {', '.join(RECIPES)}."
     )
 

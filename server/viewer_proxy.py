@@ -78,7 +78,7 @@ async def viewer_socket(ws: WebSocket) -> None:
     try:
         upstream = await connect(
             f"ws://127.0.0.1:{port}/",
-            subprotocols=protocols or None,  # type: ignore[arg-type]
+            subprotocols=protocols or None,  # type: ignore[arg-type]  # websockets wants its Subprotocol NewType; these are the client's strings
             additional_headers=_secret(ws.app),
             max_size=None,
             compression=None,

@@ -29,7 +29,7 @@ def mount_web(app: object, dist: Path) -> bool:
     """Mount ``dist`` at ``/`` when it holds an ``index.html``; return whether it did."""
     if not (Path(dist) / "index.html").is_file():
         return False
-    app.mount("/", SPAStaticFiles(directory=dist, html=True), name="web")  # type: ignore[attr-defined]
+    app.mount("/", SPAStaticFiles(directory=dist, html=True), name="web")  # type: ignore[attr-defined]  # starlette's StaticFiles subclass, typed loosely
     return True
 
 

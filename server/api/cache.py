@@ -121,4 +121,4 @@ def run_body(engine: Engine, *, run_id: int) -> bytes | None:
 def runs_body(engine: Engine, **query: object) -> bytes:
     """The JSON of a :class:`~server.models.RunsPublic` for ``GET /api/runs`` (:func:`server.store.crud.list_runs_json`)."""
     with engine.connect() as conn:  # the count and the page of one snapshot
-        return crud.list_runs_json(conn, **query).encode()  # type: ignore[arg-type]
+        return crud.list_runs_json(conn, **query).encode()  # type: ignore[arg-type]  # the route passes list_runs_json's keywords

@@ -163,9 +163,9 @@ class HTTPStore:
     def write(self, batch: Batch) -> bool:
         body = IngestBatch(
             seq=self.seq + 1,
-            metrics=[tuple(p) for p in batch.metrics],  # type: ignore[misc]
+            metrics=[tuple(p) for p in batch.metrics],  # type: ignore[misc]  # pydantic validates the tuples
             episodes=batch.episodes, progress=batch.progress,
-            artifacts=[{"name": a.name, "size": a.size, "sha256": a.sha256} for a in batch.artifacts],  # type: ignore[misc]
+            artifacts=[{"name": a.name, "size": a.size, "sha256": a.sha256} for a in batch.artifacts],  # type: ignore[misc]  # dicts, validated into ArtifactIn
             replace_upto=batch.replace_upto,
         )  # fmt: skip
         return self._send(body).cancel_requested

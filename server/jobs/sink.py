@@ -201,14 +201,14 @@ class StoreSink:
                     self.episodes_written += len(batch.episodes)
                     self.artifact_names.update(a.name for a in batch.artifacts)
                 if prepared is not None:
-                    self.store.finish_sync(prepared)  # type: ignore[attr-defined]
+                    self.store.finish_sync(prepared)  # type: ignore[attr-defined]  # only a store that prepared a sync has it
                     prepared = None
             except ReportError as e:
                 self.error = e
                 raise
             finally:
                 if prepared is not None:
-                    self.store.discard_sync(prepared)  # type: ignore[attr-defined]
+                    self.store.discard_sync(prepared)  # type: ignore[attr-defined]  # as finish_sync
 
     def _batch(self, metrics: list[MetricPoint], episodes: list[EpisodeIn],
                artifacts: list[tuple[str, Path]], progress: list[tuple[str, float, str]]) -> Batch:  # fmt: skip

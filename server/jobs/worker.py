@@ -315,7 +315,7 @@ def _disk_full(run_dir: Path, e: BaseException) -> str:
     while e is not None and id(e) not in seen:
         seen.add(id(e))
         chain.append(e)
-        e = e.__cause__ or e.__context__  # type: ignore[assignment]
+        e = e.__cause__ or e.__context__  # type: ignore[assignment]  # BaseException | None into the loop's Exception | None
     enospc = any(isinstance(x, OSError) and x.errno == errno.ENOSPC for x in chain)
     try:
         free: int | None = shutil.disk_usage(run_dir).free

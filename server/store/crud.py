@@ -89,7 +89,7 @@ def last_event_id(session: Session) -> int:
 def prune_events(session: Session, *, keep: int) -> int:
     """Delete all but the newest ``keep`` events; return how many went."""
     newest = last_event_id(session)
-    result = session.exec(delete(Event).where(col(Event.id) <= newest - keep))  # type: ignore[call-overload]
+    result = session.exec(delete(Event).where(col(Event.id) <= newest - keep))  # type: ignore[call-overload]  # SQLModel types exec() for select() only
     return int(result.rowcount or 0)
 
 
@@ -542,7 +542,7 @@ def take_batch_seq(session: Session, *, run: Run, seq: int) -> bool:
 
 def set_worker(session: Session, *, run_id: int, worker: str) -> None:
     """Record which process or task executes a run (a pid, ``ray:<task id>``)."""
-    session.exec(update(Run).where(col(Run.id) == run_id).values(worker=worker))  # type: ignore[call-overload]
+    session.exec(update(Run).where(col(Run.id) == run_id).values(worker=worker))  # type: ignore[call-overload]  # SQLModel types exec() for select() only
     add_event(
         session, run_id=run_id, kind="status", data={"run_id": run_id, "status": "running", "worker": worker}
     )
@@ -661,7 +661,7 @@ def fail_gone_external(session: Session, *, gone: Callable[[int], bool]) -> list
 def delete_run(session: Session, *, run: Run) -> None:
     """Delete a run and its metrics, episodes, artifacts and events (files are the caller's)."""
     for table in (Metric, Episode, Artifact, Event):
-        session.exec(delete(table).where(table.run_id == run.id))  # type: ignore[call-overload]
+        session.exec(delete(table).where(table.run_id == run.id))  # type: ignore[call-overload]  # SQLModel types exec() for select() only
     session.delete(run)
     # named by the run's id like its other events: a client streaming this run hears it (and its
     # stream ends there: server.events.EventHub.stream); the all-runs stream as before
@@ -674,7 +674,7 @@ def update_progress(session: Session, *, run_id: int, phase: str, fraction: floa
     stored = session.exec(select(Run.progress).where(col(Run.id) == run_id)).first()
     fraction = max(float(fraction), float(stored or 0.0))
     session.exec(
-        update(Run)  # type: ignore[call-overload]
+        update(Run)  # type: ignore[call-overload]  # SQLModel types exec() for select() only
         .where(col(Run.id) == run_id)
         .values(phase=phase, progress=fraction, message=message, heartbeat_at=utcnow())
     )

@@ -246,13 +246,13 @@ def _foreign_keys_off(engine: Engine) -> Iterator[Connection]:
     it is set on the driver connection before SQLAlchemy begins one, and set back after."""
     with writer(engine).connect() as conn:
         driver = conn.connection.driver_connection
-        driver.execute("PRAGMA foreign_keys=OFF")  # type: ignore[union-attr]
+        driver.execute("PRAGMA foreign_keys=OFF")  # type: ignore[union-attr]  # sqlite3's connection (SQLite-only migrations)
         try:
             yield conn
         finally:
             if conn.in_transaction():
                 conn.rollback()
-            driver.execute("PRAGMA foreign_keys=ON")  # type: ignore[union-attr]
+            driver.execute("PRAGMA foreign_keys=ON")  # type: ignore[union-attr]  # as above
 
 
 def schema_version(engine: Engine) -> int | None:

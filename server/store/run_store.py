@@ -23,6 +23,7 @@ import json
 import logging
 import os
 import secrets
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -160,7 +161,7 @@ def apply_batch(
 
 
 def finish_run(
-    session: Any, *, run_id: int, final: dict[str, float | None] | None, error: str | None
+    session: Any, *, run_id: int, final: Mapping[str, float | None] | None, error: str | None
 ) -> bool:
     """``succeeded`` with ``final`` (or ``failed`` with ``error``) if the run is still running."""
     if error is not None:
@@ -208,7 +209,7 @@ class SQLStore:
 
     def finish(self, *, final: dict[str, float] | None = None, error: str | None = None) -> None:
         with write_session(self.engine) as session:
-            finish_run(session, run_id=self.run_id, final=final, error=error)  # type: ignore[arg-type]
+            finish_run(session, run_id=self.run_id, final=final, error=error)
 
     def close(self) -> None:
         if self.owns_engine:

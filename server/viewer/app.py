@@ -634,7 +634,7 @@ class ViewerApp:
                 "viewer: could not show run %s episode %s to client %d", run_id, episode_id, client.client_id
             )
         with self._ready:
-            session.ready = True  # type: ignore[attr-defined]
+            session.ready = True  # type: ignore[attr-defined]  # the flag benchmarks.viewer_demo.wait_ready reads
             self._ready.notify_all()
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
@@ -644,17 +644,6 @@ class ViewerApp:
                 if session.tab is not None and self._tabs.get(session.tab) is session:
                     del self._tabs[session.tab]
             session.close()
-
-    def wait_ready(self, count: int = 1, timeout: float = 30.0) -> list[Session]:
-        """Block until ``count`` sessions have finished their first selection (tests, bench)."""
-        with self._ready:
-            ok = self._ready.wait_for(
-                lambda: sum(getattr(s, "ready", False) for s in self.sessions.values()) >= count, timeout
-            )
-        ready = [s for s in self.sessions.values() if getattr(s, "ready", False)]
-        if not ok:
-            raise TimeoutError(f"viewer: {len(ready)} of {count} clients ready after {timeout:.0f}s")
-        return ready
 
     def stop(self) -> None:
         for s in list(self.sessions.values()):
@@ -730,11 +719,11 @@ def _guarded_viser(secret: str | None, **kwargs: Any) -> viser.ViserServer:
         ws_module, asyncio=_Forward(ws_module.asyncio, server=_Forward(ws_server, serve=serve))
     )
     with _guard_lock:
-        _infra.websockets = stand_in  # type: ignore[attr-defined]
+        _infra.websockets = stand_in  # type: ignore[attr-defined]  # patching viser's module attribute
         try:
             return viser.ViserServer(**kwargs)
         finally:
-            _infra.websockets = ws_module  # type: ignore[attr-defined]
+            _infra.websockets = ws_module  # type: ignore[attr-defined]  # putting viser's module attribute back
 
 
 class _Settings(Protocol):

@@ -21,7 +21,7 @@ import io
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -467,9 +467,3 @@ class Playback:
         self._closed.set()
         self._play.clear()
         self._thread.join(timeout=2.0)
-
-
-@contextlib.contextmanager
-def no_atomic() -> Iterator[None]:
-    """A stand-in for ``server.atomic()`` where grouping does not matter."""
-    yield

@@ -1,18 +1,17 @@
-"""Where the viewer reads runs, episodes and artifacts: the server's SQLite database, or memory.
+"""Where the viewer reads runs, episodes and artifacts: the server's database.
 
 :class:`DatabaseSource` reads the dashboard's own tables through ``server.store.crud`` (read-only
 sessions, so it never blocks a writer): a run's config JSON, its episodes (the
 ``EpisodeRecord`` JSON in ``episode.data``, frames in the ``.npz`` at ``episode.frames_path``),
-and its artifacts by name (``perception.pt``, ``gp.pt``). :class:`MemorySource` holds the same
-things in memory, for a viewer started from a script or a notebook on records made in-process.
+and its artifacts by name (``perception.pt``, ``gp.pt``). Any object with :class:`Source`'s
+methods will do (the tests' ``MemorySource`` in ``tests/support/viewer.py`` holds them in memory).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import threading
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -187,47 +186,3 @@ class DatabaseSource:
         if not p.is_absolute() and self.artifacts_dir is not None:
             p = self.artifacts_dir / p
         return p
-
-
-@dataclass
-class MemorySource:
-    """Runs, episodes and artifact paths held in memory (scripts, notebooks, tests)."""
-
-    _runs: dict[int, RunInfo] = field(default_factory=dict)
-    _episodes: dict[int, tuple[EpisodeInfo, EpisodeRecord]] = field(default_factory=dict)
-    _artifacts: dict[tuple[int, str], Path] = field(default_factory=dict)
-    _lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def add_run(self, cfg: RunConfig, *, name: str | None = None, status: str = "succeeded") -> int:
-        with self._lock:
-            run_id = len(self._runs) + 1
-            self._runs[run_id] = RunInfo(run_id, name or cfg.name, status, cfg)
-        return run_id
-
-    def add_episode(self, run_id: int, record: EpisodeRecord) -> int:
-        with self._lock:
-            ep_id = len(self._episodes) + 1
-            info = EpisodeInfo(ep_id, run_id, record.phase, record.index, record.length, record.success)
-            self._episodes[ep_id] = (info, record)
-        return ep_id
-
-    def runs(self) -> list[RunInfo]:
-        return sorted(self._runs.values(), key=lambda r: -r.id)
-
-    def run(self, run_id: int) -> RunInfo | None:
-        return self._runs.get(run_id)
-
-    def episodes(self, run_id: int) -> list[EpisodeInfo]:
-        return sort_episodes([i for i, _ in self._episodes.values() if i.run_id == run_id])
-
-    def episode(self, episode_id: int) -> EpisodeRecord:
-        if episode_id not in self._episodes:
-            raise KeyError(f"viewer: no episode with id {episode_id}; pick one from the run's list")
-        return self._episodes[episode_id][1]
-
-    def record_episode(self, run_id: int, record: EpisodeRecord) -> int:
-        return self.add_episode(run_id, record)
-
-    def artifact(self, run_id: int, name: str) -> Path | None:
-        p = self._artifacts.get((run_id, name))
-        return p if p is not None and p.exists() else None

@@ -8,6 +8,7 @@ import socket
 import numpy as np
 import pytest
 
+from benchmarks.viewer_demo import wait_ready
 from benchmarks.viser_client import ViserWsClient
 from server.settings import Settings
 from server.viewer.app import parse_query, start_viewer
@@ -65,7 +66,7 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
         ViserWsClient(viewer.url, headers=viewer.headers, search=f"?run={demo.gt_run}&episode={gt_ep}") as a,
         ViserWsClient(viewer.url, headers=viewer.headers, search=f"?run={demo.perceived_run}") as b,
     ):
-        sessions = viewer.app.wait_ready(2)
+        sessions = wait_ready(viewer.app, 2)
         by_run = {s.run.id: s for s in sessions}
         sa, sb = by_run[demo.gt_run], by_run[demo.perceived_run]
         assert sa.playback.view is not None and sb.playback.view is not None
@@ -136,7 +137,7 @@ def test_each_client_has_its_own_run_episode_and_sliders(viewer, demo) -> None:
 def test_a_viewer_over_records_held_in_memory() -> None:
     from april.config import RunConfig
     from server.viewer.app import ViewerApp
-    from server.viewer.source import MemorySource
+    from tests.support.viewer import MemorySource
     from tests.viewer.conftest import drive_oracle
 
     src = MemorySource()
@@ -148,7 +149,7 @@ def test_a_viewer_over_records_held_in_memory() -> None:
     app = ViewerApp(src, port=0)
     try:
         with ViserWsClient(app.url, headers=app.headers) as c:  # no query: the newest run, its first episode
-            (s,) = app.wait_ready(1)
+            (s,) = wait_ready(app, 1)
             assert s.run.id == new and s.playback.view.record is rec
             c.wait_for(lambda: any(g.label == "timestep" for g in c.gui.values()), what="the panel")
             assert "ground-truth" in s.sliders.note.content
@@ -161,7 +162,7 @@ def test_a_damaged_network_file_is_named_not_raised(demo, tmp_path) -> None:
     says which file cannot be read and what to do (no traceback in a callback); the file restored,
     the decoder loads."""
     from server.viewer.app import PERCEPTION_ARTIFACT, POLICY_ARTIFACT, _Models
-    from server.viewer.source import MemorySource
+    from tests.support.viewer import MemorySource
 
     real = DatabaseSource(demo.database_url, demo.artifacts_dir)
     run = real.run(demo.perceived_run)

@@ -10,8 +10,9 @@ import pytest
 from april.config import CameraConfig
 from april.envs import make
 from server.viewer.frames import EpisodeRenderer
-from server.viewer.playback import Playback, imagine, no_atomic, prepare_episode, upscale
+from server.viewer.playback import Playback, imagine, prepare_episode, upscale
 from server.viewer.scene import build_scene
+from tests.support.viewer import no_atomic
 from tests.viewer.conftest import drive_oracle
 
 

@@ -77,7 +77,7 @@ def estimate_run(body: RunRequest, session: SessionDep) -> Estimate:
 
 
 @router.get("/estimate")
-def estimate_preset(session: SessionDep, preset: RecipeName = "default") -> Estimate:  # type: ignore[valid-type]
+def estimate_preset(session: SessionDep, preset: RecipeName = "default") -> Estimate:  # type: ignore[valid-type]  # RecipeName: a Literal built at import
     """The estimate of a named recipe as it stands (``?preset=quick``)."""
     return estimate(session, RunRequest(preset=preset).resolve())
 

@@ -47,7 +47,7 @@ async def list_runs(
     param: Annotated[
         list[str], Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).")
     ] = [],  # noqa: B006
-    sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]
+    sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]  # a Literal of the sortable columns
     order: Literal["asc", "desc"] = "desc",
     offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
