@@ -2,14 +2,16 @@
 # The system packages a fresh Debian/Ubuntu machine lacks for APRiL Lab, in one place: `make run`,
 # `make test` and `.ci/run` call this. Mesa EGL renders MuJoCo headless, Chromium runs the browser
 # tests (/usr/bin/chromium), fonts-dejavu-core gives the screenshots their glyphs, docker-compose
-# validates docker-compose.yml (its test is skipped without it).
+# validates docker-compose.yml (its test is skipped without it), postgresql gives the PostgreSQL
+# tests and `april bench server` their initdb/pg_ctl (they start their own server in a temporary
+# folder, as an unprivileged user when run as root; the package's own cluster is not used).
 #
 # As root with apt-get: installs what is missing. Otherwise: one line saying what to install, and
 # exit 0 (the tests that need a missing package fail or skip with their own message); set
 # APRIL_SETUP_STRICT=1 to exit 1 instead.
 set -euo pipefail
 
-PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium fonts-dejavu-core docker-compose)
+PKGS=(libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium fonts-dejavu-core docker-compose postgresql)
 # shellcheck disable=SC2206  # APRIL_SETUP_PACKAGES: another list (tests), split on spaces
 [ -n "${APRIL_SETUP_PACKAGES:-}" ] && PKGS=(${APRIL_SETUP_PACKAGES})
 
