@@ -149,10 +149,10 @@ def build_demo_db(
     from april.envs.dataset import collect_random
     from april.gp import GPDynamics
     from april.perception import train_perception
-    from server import crud
-    from server.db import init_db, make_engine, write_session
     from server.jobs.sink import DBSink
     from server.models import Episode
+    from server.store import crud
+    from server.store.db import init_db, make_engine, write_session
 
     root = Path(root)
     url = f"sqlite:///{root / 'experiments.db'}"
@@ -206,9 +206,21 @@ def build_demo_db(
                 sink.artifact("reconstructions.png", run_dir / "reconstructions.png")
         sink.artifact("policy.pt", write_policy(cfgs[key], recs, arts / str(run_id)))
         sink.close()
-        from server.db import read_session
+        from server.store.db import read_session
 
         with read_session(engine) as s:
             out[run_id] = [int(e.id) for e in crud.list_episodes(s, run_id=run_id) if isinstance(e, Episode)]
     engine.dispose()
     return DemoDB(url, arts, ids["gt"], ids["perceived"], out)
+
+
+def wait_ready(app: Any, count: int = 1, timeout: float = 30.0) -> list[Any]:
+    """Block until ``count`` sessions of a :class:`server.viewer.app.ViewerApp` have finished their
+    first selection (the app notifies its ``_ready`` condition then); the ready sessions (tests, bench)."""
+    with app._ready:
+        ok = app._ready.wait_for(lambda: sum(getattr(s, "ready", False) for s in app.sessions.values()) >= count,
+                                 timeout)  # fmt: skip
+    ready = [s for s in app.sessions.values() if getattr(s, "ready", False)]
+    if not ok:
+        raise TimeoutError(f"viewer: {len(ready)} of {count} clients ready after {timeout:.0f}s")
+    return ready

@@ -34,13 +34,14 @@ from server.api.cache import BodyCache
 from server.api.deps import HEAD_SCOPE_KEY
 from server.api.main import api_router
 from server.auth import TokenMiddleware, install_log_redaction
-from server.db import init_db, make_engine
 from server.events import EventHub
 from server.guard import GuardMiddleware
 from server.jobs.dispatcher import Dispatcher
 from server.jobs.executors import make_executor
-from server.lock import LockHeld, acquire_server_lock
+from server.lock import LockHeld
 from server.settings import Settings
+from server.store.db import init_db, make_engine
+from server.store.owner import acquire_owner_lock
 from server.web import mount_web, page_csp
 
 log = logging.getLogger(__name__)
@@ -88,7 +89,9 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     await anyio.to_thread.run_sync(_start_viewer, app, settings)
     # The comparison's bootstrap imports scipy.stats on first use (about 1 s of CPU): done here, beside
     # the first requests, rather than inside one of them while its clients wait.
-    threading.Thread(target=importlib.import_module, args=("scipy.stats",), name="warm-imports", daemon=True).start()
+    threading.Thread(
+        target=importlib.import_module, args=("scipy.stats",), name="warm-imports", daemon=True
+    ).start()
     try:
         yield
     finally:
@@ -232,10 +235,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
     settings.check()
     install_log_redaction()
-    # One server per database file, taken before anything opens it; held until the lifespan ends.
-    db_lock = None
-    if settings.db_path is not None:
-        db_lock = acquire_server_lock(settings.db_path, f"APRiL Lab server, port {settings.port}")
+    # One server per database (a file lock, or PostgreSQL's advisory lock), taken before anything
+    # opens it; held until the lifespan ends.
+    db_lock = acquire_owner_lock(
+        settings.database_url, settings.db_path, f"APRiL Lab server, port {settings.port}"
+    )
     app = FastAPI(
         title="APRiL Lab",
         summary="Queue, run, watch and compare Auto-Perceptive RL experiments.",
@@ -274,7 +278,7 @@ class AprilServer(uvicorn.Server):
 
     async def startup(self, sockets: Any = None) -> None:
         await super().startup(sockets)
-        app: FastAPI = self.config.app  # type: ignore[assignment]
+        app: FastAPI = self.config.app  # type: ignore[assignment]  # uvicorn types config.app as any ASGI app; ours is the FastAPI one
         settings: Settings = app.state.settings
         bound = [sock.getsockname()[1] for s in self.servers for sock in s.sockets]
         base = f"http://{settings.host}:{bound[0] if bound else settings.port}"
@@ -288,7 +292,7 @@ class AprilServer(uvicorn.Server):
             log.info("web UI not built (no %s/index.html): run `make web`", settings.web_dist)
 
     async def shutdown(self, sockets: Any = None) -> None:
-        hub = getattr(self.config.app.state, "hub", None)  # type: ignore[attr-defined]
+        hub = getattr(self.config.app.state, "hub", None)  # type: ignore[attr-defined]  # an ASGI app has no .state in uvicorn's types; ours is FastAPI
         if hub is not None:
             hub.close_streams()
         await super().shutdown(sockets)

@@ -88,7 +88,7 @@ class RunPublic(RunBase):
     """A run as the API returns it (config and final metrics parsed)."""
 
     # every field is in every answer: the schema says so (web/src/api_types.ts has no optional fields)
-    model_config = {"json_schema_serialization_defaults_required": True}  # type: ignore[assignment]
+    model_config = {"json_schema_serialization_defaults_required": True}  # type: ignore[assignment]  # a plain dict where SQLModel declares its own config type
 
     id: int
     status: RunStatus
@@ -134,7 +134,7 @@ class Metric(SQLModel, table=True):
     """One metric point (key, step, value) of a run; keys are the names in april/metrics.py.
 
     Stored once: the ``metrics`` event that announced it holds no copy, the row names the event
-    (``event_id``) and the event stream reads the points from here (:func:`server.crud.events_after`)."""
+    (``event_id``) and the event stream reads the points from here (:func:`server.store.crud.events_after`)."""
 
     # Covering: a run's series are read straight off the index, in key, step order.
     __table_args__ = (Index("ix_metric_cover", "run_id", "key", "step", "value", "wall_time"),)
@@ -174,7 +174,10 @@ class MetricsPublic(BaseModel):
 class Episode(SQLModel, table=True):
     """One reported episode: its summary columns plus the full trajectory as JSON."""
 
-    __table_args__ = (Index("ix_episode_run_phase_index", "run_id", "phase", "index"), {"sqlite_autoincrement": True})
+    __table_args__ = (
+        Index("ix_episode_run_phase_index", "run_id", "phase", "index"),
+        {"sqlite_autoincrement": True},
+    )
 
     id: int | None = Field(default=None, primary_key=True)
     run_id: int = Field(foreign_key="run.id", ondelete="CASCADE")
@@ -348,7 +351,7 @@ class FinishIn(BaseModel):
 
 
 # --- the metric catalogue (april.metrics.CATALOGUE): keys, labels and units served to the page ------
-MetricKey = Literal[tuple(m.key for m in CATALOGUE)]  # type: ignore[valid-type]
+MetricKey = Literal[tuple(m.key for m in CATALOGUE)]  # type: ignore[valid-type]  # a Literal built at import from the catalogue
 
 
 class MetricInfoPublic(BaseModel):

@@ -156,7 +156,9 @@ class StoreSink:
             except Exception:  # the main thread's next flush reports it
                 log.exception("background flush of run %d failed", self.run_id)
 
-    def _take(self) -> tuple[list[MetricPoint], list[EpisodeIn], list[tuple[str, Path]], list[tuple[str, float, str]]]:
+    def _take(
+        self,
+    ) -> tuple[list[MetricPoint], list[EpisodeIn], list[tuple[str, Path]], list[tuple[str, float, str]]]:
         with self._lock:
             metrics, self._metrics = self._metrics[: self.max_batch], self._metrics[self.max_batch :]
             episodes = self._episodes[:MAX_EPISODES_PER_BATCH]
@@ -199,14 +201,14 @@ class StoreSink:
                     self.episodes_written += len(batch.episodes)
                     self.artifact_names.update(a.name for a in batch.artifacts)
                 if prepared is not None:
-                    self.store.finish_sync(prepared)  # type: ignore[attr-defined]
+                    self.store.finish_sync(prepared)  # type: ignore[attr-defined]  # only a store that prepared a sync has it
                     prepared = None
             except ReportError as e:
                 self.error = e
                 raise
             finally:
                 if prepared is not None:
-                    self.store.discard_sync(prepared)  # type: ignore[attr-defined]
+                    self.store.discard_sync(prepared)  # type: ignore[attr-defined]  # as finish_sync
 
     def _batch(self, metrics: list[MetricPoint], episodes: list[EpisodeIn],
                artifacts: list[tuple[str, Path]], progress: list[tuple[str, float, str]]) -> Batch:  # fmt: skip

@@ -10,9 +10,10 @@ from pydantic import BaseModel
 
 from april.config import RunConfig
 from server.api.deps import SessionDep
-from server.db import SCHEMA_VERSION
 from server.estimate import Estimate, estimate
 from server.presets import Preset, RecipeName, RunRequest, presets, recipe_presets
+from server.store import crud
+from server.store.db import SCHEMA_VERSION
 
 router = APIRouter(tags=["meta"])
 
@@ -43,7 +44,7 @@ class ViewerInfo(BaseModel):
 @router.get("/health")
 def health(session: SessionDep, request: Request) -> Health:
     """Liveness and the database's schema version (no token needed)."""
-    session.connection().exec_driver_sql("SELECT 1")
+    crud.ping(session)
     s = request.app.state.settings
     return Health(status="ok", schema_version=SCHEMA_VERSION, executor=s.executor,
                   dispatcher=getattr(request.app.state, "dispatcher", None) is not None)  # fmt: skip
@@ -76,7 +77,7 @@ def estimate_run(body: RunRequest, session: SessionDep) -> Estimate:
 
 
 @router.get("/estimate")
-def estimate_preset(session: SessionDep, preset: RecipeName = "default") -> Estimate:  # type: ignore[valid-type]
+def estimate_preset(session: SessionDep, preset: RecipeName = "default") -> Estimate:  # type: ignore[valid-type]  # RecipeName: a Literal built at import
     """The estimate of a named recipe as it stands (``?preset=quick``)."""
     return estimate(session, RunRequest(preset=preset).resolve())
 

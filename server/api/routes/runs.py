@@ -11,12 +11,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from server import crud
 from server.api import cache
 from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, RunId, SettingsDep, wake_dispatcher
-from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
 from server.presets import RunRequest
+from server.store import crud
+from server.store.db import write_session
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 
@@ -47,7 +47,7 @@ async def list_runs(
     param: Annotated[
         list[str], Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).")
     ] = [],  # noqa: B006
-    sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]
+    sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]  # a Literal of the sortable columns
     order: Literal["asc", "desc"] = "desc",
     offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
@@ -81,7 +81,9 @@ def parse_param(item: str) -> tuple[str, Any]:
     except (json.JSONDecodeError, RecursionError):
         value = raw
     if isinstance(value, dict | list):
-        raise FieldError("param", f"{path}: compare with a number, string, true, false or null, not {raw[:60]}")
+        raise FieldError(
+            "param", f"{path}: compare with a number, string, true, false or null, not {raw[:60]}"
+        )
     if isinstance(value, float) and not math.isfinite(value):
         raise FieldError("param", f"{path}: {raw[:40]} is not a finite number")
     if isinstance(value, int) and not isinstance(value, bool) and abs(value) > INT64_MAX:
