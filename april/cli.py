@@ -31,6 +31,7 @@ BENCHES: dict[str, str] = {
     "envs": "april.bench.envs:run",
     "gp": "april.bench.gp:run",
     "agent": "april.bench.agent:run",
+    "claims": "april.bench.claims:run",
     "perception": "april.bench.perception:run",
     "speed": "april.bench.speed:run",
     "server": "benchmarks.server:run",

@@ -26,7 +26,7 @@ from pydantic import (
 )
 
 from april.recipes import recipe
-from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED
+from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED, eval_range, overlap
 
 
 class Section(BaseModel):
@@ -365,10 +365,16 @@ class PerceptionConfig(Section):
         "has settled on leaving the goal out, and at the fit's own lr it stays so for epochs.",
     )
     draw_recon_weight: float = Field(
-        10.0, ge=0.0, le=1000.0, description="The drawing decoder's recon_weight (moving pixels; see draw_epochs)."
+        10.0,
+        ge=0.0,
+        le=1000.0,
+        description="The drawing decoder's recon_weight (moving pixels; see draw_epochs).",
     )
     draw_goal_weight: float = Field(
-        200.0, ge=0.0, le=10_000.0, description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs)."
+        200.0,
+        ge=0.0,
+        le=10_000.0,
+        description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs).",
     )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
@@ -527,6 +533,21 @@ class BudgetConfig(Section):
                 )
         return self
 
+    # --- issue 34: monitoring never reads the test resets --------------------------------------
+    @model_validator(mode="after")
+    def _monitor_off_test(self) -> BudgetConfig:
+        monitor = eval_range(self.monitor_seed, self.eval_every_episodes)
+        test = eval_range(TEST_SEED, TEST_EPISODES)
+        if overlap(monitor, test):
+            raise _field_error(
+                ("monitor_seed",),
+                f"monitoring resets {monitor.start}..{monitor.stop - 1} reach into the test resets "
+                f"({test.start}..{test.stop - 1}, april.splits), which only the final evaluation reads: "
+                f"monitor on the validation resets ({VALIDATION_SEED} up)",
+                self.monitor_seed,
+            )
+        return self
+
 
 class ResourcesConfig(Section):
     """What a run asks of a cluster executor (Ray); the local executor runs every job alike."""
@@ -672,7 +693,9 @@ def load_config(
         else:
             loaded = json.loads(p.read_text())
         if not isinstance(loaded, dict):
-            raise ConfigError(f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}")
+            raise ConfigError(
+                f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}"
+            )
         tree = _merge(tree, loaded)
     items = overrides.items() if isinstance(overrides, dict) else map(parse_override, overrides or [])
     for key, value in items:

@@ -53,7 +53,7 @@ from april.metrics import (
 )
 from april.model_env import ModelEnv
 from april.replay import ReplayBuffer, her_relabel
-from april.splits import TRAIN_SEED_BASE
+from april.splits import TRAIN_SEED_BASE, train_seed
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def sim_phase(
     n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
     if n_sim <= 0:
         return None
-    seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
+    seeds = train_seed(cfg.seed, counts["sim_episodes"]) + np.arange(n_sim)  # april.splits: training resets
     before = env.renders
     sim, recs = rollout_sim(env, policy, seeds, observe, record=record, record_frames=n_sim, inputs=inputs)
     counts["renders"] += env.renders - before

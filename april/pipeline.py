@@ -89,6 +89,7 @@ from april.metrics import (
 )
 from april.perception import ARTIFACT_MODEL
 from april.replay import ReplayBuffer
+from april.splits import train_seed
 from april.variants import Inputs, PerceivedObserver, SimFrames, _reuse_explore, fit_perception, reencode
 
 log = logging.getLogger(__name__)
@@ -284,7 +285,7 @@ def _explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: boo
         ds = collect_random(
             cfg.env.model_copy(update={"render": src.perceived}),
             cfg.explore_total,
-            seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
+            seed=train_seed(cfg.seed),  # april.splits: the run seed's training resets
             progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
             **(explore_options(cfg.explore) if src.perceived else {}),  # gt: no images
         )

@@ -16,12 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from april.results import RESULTS_DIR
-from april.stats import format_interval
+from april.stats import CLAIM_METHOD, MIN_CLAIM_SEEDS, format_interval
 
 BEGIN = "<!-- summary:begin (python -m april.results_summary; do not edit by hand) -->"
 END = "<!-- summary:end -->"
 DOC = Path(__file__).resolve().parents[1] / "docs" / "results.md"
 TABLES = ((2, "reach"), (3, "reach_obstacle"))
+OLD_METHOD = "crossed bootstrap (before issue 34)"  # a claim from a file with no `method`
 
 
 def _row_label(r: dict[str, Any]) -> str:
@@ -40,8 +41,8 @@ def summary(results_dir: Path | None = None) -> str:
     """The block's markdown: claims, then rows, per table (module doc)."""
     out = Path(results_dir or RESULTS_DIR)
     claims_md = [
-        "| claim | paper | ours: A, B; diff A − B [95% interval], P(A better) | verdict | file |",
-        "|---|---|---|---|---|",
+        "| claim | paper | ours: A, B; diff A − B [95% interval], P(A better) | interval | verdict | file |",
+        "|---|---|---|---|---|---|",
     ]
     rows_md = [
         "| table | row | paper | ours [95% interval] | std | success | seeds | sim episodes |",
@@ -77,7 +78,10 @@ def summary(results_dir: Path | None = None) -> str:
                 f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
             )
             paper = f"{c['paper'][0]:.2f} < {c['paper'][1]:.2f}"
-            claims_md.append(f"| T{table}: {c['claim']} | {paper} | {ours} | **{c['verdict']}** | {link} |")
+            method = c.get("method", OLD_METHOD)
+            claims_md.append(
+                f"| T{table}: {c['claim']} | {paper} | {ours} | {method} | **{c['verdict']}** | {link} |"
+            )
         for r in data["rows"]:
             std = "" if r.get("std_len") is None else f"{r['std_len']:.2f}"
             rows_md.append(
@@ -92,8 +96,10 @@ def summary(results_dir: Path | None = None) -> str:
         )
     parts = [
         'Average episode length (lower is better; 50 on failure). A claim "A < B" is judged on the paired '
-        "difference A − B over seeds × test episodes (`april.stats`): **holds** when its 95% interval lies "
-        "below 0, **reversed** above 0, **not resolved** when it spans 0.",
+        f"difference A − B with the seed as the unit (`april.stats`: {CLAIM_METHOD}): **holds** when its 95% "
+        "interval lies below 0, **reversed** above 0, **not resolved** when it spans 0, **too few seeds** "
+        f"under {MIN_CLAIM_SEEDS} seeds. A file judged before that rule names its interval "
+        f"({OLD_METHOD!r}); the appendix compares both on the same data.",
         "",
     ]
     if len(claims_md) > 2:

@@ -9,6 +9,8 @@
 - **validation**: ``VALIDATION_SEED`` .. + ``VALIDATION_EPISODES``: everything that tunes, benches,
   ablates or monitors (the monitoring evaluations of ``budget.eval_every`` start at
   ``budget.monitor_seed``, this range by default; ``april bench speed`` evaluates here).
+- **fresh**: ``FRESH_SEED`` .. + ``FRESH_EPISODES``: in no split; only ``april bench fresh`` reads
+  them (do the policies hold on resets nothing was tuned or tested on?).
 - **test**: ``budget.eval_seed`` (default ``TEST_SEED``) .. + ``budget.eval_episodes``: the final
   evaluation of a run and the committed tables of ``april reproduce`` only. Nothing is tuned on it.
 
@@ -27,6 +29,8 @@ TEST_SEED = 10_000
 TEST_EPISODES = 100
 VALIDATION_SEED = 50_000
 VALIDATION_EPISODES = 100
+FRESH_SEED = 200_000  # resets outside every split: `april bench fresh` (generalisation check)
+FRESH_EPISODES = 300
 
 SPLITS = ("train", "validation", "test")
 
@@ -36,8 +40,14 @@ def train_range(run_seed: int, episodes: int) -> range:
     first, then the RL loop's)."""
     if run_seed < 0 or episodes < 0:
         raise ValueError(f"train_range: run seed and episodes must be ≥ 0, got {run_seed}, {episodes}")
-    first = TRAIN_SEED_BASE + TRAIN_STRIDE * run_seed
+    first = train_seed(run_seed)
     return range(first, first + episodes)
+
+
+def train_seed(run_seed: int, episode: int = 0) -> int:
+    """The reset seed of run seed ``run_seed``'s ``episode``-th simulator episode (:func:`train_range`):
+    what exploration and the RL loop reset with."""
+    return TRAIN_SEED_BASE + TRAIN_STRIDE * run_seed + episode
 
 
 def eval_range(first: int, count: int) -> range:

@@ -95,8 +95,9 @@ def _row_name(rid: RowId) -> str:
 
 def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Each ordering of the paper's table (:data:`CLAIMS`) judged on our rows (:func:`april.stats.compare_claim`):
-    ``claim``, ``diff`` (A − B, steps), ``ci_low``, ``ci_high``, ``p_improve``, ``verdict``, with the
-    two rows' means. A claim whose rows have not run on the same seeds yet is left out."""
+    ``claim``, ``diff`` (A − B, steps), ``ci_low``, ``ci_high`` (the paired t-interval over seeds),
+    ``method``, ``verdict`` (``too few seeds`` under :data:`april.stats.MIN_CLAIM_SEEDS`), ``p_improve``,
+    with the two rows' means. A claim whose rows have not run on the same seeds yet is left out."""
     out = []
     for a_id, b_id in CLAIMS.get(table, ()):
         a, b = _find_row(rows, a_id), _find_row(rows, b_id)
@@ -293,9 +294,11 @@ def write_table(
         ),
         "## Claims",
         "",
-        "Each ordering of the paper's table, judged on the paired difference A − B (seed by seed, "
-        "episode by episode), its 95% interval and P(A beats B) over pairs of seeds: **holds** (the "
-        "interval lies below 0), **reversed** (above 0), **not resolved** (it spans 0, or one seed).",
+        "Each ordering of the paper's table, judged on the paired difference A − B (seed s of A against "
+        f"seed s of B), its 95% interval over seeds ({stats.CLAIM_METHOD}: a Student-t interval over the "
+        "seeds' mean differences, `april.stats`) and P(A beats B) over pairs of seeds: **holds** (the "
+        "interval lies below 0), **reversed** (above 0), **not resolved** (it spans 0), **too few seeds** "
+        f"(fewer than {stats.MIN_CLAIM_SEEDS}: no verdict).",
         "",
         markdown_table(
             [
