@@ -18,6 +18,7 @@ import typer
 
 from april.config import ConfigError, RunConfig, load_config, parse_override
 from april.docs import config_markdown
+from april.reproduce.rows import SEEDS
 
 app = typer.Typer(
     help="APRiL Lab: Auto-Perceptive Reinforcement Learning, from the command line.",
@@ -100,7 +101,9 @@ def reproduce(
     table: Annotated[
         int | None, typer.Option(help="2 (reach) or 3 (reach_obstacle); both if omitted.")
     ] = None,
-    seeds: Annotated[int, typer.Option(min=1, max=20, help="Seeds per row (intervals need ≥ 2).")] = 5,
+    seeds: Annotated[
+        int, typer.Option(min=1, max=20, help="Seeds per row (intervals need ≥ 2, a claim's verdict ≥ 5).")
+    ] = SEEDS,
     quick: Annotated[bool, typer.Option(help="A small budget for a smoke run.")] = False,
     db: Annotated[
         str | None,

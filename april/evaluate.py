@@ -57,7 +57,7 @@ class EvalResult:
 
     @property
     def std_len(self) -> float:
-        return float(np.std(self.lengths))
+        return float(np.std(self.lengths, ddof=1)) if len(self.lengths) > 1 else 0.0
 
     @property
     def success_rate(self) -> float:
@@ -148,6 +148,7 @@ def rollout_sim(
                     obstacle=obstacle,
                     perceived=perceived,
                     frames=np.stack(frames).astype(np.uint8) if keep_frames else None,
+                    reset_seed=int(seed),
                 )
             )
     batch_states = xs if xs is not None else states

@@ -280,6 +280,7 @@ class EpisodeRecord:
     perceived: list[list[float]] | None = None  # φ_enc(o_t) per step, (T+1, n)
     frames: np.ndarray | None = None  # (T+1, H, W, 3) uint8, not JSON
     schema: int = 1
+    reset_seed: int | None = None  # the env.reset seed it started from (april.splits: which split)
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)

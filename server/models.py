@@ -258,6 +258,12 @@ class SweepCreate(BaseModel):
     grid: dict[str, list[Any]] = {}
     preset: str | None = None
     seeds: list[int] = []
+    split: Literal["validation", "test"] | None = PField(
+        default=None,
+        description="The resets every run's final evaluation reads (april.splits). Default: a grid compares "
+        "settings, so `validation` (budget.eval_seed moved there, the episodes capped at its size); a "
+        "preset is a paper table, so `test`. `test` keeps the base's evaluation as it is.",
+    )
 
 
 class SweepPublic(BaseModel):

@@ -68,9 +68,17 @@ def test_config_defaults_test_on_test_and_monitor_on_validation() -> None:
         ({"budget.eval_seed": 999_990, "budget.eval_episodes": 20}, "budget.eval_seed"),
         ({"budget.monitor_seed": 999_999, "budget.eval_every_episodes": 2}, "budget.monitor_seed"),
         ({"budget.eval_seed": splits.TRAIN_SEED_BASE}, "budget.eval_seed"),
+        # issue 34: a monitoring range inside the test resets (or reaching into them from below)
+        ({"budget.monitor_seed": splits.TEST_SEED}, "budget.monitor_seed"),
+        (
+            {"budget.monitor_seed": splits.TEST_SEED - 5, "budget.eval_every_episodes": 20},
+            "budget.monitor_seed",
+        ),
     ],
 )
-def test_evaluation_resets_inside_the_training_range_are_refused(overrides: dict, field: str) -> None:
+def test_evaluation_in_training_resets_or_monitoring_in_test_resets_is_refused(
+    overrides: dict, field: str
+) -> None:
     with pytest.raises(ConfigError, match=field):
         load_config(overrides=overrides)
 
@@ -84,3 +92,53 @@ def test_no_config_description_cites_a_test_split_figure() -> None:
     text = config_markdown()
     for figure in cited:
         assert figure not in text, figure
+
+
+def test_a_real_runs_training_episodes_reset_from_its_train_range(tmp_path) -> None:  # noqa: ANN001
+    """Issue 34: not the constants but the code that runs. A tiny real run (seed 3, gt input): each of
+    its exploration episodes (read back from the run's explore.npz) starts where a reset with the next
+    seed of ``train_range(3, ·)`` starts; its RL simulator episodes (the loop's own sim_phase, on the
+    trained policy) reset with seeds of that range too; its test episodes with test seeds."""
+    import numpy as np
+
+    from april.envs import make
+    from april.envs.dataset import Dataset
+    from april.evaluate import observe_gt
+    from april.loop import sim_phase
+    from april.metrics import MemorySink
+    from april.pipeline import EXPLORE_DATA, load_policy, run
+
+    cfg = load_config(
+        overrides={
+            "seed": 3, "input": "gt", "threads": 1, "explore.episodes": 3, "gp.train_iters": 10,
+            "budget.iterations": 1, "budget.imagined_per_iter": 8, "budget.updates_per_iter": 1,
+            "budget.eval_episodes": 3, "budget.eval_every": 0, "budget.sim_per_iter": 2,
+            "budget.max_sim_episodes": 6,
+        }
+    )  # fmt: skip
+    sink = MemorySink()
+    run(cfg, sink, tmp_path)
+    ds = Dataset.load(tmp_path / EXPLORE_DATA)
+    env = make(cfg.env, render=False)
+    try:
+        firsts = [ds.states[ds.episode == e][0] for e in np.unique(ds.episode)]
+        want = splits.train_range(3, len(firsts))
+        for first, seed in zip(firsts, want, strict=True):
+            obs, _ = env.reset(seed=seed)
+            assert np.allclose(first, obs["state"]), seed
+        other, _ = env.reset(seed=splits.TEST_SEED)
+        assert not np.allclose(firsts[0], other["state"])  # the check tells resets apart
+        # the RL loop's simulator episodes, from where the run's count stood
+        counts = {"sim_episodes": len(firsts), "sim_steps": 0, "renders": 0}
+        agent = load_policy(tmp_path / "policy.pt")
+        got = sim_phase(
+            env, agent.policy(deterministic=False), cfg, counts, MemorySink(), 1, observe_gt, True
+        )
+    finally:
+        env.close()
+    assert got is not None
+    seeds = [r.reset_seed for r in got[1]]
+    assert seeds == list(splits.train_range(3, len(firsts) + 2))[len(firsts) :]
+    evals = [r.reset_seed for r in sink.episodes if r.phase == "eval"]
+    assert evals == list(splits.eval_range(splits.TEST_SEED, 3))
+    assert all(splits.split_of(s, 1) == "test" for s in evals)

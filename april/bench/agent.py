@@ -2,8 +2,9 @@
 
 Each row is the full pipeline (``april.pipeline.run``) with the default ``RunConfig`` except
 where named, for seeds 0, 1, 2; the figure is the mean over seeds of the average episode length
-over the 100 fixed test episodes (deterministic actions, failures count 50), ``std_len`` its
-standard deviation over seeds. Runs execute two at a time in separate processes with
+over the 100 fixed **validation** episodes (:mod:`april.splits`: rows and ablations compare
+settings, so they never read the test resets; deterministic actions, failures count 50),
+``std_len`` its sample standard deviation over seeds (ddof = 1, None with one seed). Runs execute two at a time in separate processes with
 ``threads=1`` each (this machine has 2 cores, shared); ``wall_s_per_seed`` is one run's wall time
 from exploration to the end of the final evaluation, on that shared machine (the 1-minute load
 average at the start is recorded beside it).
@@ -101,7 +102,7 @@ def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]
     lens = np.array([f[M.FINAL_LEN] for f in finals])
     return {
         "mean_len": float(lens.mean()),
-        "std_len": float(lens.std()),
+        "std_len": stats.sample_std(lens),  # ddof 1; None with one seed
         "success": float(np.mean([f[M.FINAL_SUCCESS] for f in finals])),
         "sim_episodes": float(max(f[M.FINAL_SIM_EPISODES] for f in finals)),
         "wall_s_per_seed": float(np.mean([f[M.FINAL_WALL_S] for f in finals])),
@@ -114,13 +115,14 @@ def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]
     }
 
 
-def run(quick: bool = False, signed_tuning: bool = False) -> dict[str, Any]:
-    """Run every row (3 seeds each; 1 seed and a tiny budget with ``quick``), write the results;
-    with ``signed_tuning``, only the fair signed-advantage comparison (:func:`run_signed_tuning`)."""
-    if signed_tuning:
-        return run_signed_tuning(quick)
-    seeds = [0] if quick else [0, 1, 2]
-    base: dict[str, Any] = {"threads": 1, **(QUICK if quick else {})}
+def row_jobs(quick: bool, seeds: list[int]) -> tuple[dict[str, dict[str, Any]], list[tuple[str, dict[str, Any]]]]:
+    """The rows and ablations (config overrides by row) and their runs (``row#seed``). They compare
+    settings, so they evaluate on the validation resets (april.splits), never the test ones."""
+    episodes = QUICK["budget"]["eval_episodes"] if quick else VALIDATION_EPISODES
+    base: dict[str, Any] = _merge(
+        {"threads": 1, **(QUICK if quick else {})},
+        {"budget": {"eval_seed": VALIDATION_SEED, "eval_episodes": episodes}},
+    )
     rows: dict[str, dict[str, Any]] = {
         "reach": _merge(base, {"env": {"name": "reach"}}),
         "reach_obstacle": _merge(base, {"env": {"name": "reach_obstacle"}}),
@@ -132,6 +134,17 @@ def run(quick: bool = False, signed_tuning: bool = False) -> dict[str, Any]:
         for row, cfg in rows.items()
         for s in seeds
     ]
+    return rows, jobs
+
+
+def run(quick: bool = False, signed_tuning: bool = False) -> dict[str, Any]:
+    """Run every row (3 seeds each; 1 seed and a tiny budget with ``quick``), write the results;
+    with ``signed_tuning``, only the fair signed-advantage comparison (:func:`run_signed_tuning`)."""
+    if signed_tuning:
+        return run_signed_tuning(quick)
+    seeds = [0] if quick else [0, 1, 2]
+    rows, jobs = row_jobs(quick, seeds)
+    episodes = rows["reach"]["budget"]["eval_episodes"]
     load = os.getloadavg()[0]
     log.info("bench agent: %d runs, 2 at a time (load average %.1f)", len(jobs), load)
     results: dict[str, dict[str, float]] = {}
@@ -142,8 +155,8 @@ def run(quick: bool = False, signed_tuning: bool = False) -> dict[str, Any]:
                 f"bench agent: {label} done: { ({k: round(v, 3) for k, v in final.items()}) }", err=True
             )
     per_row = {row: [results[f"{row}#{s}"] for s in seeds] for row in rows}
-    episodes = QUICK["budget"]["eval_episodes"] if quick else 100
-    out: dict[str, Any] = {"quick": quick, "eval_episodes": episodes, "load_average_1min_at_start": load}
+    out: dict[str, Any] = {"quick": quick, "eval_episodes": episodes, "eval_seed": VALIDATION_SEED,
+                           "split": "validation", "load_average_1min_at_start": load}  # fmt: skip
     for env in ("reach", "reach_obstacle"):
         out[env] = _summary(per_row[env], seeds)
     out["ablations"] = {
@@ -188,6 +201,10 @@ def _targets(out: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _std(s: dict[str, Any]) -> str:
+    return "– (1 seed)" if s["std_len"] is None else f"{s['std_len']:.3f}"
+
+
 def _markdown(out: dict[str, Any]) -> str:
     rows = []
     for env in ("reach", "reach_obstacle"):
@@ -195,7 +212,7 @@ def _markdown(out: dict[str, Any]) -> str:
         rows.append(
             {
                 "env": env,
-                "avg length (mean ± std over seeds)": f"{s['mean_len']:.3f} ± {s['std_len']:.3f}",
+                "avg length (mean ± std over seeds)": f"{s['mean_len']:.3f} ± {_std(s)}",
                 "success": f"{s['success']:.1%}",
                 "oracle": f"{s['oracle_len']:.3f}",
                 "paper": PAPER[env],
@@ -206,7 +223,7 @@ def _markdown(out: dict[str, Any]) -> str:
     abl = [
         {
             "ablation (reach)": name,
-            "avg length": f"{a['mean_len']:.3f} ± {a['std_len']:.3f}",
+            "avg length": f"{a['mean_len']:.3f} ± {_std(a)}",
             "success": f"{a['success']:.1%}",
         }
         for name, a in out["ablations"].items()
@@ -231,7 +248,8 @@ def _markdown(out: dict[str, Any]) -> str:
     ]
     seeds = ", ".join(str(s) for s in out["reach"]["seeds"])
     return (
-        f"Seeds {seeds}; {out['eval_episodes']} fixed test episodes per seed (reset seeds from 10000), "
+        f"Seeds {seeds}; {out['eval_episodes']} fixed validation episodes per seed (reset seeds from "
+        f"{out.get('eval_seed', VALIDATION_SEED)}: the rows compare settings, so they never read the test resets), "
         "deterministic actions; "
         f"failures count 50. Runs two at a time, threads=1 each, on a shared 2-core machine "
         f"(1-min load average at start: {out['load_average_1min_at_start']:.1f}).\n\n"

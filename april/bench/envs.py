@@ -72,7 +72,7 @@ def run(quick: bool = False) -> dict:
     for name, policy in tqdm(jobs, desc="episodes"):
         lens, succ = _episode_lengths(name, policy, episodes, seed0)
         out.setdefault(f"{policy}_len", {})[name] = float(lens.mean())
-        out.setdefault(f"{policy}_len_std", {})[name] = float(lens.std())
+        out.setdefault(f"{policy}_len_std", {})[name] = float(lens.std(ddof=1))  # april.stats: ddof 1
         out.setdefault(f"{policy}_success", {})[name] = float(succ.mean())
     out["obstacle_between"], out["obstacle_parked"] = _obstacle_kinds(episodes, seed0)
     steps = 100 if quick else 500

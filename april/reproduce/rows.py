@@ -113,7 +113,7 @@ LATENT: dict[str, Any] = {
     # exploration + RL: every episode the loop may roll out
     "budget.max_sim_episodes": ExploreConfig().total(images=True) + _LATENT_SIM_PER_ITER * _LATENT_ITERATIONS,
 }
-SEEDS = 5  # `april reproduce --seeds` default: the committed tables' seeds 0-4
+SEEDS = 10  # `april reproduce --seeds` default: the committed tables' seeds 0-9 (issue 34: claims need ≥ 5)
 QUICK: dict[str, Any] = {
     "explore.episodes": 4,
     "explore.perception_episodes": 2,

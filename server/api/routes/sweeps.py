@@ -10,6 +10,7 @@ from fastapi import APIRouter, Request
 from pydantic import ValidationError
 
 from april.config import ConfigError, RunConfig, _set_path, format_validation_error
+from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 from server import crud
 from server.api.deps import EngineDep, FieldError, wake_dispatcher
 from server.db import write_session
@@ -21,11 +22,23 @@ router = APIRouter(prefix="/sweeps", tags=["sweeps"])
 MAX_SWEEP_RUNS = 1000
 
 
+def validation_budget(budget: dict[str, Any]) -> dict[str, Any]:
+    """A grid sweep's evaluation moved to the validation resets (april.splits), at most their count."""
+    return {
+        "eval_seed": VALIDATION_SEED,
+        "eval_episodes": min(int(budget["eval_episodes"]), VALIDATION_EPISODES),
+    }
+
+
 def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
     """The group name and the validated configs of a sweep (422 naming the bad point)."""
     group = sweep.group or sweep.base.group or f"sweep-{time.strftime('%Y%m%d-%H%M%S')}"
     trees: list[dict[str, Any]] = []
     if sweep.preset:
+        if sweep.split == "validation":
+            raise FieldError(
+                "split", "a preset is a paper table, made on the test resets: leave split unset or 'test'"
+            )
         try:
             rows = table_presets(sweep.preset)
         except ValueError as e:
@@ -49,6 +62,8 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
         paths = list(sweep.grid)
         for point in itertools.product(*sweep.grid.values()):
             tree = sweep.base.model_dump(mode="json")
+            if (sweep.split or "validation") == "validation":  # issue 34: a grid compares settings
+                tree["budget"].update(validation_budget(tree["budget"]))
             for path, value in zip(paths, point, strict=True):
                 try:
                     _set_path(tree, path, value)
@@ -65,7 +80,9 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
         try:
             configs.append(RunConfig.model_validate(tree))
         except ValidationError as e:
-            raise FieldError("grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}") from None
+            raise FieldError(
+                "grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}"
+            ) from None
     return group, configs
 
 

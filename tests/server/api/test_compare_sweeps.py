@@ -9,6 +9,7 @@ import statistics
 
 from april.config import RunConfig
 from april.metrics import FINAL_LEN, FINAL_SUCCESS
+from april.splits import TEST_SEED, VALIDATION_EPISODES, VALIDATION_SEED, split_of
 from server import crud
 from server.db import make_engine, write_session
 from server.models import RunStatus
@@ -26,6 +27,27 @@ def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None
         (w, s) for w in (0.0, 0.5, 1.0) for s in range(3)
     ]
     assert all(x["status"] == "queued" for x in runs)
+
+
+def test_grid_sweeps_evaluate_on_validation_unless_asked_for_test(live: Live) -> None:
+    """Issue 34: a grid compares settings, so its runs read the validation resets by default (the
+    launch form sends the test split's eval_seed: it is moved); split=test keeps the base's; a preset
+    (a paper table) stays on test, and split=validation on one is refused naming the field."""
+    base = {"budget": {"eval_seed": TEST_SEED, "eval_episodes": 150}}
+    r = live.client.post("/api/sweeps", json={"group": "val", "base": base, "grid": {"seed": [0, 1]}})
+    assert r.status_code == 201, r.text
+    for run in r.json()["runs"]:
+        b = run["config"]["budget"]
+        assert (b["eval_seed"], b["eval_episodes"]) == (VALIDATION_SEED, VALIDATION_EPISODES)
+        assert split_of(b["eval_seed"], b["eval_episodes"]) == "validation"
+    r = live.client.post(
+        "/api/sweeps", json={"group": "t", "base": base, "grid": {"seed": [0]}, "split": "test"}
+    )
+    assert r.status_code == 201 and r.json()["runs"][0]["config"]["budget"]["eval_seed"] == TEST_SEED
+    r = live.client.post("/api/sweeps", json={"preset": "table2", "seeds": [0], "split": "validation"})
+    assert r.status_code == 422 and "split" in r.text, r.text
+    r = live.client.post("/api/sweeps", json={"preset": "table2", "seeds": [0]})
+    assert all(run["config"]["budget"]["eval_seed"] == TEST_SEED for run in r.json()["runs"])
 
 
 def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
@@ -87,7 +109,12 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     assert abs(stat["std"] - statistics.stdev(lens.values())) < 1e-9
     assert (p["n"], p["m"], p["omega"], p["paper_avg_len"], p["runs"]) == (6, 6, 0.5, 17.06, [p_id])
     assert p["metrics"][FINAL_LEN] == {
-        "mean": 20.0, "std": None, "count": 1, "ci_low": None, "ci_high": None, "ci_episodes": None
+        "mean": 20.0,
+        "std": None,
+        "count": 1,
+        "ci_low": None,
+        "ci_high": None,
+        "ci_episodes": None,
     }  # one seed: no spread, no interval
     assert o["paper_avg_len"] is None and o["paper_table"] is None
     subset = live.client.get("/api/compare", params={"ids": f"{gt_ids[0]},{p_id}"}).json()
@@ -97,7 +124,9 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     rows = list(csv.DictReader(io.StringIO(r.text)))
     assert len(rows) == 3 and float(rows[0][f"{FINAL_LEN}_mean"]) == 5.0 and rows[0]["paper_avg_len"] == "3.1"
     first = table["rows"][0]
-    assert rows[0]["run_ids"] == " ".join(map(str, first["runs"])) and rows[0]["run_count"] == str(len(first["runs"]))
+    assert rows[0]["run_ids"] == " ".join(map(str, first["runs"])) and rows[0]["run_count"] == str(
+        len(first["runs"])
+    )
     assert json.loads(json.dumps(table))  # plain JSON
 
 

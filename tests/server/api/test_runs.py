@@ -17,6 +17,8 @@ BAD_CONFIGS: list[tuple[dict[str, Any], str, str]] = [
     ({"seed": "zero"}, "seed", "valid integer"),
     ({"a2c": {"gamma": [0.9]}}, "a2c.gamma", "valid number"),
     ({"perception": {"nn": 6}}, "perception.nn", "Extra inputs are not permitted"),
+    # issue 34: monitoring never reads the test resets (10000-10099, april.splits)
+    ({"budget": {"monitor_seed": 10_050}}, "budget.monitor_seed", "reach into the test resets"),
 ]
 
 
