@@ -33,6 +33,7 @@ BENCHES: dict[str, str] = {
     "gp": "april.bench.gp:run",
     "agent": "april.bench.agent:run",
     "claims": "april.bench.claims:run",
+    "fresh": "april.bench.fresh:run",
     "perception": "april.bench.perception:run",
     "speed": "april.bench.speed:run",
     "server": "benchmarks.server:run",

@@ -24,7 +24,6 @@ from april.files import written_whole
 from april.gp import GPDynamics
 from april.metrics import (
     EVAL_LEN,
-    EVAL_ORACLE_LEN,
     EVAL_SUCCESS,
     FINAL_LEN,
     FINAL_LEN_STD,
@@ -155,7 +154,7 @@ def report_final(
 ) -> dict[str, float]:
     """The evaluate phase's bookkeeping.
 
-    Reports the FINAL_* metrics (and the last EVAL_* point), checkpoints, writes ``final.json``
+    Reports the FINAL_* metrics (the test figures; never a point of the validation EVAL_* curve), checkpoints, writes ``final.json``
     and announces the artifacts; returns the final metrics.
     """
     final = {
@@ -167,9 +166,7 @@ def report_final(
         FINAL_ORACLE_LEN: oracle.avg_len,
     }
     step = max(iters, 1)
-    sink.metric(EVAL_LEN, result.avg_len, step)
-    sink.metric(EVAL_SUCCESS, result.success_rate, step)
-    sink.metric(EVAL_ORACLE_LEN, oracle.avg_len, step)
+    # the test figures go under final/* only: the eval/* curve is the validation resets' (issue 34)
     sink.metric(SIM_RENDERS, counts["renders"], step)
     for key, value in final.items():
         sink.metric(key, value, step)

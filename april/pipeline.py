@@ -244,7 +244,8 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 rounds += 1
                 finetune_round(rounds)
                 buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
-            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
+            # the validation curve's points, its last one too (issue 34: the test figure is final/* only)
+            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0:
                 monitor(env, agent, cfg, test_observe, sink, step)
             if step % cfg.budget.checkpoint_every == 0 or step == iters:
                 save_checkpoint(

@@ -188,7 +188,7 @@ def test_monitoring_of_a_perceived_run_renders_encodes_and_acts_on_validation(tm
     sink = KeepsStepOnePolicy(tmp_path)
     run(cfg, sink, tmp_path)
     monitored = [(v, s) for k, v, s in sink.metrics if k == M.EVAL_LEN]
-    assert [s for _, s in monitored] == [1, 2]  # the monitoring point at 1, the final test at 2
+    assert [s for _, s in monitored] == [1, 2]  # monitoring points at 1 and 2 (the last one too); the test: final/*
     policy = load_policy(sink.kept).policy(deterministic=True)
     observer = PerceivedObserver(PerceptionModel.load(tmp_path / ARTIFACT_MODEL), with_gt=False)
     env = make(cfg.env, render=True)
@@ -279,15 +279,18 @@ def test_every_kind_of_run_monitors_every_eval_every_and_closes_its_envs(
     envs = EnvsMade(monkeypatch)
     sink = MemorySink()
     run(cfg, sink, tmp_path, resume=False)
-    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [1, 2, 3]  # monitored at 1, 2; final at 3
+    # monitored at 1, 2, 3 on validation; the test figure is final/* only, never the curve's last point
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [1, 2, 3]
     assert [s for k, _, s in sink.metrics if k == M.EVAL_SUCCESS] == [1, 2, 3]
+    assert [s for k, _, s in sink.metrics if k == M.FINAL_LEN] == [3]
     assert len(envs.made) == 3 and envs.open() == 0  # training, test and oracle envs
     fractions = [f for _, f, _ in sink.phases]
     assert fractions == sorted(fractions) and sink.phases[-1][0] == M.PHASE_DONE
     # eval_every = 0: the final test only
     sink = MemorySink()
-    run(_kind_config(kind, eval_every=0), sink, tmp_path / "no_monitor", resume=False)
-    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [3]
+    final = run(_kind_config(kind, eval_every=0), sink, tmp_path / "no_monitor", resume=False)
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == []  # no test figure on the validation curve
+    assert [(v, s) for k, v, s in sink.metrics if k == M.FINAL_LEN] == [(final[M.FINAL_LEN], 3)]
 
 
 @pytest.mark.parametrize("kind", ["perceived", "latent_n8_m6"])

@@ -1,0 +1,126 @@
+"""`april bench fresh`: do the policies hold on resets nothing was tuned or tested on?
+
+The s̄ policy of Table 2's base run (``reach``, (6,6) ω = 1, the ``april reproduce`` row config) is
+trained for each seed, then evaluated on :data:`april.splits.FRESH_EPISODES` resets from
+:data:`april.splits.FRESH_SEED` (in no split: neither training, validation nor test) three ways:
+``gt`` (acting on s̄), ``perceived`` (render → encode → act, the run's own auto-encoder) and the
+scripted straight-line ``oracle`` on s̄; beside it, the same three on the 100 test resets. Each cell
+is the mean over seeds with its 95% interval (:func:`april.stats.summarise`, seeds × resets).
+
+Writes ``results/fresh.json`` and ``.md`` (``fresh_quick.*`` with ``--quick``: one seed, the
+reproduce smoke budget, 30 fresh resets). Keys: ``rows[]`` with ``policy``, ``resets`` (``fresh``
+or ``test``), ``first_seed``, ``episodes``, ``seeds``, ``mean_len``, ``ci_low``, ``ci_high``,
+``success``, ``per_seed``.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from april import stats
+from april.results import markdown_table, write_results
+from april.splits import FRESH_EPISODES, FRESH_SEED, TEST_EPISODES, TEST_SEED
+
+POLICIES = ("gt", "perceived", "oracle")
+QUICK_EPISODES = 30
+
+
+def _seed_job(seed: int, quick: bool, threads: int) -> dict[str, dict[str, list[float]]]:
+    """One seed: train the base run, then every policy on the fresh and the test resets (lengths)."""
+    import torch
+
+    from april.envs import make
+    from april.evaluate import evaluate, oracle_policy
+    from april.metrics import NullSink
+    from april.perception import ARTIFACT_MODEL, PerceptionModel
+    from april.pipeline import load_policy, run
+    from april.reproduce.rows import row_config, table_rows
+    from april.variants import PerceivedObserver
+
+    torch.set_num_threads(threads)
+    row = next(r for r in table_rows(2) if r.input == "perceived" and r.m == 6 and r.omega == 1.0)
+    cfg = row_config(row, seed, quick).model_copy(update={"threads": threads})
+    fresh_n = QUICK_EPISODES if quick else FRESH_EPISODES
+    ranges = {"fresh": (FRESH_SEED, fresh_n), "test": (TEST_SEED, cfg.budget.eval_episodes)}
+    out: dict[str, dict[str, list[float]]] = {}
+    with tempfile.TemporaryDirectory(prefix="april-fresh-") as tmp:
+        run(cfg, NullSink(), Path(tmp), resume=False)
+        policy = load_policy(Path(tmp) / "policy.pt").policy(deterministic=cfg.budget.eval_deterministic)
+        observe = PerceivedObserver(PerceptionModel.load(Path(tmp) / ARTIFACT_MODEL), with_gt=False)
+        plain, rendered = make(cfg.env, render=False), make(cfg.env, render=True)
+        try:
+            for name, (first, n) in ranges.items():
+                gt = evaluate(plain, policy, n, first)
+                oracle = evaluate(plain, oracle_policy, n, first)
+                perceived = evaluate(rendered, policy, n, first, observe)
+                out[name] = {
+                    "gt": gt.lengths.tolist(), "perceived": perceived.lengths.tolist(),
+                    "oracle": oracle.lengths.tolist(),
+                    "success": [float(gt.success_rate), float(perceived.success_rate), float(oracle.success_rate)],
+                }  # fmt: skip
+        finally:
+            plain.close()
+            rendered.close()
+    return out
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    seeds = [0] if quick else [0, 1, 2]
+    jobs = min(2, len(seeds), os.cpu_count() or 1)
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        by_seed = list(pool.map(_seed_job, seeds, [quick] * len(seeds), [threads] * len(seeds)))
+    wall = time.perf_counter() - t0
+    rows = []
+    for resets in ("fresh", "test"):
+        for i, policy in enumerate(POLICIES):
+            mat = np.array([s[resets][policy] for s in by_seed])
+            summ = stats.summarise(mat.mean(axis=1), mat)
+            rows.append(
+                {
+                    "policy": policy, "resets": resets,
+                    "first_seed": FRESH_SEED if resets == "fresh" else TEST_SEED, "episodes": int(mat.shape[1]),
+                    "seeds": len(seeds), "mean_len": summ.mean, "ci_low": summ.ci_low, "ci_high": summ.ci_high,
+                    "success": float(np.mean([s[resets]["success"][i] for s in by_seed])),
+                    "per_seed": [round(float(v), 3) for v in mat.mean(axis=1)],
+                }
+            )  # fmt: skip
+    table = [
+        {
+            "policy": r["policy"], "resets": f"{r['resets']} ({r['first_seed']}-{r['first_seed'] + r['episodes'] - 1})",
+            "mean_len [95%]": stats.format_interval(r["mean_len"], r["ci_low"], r["ci_high"]),
+            "success": f"{r['success']:.1%}", "per seed": " ".join(f"{v:.2f}" for v in r["per_seed"]),
+        }
+        for r in rows
+    ]  # fmt: skip
+    body = (
+        "Table 2's s̄ policy ((6,6) ω = 1 base run on `reach`, the `april reproduce` row config) per seed "
+        f"({', '.join(map(str, seeds))}), on resets in no split (fresh, from {FRESH_SEED}) beside the test "
+        f"resets ({TEST_SEED}-{TEST_SEED + TEST_EPISODES - 1}): `gt` acts on s̄, `perceived` on the run's own "
+        "encoding of the rendered frame, `oracle` is the scripted straight line on s̄. Each cell: mean over "
+        "seeds [95% interval over seeds × resets, `april.stats`; none with one seed]. Lower is better; 50 on "
+        f"failure. Wall time {wall:.0f} s, {jobs} seed(s) at a time, {threads} thread(s) each"
+        f"{' — QUICK smoke budget, not a result' if quick else ''}.\n\n" + markdown_table(table)
+    )
+    data = {"rows": rows, "seeds": seeds, "quick": quick, "wall_s": wall,
+            "fresh_seeds": {"first": FRESH_SEED, "count": rows[0]["episodes"]}}  # fmt: skip
+    import torch  # noqa: F401  (so that the results' machine line names the torch build)
+
+    write_results(
+        "fresh_quick" if quick else "fresh",
+        data,
+        body,
+        title="Fresh resets: gt and perceived ω=1 beside the oracle",
+    )
+    typer.echo(body)
+    return data
