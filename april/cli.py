@@ -103,8 +103,19 @@ def reproduce(
         int | None, typer.Option(help="2 (reach) or 3 (reach_obstacle); both if omitted.")
     ] = None,
     seeds: Annotated[
-        int, typer.Option(min=1, max=20, help="Seeds per row (intervals need ≥ 2, a claim's verdict ≥ 5).")
-    ] = SEEDS,
+        int | None,
+        typer.Option(
+            min=1, max=20,
+            help=f"Seeds per row (intervals need ≥ 2, a claim's verdict ≥ 5); default {SEEDS}, the atlas 5.",
+        ),
+    ] = None,
+    atlas: Annotated[
+        bool,
+        typer.Option(
+            help="The ω × (n − m) atlas instead of the tables (april.reproduce.atlas): results/atlas.*, groups "
+            "atlas-reach and atlas-reach_obstacle; --quick: the 2-point smoke atlas.",
+        ),
+    ] = False,
     quick: Annotated[bool, typer.Option(help="A small budget for a smoke run.")] = False,
     db: Annotated[
         str | None,
@@ -174,6 +185,8 @@ def reproduce(
         check_overrides(extra, tables, quick)  # every row, before anything runs
     except ConfigError as e:
         _fail(str(e))
+    if atlas and (table is not None or set_ or tag):
+        _fail("--atlas runs its own points: --table, --set and --tag are for the tables")
     store = reproduce_store(db, no_db)
     factory = None
     if store is not None and jobs > 1:  # each seed's process opens the same database itself
@@ -183,8 +196,14 @@ def reproduce(
 
         factory = partial(ReproduceStore, store.database_url, store.artifacts_dir)
     try:
+        if atlas:
+            from april.reproduce import atlas as atlas_mod
+
+            atlas_mod.main(quick=quick, seeds=seeds or atlas_mod.SEEDS, jobs=jobs, state_dir=state, store=store,
+                           store_factory=factory)  # fmt: skip
+            return
         reproduce_main(
-            tables=tables, seeds=seeds, quick=quick, store=store, extra=extra, tag=tag or "", jobs=jobs,
+            tables=tables, seeds=seeds or SEEDS, quick=quick, store=store, extra=extra, tag=tag or "", jobs=jobs,
             state_dir=state, store_factory=factory,
         )  # fmt: skip
     finally:

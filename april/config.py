@@ -396,7 +396,7 @@ class PerceptionConfig(Section):
         le=10_000,
         description="Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster "
         "than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len "
-        "4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, "
+        "4.27 against 4.43 (mean of 3 seeds, results/speed.md). What counts is the number of steps, "
         "and small batches are cheaper a step on a CPU.",
     )
     batch_size: int = Field(32, ge=1, le=4096, description="Frames per step (see epochs).")

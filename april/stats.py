@@ -23,9 +23,9 @@ policy, so they are not independent draws. For a setting evaluated on S seeds:
   difference A − B, seed s of A against seed s of B (they share their exploration data and test
   resets). **The verdict's interval is over seeds**: a paired Student-t interval over the S per-seed
   mean differences (:func:`paired_t_ci`, :data:`CLAIM_METHOD`). Percentile bootstraps over 5-10
-  seeds cover the true difference too rarely (at 5 seeds ≈ 0.88 of the time for a nominal 0.95, the
-  hierarchical one included; ``results/claim_methods.json``), and over 3 seeds they collapse to
-  [min, max]; the t-interval covers at its nominal rate (``tests/test_stats.py``). The test resets
+  seeds cover the true difference too rarely (at 5 seeds 0.83-0.88 of the time for a nominal 0.95,
+  the hierarchical one included; ``results/claim_methods.json``), and over 3 seeds they collapse to
+  [min, max]; the t-interval covers at its nominal rate (0.94-0.95; ``tests/test_stats.py``). The test resets
   are common to A and B, so their shared part cancels in the difference and the seeds carry what
   is left. Verdict: ``holds`` (the interval lies below 0), ``reversed`` (above 0), ``not resolved``
   (it spans 0), ``too few seeds`` (fewer than :data:`MIN_CLAIM_SEEDS`: no verdict, the interval is

@@ -35,10 +35,10 @@ what it is trained on, and which data feed Ω. One training loop runs them all
   imagined episode holds the dims 6: at its start frame's encoding, the simulator and test
   episodes hold them there too — the policy input is φ_enc(o_t)'s semantic dims beside φ_enc(o_0)'s
   others (:func:`holds_free`). Left moving, they told the policy something in the simulator that
-  they never told it in the GP, and the n = 8, m = 6 policy scored 19.93 steps instead of 13.40
-  (seed 0, reach_obstacle; an 80-iteration policy trained with them moving: 17.08, and 13.77
-  with them frozen at test only). What the free dims carry about a scene that does not move (the
-  box) is kept; what they carry about the moving arm is lost.
+  they never told it in the GP, and the n = 8, m = 6 policy on ``reach_obstacle`` scored clearly
+  worse (a one-seed check made before the splits; no results file holds it, so no figure is given
+  here). What the free dims carry about a scene that does not move (the box) is kept; what they
+  carry about the moving arm is lost.
 """
 
 from __future__ import annotations

@@ -131,8 +131,9 @@ def test_reproduce_quick_writes_both_tables(quick: Quick) -> None:
         assert [c["claim"] for c in data["claims"]] == [c["claim"] for c in claims(table, data["rows"])]
         assert len(data["claims"]) == len(CLAIMS[table])
         for c in data["claims"]:
-            assert set(c) >= {"claim", "diff", "ci_low", "ci_high", "p_improve", "verdict"}
-            assert c["verdict"] == "not resolved" and c["ci_low"] is None and c["claim"] in md
+            assert set(c) >= {"claim", "diff", "ci_low", "ci_high", "method", "p_improve", "verdict"}
+            assert c["method"] == stats.CLAIM_METHOD
+            assert c["verdict"] == stats.TOO_FEW and c["ci_low"] is None and c["claim"] in md
     t3 = json.loads((tmp_path / f"table3_{TAG}_quick.json").read_text())
     matched = [r for r in t3["rows"] if r["budget"] == "latent" and r["m"] == r["n"] == 6]
     eight = next(r for r in t3["rows"] if r["n"] == 8)

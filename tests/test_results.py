@@ -41,7 +41,11 @@ def test_results_summary_judges_a_test_split_table_and_names_an_old_one(tmp_path
     (tmp_path / "table2.json").write_text(json.dumps({"meta": meta, "rows": [row], "claims": [claim], "seeds": 5}))
     (tmp_path / "table3.json").write_text(json.dumps({"meta": {"date": "2026-12-15"}, "rows": [], "seeds": 3}))
     text = summary(tmp_path)
-    assert "| T2: gt < (6,6) ω=1.0 | 3.10 < 12.42 | 2.50, 3.40; -0.90 [-1.10, -0.70], 1.00 | **holds** |" in text
+    # a claim judged before issue 34 (no `method`) names its interval so
+    assert (
+        "| T2: gt < (6,6) ω=1.0 | 3.10 < 12.42 | 2.50, 3.40; -0.90 [-1.10, -0.70], 1.00 | "
+        "crossed bootstrap (before issue 34) | **holds** |"
+    ) in text
     assert "| 2 | gt | 3.10 | 2.50 [2.40, 2.60] | 0.05 | 1.00 | 5 | 15 |" in text
     assert "Table 3 (reach_obstacle)" in text and "before the test split existed" in text
     assert "T3:" not in text

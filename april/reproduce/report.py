@@ -15,7 +15,7 @@ import numpy as np
 from april import stats
 from april.metrics import FINAL_LEN, FINAL_ORACLE_LEN, FINAL_SIM_EPISODES, FINAL_SUCCESS, FINAL_WALL_S
 from april.reproduce import rows as _rows
-from april.reproduce.rows import CLAIMS, Row, RowId, row_config, table_name, table_rows
+from april.reproduce.rows import ATLAS_CLAIMS, CLAIMS, Row, RowId, row_config, table_name, table_rows
 from april.results import RESULTS_DIR, markdown_table, write_results
 from april.splits import split_meta
 
@@ -79,7 +79,7 @@ def summarise(row: Row, finals: list[dict[str, Any]]) -> dict[str, Any]:
         "renders": float(np.mean([f.get("renders", 0) for f in finals])),
         "wall_s": float(np.mean([f[FINAL_WALL_S] for f in finals])),
         "paper": row.paper,
-        "ratio": mean / row.paper,
+        "ratio": mean / row.paper if not math.isnan(row.paper) else None,
         "oracle_len": float(np.mean([f.get(FINAL_ORACLE_LEN, math.nan) for f in finals])),
         "per_seed": " ".join(f"{v:.2f}" for v in lens),
         EPISODES: [] if empty else episodes,
@@ -99,7 +99,7 @@ def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     ``method``, ``verdict`` (``too few seeds`` under :data:`april.stats.MIN_CLAIM_SEEDS`), ``p_improve``,
     with the two rows' means. A claim whose rows have not run on the same seeds yet is left out."""
     out = []
-    for a_id, b_id in CLAIMS.get(table, ()):
+    for a_id, b_id in {**CLAIMS, **ATLAS_CLAIMS}.get(table, ()):
         a, b = _find_row(rows, a_id), _find_row(rows, b_id)
         if a is None or b is None or not a["seeds"] or a["seeds"] != b["seeds"]:
             continue
@@ -107,8 +107,9 @@ def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         c = stats.compare_claim(
             text, _per_seed(a), _per_seed(b), a.get(EPISODES) or None, b.get(EPISODES) or None
         )
+        paper = [a["paper"], b["paper"]]
         out.append({**c.as_dict(), "a_mean": a["mean_len"], "b_mean": b["mean_len"],
-                    "paper": [a["paper"], b["paper"]]})  # fmt: skip
+                    "paper": None if any(math.isnan(p) for p in paper) else paper})  # fmt: skip
     return out
 
 

@@ -80,9 +80,28 @@ ROWS: tuple[Row, ...] = (
 MATCHED: tuple[Row, ...] = (Row(3, "reach_obstacle", "perceived", 6, 6, 1.0, 28.55, budget="latent"),)
 
 
+# --- the atlas (issue 34, `april reproduce --atlas`): the ω × (n − m) space, tables of their own --
+# 4: reach (6,6) over ω (0: a latent-input policy; ω > 0: the shared s̄ policy, each ω its own
+# auto-encoder); 5: reach_obstacle n − m at m = 6, ω = 1 (every point at the latent budget, so
+# (6,6) is the budget-matched row), and ω at (8,6); 6: the smoke atlas (2 points, --quick) the tests run.
+_NAN = float("nan")  # no paper figure
+ATLAS: tuple[Row, ...] = (
+    *(Row(4, "reach", "perceived", 6, 6, w, _NAN) for w in (0.1, 0.25, 0.5, 1.0, 2.0, 4.0)),
+    Row(4, "reach", "perceived", 6, 6, 0.0, _NAN),
+    Row(5, "reach_obstacle", "perceived", 6, 6, 1.0, _NAN, budget="latent"),
+    *(Row(5, "reach_obstacle", "perceived", 6 + k, 6, 1.0, _NAN) for k in (2, 4, 6)),
+    *(Row(5, "reach_obstacle", "perceived", 8, 6, w, _NAN) for w in (0.25, 4.0)),
+    Row(6, "reach", "perceived", 6, 6, 0.5, _NAN),
+    Row(6, "reach", "perceived", 6, 6, 1.0, _NAN),
+)
+ATLAS_TABLES: dict[int, str] = {4: "atlas_reach", 5: "atlas_reach_obstacle", 6: "atlas_smoke"}
+ATLAS_CLAIMS: dict[int, tuple[tuple[RowId, RowId], ...]] = {}  # filled below CLAIMS (RowId)
+
+
 def table_rows(table: int) -> list[Row]:
-    """The rows ``april reproduce --table N`` runs: the paper's, then ours (:data:`MATCHED`)."""
-    return [r for r in (*ROWS, *MATCHED) if r.table == table]
+    """The rows ``april reproduce --table N`` runs: the paper's, then ours (:data:`MATCHED`); an
+    atlas table's (:data:`ATLAS`)."""
+    return [r for r in (*ROWS, *MATCHED, *ATLAS) if r.table == table]
 
 
 # The orderings the paper's tables state, each judged on the paired difference (april.stats):
@@ -102,6 +121,24 @@ CLAIMS: dict[int, tuple[tuple[RowId, RowId], ...]] = {
         (("perceived", 6, 6, 1.0, ""), ("perceived", 16, 0, 0.0, "")),
     ),
 }
+
+# The atlas's claims ("more free dims help on the obstacle", "ω matters above 0.1"), judged as the
+# tables' are; "reversed" says the setting matters the other way.
+ATLAS_CLAIMS.update(
+    {
+        4: (
+            (("perceived", 6, 6, 1.0, ""), ("perceived", 6, 6, 0.1, "")),
+            (("perceived", 6, 6, 4.0, ""), ("perceived", 6, 6, 0.1, "")),
+            (("perceived", 6, 6, 0.1, ""), ("perceived", 6, 6, 0.0, "")),
+        ),
+        5: (
+            (("perceived", 8, 6, 1.0, ""), ("perceived", 6, 6, 1.0, "latent")),
+            (("perceived", 12, 6, 1.0, ""), ("perceived", 6, 6, 1.0, "latent")),
+            (("perceived", 8, 6, 4.0, ""), ("perceived", 8, 6, 0.25, "")),
+        ),
+        6: ((("perceived", 6, 6, 1.0, ""), ("perceived", 6, 6, 0.5, "")),),
+    }
+)
 
 # Budgets on top of the RunConfig defaults (dotted overrides). Latent-input rows need simulator
 # episodes (the GP imagines only the semantic dims, and nothing at all for ω = 0; see
@@ -162,7 +199,7 @@ def check_overrides(extra: dict[str, Any], tables: list[int], quick: bool = Fals
             )
     if problems:
         raise ConfigError("\n".join(problems))
-    for row in (*ROWS, *MATCHED):
+    for row in (*ROWS, *MATCHED, *ATLAS):
         if row.table in tables:
             try:
                 row_config(row, 0, quick, extra)
@@ -183,8 +220,10 @@ def check_tag(tag: str) -> str:
 
 
 def table_name(table: int, quick: bool, tag: str = "") -> str:
-    """The results files' stem: ``table3``, ``table3_quick``, ``table3_twoview``, ``table3_twoview_quick``."""
-    return f"table{table}{'_' + tag if tag else ''}{'_quick' if quick else ''}"
+    """The results files' stem: ``table3``, ``table3_quick``, ``table3_twoview``, ``table3_twoview_quick``;
+    an atlas table's: ``atlas_reach`` (…)."""
+    stem = ATLAS_TABLES.get(table, f"table{table}")
+    return f"{stem}{'_' + tag if tag else ''}{'_quick' if quick else ''}"
 
 
 # The tables read the encoder alone: a row fits no drawing decoder (issue 26's, for the viewer; it leaves

@@ -217,11 +217,14 @@ def run_seed(
     own), else the rows run one after another."""
     rows = table_rows(table)
     out: dict[Row, dict[str, Any]] = {}
-    base_row = next(r for r in rows if r.shares_base and r.input == "perceived")
+    first = next((r for r in rows if r.shares_base and r.input == "perceived"), None)
     # The base run first (its exploration data is reused), then the partially semantic rows, then
     # the budget-matched ones (trained runs of their own).
     latent = sorted((r for r in rows if not r.semantic), key=lambda r: (r.input != "perceived", -(r.m or 0)))
     own = [*latent, *(r for r in rows if r.semantic and not r.shares_base)]
+    if first is None:  # no shared s̄ run (an atlas table of own rows): the first own row explores for all
+        first, own = own[0], own[1:]
+    base_row = first
     lanes = lanes if own and (store is None or store_factory is not None) else 1
     if lanes > 1:
         threads = 1
