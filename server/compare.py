@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import re
 from collections.abc import Sequence
 from typing import Any, Literal
 
@@ -72,11 +73,31 @@ class CompareRow(BaseModel):
     paper_avg_len: float | None
 
 
+class CompareClaim(BaseModel):
+    """One ordering of a table's rows ("A < B", shorter episodes) judged by ``april reproduce``'s claim
+    rule on the same runs (:func:`april.stats.compare_claim`: a paired t-interval over seeds; under
+    5 seeds ``too few seeds``), so the page reads the verdicts of the results files."""
+
+    model_config = ANSWER
+
+    group: str | None
+    claim: str
+    diff: float
+    ci_low: float | None
+    ci_high: float | None
+    method: str
+    verdict: str
+    seeds: int
+    p_improve: float
+
+
 class CompareTable(BaseModel):
-    """Rows in paper order first, then the rest by key."""
+    """Rows in paper order first, then the rest by key; ``claims``: those of a table's group (a
+    paper table, an ``april reproduce`` table or an atlas) whose two rows ran on the same seeds."""
 
     rows: list[CompareRow]
     metrics: list[str]
+    claims: list[CompareClaim] = []
 
 
 INTERVAL_METRICS = (FINAL_LEN, FINAL_SUCCESS)  # the others: mean, std and count only
@@ -147,6 +168,8 @@ def compare(
         ),
     )
     rows: list[CompareRow] = []
+    row_episodes: list[list[list[float]] | None] = []  # each row's S × E test episodes (claims)
+    row_values: list[list[float]] = []  # each row's avg_len per run, in seed order (claims)
     names: set[str] = set()
     lengths = _eval_lengths(session, [int(r.id or 0) for runs in grouped.values() for r in runs])
     for tag, key in keys:
@@ -158,6 +181,7 @@ def compare(
         names.update(metric_names)
         values = {k: [float(f[k]) for f in finals if f.get(k) is not None] for k in metric_names}
         episodes = _episode_matrix(runs, finals, lengths)
+        row_episodes.append(episodes)
         figures = {
             k: _stat(v, episodes if k == FINAL_LEN else None, k in INTERVAL_METRICS)
             for k, v in values.items()
@@ -173,8 +197,75 @@ def compare(
                 metrics=figures, paper_table=table, paper_avg_len=paper,
             )
         )  # fmt: skip
+        row_values.append(values.get(FINAL_LEN, []))
     first = [k for k in (FINAL_LEN, FINAL_SUCCESS) if k in names]
-    return CompareTable(rows=rows, metrics=first + sorted(names - set(first)))
+    judged = _claims(rows, row_values, row_episodes)
+    return CompareTable(rows=rows, metrics=first + sorted(names - set(first)), claims=judged)
+
+
+# --- claims (issue 34): the results files' rule, on the rows of a table's group ------------------
+_TABLE_GROUP = re.compile(r"^(?:reproduce-)?table([23])(?:-.*)?$")
+
+
+def table_of_group(group: str | None) -> int | None:
+    """The table whose claims a group's rows are judged by: ``table2`` (a preset), ``reproduce-table3``
+    (…``-quick``, ``-<tag>``), ``atlas-reach`` (an atlas table); None for any other group."""
+    from april.reproduce import atlas
+
+    if group is None:
+        return None
+    hit = _TABLE_GROUP.match(group)
+    if hit:
+        return int(hit.group(1))
+    return next(
+        (t for t in (*atlas.FULL, *atlas.SMOKE) for q in (False, True) if atlas.group(t, q) == group), None
+    )
+
+
+def _claims(
+    rows: list[CompareRow], values: list[list[float]], episodes: list[list[list[float]] | None]
+) -> list[CompareClaim]:
+    """Each table group's claims by :func:`april.reproduce.report.claims` (the results files' code)
+    over its rows with one run a seed; a row whose runs repeat a seed (two budgets of one setting)
+    or that ran on other seeds than its pair is left out, and so is its claim."""
+    from april.reproduce.report import EPISODES, claims
+    from april.reproduce.rows import Row, table_rows
+
+    out: list[CompareClaim] = []
+    for tag in dict.fromkeys(r.group for r in rows):
+        table = table_of_group(tag)
+        if table is None:
+            continue
+        mine = [
+            (r, v, e) for r, v, e in zip(rows, values, episodes, strict=True)
+            if r.group == tag and len(v) == len(r.seeds) == len(set(r.seeds)) > 0
+        ]  # fmt: skip
+        if not mine:
+            continue
+        common = max(
+            (tuple(r.seeds) for r, _, _ in mine), key=lambda s: sum(tuple(r.seeds) == s for r, _, _ in mine)
+        )
+        # a row's budget as its table defines it (the atlas's (6,6) at the latent budget)
+        budgets: dict[tuple[Any, ...], list[str]] = {}
+        for t_row in table_rows(table):
+            budgets.setdefault((t_row.input, t_row.n, t_row.m, t_row.omega), []).append(t_row.budget_name)
+        report_rows = []
+        for r, v, eps in mine:
+            own = budgets.get((r.input, r.n, r.m, r.omega), [])
+            if tuple(r.seeds) != common or len(own) > 1:
+                continue
+            report_rows.append({
+                "input": r.input, "n": r.n, "m": r.m, "omega": r.omega,
+                "budget": own[0] if own else Row(0, "", r.input, r.n, r.m, r.omega, 0.0).budget_name,
+                "seeds": len(r.seeds), "mean_len": r.metrics[FINAL_LEN].mean,
+                "paper": r.paper_avg_len if r.paper_avg_len is not None else float("nan"),
+                "per_seed": " ".join(repr(x) for x in v), EPISODES: eps or [],
+            })  # fmt: skip
+        for c in claims(table, report_rows):
+            out.append(
+                CompareClaim(group=tag, **{k: c[k] for k in CompareClaim.model_fields if k != "group"})
+            )
+    return out
 
 
 def to_csv(table: CompareTable) -> str:

@@ -69,6 +69,14 @@ def test_a_smoke_atlas_writes_its_files_and_sweep_groups(tmp_path: Path) -> None
         view = live.client.get(
             f"/api/sweeps/{group}/sensitivity", params={"metric": "final/avg_len", "x": "omega"}
         )
+        compared = live.client.get("/api/compare", params={"group": group}).json()
+    # the Compare page's claims are the file's: one code path (april.reproduce.report.claims)
+    (page_claim,) = compared["claims"]
+    keys = ("claim", "method", "verdict", "seeds")
+    assert {k: page_claim[k] for k in keys} == {k: claim[k] for k in keys}
+    assert (page_claim["diff"], page_claim["ci_low"], page_claim["ci_high"]) == pytest.approx(
+        (claim["diff"], claim["ci_low"], claim["ci_high"])
+    )
     assert len(runs) == 4 and all(r["status"] == "succeeded" for r in runs)
     (line,) = view.json()["lines"]
     by_x = {pt["x"]: pt for pt in line["points"]}

@@ -307,6 +307,13 @@ def test_compare_api_gives_the_intervals_of_the_results_file(tmp_path: Path) -> 
         assert (direct.ci_low, direct.ci_high) == pytest.approx((r["ci_low"], r["ci_high"]))
     head = next(csv.reader(csv_text.splitlines()))
     assert "final/avg_len_ci_low" in head and "final/avg_len_ci_high" in head
+    # the claims: the compare API judges them by the results file's code (issue 34), same figures
+    assert len(table["claims"]) == len(data["claims"]) == len(CLAIMS[2])
+    for got_c, want in zip(table["claims"], data["claims"], strict=True):
+        assert got_c["claim"] == want["claim"] and got_c["verdict"] == want["verdict"] == stats.TOO_FEW
+        assert got_c["method"] == stats.CLAIM_METHOD and got_c["seeds"] == 2
+        assert got_c["diff"] == pytest.approx(want["diff"])
+        assert (got_c["ci_low"], got_c["ci_high"]) == pytest.approx((want["ci_low"], want["ci_high"]))
 
 
 @pytest.mark.timeout(600)

@@ -934,6 +934,32 @@ export interface components {
             skipped: number[];
         };
         /**
+         * CompareClaim
+         * @description One ordering of a table's rows ("A < B", shorter episodes) judged by ``april reproduce``'s claim
+         *     rule on the same runs (:func:`april.stats.compare_claim`: a paired t-interval over seeds; under
+         *     5 seeds ``too few seeds``), so the page reads the verdicts of the results files.
+         */
+        CompareClaim: {
+            /** Ci High */
+            ci_high: number | null;
+            /** Ci Low */
+            ci_low: number | null;
+            /** Claim */
+            claim: string;
+            /** Diff */
+            diff: number;
+            /** Group */
+            group: string | null;
+            /** Method */
+            method: string;
+            /** P Improve */
+            p_improve: number;
+            /** Seeds */
+            seeds: number;
+            /** Verdict */
+            verdict: string;
+        };
+        /**
          * CompareRow
          * @description One (env, input, n, m, ω) setting (of one group): its runs, seeds and aggregated final metrics.
          */
@@ -970,9 +996,15 @@ export interface components {
         };
         /**
          * CompareTable
-         * @description Rows in paper order first, then the rest by key.
+         * @description Rows in paper order first, then the rest by key; ``claims``: those of a table's group (a
+         *     paper table, an ``april reproduce`` table or an atlas) whose two rows ran on the same seeds.
          */
         CompareTable: {
+            /**
+             * Claims
+             * @default []
+             */
+            claims: components["schemas"]["CompareClaim"][];
             /** Metrics */
             metrics: string[];
             /** Rows */
@@ -1561,7 +1593,7 @@ export interface components {
             draw_recon_weight: number;
             /**
              * Epochs
-             * @description Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len 4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, and small batches are cheaper a step on a CPU.
+             * @description Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len 4.27 against 4.43 (mean of 3 seeds, results/speed.md). What counts is the number of steps, and small batches are cheaper a step on a CPU.
              * @default 6
              */
             epochs: number;
@@ -2582,6 +2614,11 @@ export interface components {
              * @default []
              */
             seeds: number[];
+            /**
+             * Split
+             * @description The resets every run's final evaluation reads (april.splits). Default: a grid compares settings, so `validation` (budget.eval_seed moved there, the episodes capped at its size); a preset is a paper table, so `test`. `test` keeps the base's evaluation as it is.
+             */
+            split?: ("validation" | "test") | null;
         };
         /**
          * SweepPublic

@@ -58,7 +58,7 @@ const TAIL: [CompareKey, string, string][] = [
 export function mountCompare(root: HTMLElement, route: Route): () => void {
   let groups = (route.query.get("group") ?? "").split(",").filter(Boolean);
   const ids = (route.query.get("ids") ?? "").split(",").filter((x) => /^\d+$/.test(x));
-  let table: CompareTable = { rows: [], metrics: [] };
+  let table: CompareTable = { rows: [], metrics: [], claims: [] };
   let sort: { key: CompareKey | null; desc: boolean } = { key: null, desc: false };
   const chosen = new Set<string>();
   let curveKey = route.query.get("metric") ?? "eval/avg_len";
@@ -83,6 +83,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       <div class="compare-error"></div>
       <div class="table-wrap"><table class="compare"><thead></thead><tbody></tbody></table></div>
       <p class="sub">Average episode length: actions to success, 50 on failure (lower is better). Each cell: the mean over seeds; the episode length and success rate with [their 95% bootstrap interval] (over seeds × test episodes where the runs stored them), the others ± their sample std (hover for the std); one seed shows no spread. ★ marks the best row of a column. Ratio = ours / paper. Monitoring curves (eval/*) act on each run's test-time input on the validation resets. Hover a header for what it is.</p>
+      <section class="claims" aria-labelledby="h-claims" hidden></section>
       <section class="sensitivity-view curves" aria-labelledby="h-sens" hidden></section>
       <section class="curves" aria-labelledby="h-curves">
         <div class="section-head"><h2 id="h-curves">Learning curves</h2>
@@ -168,6 +169,27 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       : `<tr><td colspan="${head.length + keys.length + TAIL.length + 1}" class="empty">No succeeded runs ${groups.length || ids.length ? "in this selection" : "yet"}.</td></tr>`;
   }
 
+  /** The table groups' claims, judged by the results files' rule (the API calls april.stats). */
+  function drawClaims(): void {
+    const el = $<HTMLElement>(".claims");
+    const claims = table.claims ?? [];
+    el.hidden = !claims.length;
+    el.innerHTML = claims.length
+      ? `<h2 id="h-claims">Claims</h2>
+        <p class="sub">Each ordering the group's table states, judged as <code>april reproduce</code> judges it: the paired difference A − B of the seeds' average lengths, its 95% interval (${esc(claims[0].method)}), P(A beats B) over pairs of seeds. <b>holds</b>: the interval lies below 0; <b>reversed</b>: above; <b>too few seeds</b>: under 5, no verdict.</p>
+        <table class="claims-table"><thead><tr><th scope="col">group</th><th scope="col">claim</th><th scope="col">seeds</th><th scope="col">diff [95%]</th><th scope="col">P(A better)</th><th scope="col">verdict</th></tr></thead><tbody>` +
+        claims
+          .map(
+            (c) =>
+              `<tr data-claim="${esc(c.claim)}"><td>${esc(c.group ?? "")}</td><td>${esc(c.claim)}</td><td class="num">${c.seeds}</td>` +
+              `<td class="num">${esc(fmtNum(c.diff, 3))} ${c.ci_low === null || c.ci_high === null ? "" : `[${esc(fmtNum(c.ci_low, 3))}, ${esc(fmtNum(c.ci_high, 3))}]`}</td>` +
+              `<td class="num">${esc(fmtNum(c.p_improve, 2))}</td><td class="verdict"><b>${esc(c.verdict)}</b></td></tr>`,
+          )
+          .join("") +
+        `</tbody></table>`
+      : "";
+  }
+
   function csvLinks(): void {
     const label = ids.length ? `ids ${ids.join(",")}` : groups.length ? groups.join(" + ") : "all runs";
     const href = compareUrl(groups, ids, "csv");
@@ -235,6 +257,7 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
       chosen.clear();
       for (const r of table.rows.slice(0, MAX_CURVES)) chosen.add(rowId(r));
       drawTable();
+      drawClaims();
       csvLinks();
       drawSensitivity();
       void drawCurves();
