@@ -188,7 +188,7 @@ def test_monitoring_of_a_perceived_run_renders_encodes_and_acts_on_validation(tm
     sink = KeepsStepOnePolicy(tmp_path)
     run(cfg, sink, tmp_path)
     monitored = [(v, s) for k, v, s in sink.metrics if k == M.EVAL_LEN]
-    assert [s for _, s in monitored] == [1, 2]  # monitoring points at 1 and 2 (the last one too); the test: final/*
+    assert [s for _, s in monitored] == [1, 2]  # monitoring at 1 and 2 (the last one too); the test: final/*
     policy = load_policy(sink.kept).policy(deterministic=True)
     observer = PerceivedObserver(PerceptionModel.load(tmp_path / ARTIFACT_MODEL), with_gt=False)
     env = make(cfg.env, render=True)

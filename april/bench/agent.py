@@ -115,7 +115,10 @@ def _summary(finals: list[dict[str, float]], seeds: list[int]) -> dict[str, Any]
     }
 
 
-def row_jobs(quick: bool, seeds: list[int]) -> tuple[dict[str, dict[str, Any]], list[tuple[str, dict[str, Any]]]]:
+Jobs = list[tuple[str, dict[str, Any]]]
+
+
+def row_jobs(quick: bool, seeds: list[int]) -> tuple[dict[str, dict[str, Any]], Jobs]:
     """The rows and ablations (config overrides by row) and their runs (``row#seed``). They compare
     settings, so they evaluate on the validation resets (april.splits), never the test ones."""
     episodes = QUICK["budget"]["eval_episodes"] if quick else VALIDATION_EPISODES

@@ -5,7 +5,8 @@ The rows, their budgets and the shared s̄ base run: :mod:`april.reproduce.rows`
 Figures are each seed's average over the fixed **test** resets (:mod:`april.splits`: nothing is
 tuned there), summarised over seeds by :mod:`april.stats`: the mean, the sample std (ddof = 1, blank
 with one seed) and a 95% bootstrap interval ``[ci_low, ci_high]`` over seeds × test episodes; each
-ordering the paper's table states is a claim, judged on the paired difference (:data:`CLAIMS`).
+ordering the paper's table states is a claim, judged on the paired difference by a t-interval over
+seeds, no verdict under 5 seeds (:data:`CLAIMS`, :func:`april.stats.compare_claim`).
 Writes ``results/table{2,3}.csv``, ``.json`` and ``.md``, with the command line and the machine
 (``--quick`` writes ``table{2,3}_quick.*`` instead, so a smoke run never overwrites a result).
 Given a ``store`` (``april reproduce`` unless ``--no-db``), every (row, seed) is also a run in the
@@ -22,6 +23,9 @@ of its own with the torch threads split between them (rendering is single-thread
 on two cores keep both busy); every finished seed's figures are kept in ``DIR`` under a fingerprint
 of its rows' configs, and a later ``april reproduce`` with the same ``--state`` takes them instead of
 running the seed again (a table of 5 seeds × 20 min survives a stop).
+
+**The atlas** (``--atlas``, :mod:`april.reproduce.atlas`): the ω × (n − m) points as tables of
+their own (4, 5; 6 the smoke atlas), run by the same machinery → ``results/atlas.*``.
 
 Modules: :mod:`~april.reproduce.rows` (the rows and their configs), :mod:`~april.reproduce.running`
 (a seed's rows, parallel seeds, kept seeds), :mod:`~april.reproduce.report` (summaries, claims,
