@@ -26,7 +26,7 @@ from pydantic import (
 )
 
 from april.recipes import recipe
-from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED
+from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED, eval_range, overlap
 
 
 class Section(BaseModel):
@@ -365,10 +365,16 @@ class PerceptionConfig(Section):
         "has settled on leaving the goal out, and at the fit's own lr it stays so for epochs.",
     )
     draw_recon_weight: float = Field(
-        10.0, ge=0.0, le=1000.0, description="The drawing decoder's recon_weight (moving pixels; see draw_epochs)."
+        10.0,
+        ge=0.0,
+        le=1000.0,
+        description="The drawing decoder's recon_weight (moving pixels; see draw_epochs).",
     )
     draw_goal_weight: float = Field(
-        200.0, ge=0.0, le=10_000.0, description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs)."
+        200.0,
+        ge=0.0,
+        le=10_000.0,
+        description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs).",
     )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
@@ -390,7 +396,7 @@ class PerceptionConfig(Section):
         le=10_000,
         description="Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster "
         "than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len "
-        "4.27 against 4.25 (mean of 3 seeds; docs/design.md, Perception). What counts is the number of steps, "
+        "4.27 against 4.43 (mean of 3 seeds, results/speed.md). What counts is the number of steps, "
         "and small batches are cheaper a step on a CPU.",
     )
     batch_size: int = Field(32, ge=1, le=4096, description="Frames per step (see epochs).")
@@ -525,6 +531,21 @@ class BudgetConfig(Section):
                     f"({TRAIN_SEED_BASE} up): start them lower",
                     first,
                 )
+        return self
+
+    # --- issue 34: monitoring never reads the test resets --------------------------------------
+    @model_validator(mode="after")
+    def _monitor_off_test(self) -> BudgetConfig:
+        monitor = eval_range(self.monitor_seed, self.eval_every_episodes)
+        test = eval_range(TEST_SEED, TEST_EPISODES)
+        if overlap(monitor, test):
+            raise _field_error(
+                ("monitor_seed",),
+                f"monitoring resets {monitor.start}..{monitor.stop - 1} reach into the test resets "
+                f"({test.start}..{test.stop - 1}, april.splits), which only the final evaluation reads: "
+                f"monitor on the validation resets ({VALIDATION_SEED} up)",
+                self.monitor_seed,
+            )
         return self
 
 
@@ -672,7 +693,9 @@ def load_config(
         else:
             loaded = json.loads(p.read_text())
         if not isinstance(loaded, dict):
-            raise ConfigError(f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}")
+            raise ConfigError(
+                f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}"
+            )
         tree = _merge(tree, loaded)
     items = overrides.items() if isinstance(overrides, dict) else map(parse_override, overrides or [])
     for key, value in items:

@@ -24,7 +24,6 @@ from april.files import written_whole
 from april.gp import GPDynamics
 from april.metrics import (
     EVAL_LEN,
-    EVAL_ORACLE_LEN,
     EVAL_SUCCESS,
     FINAL_LEN,
     FINAL_LEN_STD,
@@ -53,7 +52,7 @@ from april.metrics import (
 )
 from april.model_env import ModelEnv
 from april.replay import ReplayBuffer, her_relabel
-from april.splits import TRAIN_SEED_BASE
+from april.splits import TRAIN_SEED_BASE, train_seed
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +106,7 @@ def sim_phase(
     n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
     if n_sim <= 0:
         return None
-    seeds = EXPLORE_SEED_BASE + 1000 * cfg.seed + counts["sim_episodes"] + np.arange(n_sim)
+    seeds = train_seed(cfg.seed, counts["sim_episodes"]) + np.arange(n_sim)  # april.splits: training resets
     before = env.renders
     sim, recs = rollout_sim(env, policy, seeds, observe, record=record, record_frames=n_sim, inputs=inputs)
     counts["renders"] += env.renders - before
@@ -155,7 +154,7 @@ def report_final(
 ) -> dict[str, float]:
     """The evaluate phase's bookkeeping.
 
-    Reports the FINAL_* metrics (and the last EVAL_* point), checkpoints, writes ``final.json``
+    Reports the FINAL_* metrics (the test figures; never a point of the validation EVAL_* curve), checkpoints, writes ``final.json``
     and announces the artifacts; returns the final metrics.
     """
     final = {
@@ -167,9 +166,7 @@ def report_final(
         FINAL_ORACLE_LEN: oracle.avg_len,
     }
     step = max(iters, 1)
-    sink.metric(EVAL_LEN, result.avg_len, step)
-    sink.metric(EVAL_SUCCESS, result.success_rate, step)
-    sink.metric(EVAL_ORACLE_LEN, oracle.avg_len, step)
+    # the test figures go under final/* only: the eval/* curve is the validation resets' (issue 34)
     sink.metric(SIM_RENDERS, counts["renders"], step)
     for key, value in final.items():
         sink.metric(key, value, step)

@@ -89,6 +89,7 @@ from april.metrics import (
 )
 from april.perception import ARTIFACT_MODEL
 from april.replay import ReplayBuffer
+from april.splits import train_seed
 from april.variants import Inputs, PerceivedObserver, SimFrames, _reuse_explore, fit_perception, reencode
 
 log = logging.getLogger(__name__)
@@ -243,7 +244,8 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 rounds += 1
                 finetune_round(rounds)
                 buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
-            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0 and step < iters:
+            # the validation curve's points, its last one too (issue 34: the test figure is final/* only)
+            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0:
                 monitor(env, agent, cfg, test_observe, sink, step)
             if step % cfg.budget.checkpoint_every == 0 or step == iters:
                 save_checkpoint(
@@ -284,7 +286,7 @@ def _explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: boo
         ds = collect_random(
             cfg.env.model_copy(update={"render": src.perceived}),
             cfg.explore_total,
-            seed=EXPLORE_SEED_BASE + 1000 * cfg.seed,
+            seed=train_seed(cfg.seed),  # april.splits: the run seed's training resets
             progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
             **(explore_options(cfg.explore) if src.perceived else {}),  # gt: no images
         )
