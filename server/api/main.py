@@ -9,6 +9,7 @@ from fastapi import APIRouter
 from server.api.routes import (
     artifacts,
     catalogue,
+    claim,
     compare,
     episodes,
     events,
@@ -41,3 +42,4 @@ for module in (meta, runs, metrics, episodes, artifacts, sweeps, compare, groups
 api_router.include_router(catalogue.router)  # GET /api/metrics/catalogue
 api_router.include_router(viewer_routes.router)  # POST /api/viewer/show (server/api/routes/viewer.py)
 api_router.include_router(sensitivity.router)  # GET /api/sweeps/{group}/sensitivity
+api_router.include_router(claim.router)  # GET /api/compare/claim (server/api/routes/claim.py)
