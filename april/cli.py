@@ -245,6 +245,97 @@ def serve(
     serve_main(host=host, port=port)
 
 
+# --- april runs ls / show / export: the dashboard's runs over its HTTP API (april_client) ----------
+runs_app = typer.Typer(
+    help="Runs of a dashboard (APRIL_URL, APRIL_TOKEN), over its HTTP API.", no_args_is_help=True
+)
+app.add_typer(runs_app, name="runs")
+
+UrlOpt = Annotated[
+    str | None, typer.Option(help="The dashboard (default $APRIL_URL, else http://127.0.0.1:8000).")
+]
+TokenOpt = Annotated[str | None, typer.Option(help="Its API token (default $APRIL_TOKEN).")]
+GroupOpt = Annotated[str | None, typer.Option(help="Only this group.")]
+StatusOpt = Annotated[list[str] | None, typer.Option("--status", help="Only these states (repeatable).")]
+WhereOpt = Annotated[
+    list[str] | None, typer.Option("--where", help="A config field's value, e.g. a2c.lr=0.001 (repeatable).")
+]
+
+
+def _runs_frame(url: str | None, token: str | None, group: str | None, status: list[str] | None,
+                where: list[str] | None, limit: int | None) -> Any:  # fmt: skip
+    """The runs as april_client's frame; a refused request or an unreachable dashboard is an error line."""
+    from april_client import Client, ClientError
+
+    try:
+        filters = dict(parse_override(w) for w in where or [])
+        with Client(url, token) as client:
+            return client.runs(group=group, status=status or None, where=filters, limit=limit)
+    except (ClientError, ConfigError) as e:
+        _fail(str(e))
+
+
+@runs_app.command("ls")
+def runs_ls(
+    group: GroupOpt = None, status: StatusOpt = None, where: WhereOpt = None,
+    limit: Annotated[int, typer.Option(help="At most this many, newest first.")] = 50,
+    url: UrlOpt = None, token: TokenOpt = None,
+) -> None:  # fmt: skip
+    """The runs as the Runs page lists them (newest first)."""
+    from april_client.frames import PAGE_COLUMNS
+
+    frame = _runs_frame(url, token, group, status, where, limit)
+    if frame.empty:
+        typer.echo("no runs match")
+        return
+    typer.echo(frame[PAGE_COLUMNS].to_string(index=False, na_rep="–"))
+
+
+@runs_app.command("show")
+def runs_show(
+    run_id: Annotated[int, typer.Argument(help="The run's id.")], url: UrlOpt = None, token: TokenOpt = None
+) -> None:
+    """One run: its record, final metrics and config, a field a line."""
+    from april_client import Client, ClientError
+
+    try:
+        with Client(url, token) as client:
+            frame = client.runs_by_id([run_id])
+    except ClientError as e:
+        _fail(str(e))
+    row = frame.iloc[0]
+    width = max(len(str(c)) for c in frame.columns)
+    for col in frame.columns:
+        value = row[col]
+        blank = value is None or (not isinstance(value, list) and str(value) in ("nan", "NaT", "<NA>"))
+        typer.echo(f"{col:<{width}}  {'–' if blank else value}")
+
+
+@runs_app.command("export")
+def runs_export(
+    output: Annotated[Path, typer.Argument(help="The file to write (csv: '-' for stdout).")],
+    format: Annotated[str, typer.Option("--format", help="csv or parquet.")] = "csv",
+    group: GroupOpt = None, status: StatusOpt = None, where: WhereOpt = None,
+    limit: Annotated[int | None, typer.Option(help="At most this many (default: every match).")] = None,
+    url: UrlOpt = None, token: TokenOpt = None,
+) -> None:  # fmt: skip
+    """Every matching run as one row of a CSV or parquet file: the columns of april_client's runs()
+    (list-valued config fields as JSON text); parquet keeps the types (ints, floats, UTC times)."""
+    if format not in ("csv", "parquet"):
+        _fail(f"--format {format!r}: use csv or parquet")
+    if format == "parquet" and str(output) == "-":
+        _fail("--format parquet needs a file, not '-'")
+    from april_client.frames import exportable
+
+    frame = exportable(_runs_frame(url, token, group, status, where, limit))
+    if format == "parquet":
+        frame.to_parquet(output, index=False)
+    else:
+        frame.to_csv(sys.stdout if str(output) == "-" else output, index=False)
+    if str(output) != "-":
+        typer.echo(f"{len(frame)} runs → {output}", err=True)
+
+
 @app.command("config")
 def config_cmd(
     markdown: Annotated[bool, typer.Option(help="Print every field with its default as markdown.")] = False,

@@ -223,7 +223,9 @@ class Client:
 
         return runs_frame([self.run(i) for i in _ids(ids)])
 
-    def metrics_series(self, run_id: int, keys: str | Sequence[str] | None = None, **params: Any) -> MetricsPublic:
+    def metrics_series(
+        self, run_id: int, keys: str | Sequence[str] | None = None, **params: Any
+    ) -> MetricsPublic:
         """``GET /api/runs/{id}/metrics`` (``since_step``, ``max_points`` as there)."""
         if keys is not None:
             params["keys"] = [keys] if isinstance(keys, str) else list(keys)
@@ -235,7 +237,9 @@ class Client:
 
         return metrics_frame(self.metrics_series(run_id, keys, **params))
 
-    def episode_list(self, run_id: int, *, phase: str | None = None, trajectory: bool = False) -> list[EpisodePublic]:
+    def episode_list(
+        self, run_id: int, *, phase: str | None = None, trajectory: bool = False
+    ) -> list[EpisodePublic]:
         """Every episode the run reported (``phase``: only those), in report order."""
         adapter = TypeAdapter(list[EpisodePublic])
         out: list[EpisodePublic] = []
@@ -269,9 +273,15 @@ class Client:
         return compare_frame(self.compare_table(groups, ids))
 
     def claim(
-        self, a: Iterable[int], b: Iterable[int], *, metric: str | None = None, label_a: str = "A", label_b: str = "B"
+        self,
+        a: Iterable[int],
+        b: Iterable[int],
+        *,
+        metric: str | None = None,
+        label_a: str = "A",
+        label_b: str = "B",
     ) -> ClaimPublic:
-        """"A < B" on a final metric (default the average episode length) for two sets of runs paired
+        """The claim "A < B" on a final metric (default the average episode length) for two sets of runs paired
         by seed, judged on the server (``GET /api/compare/claim``): difference, 95% interval, verdict."""
         params: dict[str, Any] = {"a": ",".join(map(str, _ids(a))), "b": ",".join(map(str, _ids(b))),
                                   "label_a": label_a, "label_b": label_b}  # fmt: skip
@@ -309,7 +319,9 @@ class Client:
         if preset is not None:
             known = {p.id: p for p in self.presets() if p.kind == "recipe"}
             if preset not in known:
-                raise InvalidRequest(f"preset {preset!r}: unknown; use one of {', '.join(known)}", {"preset": "unknown"})
+                raise InvalidRequest(
+                    f"preset {preset!r}: unknown; use one of {', '.join(known)}", {"preset": "unknown"}
+                )
             tree = _merge(known[preset].config.model_dump(mode="json"), tree)
         body = {"group": group, "base": tree, "grid": {k: list(v) for k, v in grid.items()}}
         return [r.id for r in self._post(SweepPublic, "/api/sweeps", body).runs]
@@ -327,7 +339,9 @@ class Client:
     # --- waiting -------------------------------------------------------------------------------
     def _events(self, since: int | None) -> Iterator[tuple[str, str | None, Any]]:
         """(event, id, data) from ``GET /api/events`` (status, progress, deleted) as they arrive."""
-        params: dict[str, Any] = {"kinds": "status,progress,deleted"} | ({"since": since} if since is not None else {})
+        params: dict[str, Any] = {"kinds": "status,progress,deleted"} | (
+            {"since": since} if since is not None else {}
+        )
         timeout = httpx.Timeout(self._http.timeout.connect, read=60.0)  # the server pings every 15 s
         with self._http.stream("GET", "/api/events", params=params, timeout=timeout) as r:
             if r.is_error:
@@ -352,7 +366,12 @@ class Client:
                         eid = value
 
     def wait(
-        self, ids: int | Iterable[int], *, timeout: float | None = None, progress: bool = True, file: Any = None
+        self,
+        ids: int | Iterable[int],
+        *,
+        timeout: float | None = None,
+        progress: bool = True,
+        file: Any = None,
     ) -> pd.DataFrame:
         """Block until every run has ended (succeeded, failed or cancelled; a deleted run counts as
         ended), with a tqdm bar that moves as the runs report progress: it listens to the server's
@@ -369,14 +388,23 @@ class Client:
         bar.set_description("waiting")
         last: int | None = None
 
+        shown = [0.0, -1]  # when the bar was last drawn, and how many runs had ended then
+
         def show(phase: str = "") -> None:
             bar.n = sum(1.0 if i in done else min(fraction[i], 0.999) for i in wanted)
             ended = ", ".join(f"{sum(s == k for s in done.values())} {k}" for k in sorted(set(done.values())))
             bar.set_postfix_str(f"{len(done)}/{len(wanted)} ended" + (f" ({ended})" if ended else "")
-                                + (f" · {phase}" if phase else ""), refresh=True)  # fmt: skip
+                                + (f" · {phase}" if phase else ""), refresh=False)  # fmt: skip
+            if len(done) != shown[1] or time.monotonic() - shown[0] >= 1.0:  # at most once a second
+                bar.refresh()
+                shown[:] = [time.monotonic(), len(done)]
 
         def ended(run_id: int, status: str) -> None:
-            if run_id in fraction and run_id not in done and status in {str(s) for s in TERMINAL} | {"deleted"}:
+            if (
+                run_id in fraction
+                and run_id not in done
+                and status in {str(s) for s in TERMINAL} | {"deleted"}
+            ):
                 done[run_id] = status
 
         failures, synced = 0, False
@@ -402,15 +430,22 @@ class Client:
                             if event == "progress" and run_id in fraction:
                                 fraction[run_id] = max(fraction[run_id], float(data.get("fraction") or 0.0))
                             ended(run_id, "deleted" if event == "deleted" else str(data.get("status")))
-                            if event == "status" and data.get("status") == RunStatus.queued and run_id in fraction:
+                            if (
+                                event == "status"
+                                and data.get("status") == RunStatus.queued
+                                and run_id in fraction
+                            ):
                                 done.pop(run_id, None)  # retried
                             if run_id in fraction:
                                 show(f"#{run_id} {data.get('phase') or data.get('status') or event}")
                         if len(done) == len(wanted):
                             break
                         if deadline is not None and time.monotonic() > deadline:
-                            raise TimeoutError(f"runs {sorted(set(wanted) - set(done))} had not ended after {timeout} s")
-                except (httpx.TransportError, httpx.StreamError) as e:  # the dashboard restarted: resume after `last`
+                            raise TimeoutError(
+                                f"runs {sorted(set(wanted) - set(done))} had not ended after {timeout} s"
+                            )
+                except (httpx.TransportError, httpx.StreamError) as e:
+                    # the dashboard restarted (or the link dropped): resume after the last event seen
                     failures += 1
                     if failures > 30 or (deadline is not None and time.monotonic() > deadline):
                         raise ClientError(f"the event stream of {self.url} kept failing: {e}") from None

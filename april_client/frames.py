@@ -145,5 +145,7 @@ def exportable(frame: pd.DataFrame) -> pd.DataFrame:
     out = frame.copy()
     for col in out.columns:
         if out[col].dtype == object and out[col].map(lambda v: isinstance(v, list | tuple)).any():
-            out[col] = out[col].map(lambda v: json.dumps(v) if isinstance(v, list | tuple) else v).astype("str")
+            out[col] = (
+                out[col].map(lambda v: json.dumps(v) if isinstance(v, list | tuple) else v).astype("str")
+            )
     return out

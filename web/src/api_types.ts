@@ -24,6 +24,26 @@ export interface paths {
         patch?: never;
         trace?: never;
     };
+    "/api/compare/claim": {
+        parameters: {
+            query?: never;
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        /**
+         * Read Claim
+         * @description Judge "A < B" on ``metric`` from runs paired by seed (module doc).
+         */
+        get: operations["read_claim_api_compare_claim_get"];
+        put?: never;
+        post?: never;
+        delete?: never;
+        options?: never;
+        head?: never;
+        patch?: never;
+        trace?: never;
+    };
     "/api/config/defaults": {
         parameters: {
             query?: never;
@@ -932,6 +952,64 @@ export interface components {
             cancelled: number[];
             /** Skipped */
             skipped: number[];
+        };
+        /**
+         * ClaimPublic
+         * @description "A < B" judged on the paired difference A − B (:class:`april.stats.Claim`).
+         */
+        ClaimPublic: {
+            a: components["schemas"]["ClaimSide"];
+            b: components["schemas"]["ClaimSide"];
+            /**
+             * Ci Episodes
+             * @description Test episodes per seed resampled; null: seeds only.
+             */
+            ci_episodes: number | null;
+            /** Ci High */
+            ci_high: number | null;
+            /**
+             * Ci Low
+             * @description 95% bootstrap interval of the difference; null with one seed.
+             */
+            ci_low: number | null;
+            /** Claim */
+            claim: string;
+            /**
+             * Diff
+             * @description Mean of A − B over the paired seeds (and test episodes).
+             */
+            diff: number;
+            /** Metric */
+            metric: string;
+            /**
+             * P Improve
+             * @description P(A_s < B_t) over all pairs of seeds, ties ½.
+             */
+            p_improve: number;
+            /** Seeds */
+            seeds: number;
+            /**
+             * Verdict
+             * @description One of: holds, not resolved, reversed.
+             */
+            verdict: string;
+        };
+        /**
+         * ClaimSide
+         * @description One side of a claim: its runs in seed order, their seeds and per-seed figures, and the mean.
+         */
+        ClaimSide: {
+            /** Mean */
+            mean: number;
+            /** Runs */
+            runs: number[];
+            /** Seeds */
+            seeds: number[];
+            /**
+             * Values
+             * @description Each run's final figure of the metric, in seed order.
+             */
+            values: number[];
         };
         /**
          * CompareRow
@@ -2696,6 +2774,118 @@ export interface operations {
                 content: {
                     "application/json": components["schemas"]["CompareTable"];
                     "text/csv": string;
+                };
+            };
+            /** @description Bad request (a Host or header refused) */
+            400: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description API token (or a worker's run token) missing or wrong */
+            401: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Refused (foreign origin or client, or a path outside the artifacts folder) */
+            403: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Not found */
+            404: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Conflict with the run's state */
+            409: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Recorded but gone */
+            410: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Request body too large */
+            413: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+            /** @description Validation Error */
+            422: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["HTTPValidationError"];
+                };
+            };
+            /** @description Service unavailable */
+            503: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["Message"];
+                };
+            };
+        };
+    };
+    read_claim_api_compare_claim_get: {
+        parameters: {
+            query: {
+                /** @description Runs of A (repeat or comma-separate), one per seed. */
+                a: string[];
+                /** @description Runs of B, on the same seeds as A. */
+                b: string[];
+                /** @description A final metric key (lower is better). */
+                metric?: string;
+                /** @description A's name in the claim's text. */
+                label_a?: string;
+                /** @description B's name in the claim's text. */
+                label_b?: string;
+            };
+            header?: never;
+            path?: never;
+            cookie?: never;
+        };
+        requestBody?: never;
+        responses: {
+            /** @description Successful Response */
+            200: {
+                headers: {
+                    [name: string]: unknown;
+                };
+                content: {
+                    "application/json": components["schemas"]["ClaimPublic"];
                 };
             };
             /** @description Bad request (a Host or header refused) */

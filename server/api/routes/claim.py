@@ -106,7 +106,8 @@ def read_claim(
     runs_b, vb = _side(session, "b", _ids("b", b), metric)
     if [r.seed for r in runs_a] != [r.seed for r in runs_b]:
         raise FieldError(
-            "b", f"A's seeds {[r.seed for r in runs_a]} and B's {[r.seed for r in runs_b]} differ; pair them by seed"
+            "b",
+            f"A's seeds {[r.seed for r in runs_a]} and B's {[r.seed for r in runs_b]} differ; pair them by seed",
         )
     ea = eb = None
     if metric == FINAL_LEN:  # per test episode where both sides stored the same evaluation episodes
