@@ -50,6 +50,8 @@ SMOKE: dict[str, Any] = {
     "budget.eval_episodes": 3,
     "explore.episodes": 2,
     "explore.perception_episodes": 1,
+    "explore.goal_resamples": 0,
+    "env.antialias": "none",
     "gp.train_iters": 5,
     "perception.epochs": 1,
     "perception.draw_epochs": 0,

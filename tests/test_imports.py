@@ -16,9 +16,10 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("april", "server", "benchmarks")
+PACKAGES = ("april", "server", "benchmarks", "april_client")
 HEAVY = ("torch", "mujoco", "gpytorch", "viser", "ray")
-LIGHT_ENTRY_POINTS = ("april.cli", "server.main")  # `april --help`, `april serve`: no deep-learning stack
+# `april --help`, `april serve`, the client: no deep-learning stack
+LIGHT_ENTRY_POINTS = ("april.cli", "server.main", "april_client")
 
 SCRIPT = r"""
 import importlib, json, sys, traceback
