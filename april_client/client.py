@@ -385,9 +385,8 @@ class Client:
         deadline = None if timeout is None else time.monotonic() + timeout
         done: dict[int, str] = {}
         fraction = dict.fromkeys(wanted, 0.0)
-        bar = tqdm(total=len(wanted), unit="run", disable=not progress, file=file or sys.stderr,
+        bar = tqdm(total=len(wanted), unit="run", desc="waiting", disable=not progress, file=file or sys.stderr,
                    bar_format="{desc} {percentage:3.0f}%|{bar}| {n:.2f}/{total} runs [{elapsed}<{remaining}]{postfix}")  # fmt: skip
-        bar.set_description("waiting")
         last: int | None = None
 
         shown = [0.0, -1]  # when the bar was last drawn, and how many runs had ended then

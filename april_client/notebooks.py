@@ -60,7 +60,9 @@ def scratch_server(folder: Path, concurrency: int = 2) -> Iterator[str]:
             deadline = time.monotonic() + 120
             while True:
                 if proc.poll() is not None:
-                    raise RuntimeError(f"april serve exited with {proc.returncode}: {(folder / 'server.log').read_text()[-2000:]}")
+                    raise RuntimeError(
+                        f"april serve exited with {proc.returncode}: {(folder / 'server.log').read_text()[-2000:]}"
+                    )
                 try:
                     if httpx.get(f"{url}/api/health", timeout=2).status_code == 200:
                         break
@@ -86,11 +88,17 @@ def execute(py: Path, url: str, token: str | None = TOKEN, timeout_s: int = 900)
     from nbclient import NotebookClient
 
     nb = jupytext.read(py)
-    env = {"APRIL_URL": url, "APRIL_TOKEN": token or "", "MPLBACKEND": "module://matplotlib_inline.backend_inline"}
+    env = {
+        "APRIL_URL": url,
+        "APRIL_TOKEN": token or "",
+        "MPLBACKEND": "module://matplotlib_inline.backend_inline",
+    }
     saved = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernel inherits this process's environment
     try:
-        NotebookClient(nb, timeout=timeout_s, kernel_name="python3", resources={"metadata": {"path": str(py.parent)}}).execute()
+        NotebookClient(
+            nb, timeout=timeout_s, kernel_name="python3", resources={"metadata": {"path": str(py.parent)}}
+        ).execute()
     finally:
         for k, v in saved.items():
             if v is None:

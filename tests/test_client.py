@@ -172,8 +172,9 @@ def test_compare_frame_is_the_servers_table(
     csv = pd.read_csv(io.StringIO(raw(server, "/api/compare", group=GROUP, format="csv")))
     shared = [c for c in csv.columns if c in frame.columns]
     assert len(shared) > 20
-    for col in shared:
-        assert all(same(a, b) for a, b in zip(csv[col], frame[col], strict=True)), col
+    for col in shared:  # (the CSV spells a list as its items space-separated)
+        ours = [" ".join(map(str, v)) if isinstance(v, list) else v for v in frame[col]]
+        assert all(same(a, b) for a, b in zip(csv[col], ours, strict=True)), col
     assert frame[f"{FINAL_LEN}_ci_low"].notna().all()  # two seeds: an interval
 
 

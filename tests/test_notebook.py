@@ -35,7 +35,9 @@ def test_there_is_a_notebook() -> None:
 def test_the_ipynb_is_its_py(py: Path) -> None:
     """The pair holds the same cells (`python -m april_client.notebooks` rewrites the .ipynb)."""
     assert paired(py).exists(), f"{paired(py).name} missing: run python -m april_client.notebooks"
-    assert cells(py) == cells(paired(py)), f"{py.name} and its .ipynb differ: run python -m april_client.notebooks"
+    assert cells(py) == cells(paired(py)), (
+        f"{py.name} and its .ipynb differ: run python -m april_client.notebooks"
+    )
     meta = json.loads(paired(py).read_text())["metadata"]
     assert meta["jupytext"]["formats"] == "ipynb,py:percent"
 
@@ -50,6 +52,8 @@ def test_committed_executed(py: Path) -> None:
     assert images(nb)
 
 
+# four smoke runs, two at a time: the committed execution took 8 min on this 2-core machine at load 20
+@pytest.mark.timeout(900)
 def test_the_notebook_runs_against_a_scratch_server(tmp_path: Path) -> None:
     t = time.perf_counter()
     with scratch_server(tmp_path) as url:

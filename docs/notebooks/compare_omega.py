@@ -85,14 +85,27 @@ points.groupby("key").size().head(12)
 # %%
 table = client.compare(GROUP).sort_values("omega")
 LEN = "final/avg_len"
-table[["omega", "runs", "seeds", f"{LEN}_mean", f"{LEN}_std", f"{LEN}_ci_low", f"{LEN}_ci_high", f"{LEN}_ci_episodes"]]
+table[
+    [
+        "omega",
+        "runs",
+        "seeds",
+        f"{LEN}_mean",
+        f"{LEN}_std",
+        f"{LEN}_ci_low",
+        f"{LEN}_ci_high",
+        f"{LEN}_ci_episodes",
+    ]
+]
 
 # %% [markdown]
 # ## Mean episode length against ω, with the 95% band
 
 # %%
 fig, ax = plt.subplots(figsize=(5.5, 3.4))
-ax.fill_between(table["omega"], table[f"{LEN}_ci_low"], table[f"{LEN}_ci_high"], alpha=0.25, label="95% interval")
+ax.fill_between(
+    table["omega"], table[f"{LEN}_ci_low"], table[f"{LEN}_ci_high"], alpha=0.25, label="95% interval"
+)
 ax.plot(table["omega"], table[f"{LEN}_mean"], marker="o", label=f"mean over {len(SEEDS)} seeds")
 ax.set_xlabel("ω (weight of the conditioning loss)")
 ax.set_ylabel("average episode length (steps)")
@@ -102,6 +115,10 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
+# At the smoke budget the policies barely train (two iterations), so the settings usually end level,
+# with an interval as wide as the three test episodes' spread, and the verdict below reads `not
+# resolved`: the notebook shows the path from a sweep to a verdict, not a finding.
+#
 # ## The verdict
 # "ω = 1 < ω = 0.5" on the paired difference (seed s against seed s), judged by the server
 # (`GET /api/compare/claim`): `holds` when the 95% interval of the difference lies below 0,
