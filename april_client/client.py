@@ -321,9 +321,8 @@ class Client:
         if preset is not None:
             known = {p.id: p for p in self.presets() if p.kind == "recipe"}
             if preset not in known:
-                raise InvalidRequest(
-                    f"preset {preset!r}: unknown; use one of {', '.join(known)}", {"preset": "unknown"}
-                )
+                why = f"{preset!r} is unknown; use one of {', '.join(known)}"
+                raise InvalidRequest(f"preset: {why} (GET /api/presets)", {"preset": why})
             tree = _merge(known[preset].config.model_dump(mode="json"), tree)
         body = {"group": group, "base": tree, "grid": {k: list(v) for k, v in grid.items()}}
         return [r.id for r in self._post(SweepPublic, "/api/sweeps", body).runs]

@@ -232,6 +232,10 @@ def test_a_bad_override_names_the_field(
         client.sweep({"perception.omega": [0.5, -2]}, overrides=ac.SMOKE)
     with pytest.raises(ac.InvalidRequest, match="preset"):
         client.launch(preset="no-such-recipe")
+    with pytest.raises(
+        ac.InvalidRequest, match="preset: 'no-such-recipe' is unknown; use one of default, v1, quick"
+    ):
+        client.sweep({"seed": [0]}, preset="no-such-recipe")
     assert raw(server, "/api/runs")["count"] == before  # nothing stored
 
 
