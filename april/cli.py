@@ -18,6 +18,7 @@ import typer
 
 from april.config import ConfigError, RunConfig, load_config, parse_override
 from april.docs import config_markdown
+from april.recipes import DESCRIPTIONS, RECIPES
 
 app = typer.Typer(
     help="APRiL Lab: Auto-Perceptive Reinforcement Learning, from the command line.",
@@ -40,10 +41,9 @@ BENCHES: dict[str, str] = {
 }
 
 
-PRESET_HELP = (
-    "A named recipe under the file and --set: quick (a perceived run in about a minute), fast (6-epoch "
-    "auto-encoder fits: faster, weaker perception), goal (the decoder draws the goal: visible goal sliders), "
-    "v1 (the recipe of the results up to 2026-12-16), default."
+# the registry's own list (april.recipes): the help names exactly the presets --preset accepts
+PRESET_HELP = "A named recipe under the file and --set: " + "; ".join(
+    f"{name} ({DESCRIPTIONS[name].rstrip('.')})" for name in RECIPES
 )
 
 

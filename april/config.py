@@ -365,10 +365,16 @@ class PerceptionConfig(Section):
         "has settled on leaving the goal out, and at the fit's own lr it stays so for epochs.",
     )
     draw_recon_weight: float = Field(
-        10.0, ge=0.0, le=1000.0, description="The drawing decoder's recon_weight (moving pixels; see draw_epochs)."
+        10.0,
+        ge=0.0,
+        le=1000.0,
+        description="The drawing decoder's recon_weight (moving pixels; see draw_epochs).",
     )
     draw_goal_weight: float = Field(
-        200.0, ge=0.0, le=10_000.0, description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs)."
+        200.0,
+        ge=0.0,
+        le=10_000.0,
+        description="The drawing decoder's goal_weight (goal-sphere pixels; see draw_epochs).",
     )
     coord_channels: bool = Field(
         True, description="Append x/y coordinate channels to the encoder input and every decoder level."
@@ -437,6 +443,13 @@ class PerceptionConfig(Section):
         "them, so imagined episodes always held them; moving in the simulator only, they misled the "
         "policy (docs/results.md, appendix).",
     )
+
+    @field_validator("kernel")
+    @classmethod
+    def _kernel_odd(cls, kernel: int) -> int:
+        if kernel % 2 == 0:
+            raise ValueError("must be odd (same-size padding)")
+        return kernel
 
     @field_validator("m")
     @classmethod
@@ -590,6 +603,62 @@ class RunConfig(Section):
                 )
         return self
 
+    @model_validator(mode="after")
+    def _checks_a_run_makes_at_start(self) -> RunConfig:
+        """What a run would otherwise refuse only once started (issue 36: a sweep point failed 4-5 s
+        in), refused here, where the CLI, the API and every sweep point validate."""
+        if self.input != RLInput.gt:
+            why = image_size_problem(self.env.image_size, self.perception.channels)
+            if why is not None:
+                raise _field_error(("env", "image_size"), why, self.env.image_size)
+        b = self.budget
+        if uses_latent_policy(self) and b.sim_per_iter < 1 and b.iterations > 0 and not latent_gp(self):
+            raise _field_error(
+                ("budget", "sim_per_iter"),
+                "this latent-input variant (a policy on φ_enc: m < n, ω = 0 or gt+perceived) learns from "
+                "simulator episodes only (no semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and "
+                "raise budget.max_sim_episodes",
+                b.sim_per_iter,
+            )
+        return self
+
+
+def image_size_problem(image_size: int, channels: tuple[int, ...]) -> str | None:
+    """Why the auto-encoder cannot take ``image_size`` frames through ``channels`` (None: it can)."""
+    if image_size % (2 ** len(channels)):
+        return (
+            f"env.image_size ({image_size}) must be divisible by 2**len(perception.channels) "
+            f"({2 ** len(channels)}); change one of them"
+        )
+    return None
+
+
+# --- what a run's policy sees (april.variants' module doc says why) ------------------------------
+
+
+def uses_latent_policy(cfg: RunConfig) -> bool:
+    """True when the policy is trained on encoder outputs (see april.variants' module doc)."""
+    p = cfg.perception
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and (p.m < p.n or p.omega == 0.0)
+
+
+def latent_her(cfg: RunConfig) -> bool:
+    """Whether HER can relabel the input's goal dims 3:6 (see april.variants' module doc)."""
+    if not cfg.her.enabled or cfg.her.k == 0:
+        return False
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and cfg.perception.m >= 6 and cfg.perception.omega > 0.0
+
+
+def latent_gp(cfg: RunConfig) -> bool:
+    """Whether GP-imagined episodes can (and may) enter a latent-input run (april.variants' module doc)."""
+    if not (cfg.use_gp and cfg.perception.latent_gp and cfg.budget.imagined_per_iter > 0):
+        return False
+    return latent_her(cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": True, "k": 1})}))
+
 
 def _field_error(loc: tuple[str, ...], message: str, value: Any) -> ValidationError:
     """A validation error placed at a field (so forms and `format_validation_error` name it)."""
@@ -605,13 +674,15 @@ class ConfigError(ValueError):
 
 def format_validation_error(err: ValidationError) -> str:
     """`a2c.gamma: Input should be less than or equal to 1 (got 1.5)` — one line per problem."""
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if p != "__root__") or "config"
-        got = e.get("input")
-        shown = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}{shown}")
-    return "\n".join(lines)
+    return "\n".join(map(format_error_line, err.errors()))
+
+
+def format_error_line(e: Any) -> str:
+    """One problem of a ValidationError's ``errors()``: `field: reason (got value)`."""
+    loc = ".".join(str(p) for p in e["loc"] if p != "__root__") or "config"
+    got = e.get("input")
+    shown = "" if isinstance(got, dict) else f" (got {got!r})"
+    return f"{loc}: {e['msg'].removeprefix('Value error, ')}{shown}"
 
 
 def _set_path(tree: dict[str, Any], dotted: str, value: Any) -> None:
@@ -672,7 +743,9 @@ def load_config(
         else:
             loaded = json.loads(p.read_text())
         if not isinstance(loaded, dict):
-            raise ConfigError(f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}")
+            raise ConfigError(
+                f"--config {p}: must hold one object of config sections, got {type(loaded).__name__}"
+            )
         tree = _merge(tree, loaded)
     items = overrides.items() if isinstance(overrides, dict) else map(parse_override, overrides or [])
     for key, value in items:

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from april.config import PerceptionConfig
+from april.config import PerceptionConfig, image_size_problem
 from april.files import written_whole
 from april.metrics import (
     PERC_ERR_PREFIX,
@@ -92,13 +92,9 @@ class AutoEncoder(nn.Module):
     def __init__(self, cfg: PerceptionConfig, image_size: int, channels: int = 3) -> None:
         super().__init__()
         n_down = len(cfg.channels)
-        if image_size % (2**n_down):
-            raise ValueError(
-                f"env.image_size ({image_size}) must be divisible by 2**len(perception.channels) "
-                f"({2**n_down}); change one of them"
-            )
-        if cfg.kernel % 2 == 0:
-            raise ValueError(f"perception.kernel: must be odd (same-size padding), got {cfg.kernel}")
+        why = image_size_problem(image_size, cfg.channels)  # a RunConfig never passes one (its validator)
+        if why is not None:
+            raise ValueError(why)
         self.cfg = cfg
         self.image_size = image_size
         self.channels = channels  # 3 per camera view (env.camera.extra_azimuths)
@@ -164,9 +160,16 @@ class AutoEncoder(nn.Module):
         return z, self.decode(z)
 
 
-DRAW_EPOCH_COST = 0.75  # a drawing-decoder epoch's time in fit epochs (the decoder is most of a step; latents once)
+DRAW_EPOCH_COST = (
+    0.75  # a drawing-decoder epoch's time in fit epochs (the decoder is most of a step; latents once)
+)
+PROGRESS_EVERY_S = (
+    1.0  # the fit reports its progress at most this often within an epoch (issue 36: 6-8 s epochs)
+)
 SALIENT_SCALE = 0.1  # |o − ō| (max over a view's channels) at which a pixel gets the whole extra weight
-GOAL_RED_MARGIN = 60 / 255  # a goal-coloured pixel: red above both other channels by this (april.decoder_checks)
+GOAL_RED_MARGIN = (
+    60 / 255
+)  # a goal-coloured pixel: red above both other channels by this (april.decoder_checks)
 
 
 def _red(views: torch.Tensor) -> torch.Tensor:
@@ -592,10 +595,22 @@ def train_perception(
     step = 0
     l_r_ep = l_c_ep = loss_ep = float("nan")
     net.train()
+    reported = time.perf_counter()
     for epoch in range(n_epochs):
         perm = rng.permutation(tr)
         sums = np.zeros(3)
         for i in range(0, len(perm), cfg.batch_size):
+            if time.perf_counter() - reported >= PROGRESS_EVERY_S:  # the bar moves within an epoch too
+                reported = time.perf_counter()
+                within = (epoch + i / len(perm)) / work
+                report_progress(
+                    sink,
+                    PHASE_FIT_PERCEPTION,
+                    within,
+                    f"epoch {epoch + 1}/{n_epochs}, batch {i // cfg.batch_size + 1}/{steps_per_epoch}",
+                )
+                if progress is not None:
+                    progress(within)
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
             loss, l_r, l_c = step_loss(net, x, s, cfg)
@@ -611,7 +626,10 @@ def train_perception(
         sink.metric(PERC_LOSS_COND, l_c_ep, step_offset + epoch)
         frac = (epoch + 1) / work
         report_progress(  # the run's fraction: this fit's share of it (a fine-tune's is held)
-            sink, PHASE_FIT_PERCEPTION, frac, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}"
+            sink,
+            PHASE_FIT_PERCEPTION,
+            frac,
+            f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}",
         )
         if progress is not None:
             progress(frac)

@@ -12,7 +12,7 @@ benchmarks:
   MuJoCo multisampled (``env.antialias``). ``april bench speed`` times it beside the defaults in the
   same run. (The recipe ``fast``, 6 epochs at batch 64, is gone: the defaults are as fast and keep
   the perceived rows' avg_len, which it did not.)
-- ``quick``: a perceived ``reach`` run in about a minute on a laptop-class CPU, still learning
+- ``quick``: a perceived ``reach`` run, still learning: 83 s on a quiet 2-core machine (``results/speed.json``)
   (the quick preset of issue 20; ``april bench speed`` measures it).
 
 (The recipe ``goal``, issue 26's goal-weighted L_r on the main decoder, is gone too: every perceived
@@ -49,7 +49,8 @@ RECIPES: dict[str, dict[str, Any]] = {"default": {}, "v1": V1, "quick": QUICK}
 DESCRIPTIONS: dict[str, str] = {
     "default": "The defaults: a 6-epoch auto-encoder fit at batch 32 on supersampled frames.",
     "v1": "The recipe of the results up to 2026-12-16: 30 epochs at batch 64, multisampled frames.",
-    "quick": "A perceived reach run in about a minute here, smaller but still learning.",
+    "quick": "A perceived reach run, smaller but still learning: 83 s on a quiet 2-core machine "
+    "(results/speed.json), 2-2.5 minutes on a busy one.",
 }
 
 

@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from april.config import RLInput, RunConfig
+from april.config import RLInput, RunConfig, latent_gp, latent_her, uses_latent_policy
 from april.envs.dataset import Dataset, explore_options, recorded_options
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, observe_gt
@@ -62,30 +62,6 @@ from april.metrics import PERC_FRAMES, EpisodeRecord, Sink
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
 
 log = logging.getLogger(__name__)
-
-
-def uses_latent_policy(cfg: RunConfig) -> bool:
-    """True when the policy is trained on encoder outputs (see the module doc)."""
-    p = cfg.perception
-    if cfg.input == RLInput.gt_perceived:
-        return True
-    return cfg.input == RLInput.perceived and (p.m < p.n or p.omega == 0.0)
-
-
-def latent_her(cfg: RunConfig) -> bool:
-    """Whether HER can relabel the input's goal dims 3:6 (see the module doc)."""
-    if not cfg.her.enabled or cfg.her.k == 0:
-        return False
-    if cfg.input == RLInput.gt_perceived:
-        return True
-    return cfg.input == RLInput.perceived and cfg.perception.m >= 6 and cfg.perception.omega > 0.0
-
-
-def latent_gp(cfg: RunConfig) -> bool:
-    """Whether GP-imagined episodes can (and may) enter a latent-input run (see the module doc)."""
-    if not (cfg.use_gp and cfg.perception.latent_gp and cfg.budget.imagined_per_iter > 0):
-        return False
-    return latent_her(cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": True, "k": 1})}))
 
 
 def holds_free(cfg: RunConfig) -> bool:
@@ -368,13 +344,8 @@ class Inputs:
 
     @classmethod
     def of(cls, cfg: RunConfig) -> Inputs:
-        """The plan for ``cfg``; a latent run that could learn from nothing is refused (ValueError)."""
-        latent = uses_latent_policy(cfg)
-        if latent and cfg.budget.sim_per_iter < 1 and cfg.budget.iterations > 0 and not latent_gp(cfg):
-            raise ValueError(
-                "budget.sim_per_iter: this latent-input variant learns from simulator episodes only (no "
-                "semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and raise budget.max_sim_episodes"
-            )
+        """The plan for ``cfg``."""
+        latent = uses_latent_policy(cfg)  # one that could learn from nothing never validates (RunConfig)
         return cls(
             latent=latent,
             perceived=cfg.input != RLInput.gt,

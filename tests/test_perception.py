@@ -96,8 +96,10 @@ def test_bad_config_refused_with_field_messages() -> None:
         load_config(overrides={"perception.omega": -0.5})
     with pytest.raises(ValueError, match=r"env\.image_size \(40\) must be divisible"):
         AutoEncoder(PerceptionConfig(**SMALL), 40)
-    with pytest.raises(ValueError, match=r"perception\.kernel: must be odd"):
-        AutoEncoder(PerceptionConfig(**SMALL, kernel=4), 32)
+    with pytest.raises(ConfigError, match=r"perception\.kernel: must be odd"):
+        load_config(overrides={"perception.kernel": 4})
+    with pytest.raises(ConfigError, match=r"env\.image_size: env\.image_size \(40\) must be divisible"):
+        load_config(overrides={"input": "perceived", "env.image_size": 40})
 
 
 # --- learning tests on real renders ---------------------------------------------------------------
@@ -349,7 +351,9 @@ def test_the_drawing_decoder_leaves_the_fit_as_it_was_and_survives_a_save(tmp_pa
     assert not np.array_equal(drawn.decode(z), plain.decode(z))  # the drawing decoder learnt
     decoder_keys = {k for k in drawn.drawer.state_dict() if k.startswith(("dec_fc", "dec_up"))}
     assert decoder_keys and all(  # it changed the decoder only
-        torch.equal(v, drawn.net.state_dict()[k]) for k, v in drawn.drawer.state_dict().items() if k not in decoder_keys
+        torch.equal(v, drawn.net.state_dict()[k])
+        for k, v in drawn.drawer.state_dict().items()
+        if k not in decoder_keys
     )
     loaded = PerceptionModel.load(tmp_path / "d2" / ARTIFACT_MODEL)
     np.testing.assert_array_equal(loaded.decode(z), drawn.decode(z))

@@ -24,9 +24,9 @@ from april.variants import (
 
 
 def _cfg(inp: str, n: int, m: int, omega: float, **extra: object):
-    return load_config(
-        overrides={"input": inp, "perception.n": n, "perception.m": m, "perception.omega": omega, **extra}
-    )
+    # sim_per_iter 1: a latent variant without GP episodes needs simulator episodes to validate at all
+    over = {"input": inp, "perception.n": n, "perception.m": m, "perception.omega": omega}
+    return load_config(overrides={**over, "budget.sim_per_iter": 1, "budget.max_sim_episodes": 40, **extra})
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,8 @@ Open (or embed in an iframe) ``<GET /api/viewer's url>/?run=<run id>&episode=<ep
 ``http://127.0.0.1:<viewer port>/?run=…`` on the server's own machine:
 ``run`` is the run's id (``RunPublic.id``), ``episode`` optionally the episode's row id
 (``EpisodePublic.id``). Without ``episode`` the run's first test episode with more than one step is
-shown (:func:`~server.viewer.source.default_episode`); without ``run``, the newest run. The viewer
+shown (:func:`~server.viewer.source.default_episode`); without ``run``, the newest run; a ``run`` that
+does not exist shows none (a note says so), never another run in its place. The viewer
 port is ``ViewerHandle.port`` (read back, since viser moves to the next port when its port is
 taken). The panel's run and episode pickers change the selection afterwards, for that tab only.
 
@@ -322,6 +323,7 @@ class Session:
             self.empty_note = self.gui.add_markdown(
                 "No runs yet: launch one from the dashboard, then press **Refresh lists**.", visible=False
             )
+            self.missing_note = self.gui.add_markdown("", visible=False)  # the asked-for run does not exist
             self.run_pick = self.gui.add_dropdown("run", ["(no runs yet)"])
             self.episode_pick = self.gui.add_dropdown("episode", ["(no episodes)"])
             self.refresh_button = self.gui.add_button("Refresh lists")
@@ -366,9 +368,19 @@ class Session:
             if not runs:
                 return
             run = self.app.source.run(run_id) if run_id is not None else runs[0]
-            if run is None:
-                log.warning("viewer: no run %s; showing the newest", run_id)
-                run = runs[0]
+            self.missing_note.visible = run is None
+            if run is None:  # never another run in its place: the page asked for this one
+                log.info("viewer: no run %s; showing none", run_id)
+                self._teardown()
+                self.run = None
+                self.missing_note.content = (
+                    f"**Run {run_id} not found** (deleted, or never made): nothing is shown. "
+                    "Pick a run above to see it."
+                )
+                self.run_pick.options = ["(pick a run)", *self._runs]
+                self.run_pick.value = "(pick a run)"
+                self.episode_pick.options = ["(no episodes)"]
+                return
             stale = self.run is None or self.run.id != run.id or self.scene is None
             if not stale and self.decoder is None:  # a decoder (or GP) may have been trained since
                 stale = self.app.models.decoder(run)[0] is not None

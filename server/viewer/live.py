@@ -57,6 +57,10 @@ LIVE_SEED = 20_000  # the live env's first reset (arm start, goal, box); any see
 DEFAULT_LIVE_FPS = 10
 MAX_LIVE_FPS = 60
 GIZMO_SCALE = 0.12
+# what the panel says while the live env waits for its first drag (t stays 0 until then)
+WAITING_NOTE = (
+    "waiting for a drag: move {what} with its arrows (or press Reset arm) and the policy steps towards it"
+)
 START_TIMEOUT_S = 300.0  # a start is 1-12 s here (quiet / three busy loops beside it)
 
 
@@ -136,8 +140,7 @@ class LivePolicy:
                 self.env.close()
                 self._ready.set()
                 return
-            self._begin(obs)
-            self.done = True  # the first frame is drawn; it steps once the goal is dragged (or Reset)
+            self._begin(obs, waiting=True)  # the first frame: it steps once the goal is dragged (or Reset)
             self._ready.set()
         except Exception as e:  # shown in the panel; the viewer keeps working
             log.exception("viewer live: could not start")
@@ -199,8 +202,9 @@ class LivePolicy:
         self._begin(env._obs())
         return True
 
-    def _begin(self, obs: dict[str, np.ndarray]) -> None:
-        """A new live episode from the env's current state (``obs``): records restart, t = 0."""
+    def _begin(self, obs: dict[str, np.ndarray], waiting: bool = False) -> None:
+        """A new live episode from the env's current state (``obs``): records restart, t = 0. With
+        ``waiting`` (the first frame) it takes no step until a drag or Reset, and says so."""
         env = self.env
         env.t = 0
         begin = getattr(self._observe, "begin_episode", None)
@@ -220,9 +224,12 @@ class LivePolicy:
                 "success": [False],
             }
         self._x, self._obs = x, obs
-        self.t, self.done = 0, False
+        self.t, self.done = 0, waiting
         self.episodes_started += 1
-        self._draw(obs, x, note="new goal: stepping")
+        self._draw(obs, x, note=WAITING_NOTE.format(what=self._what()) if waiting else "new goal: stepping")
+
+    def _what(self) -> str:
+        return "the goal sphere" + (" or the box" if self._box_body is not None else "")
 
     def _latent(self, x: np.ndarray) -> np.ndarray:
         latent_of = getattr(self._observe, "latent_of", None)

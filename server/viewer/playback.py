@@ -34,13 +34,13 @@ from PIL import Image
 from april.envs.render import split_views, tile_views
 from april.metrics import EpisodeRecord
 from server.viewer.fmt import cm, num, signed
-from server.viewer.scene import LEGEND, ROOT, MujocoScene, kinematics
+from server.viewer.scene import LEGEND, ROOT, MujocoScene, kinematics, swatch
 
 log = logging.getLogger(__name__)
 
 UPSCALE = 4  # observation images are tiny (64²); shown nearest-neighbour upscaled
 TRAIL_RGB = (250, 200, 40)
-IMAGINED_RGB = (160, 60, 220)  # 🟣
+IMAGINED_RGB = (160, 60, 220)  # purple
 GOAL_LINE_RGB = (230, 30, 30)
 DEFAULT_FPS = 10
 MAX_FPS = 60
@@ -226,7 +226,10 @@ class Playback:
         self._lock = threading.RLock()
         self.frames_shown = 0
         self.info = gui.add_markdown("_no episode selected_")
-        self.legend = gui.add_markdown(LEGEND + " · 🟣 GP-imagined gripper (±2σ)")
+        self._label: str | None = None  # the loaded episode's label, sent with its first frame
+        self.legend = gui.add_markdown(
+            f"{LEGEND} · GP-imagined gripper {swatch(IMAGINED_RGB, 'purple')} (±2σ)"
+        )
         self.timestep = gui.add_slider("timestep", min=0, max=1, step=1, initial_value=0, disabled=True)
         self.buttons = gui.add_button_group("controls", ("◀ step", "play / pause", "step ▶"))
         self.fps = gui.add_slider("fps", min=1, max=MAX_FPS, step=1, initial_value=DEFAULT_FPS)
@@ -267,9 +270,9 @@ class Playback:
             self.view = view
             r = view.record
             mark = "success" if r.success else "failure"
-            self.info.content = (
-                f"**{r.phase} #{r.index}** · {r.length} step{'' if r.length == 1 else 's'} · {mark}"
-            )
+            # the episode's label goes out with its first frame (show(0)'s atomic group), never before
+            # it: sent at once, it changed 1.8-3.1 s before the image did on a busy machine (issue 36)
+            self._label = f"**{r.phase} #{r.index}** · {r.length} step{'' if r.length == 1 else 's'} · {mark}"
             for h in self.imagined:
                 h.remove()
             self.imagined = []
@@ -380,6 +383,8 @@ class Playback:
                 if recon is not None:
                     show_gui_image(self.recon_image, recon)
                 self.step_info.content = self._step_text(view, t)
+                if self._label is not None:
+                    self.info.content, self._label = self._label, None
                 if int(self.timestep.value) != t:
                     self.timestep.value = t
             self.frames_shown += 1

@@ -37,19 +37,33 @@ log = logging.getLogger(__name__)
 VISIBLE_GROUPS = (0, 1, 2)  # mjvOption.geomgroup's defaults: groups 0-2 are drawn
 DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)  # MuJoCo's default geom rgba
 PLANE_THICKNESS = 0.002
-# The markers' colours match the legend's emoji (LEGEND), so the legend needs no picture.
-GOAL_RGB = (230, 30, 30)  # 🔴
-GRIPPER_RGB = (250, 200, 40)  # 🟡
-PERCEIVED_GRIPPER_RGB = (255, 130, 0)  # 🟠
-PERCEIVED_GOAL_RGB = (40, 110, 255)  # 🔵
+# The legend (LEGEND) draws each marker's colour as an inline SVG swatch from these very values (emoji
+# drew as empty boxes in Debian's Chromium, which has no colour-emoji font) and names it in words.
+GOAL_RGB = (230, 30, 30)  # red
+GRIPPER_RGB = (250, 200, 40)  # yellow
+PERCEIVED_GRIPPER_RGB = (255, 130, 0)  # orange
+PERCEIVED_GOAL_RGB = (40, 110, 255)  # blue
 MARKER_RADIUS = 0.02  # the env's goal site radius: the true goal as the camera sees it
 GRIPPER_RADIUS = 0.016
 PERCEIVED_RADIUS = 0.026  # drawn larger and translucent, so the true marker shows inside it
 PERCEIVED_OPACITY = 0.5
 ERROR_LINE_RGB = (90, 90, 90)
+
+
+def swatch(rgb: tuple[int, int, int], name: str) -> str:
+    """A legend entry's colour: a filled circle as inline SVG (viser's markdown passes HTML through)
+    and the colour's name, so it reads without the picture too."""
+    hexa = "#{:02x}{:02x}{:02x}".format(*rgb)
+    return (
+        f'<svg class="legend-swatch" width="11" height="11" viewBox="0 0 10 10" aria-hidden="true">'
+        f'<circle cx="5" cy="5" r="4.5" fill="{hexa}"/></svg> ({name})'
+    )
+
+
 LEGEND = (
-    "🔴 true goal · 🟡 true gripper · 🟠 perceived gripper · 🔵 perceived goal (translucent, where "
-    "φ_enc(o_t) puts them; a grey line joins each to its true one)"
+    f"true goal {swatch(GOAL_RGB, 'red')} · true gripper {swatch(GRIPPER_RGB, 'yellow')} · perceived gripper "
+    f"{swatch(PERCEIVED_GRIPPER_RGB, 'orange')} · perceived goal {swatch(PERCEIVED_GOAL_RGB, 'blue')} (translucent, "
+    "where φ_enc(o_t) puts them; a grey line joins each to its true one)"
 )
 ROOT = "/world"
 

@@ -61,10 +61,28 @@ export function etaSeconds(elapsedS: number, fraction: number): number | null {
   return Math.max((elapsedS * (1 - Math.min(fraction, 1))) / fraction, 0);
 }
 
+/** Below this fraction the pace so far says little (the start-up, a first phase's share): the time
+ * left comes from earlier runs' time if known, else is not guessed. */
+export const PACE_FROM = 0.05;
+
+/**
+ * Seconds left: from earlier runs of the kind (`expectedS`, the estimate's median) at the start,
+ * from the pace so far as the run goes on (all of it by 30%); null when neither says anything yet.
+ */
+export function timeLeft(elapsedS: number, fraction: number, expectedS: number | null = null): number | null {
+  const pace = fraction >= PACE_FROM ? etaSeconds(elapsedS, fraction) : null;
+  const planned = expectedS !== null && Number.isFinite(expectedS) ? Math.max(expectedS - elapsedS, 0) : null;
+  if (pace === null) return planned;
+  if (planned === null) return pace;
+  const w = Math.min(fraction / 0.3, 1);
+  return w * pace + (1 - w) * planned;
+}
+
 /** What a progress bar reads: "done" for a finished run, "loop 42% · 1 m 05 s left" while it runs. */
 export function progressLabel(
   r: { progress: number; phase: string; status: string; started_at?: string | null },
   nowMs: number = Date.now(),
+  expectedS: number | null = null,
 ): string {
   if (r.status === "succeeded" || r.phase === "done") return "done";
   const p = Math.max(0, Math.min(1, r.progress || 0));
@@ -73,7 +91,7 @@ export function progressLabel(
   const base = `${phase || r.status} ${fmtPct(p)}`;
   if (r.status !== "running") return base;
   const started = toDate(r.started_at ?? null);
-  const eta = started ? etaSeconds((nowMs - started.getTime()) / 1000, p) : null;
+  const eta = started ? timeLeft((nowMs - started.getTime()) / 1000, p, expectedS) : null;
   return eta === null ? base : `${base} · ${fmtDuration(eta)} left`;
 }
 

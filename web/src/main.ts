@@ -1,5 +1,5 @@
 /**
- * The dashboard's entry: a hash router over four pages (Runs, Launch, Run, Compare). Each page
+ * The dashboard's entry: a hash router over four pages (Runs, Launch, Run, Compare) and a not-found view. Each page
  * module mounts into a fresh element in <main> and returns a cleanup that closes its streams and
  * charts.
  */
@@ -7,6 +7,7 @@
 import "./style.css";
 import { mountCompare } from "./pages/compare";
 import { mountLaunch } from "./pages/launch";
+import { mountNotFound } from "./pages/notfound";
 import { mountRun } from "./pages/run";
 import { mountRuns } from "./pages/runs";
 import { type Cleanup, parseHash } from "./router";
@@ -15,7 +16,7 @@ let cleanup: Cleanup | null = null;
 
 function render(): void {
   const app = document.getElementById("app") as HTMLElement;
-  const route = parseHash(location.hash);
+  const route = parseHash(location.hash, location.pathname);
   cleanup?.();
   // Each page mounts into an element of its own. A reply or throttled refresh that lands after the
   // page was left (its cleanup closes streams and timers, not fetches in flight) then writes into
@@ -28,7 +29,7 @@ function render(): void {
     if (on) a.setAttribute("aria-current", "page");
     else a.removeAttribute("aria-current");
   }
-  const mount = { runs: mountRuns, launch: mountLaunch, run: mountRun, compare: mountCompare }[route.page];
+  const mount = { runs: mountRuns, launch: mountLaunch, run: mountRun, compare: mountCompare, notfound: mountNotFound }[route.page];
   cleanup = mount(host, route);
 }
 

@@ -2,7 +2,7 @@
 
 import { get } from "./api";
 import { esc } from "./dom";
-import { progressLabel } from "./format";
+import { type Estimate, fmtDuration, progressLabel } from "./format";
 import type { JsonSchema } from "./schema";
 import type { Run } from "./types";
 
@@ -30,9 +30,10 @@ export function statusBadge(status: string): string {
 export function progressBar(
   r: Pick<Run, "progress" | "phase" | "status" | "message"> & { started_at?: string | null },
   nowMs: number = Date.now(),
+  expectedS: number | null = null,
 ): string {
   const p = r.status === "succeeded" ? 1 : Math.max(0, Math.min(1, r.progress || 0));
-  const label = progressLabel(r, nowMs);
+  const label = progressLabel(r, nowMs, expectedS);
   return (
     `<div class="progress" role="progressbar" aria-valuemin="0" aria-valuemax="100" aria-valuenow="${Math.round(p * 100)}"` +
     ` aria-label="progress" title="${esc(r.message || r.phase)}">` +
@@ -72,4 +73,17 @@ export function runErrorBox(error: string): string {
     (tail ? `<details><summary>log tail</summary><pre>${esc(tail)}</pre></details>` : "") +
     `</div>`
   );
+}
+
+/** How long the quick recipe takes on this machine, from its own finished quick runs (GET
+ * /api/estimate?preset=quick, server/estimate.py): what the empty state and the Quick run help say
+ * instead of a promise. */
+export async function quickRunTime(): Promise<string> {
+  try {
+    const e = await get<Estimate>("/api/estimate?preset=quick");
+    if (e.seconds === null) return "this server has no finished quick run yet to time it by: the first one tells";
+    return `about ${fmtDuration(e.seconds)} on this machine (${e.basis})`;
+  } catch (err) {
+    return `its time could not be estimated (${err instanceof Error ? err.message : String(err)})`;
+  }
 }

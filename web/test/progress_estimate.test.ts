@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { type Estimate, etaSeconds, fmtEstimate, fmtPhases, progressLabel } from "../src/format";
+import { type Estimate, etaSeconds, fmtEstimate, fmtPhases, progressLabel, timeLeft } from "../src/format";
 import { progressBar } from "../src/shared";
 
 const T0 = Date.parse("2026-12-12T10:00:00Z");
@@ -20,6 +20,17 @@ describe("progress labels", () => {
     expect(progressLabel({ ...running, phase: "done", progress: 1 }, T0 + 60_000)).toBe("done");
     expect(progressLabel({ ...running, status: "failed" })).toBe("fit perception 25%");
     expect(progressLabel({ progress: 0, phase: "", status: "queued" })).toBe("");
+  });
+  it("guesses no time left from the pace before 5%, and uses earlier runs' time when known", () => {
+    const start = { progress: 0.012, phase: "explore", status: "running", started_at: "2026-12-12T10:00:00" };
+    // 7 s of start-up at 1.2%: the pace alone would say 9 m 36 s
+    expect(progressLabel(start, T0 + 7_000)).toBe("explore 1%");
+    expect(progressLabel(start, T0 + 7_000, 100)).toBe("explore 1% · 1 m 33 s left");
+    expect(timeLeft(30, 0.25, null)).toBe(90);
+    expect(timeLeft(60, 0.5, 100)).toBe(60); // past 30%: the pace
+    expect(timeLeft(10, 0.1, 100)).toBeCloseTo((1 / 3) * 90 + (2 / 3) * 90);
+    expect(timeLeft(200, 0.02, 100)).toBe(0);
+    expect(timeLeft(5, 0.01, null)).toBeNull();
   });
   it("draws a finished run's bar full with done", () => {
     const html = progressBar({ progress: 0.95, phase: "evaluate", status: "succeeded", message: "avg length 3.1" });

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
@@ -45,7 +47,7 @@ async def read_compare(
         return PlainTextResponse(
             text,
             media_type="text/csv",
-            headers={"Content-Disposition": 'attachment; filename="compare.csv"'},
+            headers={"Content-Disposition": f'attachment; filename="{csv_filename(group, wanted)}"'},
         )
     # a table already computed is sent from the event loop; a new one (the bootstrap: up to seconds)
     # is computed in the thread pool, so an unseen group or id list never holds the other requests
@@ -69,3 +71,11 @@ def _compare(engine: Engine, group: list[str], ids: list[int], csv: bool) -> byt
         if csv:
             return to_csv(CACHE.table(session, groups=groups, ids=ids))
         return CACHE.json(session, groups=groups, ids=ids)
+
+
+def csv_filename(groups: list[str], ids: list[int]) -> str:
+    """The CSV's saved name, the one the Compare page's link shows (web/src/pages/compare.ts's
+    csvName): ``compare-ids-3-4.csv``, ``compare-sweepw+table2.csv``, ``compare-all.csv``."""
+    names = [g for item in groups for g in item.split(",") if g.strip()]
+    label = "ids-" + "-".join(map(str, ids)) if ids else "+".join(names) if names else "all"
+    return "compare-" + re.sub(r"[^A-Za-z0-9_.+-]+", "_", label)[:120] + ".csv"

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import itertools
 import time
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, HTTPException, Query, Request
 from pydantic import ValidationError
 
-from april.config import ConfigError, RunConfig, _set_path, format_validation_error
+from april.config import ConfigError, RunConfig, _set_path, format_error_line
 from server import crud
 from server.api.deps import EngineDep, FieldError, wake_dispatcher
 from server.db import write_session
@@ -60,19 +60,35 @@ def expand(sweep: SweepCreate) -> tuple[str, list[RunConfig]]:
     if len(trees) > MAX_SWEEP_RUNS:
         raise FieldError("seeds", f"{len(trees)} runs exceed the cap of {MAX_SWEEP_RUNS}")
     configs = []
+    refused: list[dict[str, Any]] = []
     for i, tree in enumerate(trees):
         tree["group"] = group
         try:
             configs.append(RunConfig.model_validate(tree))
-        except ValidationError as e:
-            raise FieldError("grid", f"sweep point {i} ({tree['name']}): {format_validation_error(e)}") from None
+        except ValidationError as e:  # every check a run makes at start is in this one validation
+            point = f"sweep point {i + 1} of {len(trees)} ({tree['name']})"
+            for err in e.errors():
+                field = ".".join(["base", *(str(p) for p in err["loc"] if p != "__root__")])
+                msg = f"{point}: {format_error_line(err)}"
+                refused.append({"type": "value_error", "loc": ["body", *field.split(".")], "msg": msg,
+                                "field": field, "reason": msg})  # fmt: skip
+    if refused:  # each bad point named, under the field it breaks; nothing is queued
+        raise HTTPException(status_code=422, detail=refused[:50])
     return group, configs
 
 
 @router.post("", status_code=201)
-def create_sweep(sweep: SweepCreate, engine: EngineDep, request: Request) -> SweepPublic:
-    """Expand a grid or a paper table into runs sharing a group; queue them all (or none)."""
+def create_sweep(
+    sweep: SweepCreate,
+    engine: EngineDep,
+    request: Request,
+    dry_run: Annotated[bool, Query(description="Validate and count the runs; queue nothing.")] = False,
+) -> SweepPublic:
+    """Expand a grid or a paper table into runs sharing a group; queue them all (or none). With
+    ``?dry_run=true`` every point is validated and counted, nothing queued (the page's confirmation)."""
     group, configs = expand(sweep)
+    if dry_run:
+        return SweepPublic(group=group, count=len(configs), runs=[])
     with write_session(engine) as session:
         runs = [crud.to_public(crud.create_run(session, cfg=cfg)) for cfg in configs]
     wake_dispatcher(request)

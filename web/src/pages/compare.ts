@@ -169,10 +169,9 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
   }
 
   function csvLinks(): void {
-    const label = ids.length ? `ids ${ids.join(",")}` : groups.length ? groups.join(" + ") : "all runs";
     const href = compareUrl(groups, ids, "csv");
-    $(".csv-links").innerHTML =
-      `<a class="button csv" href="${esc(href)}" download="compare-${esc(label.replace(/[^\w.-]+/g, "_"))}.csv">CSV: ${esc(label)}</a>`;
+    const name = csvName(groups, ids);
+    $(".csv-links").innerHTML = `<a class="button csv" href="${esc(href)}" download="${esc(name)}">CSV: ${esc(name)}</a>`;
   }
 
   async function loadGroups(): Promise<void> {
@@ -368,4 +367,12 @@ export function mountCompare(root: HTMLElement, route: Route): () => void {
     chart?.destroy();
     unmountSens?.();
   };
+}
+
+/** The CSV's file name, as the server's Content-Disposition gives it (server/api/routes/compare.py's
+ * csv_filename), so the link says the name the file is saved under. */
+export function csvName(groups: string[], ids: (string | number)[]): string {
+  const names = groups.flatMap((g) => g.split(",")).filter((g) => g.trim());
+  const label = ids.length ? `ids-${ids.map(Number).join("-")}` : names.length ? names.join("+") : "all";
+  return `compare-${label.replace(/[^A-Za-z0-9_.+-]+/g, "_").slice(0, 120)}.csv`;
 }

@@ -13,7 +13,7 @@ import { type Estimate, fmtDuration, fmtEstimate, fmtPhases } from "../format";
 import { clearErrors, formHtml, readValues, resetValues, showErrors, writeValues } from "../form";
 import type { Route } from "../router";
 import { changedPaths, type Field, flattenConfig, nestConfig, parseList, schemaToSections } from "../schema";
-import { configSchema, confirmDialog, errorBox } from "../shared";
+import { configSchema, confirmDialog, errorBox, quickRunTime } from "../shared";
 import type { Run } from "../types";
 
 interface Preset {
@@ -50,7 +50,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
       <div class="launch-tools">
         <div class="quick-tools">
           <button type="button" class="quick-run primary" aria-describedby="quick-help">Quick run</button>
-          <small id="quick-help" class="help">Fills the form with the quick recipe: a perceived reach run in about a minute, smaller but still learning.</small>
+          <small id="quick-help" class="help">Fills the form with the quick recipe: a perceived reach run, smaller but still learning; <span class="quick-time">timing it…</span>.</small>
         </div>
         <label>Preset <select class="preset"><option value="">— defaults —</option></select></label>
         <fieldset class="reproduce"><legend>Reproduce a paper table</legend>
@@ -74,6 +74,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
               `<p class="field-error" id="ge-${key.replace(".", "-")}" role="alert"></p></div>`,
           ).join("")}</div>
           <p class="sweep-count" aria-live="polite"></p>
+          <div class="sweep-errors" role="alert"></div>
         </fieldset>
         <div class="form-body"><p class="loading">loading the config schema…</p></div>
         <div class="form-errors" role="alert"></div>
@@ -129,6 +130,9 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     markChanged();
   });
 
+  void quickRunTime().then((t) => {
+    $(".quick-time").textContent = t;
+  });
   Promise.all([configSchema(), get<Preset[]>("/api/presets").catch((e: ApiError) => e)])
     .then(([schema, pr]) => {
       fields = schemaToSections(schema).flatMap((s) => s.fields);
@@ -232,6 +236,11 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     // sweep errors name the base config as `base.perception.m`; strip it to reach the field
     const fieldsErr: Record<string, string[]> = {};
     for (const [p, m] of Object.entries(e.fields)) fieldsErr[offset && p.startsWith(offset) ? p.slice(offset.length) : p] = m;
+    if (offset) {
+      // a sweep's refused points, listed in the sweep form too (each names its point and field)
+      const points = Object.values(e.fields).flat().filter((m) => m.startsWith("sweep point"));
+      $(".sweep-errors").innerHTML = points.length ? errorBox(`Nothing was queued.\n${points.join("\n")}`) : "";
+    }
     const unplaced = Object.keys(e.fields).length ? showErrors(form, fieldsErr) : { "": [e.message] };
     const lines = Object.entries(unplaced).map(([p, m]) => `${p ? `${p}: ` : ""}${m.join("; ")}`);
     const placed = Object.keys(fieldsErr).length - Object.keys(unplaced).length;
@@ -245,6 +254,7 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
     if (busy || !fields.length) return;
     clearErrors(form);
     $(".form-errors").innerHTML = "";
+    $(".sweep-errors").innerHTML = "";
     const result = $(".launch-result");
     result.textContent = "";
     const body = nestConfig(fields, readValues(form, fields));
@@ -263,7 +273,18 @@ export function mountLaunch(root: HTMLElement, route: Route): () => void {
           return;
         }
         const group = String((body as { group?: string }).group ?? "");
-        const res = await post<SweepResult>("/api/sweeps", { group, base: body, grid: g });
+        const sweep = { group, base: body, grid: g };
+        // every point is validated first (the config's one validation, as each run would be at
+        // start): a bad point is refused here, named, before anything is queued
+        const check = await post<SweepResult>("/api/sweeps?dry_run=true", sweep);
+        const axes = Object.entries(g).map(([k, v]) => `${v.length} ${AXES.find(([a]) => a === k)?.[1] ?? k}`);
+        const ok = await confirmDialog(
+          `Queue ${check.count} run${check.count === 1 ? "" : "s"} (${axes.join(" × ")}) in group ${check.group}? ` +
+            `Time: ${$(".estimate-text").textContent ?? "–"}. The group can be cancelled in one click on the Runs page.`,
+          `Queue ${check.count} run${check.count === 1 ? "" : "s"}`,
+        );
+        if (!ok) return;
+        const res = await post<SweepResult>("/api/sweeps", sweep);
         result.innerHTML = `Queued ${res.count} runs in group <b>${esc(res.group)}</b>.`;
         location.hash = `#/runs?group=${encodeURIComponent(res.group)}`;
       }

@@ -6,27 +6,52 @@
  * place (POST /api/viewer/show for the iframe's named tab, no reload; docs/viewer.md).
  */
 
-import { type ApiError, del, get, post, withQuery } from "../api";
+import { ApiError, del, get, post, withQuery } from "../api";
 import { Chart, PALETTE } from "../chart";
 import { esc, throttle } from "../dom";
-import { fmtBytes, fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
+import { type Estimate, fmtBytes, fmtDuration, fmtNum, fmtPct, fmtTime } from "../format";
 import { chartData, MetricStore, sections } from "../metrics_model";
-import type { Route } from "../router";
+import type { Cleanup, Route } from "../router";
 import { duration, mergeEvent } from "../runs_model";
 import { confirmDialog, errorBox, progressBar, runErrorBox, statusBadge } from "../shared";
 import { subscribe } from "../sse";
 import { ACTIVE, type ArtifactInfo, type EpisodeSummary, type MetricsPage, type Run, type ViewerInfo } from "../types";
 import { newViewerTab, showInViewer, viewerSrc } from "../viewer_api";
+import { showNotFound } from "./notfound";
 
 const IMAGE = /\.(png|jpe?g|gif|webp)$/i;
 /** New uPlot charts built per frame; the rest follow on the next frames. */
 const NEW_CHARTS_PER_FRAME = 3;
 
-export function mountRun(root: HTMLElement, route: Route): () => void {
+/** The run is read first: a run that does not exist is one not-found page (no sections, no
+ * stream, no viewer that could show another run); one that does gets the page. */
+export function mountRun(root: HTMLElement, route: Route): Cleanup {
   const id = route.id as number;
+  let inner: Cleanup | null = null;
+  let left = false;
+  root.innerHTML = `<section class="page run-page"><h1 class="run-title">Run #${id}</h1><p class="loading">loading…</p></section>`;
+  get<Run>(`/api/runs/${id}`)
+    .then((run) => {
+      if (!left) inner = mountRunPage(root, id, run);
+    })
+    .catch((e: unknown) => {
+      if (left) return;
+      if (e instanceof ApiError && e.status === 404)
+        showNotFound(root, `run ${id}`, "It may have been deleted, or the link has a mistyped id.");
+      else inner = mountRunPage(root, id, null); // the server did not answer: the page retries as its stream reconnects
+    });
+  return () => {
+    left = true;
+    inner?.();
+  };
+}
+
+function mountRunPage(root: HTMLElement, id: number, first: Run | null): Cleanup {
   const store = new MetricStore();
   const charts = new Map<string, Chart>();
-  let run: Run | null = null;
+  let run: Run | null = first;
+  let expectedS: number | null = null; // earlier runs' time for this config (POST /api/estimate): the time left at the start
+  let estimateAsked = false;
   let gone = false; // deleted elsewhere while this page was open (its `deleted` event): nothing redraws it
   let smoothing = Number(localStorage.getItem("april.smoothing") ?? "0");
   let xAxis: "step" | "wall" = (localStorage.getItem("april.xaxis") as "step" | "wall") ?? "step";
@@ -84,7 +109,7 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
       `<div><dt>started</dt><dd>${fmtTime(r.started_at)}</dd></div>` +
       `<div><dt>duration</dt><dd class="dur">${fmtDuration(duration(r))}</dd></div>` +
       `<div><dt>attempts</dt><dd>${r.attempts}</dd></div>` +
-      `</dl><div class="run-progress">${progressBar(r)} <span class="message">${esc(r.message)}</span></div>` +
+      `</dl><div class="run-progress">${progressBar(r, Date.now(), expectedS)} <span class="message">${esc(r.message)}</span></div>` +
       (r.error ? runErrorBox(r.error) : "");
     const acts: string[] = [];
     if (r.status === "queued" || r.status === "running") acts.push(`<button type="button" data-act="cancel">Cancel</button>`);
@@ -94,6 +119,15 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
     $(".run-actions").innerHTML = acts.join("");
     $(".config").textContent = JSON.stringify(r.config, null, 2);
     drawFinals();
+    if (!estimateAsked && ACTIVE.has(r.status) && r.config) {
+      estimateAsked = true;
+      post<Estimate>("/api/estimate", r.config)
+        .then((e) => {
+          expectedS = e.seconds;
+          if (e.seconds !== null && !gone) drawRun();
+        })
+        .catch(() => {}); // no estimate: the time left comes from the pace alone
+    }
   }
 
   function drawFinals(): void {
@@ -403,7 +437,8 @@ export function mountRun(root: HTMLElement, route: Route): () => void {
     }
   }, 1000);
 
-  void loadRun();
+  if (run) drawRun();
+  else void loadRun();
   void loadMetrics();
   void loadEpisodes();
   void loadArtifacts();

@@ -21,7 +21,7 @@ import {
   type SortKey,
   sortRuns,
 } from "../runs_model";
-import { configSchema, confirmDialog, enumOf, errorBox, progressBar, statusBadge } from "../shared";
+import { configSchema, confirmDialog, enumOf, errorBox, progressBar, quickRunTime, statusBadge } from "../shared";
 import { subscribe } from "../sse";
 import { ACTIVE, type Run, type RunsPage, STATUSES } from "../types";
 
@@ -78,15 +78,15 @@ function rowHtml(r: Run, index: number, selected: boolean, actionError: string |
   const err = actionError ?? (r.status === "failed" && r.error ? r.error.split("\n")[0] : "");
   return (
     `<tr class="run" data-id="${r.id}" data-status="${esc(r.status)}" aria-rowindex="${index + 2}">` +
-    `<td><input type="checkbox" aria-label="select run ${r.id}" ${selected ? "checked" : ""}></td>` +
-    `<td class="num">${r.id}</td>` +
+    `<td class="pick"><input type="checkbox" aria-label="select run ${r.id}" ${selected ? "checked" : ""}></td>` +
+    `<td class="num id">${r.id}</td>` +
     `<td class="name"><a href="#/runs/${r.id}">${esc(r.name)}</a><div class="sub">${esc(r.group)}</div></td>` +
     `<td class="opt">${esc(r.env)}</td><td class="opt">${esc(r.input)}</td>` +
     `<td class="num opt">${fmtNum(r.n)}</td><td class="num opt">${fmtNum(r.m)}</td><td class="num opt">${fmtNum(r.omega)}</td>` +
     `<td class="num opt">${r.seed}</td>` +
     `<td class="status">${statusBadge(r.status)}${err ? `<div class="run-error" role="alert" title="${esc(r.error ?? err)}">${esc(err)}</div>` : ""}</td>` +
     `<td class="prog">${progressBar(r)}</td>` +
-    `<td class="num">${fmtNum(finalLen(r))}</td><td class="num">${fmtPct(finalSuccess(r))}</td>` +
+    `<td class="num final">${fmtNum(finalLen(r))}</td><td class="num final">${fmtPct(finalSuccess(r))}</td>` +
     `<td class="opt">${fmtTime(r.started_at)}</td><td class="num dur opt">${fmtDuration(duration(r))}</td>` +
     `<td class="actions">${actionButtons(r)}</td></tr>`
   );
@@ -132,8 +132,8 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
       <div class="load-error"></div>
       <section class="empty-state" hidden aria-labelledby="h-empty">
         <h2 id="h-empty">No runs yet</h2>
-        <p>Launch a first run: the quick recipe trains a perceived reach run in about a minute here; a
-          paper table queues each of its rows over seeds.</p>
+        <p>Launch a first run: the quick recipe trains a perceived reach run, smaller but still
+          learning (<span class="quick-time">timing it…</span>); a paper table queues each of its rows over seeds.</p>
         <p class="empty-actions">
           <a class="button primary" href="#/launch?preset=quick">Quick run…</a>
           <a class="button" href="#/launch?reproduce=table2">Reproduce Table 2…</a>
@@ -186,7 +186,14 @@ export function mountRuns(root: HTMLElement, route: Route): () => void {
   function drawHead(): void {
     // an empty database (not an empty filter): say how to start instead of showing an empty table
     const empty = loadedOnce && !loadError && order.length === 0 && Object.keys(filterQuery(filter)).length === 0;
-    $<HTMLElement>(".empty-state").hidden = !empty;
+    const emptyState = $<HTMLElement>(".empty-state");
+    if (empty && emptyState.hidden && !emptyState.dataset.timed) {
+      emptyState.dataset.timed = "1";
+      void quickRunTime().then((t) => {
+        $(".quick-time").textContent = t;
+      });
+    }
+    emptyState.hidden = !empty;
     $<HTMLElement>(".table-wrap").hidden = empty;
     $(".count").textContent = `(${order.length}${total > order.length ? ` of ${total}` : ""})`;
     $(".load-error").innerHTML = loadError ? errorBox(loadError) : "";
