@@ -444,6 +444,13 @@ class PerceptionConfig(Section):
         "policy (docs/results.md, appendix).",
     )
 
+    @field_validator("kernel")
+    @classmethod
+    def _kernel_odd(cls, kernel: int) -> int:
+        if kernel % 2 == 0:
+            raise ValueError("must be odd (same-size padding)")
+        return kernel
+
     @field_validator("m")
     @classmethod
     def _m_le_n(cls, m: int, info: ValidationInfo) -> int:
@@ -611,6 +618,62 @@ class RunConfig(Section):
                 )
         return self
 
+    @model_validator(mode="after")
+    def _checks_a_run_makes_at_start(self) -> RunConfig:
+        """What a run would otherwise refuse only once started (issue 36: a sweep point failed 4-5 s
+        in), refused here, where the CLI, the API and every sweep point validate."""
+        if self.input != RLInput.gt:
+            why = image_size_problem(self.env.image_size, self.perception.channels)
+            if why is not None:
+                raise _field_error(("env", "image_size"), why, self.env.image_size)
+        b = self.budget
+        if uses_latent_policy(self) and b.sim_per_iter < 1 and b.iterations > 0 and not latent_gp(self):
+            raise _field_error(
+                ("budget", "sim_per_iter"),
+                "this latent-input variant (a policy on φ_enc: m < n, ω = 0 or gt+perceived) learns from "
+                "simulator episodes only (no semantic dims for the GP to imagine); set it ≥ 1 (e.g. 8) and "
+                "raise budget.max_sim_episodes",
+                b.sim_per_iter,
+            )
+        return self
+
+
+def image_size_problem(image_size: int, channels: tuple[int, ...]) -> str | None:
+    """Why the auto-encoder cannot take ``image_size`` frames through ``channels`` (None: it can)."""
+    if image_size % (2 ** len(channels)):
+        return (
+            f"env.image_size ({image_size}) must be divisible by 2**len(perception.channels) "
+            f"({2 ** len(channels)}); change one of them"
+        )
+    return None
+
+
+# --- what a run's policy sees (april.variants' module doc says why) ------------------------------
+
+
+def uses_latent_policy(cfg: RunConfig) -> bool:
+    """True when the policy is trained on encoder outputs (see april.variants' module doc)."""
+    p = cfg.perception
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and (p.m < p.n or p.omega == 0.0)
+
+
+def latent_her(cfg: RunConfig) -> bool:
+    """Whether HER can relabel the input's goal dims 3:6 (see april.variants' module doc)."""
+    if not cfg.her.enabled or cfg.her.k == 0:
+        return False
+    if cfg.input == RLInput.gt_perceived:
+        return True
+    return cfg.input == RLInput.perceived and cfg.perception.m >= 6 and cfg.perception.omega > 0.0
+
+
+def latent_gp(cfg: RunConfig) -> bool:
+    """Whether GP-imagined episodes can (and may) enter a latent-input run (april.variants' module doc)."""
+    if not (cfg.use_gp and cfg.perception.latent_gp and cfg.budget.imagined_per_iter > 0):
+        return False
+    return latent_her(cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": True, "k": 1})}))
+
 
 def _field_error(loc: tuple[str, ...], message: str, value: Any) -> ValidationError:
     """A validation error placed at a field (so forms and `format_validation_error` name it)."""
@@ -626,13 +689,15 @@ class ConfigError(ValueError):
 
 def format_validation_error(err: ValidationError) -> str:
     """`a2c.gamma: Input should be less than or equal to 1 (got 1.5)` — one line per problem."""
-    lines = []
-    for e in err.errors():
-        loc = ".".join(str(p) for p in e["loc"] if p != "__root__") or "config"
-        got = e.get("input")
-        shown = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"{loc}: {e['msg'].removeprefix('Value error, ')}{shown}")
-    return "\n".join(lines)
+    return "\n".join(map(format_error_line, err.errors()))
+
+
+def format_error_line(e: Any) -> str:
+    """One problem of a ValidationError's ``errors()``: `field: reason (got value)`."""
+    loc = ".".join(str(p) for p in e["loc"] if p != "__root__") or "config"
+    got = e.get("input")
+    shown = "" if isinstance(got, dict) else f" (got {got!r})"
+    return f"{loc}: {e['msg'].removeprefix('Value error, ')}{shown}"
 
 
 def _set_path(tree: dict[str, Any], dotted: str, value: Any) -> None:
