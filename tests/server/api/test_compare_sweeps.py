@@ -17,8 +17,11 @@ from tests.support.server import Live
 
 
 def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None:
-    body = {"group": "omega-sweep", "base": {"input": "perceived", "perception": {"n": 6, "m": 6}},
-            "grid": {"perception.omega": [0.0, 0.5, 1.0], "seed": [0, 1, 2]}}  # fmt: skip
+    # ω = 0 is a latent-input variant: it learns from simulator episodes, which the base must allow
+    # (else the sweep is refused at submit, issue 36: test_bad_sweep_point_is_422_and_stores_nothing)
+    base = {"input": "perceived", "perception": {"n": 6, "m": 6},
+            "budget": {"sim_per_iter": 8, "max_sim_episodes": 400}}  # fmt: skip
+    body = {"group": "omega-sweep", "base": base, "grid": {"perception.omega": [0.0, 0.5, 1.0], "seed": [0, 1, 2]}}
     r = live.client.post("/api/sweeps", json=body)
     assert r.status_code == 201, r.text
     assert r.json()["count"] == 9 and r.json()["group"] == "omega-sweep"
@@ -51,7 +54,8 @@ def test_grid_sweeps_evaluate_on_validation_unless_asked_for_test(live: Live) ->
 
 
 def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
-    body = {"base": {"input": "perceived"}, "grid": {"perception.m": [2, 7], "perception.n": [6]}}
+    sim = {"sim_per_iter": 8, "max_sim_episodes": 400}  # m < n learns from the simulator (issue 36)
+    body = {"base": {"input": "perceived", "budget": sim}, "grid": {"perception.m": [2, 7], "perception.n": [6]}}
     r = live.client.post("/api/sweeps", json=body)
     assert r.status_code == 422 and "perception.m" in r.json()["detail"][0]["msg"], r.text
     assert live.client.post("/api/sweeps", json={"grid": {}}).status_code == 422
@@ -89,8 +93,9 @@ def test_compare_groups_by_setting_aggregates_seeds_and_shows_paper_numbers(live
     )
     p_id = _finished(live, perceived, {FINAL_LEN: 20.0, FINAL_SUCCESS: 0.5})
     odd = RunConfig.model_validate(
-        {"group": "g", "input": "perceived", "perception": {"n": 5, "m": 2, "omega": 2.0}}
-    )
+        {"group": "g", "input": "perceived", "perception": {"n": 5, "m": 2, "omega": 2.0},
+         "budget": {"sim_per_iter": 8, "max_sim_episodes": 400}}
+    )  # fmt: skip
     _finished(live, odd, {FINAL_LEN: 40.0, FINAL_SUCCESS: 0.1})
     live.client.post("/api/runs", json={"group": "g"})  # queued: not in the table
     table = live.client.get("/api/compare", params={"group": "g"}).json()
