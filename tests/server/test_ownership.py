@@ -54,6 +54,45 @@ def test_the_server_lock_dies_with_its_process(tmp_path: Path) -> None:
             proc.kill()
 
 
+@pytest.mark.parametrize("second_name", ["symlink", "hard link", "symlinked folder"])
+def test_a_second_server_through_another_name_of_the_file_is_refused(tmp_path: Path, second_name: str) -> None:
+    """The lock belongs to the database file, not to a name: a symlink to the file, a hard link to it
+    (another directory: no shared label file) and a symlinked folder all reach the one owner, and a
+    real `python -m server` started through that name exits with one `error:` line naming its pid."""
+    (tmp_path / "a").mkdir()
+    db = tmp_path / "a" / "probe.db"
+    sqlite3.connect(db).close()  # a database file already there (a hard link needs one)
+    code = f"from server.lock import acquire_server_lock as a; l = a({str(db)!r}, 'holder'); print('held', flush=True); input()"
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO_ROOT, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "held"
+        (tmp_path / "b").mkdir()
+        if second_name == "symlink":
+            other = tmp_path / "b" / "probe_link.db"
+            other.symlink_to(db)
+        elif second_name == "hard link":
+            other = tmp_path / "b" / "probe_hard.db"
+            other.hardlink_to(db)
+        else:
+            (tmp_path / "c").symlink_to(tmp_path / "a", target_is_directory=True)
+            other = tmp_path / "c" / "probe.db"
+        with pytest.raises(LockHeld, match=f"is already served by pid {proc.pid}\\b.* one server per database file"):
+            acquire_server_lock(other, "second")
+        env = {"APRIL_DATABASE_URL": f"sqlite:///{other}", "APRIL_VIEWER": "false", "APRIL_PORT": "0",
+               "PATH": "/usr/bin", "APRIL_ARTIFACTS_DIR": str(tmp_path / "art")}  # fmt: skip
+        out = subprocess.run([sys.executable, "-m", "server"], cwd=REPO_ROOT, env=env, capture_output=True,
+                             text=True, timeout=60)  # fmt: skip
+        lines = [line for line in out.stderr.splitlines() if line.strip()]
+        assert out.returncode == 1 and len(lines) == 1, out.stderr
+        assert lines[0].startswith("error: database ") and f"served by pid {proc.pid}" in lines[0], out.stderr
+        assert not (tmp_path / "art").exists()  # refused before it made anything
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+    acquire_server_lock(other, "second").release()  # the owner gone: the file is free by any name
+
+
 def _v3_database(path: Path) -> None:
     """A v3 file as the previous server made it: the same tables without AUTOINCREMENT."""
     engine = make_engine(f"sqlite:///{path}")
