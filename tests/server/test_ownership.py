@@ -55,7 +55,9 @@ def test_the_server_lock_dies_with_its_process(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("second_name", ["symlink", "hard link", "symlinked folder"])
-def test_a_second_server_through_another_name_of_the_file_is_refused(tmp_path: Path, second_name: str) -> None:
+def test_a_second_server_through_another_name_of_the_file_is_refused(
+    tmp_path: Path, second_name: str
+) -> None:
     """The lock belongs to the database file, not to a name: a symlink to the file, a hard link to it
     (another directory: no shared label file) and a symlinked folder all reach the one owner, and a
     real `python -m server` started through that name exits with one `error:` line naming its pid."""
@@ -77,7 +79,8 @@ def test_a_second_server_through_another_name_of_the_file_is_refused(tmp_path: P
         else:
             (tmp_path / "c").symlink_to(tmp_path / "a", target_is_directory=True)
             other = tmp_path / "c" / "probe.db"
-        with pytest.raises(LockHeld, match=f"is already served by pid {proc.pid}\\b.* one server per database file"):
+        refused = f"is already served by pid {proc.pid}\\b.* one server per database file"
+        with pytest.raises(LockHeld, match=refused):
             acquire_server_lock(other, "second")
         env = {"APRIL_DATABASE_URL": f"sqlite:///{other}", "APRIL_VIEWER": "false", "APRIL_PORT": "0",
                "PATH": "/usr/bin", "APRIL_ARTIFACTS_DIR": str(tmp_path / "art")}  # fmt: skip
