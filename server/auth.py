@@ -2,10 +2,17 @@
 
 ``/api/ingest/…`` (workers reporting a run) takes the run's own token instead, checked by its routes.
 
-The token may come as ``Authorization: Bearer <token>``, an ``X-April-Token`` header, a ``token``
-query parameter (for ``EventSource``, which cannot set headers) or the ``april_token`` cookie, which
-a page load with ``?token=`` sets so the page's own requests carry it. A pure ASGI middleware, so
-SSE streams pass through untouched.
+The token may come as ``Authorization: Bearer <token>``, an ``X-April-Token`` header, the
+``april_token`` cookie, or a ``token`` query parameter — the last only where a client cannot send a
+header: an event stream (``EventSource``), a websocket, and a page load (not ``/api/…``), which sets
+the cookie so the page's own requests carry it. A pure ASGI middleware, so SSE streams pass through
+untouched.
+
+Logs never hold a token: :func:`install_log_redaction` puts a log-record factory on the process
+(every logger, every handler: uvicorn's access and error logs, a worker's ``run.log``) that takes
+out of each record's message, arguments and traceback text every query parameter whose *decoded*
+name is ``token`` (``?%74oken=``, ``?tok%65n=``, ``?TOKEN=``), and every occurrence of a registered
+secret (the user token, a worker's run token), as given or percent-encoded.
 """
 
 from __future__ import annotations
@@ -14,8 +21,9 @@ import hmac
 import json
 import logging
 import re
+from collections.abc import Iterable
 from http.cookies import SimpleCookie
-from urllib.parse import parse_qs
+from urllib.parse import parse_qs, unquote_plus
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -39,9 +47,10 @@ class TokenMiddleware:
             return auth[7:].strip(), False
         if "x-april-token" in headers:
             return headers["x-april-token"], False
-        query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
-        if "token" in query:
-            return query["token"][0], True
+        if query_token_allowed(scope):
+            query = parse_qs(scope.get("query_string", b"").decode("latin-1"))
+            if "token" in query:
+                return query["token"][0], True
         cookie = SimpleCookie(headers.get("cookie", ""))
         if COOKIE in cookie:
             return cookie[COOKIE].value, False
@@ -62,7 +71,7 @@ class TokenMiddleware:
             why = "missing" if given is None else "wrong"
             body = json.dumps(
                 {
-                    "detail": f"API token {why}: send 'Authorization: Bearer <APRIL_TOKEN>' or ?token=<APRIL_TOKEN>"
+                    "detail": f"API token {why}: send 'Authorization: Bearer <APRIL_TOKEN>' (or ?token=<APRIL_TOKEN> on a page or an event stream)"
                 }
             ).encode()
             await send({"type": "http.response.start", "status": 401, "headers": [
@@ -83,28 +92,80 @@ class TokenMiddleware:
         await self.app(scope, receive, send_with_cookie)
 
 
-_TOKEN_IN_QUERY = re.compile(r"([?&]token=)[^&\s\"]*", re.IGNORECASE)
+def query_token_allowed(scope: Scope) -> bool:
+    """Whether ``?token=`` may authenticate this request: a websocket, an event stream
+    (``…/events``: ``EventSource`` sends no header) or a page load (any path outside ``/api/``, the
+    proxied viewer's included); an API call sends a header or the cookie instead."""
+    path = scope.get("path", "")
+    return scope["type"] == "websocket" or not path.startswith("/api/") or path.endswith("/events")
 
 
-def redact(text: str) -> str:
-    """``/api/events?token=abc&x=1`` → ``/api/events?token=[redacted]&x=1``."""
-    return _TOKEN_IN_QUERY.sub(r"\1[redacted]", text)
+REDACTED = "[redacted]"
+_SECRETS: set[str] = set()  # the tokens this process knows (install_log_redaction)
+# a query parameter anywhere in a text: its separator, its (still encoded) name and its value
+_PARAM = re.compile(r"([?&;])([^=&;?\s\"'#]*)=([^&;\s\"'#]*)")
+_ENCODED_WORD = re.compile(r"[^\s\"']*%[0-9A-Fa-f]{2}[^\s\"']*")
+_TOKEN_NAMES = frozenset({"token", COOKIE})
 
 
-class RedactTokenFilter(logging.Filter):
-    """Takes ``?token=`` values out of log records (uvicorn's access log writes the full path)."""
+def redact(text: str, secrets: Iterable[str] = ()) -> str:
+    """``text`` without tokens: the value of every query parameter whose name, decoded, is
+    ``token`` (``/api/events?%74oken=abc&x=1`` → ``/api/events?%74oken=[redacted]&x=1``), and every
+    occurrence of a secret, as it is or inside a percent-encoded word."""
+    secrets = [x for x in (*_SECRETS, *secrets) if x]
 
-    def filter(self, record: logging.LogRecord) -> bool:
-        if isinstance(record.args, tuple) and record.args:
-            record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
-        elif isinstance(record.msg, str) and "token=" in record.msg.lower():
-            record.msg = redact(record.msg)
-        return True
+    def param(m: re.Match[str]) -> str:
+        name, value = unquote_plus(m.group(2)).strip().lower(), unquote_plus(m.group(3))
+        if name in _TOKEN_NAMES or any(x in value for x in secrets):
+            return f"{m.group(1)}{m.group(2)}={REDACTED}"
+        return m.group(0)
+
+    if "=" in text:
+        text = _PARAM.sub(param, text)
+    for secret in secrets:
+        text = text.replace(secret, REDACTED)
+    if "%" in text and secrets:
+        text = _ENCODED_WORD.sub(
+            lambda m: REDACTED if any(x in unquote_plus(m.group(0)) for x in secrets) else m.group(0), text
+        )
+    return text
 
 
-def install_log_redaction() -> None:
-    """Put :class:`RedactTokenFilter` on uvicorn's access and error loggers (once)."""
-    for name in ("uvicorn.access", "uvicorn.error"):
-        logger = logging.getLogger(name)
-        if not any(isinstance(f, RedactTokenFilter) for f in logger.filters):
-            logger.addFilter(RedactTokenFilter())
+def _scrub(record: logging.LogRecord) -> None:
+    """Redact a record in place: its message, its arguments (uvicorn's access formatter reads them
+    one by one) and its traceback's text."""
+    if isinstance(record.msg, str):
+        record.msg = redact(record.msg)
+    if isinstance(record.args, tuple) and record.args:
+        record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+    elif isinstance(record.args, dict) and record.args:
+        record.args = {k: redact(v) if isinstance(v, str) else v for k, v in record.args.items()}
+    if _SECRETS and record.args:  # an argument of another type whose text holds a secret
+        try:
+            message = record.getMessage()
+        except Exception:  # noqa: BLE001 - a malformed record is logging's to report
+            return
+        clean = redact(message)
+        if clean != message:
+            record.msg, record.args = clean, ()
+    if record.exc_info and not record.exc_text:
+        record.exc_text = redact(logging.Formatter().formatException(record.exc_info))
+
+
+def _redacting_factory(base: object) -> object:
+    def factory(*args: object, **kwargs: object) -> logging.LogRecord:
+        record = base(*args, **kwargs)  # type: ignore[operator]
+        _scrub(record)
+        return record
+
+    factory.april_redacts = True  # type: ignore[attr-defined]
+    return factory
+
+
+def install_log_redaction(secrets: Iterable[str] = ()) -> None:
+    """Redact tokens from every log record this process makes from now on (module doc); ``secrets``
+    (the user token, a run token) are taken out wherever they appear. Idempotent."""
+    _SECRETS.update(x for x in secrets if x)
+    base = logging.getLogRecordFactory()
+    if not getattr(base, "april_redacts", False):
+        logging.setLogRecordFactory(_redacting_factory(base))  # type: ignore[arg-type]

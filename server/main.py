@@ -231,7 +231,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """The app for these settings (read from ``APRIL_*`` when not given)."""
     settings = settings or Settings()
     settings.check()
-    install_log_redaction()
+    install_log_redaction([settings.token] if settings.token else [])
     # One server per database file, taken before anything opens it; held until the lifespan ends.
     db_lock = None
     if settings.db_path is not None:

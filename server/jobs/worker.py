@@ -31,6 +31,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from april.config import RunConfig, format_validation_error
+from server.auth import install_log_redaction
 from server.db import make_engine
 from server.jobs.http_store import HTTPStore
 from server.jobs.sink import RunStopped, StoreSink
@@ -180,6 +181,8 @@ def run_job(job: Job) -> int:
     """Run one run to its end; return the process exit code (0 done, 1 failed, 143 stopped)."""
     if job.nice is not None:  # before any thread of this worker starts (the watcher, torch's)
         lower_priority(job.nice)
+    # run.log is served to users: neither the run token nor the user token may reach it
+    install_log_redaction([job.run_token or "", os.environ.get("APRIL_TOKEN", "")])
     if job.remote:  # a fresh scratch folder: the dashboard's copy is the run's truth
         shutil.rmtree(job.run_dir, ignore_errors=True)
         job.run_dir.mkdir(parents=True, exist_ok=True)

@@ -150,20 +150,40 @@ def test_april_serve_refuses_a_short_token_in_one_line(tmp_path: Path) -> None:
 
 
 def test_token_is_never_written_to_the_log(make_settings: Callable[..., Settings], tmp_path: Path) -> None:
+    """A real `python -m server` with a token: however a client sends it — `?token=`, its name
+    percent-encoded (`?%74oken=`, `?tok%65n=`, `?TOKEN=`), its value percent-encoded, the
+    Authorization header, even inside a path — no line of the server's log holds it; a query token
+    opens only an event stream or a page, not an API call."""
     token = "very-secret-token-" + "9" * 10
+    encoded = "".join(f"%{b:02X}" for b in token.encode())
     server = ServerProcess(make_settings(token=token, dispatcher=False), tmp_path / "server.log")
     client = server.start()
     try:
         with httpx.Client(base_url=client.base_url, timeout=10) as anon:
-            assert anon.get("/api/runs", params={"token": token, "limit": 5}).status_code == 200
+            for name in ("token", "%74oken", "tok%65n", "TOKEN"):
+                # an API call: the query token is not a credential there (and is still redacted)
+                assert anon.get(f"/api/runs?{name}={token}&limit=5").status_code == 401, name
+                # an event stream, the one place EventSource can carry it
+                with anon.stream("GET", f"/api/events?{name}={token}") as r:
+                    assert r.status_code == 200 if name != "TOKEN" else 401, name
+                anon.cookies.clear()  # the cookie a query token sets would open the next call
+            with anon.stream("GET", f"/api/events?token={encoded}") as r:
+                assert r.status_code == 200
+            anon.cookies.clear()
             assert anon.get("/api/runs", params={"token": "wrong-" + token}).status_code == 401
             assert anon.get(f"/api/health?x=1&token={token}").status_code == 200
+            headers = {"Authorization": f"Bearer {token}"}
+            assert anon.get("/api/runs", headers=headers).status_code == 200
+            assert anon.get(f"/api/runs/{token}", headers=headers).status_code == 422  # logged path
+            assert anon.get(f"/api/nothing/{encoded}", headers=headers).status_code == 404
     finally:
         client.close()
         server.stop()
     log = server.log_path.read_text()
-    assert "GET /api/runs?token=[redacted]&limit=5" in log, log[-2000:]
-    assert token not in log, log[-2000:]
+    assert "GET /api/events?%74oken=[redacted] HTTP" in log, log[-3000:]
+    assert "GET /api/runs?tok%65n=[redacted]&limit=5" in log, log[-3000:]
+    leaked = [line for line in log.splitlines() if token in line or encoded in line or token[5:20] in line]
+    assert not leaked, leaked
 
 
 def test_uvicorn_factory_gets_the_same_guard(make_settings: Callable[..., Settings], tmp_path: Path) -> None:
@@ -189,3 +209,32 @@ def test_uvicorn_factory_gets_the_same_guard(make_settings: Callable[..., Settin
     finally:
         client.close()
         server.stop()
+
+
+def test_a_workers_run_log_holds_no_token(tmp_path: Path) -> None:
+    """What a worker writes into run.log (served by `GET /api/runs/{id}/log`) passes the same
+    redaction: its run token and the user token, in a message, an argument of any type, a traceback,
+    percent-encoded or not (a real process, the worker's own log set-up)."""
+    run_token, user_token = "7.2." + "s" * 40, "user-token-" + "u" * 20
+    log_path = tmp_path / "run.log"
+    code = f"""
+import logging, os
+from pathlib import Path
+os.environ["APRIL_TOKEN"] = {user_token!r}
+from server.auth import install_log_redaction
+from server.jobs.worker import _logs_to
+install_log_redaction([{run_token!r}, os.environ["APRIL_TOKEN"]])
+log = logging.getLogger("server.jobs.worker")
+with _logs_to(Path({str(log_path)!r})):
+    log.info("posting to %s", "http://h/api/ingest/runs/7/batch?token={run_token}")
+    log.warning("refused: %s", RuntimeError("Bearer {run_token}"))
+    log.info("asked %s", "/api/x?%74oken={user_token}")
+    try:
+        raise ValueError("{"".join(f"%{b:02x}" for b in user_token.encode())}")
+    except ValueError:
+        log.exception("failed")
+"""
+    subprocess.run([sys.executable, "-c", code], cwd=REPO_ROOT, check=True, timeout=60)
+    text = log_path.read_text()
+    assert text.count("[redacted]") >= 4 and "Traceback" in text, text
+    assert run_token not in text and user_token not in text and "s" * 30 not in text, text

@@ -61,10 +61,13 @@ def test_token_required_everywhere_but_health(make_settings: Callable[..., Setti
         assert anon.get("/api/runs", headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert lv.client.get("/api/runs").status_code == 200  # Bearer header
         assert anon.get("/api/runs", headers={"X-April-Token": "s3cret-token-0123456789"}).status_code == 200
-        r = anon.get("/api/runs", params={"token": "s3cret-token-0123456789"})
-        assert r.status_code == 200 and "april_token=s3cret-token-0123456789" in r.headers["set-cookie"]
+        # a query token is a credential only where no header can be sent: not on an API call
+        assert anon.get("/api/runs", params={"token": "s3cret-token-0123456789"}).status_code == 401
+        r = anon.get("/", params={"token": "s3cret-token-0123456789"})  # a page load sets the cookie
+        assert r.status_code != 401 and "april_token=s3cret-token-0123456789" in r.headers["set-cookie"]
         assert anon.get("/api/runs").status_code == 200  # the cookie now rides along
-        assert anon.get("/api/runs", params={"token": "nope"}).status_code == 401
+        anon.cookies.clear()
+        assert anon.get("/", params={"token": "nope"}).status_code == 401
 
 
 def test_non_loopback_host_without_token_is_refused(make_settings: Callable[..., Settings]) -> None:
