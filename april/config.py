@@ -11,6 +11,8 @@ Errors name the field and the allowed range, e.g. ``perception.m: m (8) must not
 from __future__ import annotations
 
 import json
+import types
+import typing
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -28,11 +30,67 @@ from pydantic import (
 from april.recipes import recipe
 from april.splits import TEST_EPISODES, TEST_SEED, TRAIN_SEED_BASE, VALIDATION_SEED
 
+# a name or group: printable text (no NUL, newline or other control character: a name is shown,
+# logged and stored as text, and SQLite's C API ends a string at a NUL)
+NO_CONTROL_CHARS = r"^[^\x00-\x1f\x7f]*$"
+
+
+def _scalar_kind(annotation: Any) -> tuple[str, bool] | None:
+    """What JSON type a field takes: ('int' | 'float' | 'bool', False) for a field typed so (``X | None``
+    and ``Annotated`` unwrapped), (…, True) for a tuple or list of those; None for anything else."""
+    union = typing.get_origin(annotation) in (typing.Union, types.UnionType)
+    args = [a for a in (typing.get_args(annotation) if union else (annotation,)) if a is not type(None)]
+    if len(args) == 1 and typing.get_origin(args[0]) in (tuple, list):
+        kind = _kind({_bare(a) for a in typing.get_args(args[0]) if a is not Ellipsis})
+        return (kind, True) if kind else None
+    kind = _kind({_bare(a) for a in args}) if args else None
+    return (kind, False) if kind else None
+
+
+def _bare(t: Any) -> Any:
+    return typing.get_args(t)[0] if typing.get_origin(t) is Annotated else t
+
+
+def _kind(found: set[Any]) -> str | None:
+    if found == {bool}:
+        return "bool"
+    if found == {int}:
+        return "int"
+    if found and found <= {int, float}:
+        return "float"
+    return None
+
+
+def _check_json_type(kind: str, v: Any) -> None:
+    """Refuse what JSON would not call a ``kind``: a string or a boolean for a number, anything but
+    true/false for a boolean (pydantic's own error types, so the message reads as its others)."""
+    from pydantic_core import PydanticKnownError
+
+    if kind == "bool" and not isinstance(v, bool):
+        raise PydanticKnownError("bool_type")
+    if kind != "bool" and isinstance(v, bool | str):
+        raise PydanticKnownError("int_type" if kind == "int" else "float_type")
+
 
 class Section(BaseModel):
-    """Base of every config section: frozen, no unknown keys, no NaN or infinity (JSON has neither)."""
+    """Base of every config section: frozen, no unknown keys, no NaN or infinity (JSON has neither),
+    and no type coercion past what the JSON schema says: a number field (or a tuple of numbers'
+    item) refuses a string (``"1"``) or a boolean, a boolean field anything but ``true``/``false``
+    (pydantic would take ``"1"`` as 1.0 and ``"yes"`` as true, so a body the schema refuses was
+    stored)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _json_types(cls, v: Any, info: ValidationInfo) -> Any:
+        field = cls.model_fields.get(info.field_name or "")
+        found = _scalar_kind(field.annotation) if field is not None and v is not None else None
+        if found is not None:
+            kind, many = found
+            for item in v if many and isinstance(v, list | tuple) else () if many else (v,):
+                _check_json_type(kind, item)
+        return v
 
 
 class EnvName(StrEnum):
@@ -545,8 +603,15 @@ class ResourcesConfig(Section):
 class RunConfig(Section):
     """Everything one APRiL run needs. Validated once; shared by CLI, API and core."""
 
-    name: str = Field("run", min_length=1, max_length=200, description="Human-readable run name.")
-    group: str = Field("", max_length=200, description="Group (sweep) name; runs in a group compare.")
+    name: str = Field(
+        "run", min_length=1, max_length=200, pattern=NO_CONTROL_CHARS, description="Human-readable run name."
+    )
+    group: str = Field(
+        "",
+        max_length=200,
+        pattern=NO_CONTROL_CHARS,
+        description="Group (sweep) name; runs in a group compare.",
+    )
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Master seed.")
     input: RLInput = Field(RLInput.gt, description="Policy input at test time.")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Torch device.")

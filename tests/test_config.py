@@ -74,3 +74,44 @@ def test_m_default_checked_against_a_smaller_n():
     """n=4 with m left at its default (6) is refused too, not stored."""
     with pytest.raises(ConfigError, match=r"perception.m: m \(6\) must not exceed n \(4\)"):
         load_config(overrides=["perception.n=4"])
+
+
+@pytest.mark.parametrize(
+    ("tree", "where", "message"),
+    [
+        ({"seed": "1"}, "seed", "valid integer"),
+        ({"seed": True}, "seed", "valid integer"),
+        ({"perception": {"omega": "0.5"}}, "perception.omega", "valid number"),
+        ({"resources": {"gpus": "1"}}, "resources.gpus", "valid number"),
+        ({"resources": {"gpus": False}}, "resources.gpus", "valid number"),
+        ({"perception": {"finetune": "yes"}}, "perception.finetune", "valid boolean"),
+        ({"perception": {"finetune": 1}}, "perception.finetune", "valid boolean"),
+        ({"env": {"camera": {"lookat": [1.3, "0.75", 0.55]}}}, "env.camera.lookat", "valid number"),
+        ({"perception": {"channels": [16, "32"]}}, "perception.channels", "valid integer"),
+        ({"name": "a\x00b"}, "name", "pattern"),
+        ({"group": "sweep\nx"}, "group", "pattern"),
+    ],
+)
+def test_json_types_only(tree, where, message):
+    """A value of another JSON type than the schema's is refused, as the schema says (issue 35): no
+    "1" for a number (pydantic alone takes it as 1), no true for a number, no 1 or "yes" for a
+    boolean, no control character in a name or group."""
+    with pytest.raises(ValidationError) as err:
+        RunConfig.model_validate(tree)
+    errors = err.value.errors()
+    assert [".".join(map(str, e["loc"])) for e in errors] == [where], errors
+    assert message in errors[0]["msg"], errors
+
+
+def test_json_numbers_and_nulls_still_pass():
+    cfg = RunConfig.model_validate(
+        {
+            "perception": {"omega": 1, "finetune": True, "channels": [8, 16]},
+            "resources": {"gpus": None, "cpus": 2},
+            "env": {"camera": {"lookat": [1, 0.75, 0.5]}},
+            "name": "ok — ü",
+        }
+    )
+    assert cfg.perception.omega == 1.0 and cfg.resources.cpus == 2.0
+    assert cfg.env.camera.lookat == (1.0, 0.75, 0.5)
+    assert RunConfig.model_validate(cfg.model_dump(mode="json")) == cfg  # a stored config reads back

@@ -179,3 +179,23 @@ def test_metric_values_null_is_in_the_schema(live: Live) -> None:
     assert {"404", "422"} <= set(get_run["responses"]), get_run["responses"].keys()
     run_id_param = next(p for p in get_run["parameters"] if p["name"] == "run_id")
     assert run_id_param["schema"]["maximum"] == 2**63 - 1
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "field"),
+    [
+        ("/api/estimate", {"resources": {"gpus": "1"}}, "resources.gpus"),
+        ("/api/estimate", {"resources": {"gpus": True}}, "resources.gpus"),
+        ("/api/runs", {"seed": "3"}, "seed"),
+        ("/api/runs", {"perception": {"finetune": "yes"}}, "perception.finetune"),
+        ("/api/runs", {"name": "a\u0000b"}, "name"),
+        ("/api/runs", {"name": "two\nlines"}, "name"),
+    ],
+)
+def test_a_value_of_another_json_type_is_422(live: Live, path: str, body: dict[str, Any], field: str) -> None:
+    """Issue 35: the schema says number / boolean / printable text, so a string for a number, a
+    boolean for a number, a string for a boolean and a NUL or newline in a name are refused (pydantic
+    alone coerces the first three and took the NUL), and nothing is stored."""
+    before = live.client.get("/api/runs", params={"limit": 1}).json()["count"]
+    _assert_422_shape(live.client.post(path, json=body), field)
+    assert live.client.get("/api/runs", params={"limit": 1}).json()["count"] == before
