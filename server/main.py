@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import re
 import sys
 import threading
 import weakref
@@ -23,7 +24,7 @@ from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, RedirectResponse, Response
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
@@ -33,6 +34,7 @@ from server import viewer_proxy
 from server.api.cache import BodyCache
 from server.api.deps import HEAD_SCOPE_KEY
 from server.api.main import api_router
+from server.api.routes.ingest import credential_refusal
 from server.auth import TokenMiddleware, install_log_redaction
 from server.db import init_db, make_engine
 from server.events import EventHub
@@ -110,11 +112,22 @@ def _short(v: Any) -> Any:
     return v if not isinstance(v, str) or len(v) <= MAX_ECHOED_CHARS else v[:MAX_ECHOED_CHARS] + "…"
 
 
-async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
+async def _validation_error(request: Request, exc: Exception) -> Response:
     """422 with FastAPI's usual ``detail`` plus ``field`` (dotted) and ``reason`` on every error;
-    at most :data:`MAX_ECHOED_ERRORS` of them (a last item says how many more), keys and messages cut."""
+    at most :data:`MAX_ECHOED_ERRORS` of them (a last item says how many more), keys and messages cut.
+    A path parameter refused at a path documented for other methods (``DELETE /api/runs/cancel``:
+    no run id, but ``POST`` answers there) is a 405 with that path's ``Allow``, not a 422."""
     assert isinstance(exc, RequestValidationError)
     errors = list(exc.errors())
+    if request.url.path.startswith("/api/ingest/"):  # the run token is checked before the body
+        refused = await anyio.to_thread.run_sync(credential_refusal, request)
+        if refused is not None:
+            return await _http_error(request, refused)
+    documented = _documented_methods(request)
+    if documented and request.method not in documented and all(
+        tuple(e.get("loc", ()))[:1] == ("path",) for e in errors
+    ):
+        return _method_not_allowed(request)
     detail: list[dict[str, Any]] = []
     for e in errors[:MAX_ECHOED_ERRORS]:
         loc = [_short(p if isinstance(p, int) else str(p)) for p in e.get("loc", ())]
@@ -192,15 +205,42 @@ def _api_path(request: Request) -> bool:
     return request.url.path == "/api" or request.url.path.startswith("/api/")
 
 
+_HTTP_METHODS = frozenset(m.lower() for m in CANDIDATE_METHODS)
+
+
+def _documented_methods(request: Request) -> set[str] | None:
+    """The methods the OpenAPI schema documents at this request's path, reading a path parameter
+    only where its value fits the parameter's type (``/api/runs/cancel`` is no ``/api/runs/{run_id}``,
+    an integer); None when no documented path matches (the docs, the schema, the viewer, the UI)."""
+    table = getattr(request.app.state, "allow_table", None)
+    if table is None:
+        table = []
+        for template, item in request.app.openapi().get("paths", {}).items():
+            types = {p["name"]: p.get("schema", {}).get("type") for op in item.values() if isinstance(op, dict)
+                     for p in op.get("parameters", []) if p.get("in") == "path"}  # fmt: skip
+            pattern = re.sub(r"\\\{(\w+)\\\}", r"(?P<\1>[^/]+)", re.escape(template))
+            table.append((re.compile(pattern), types, {m.upper() for m in item if m in _HTTP_METHODS}))
+        request.app.state.allow_table = table
+    found: set[str] | None = None
+    for pattern, types, methods in table:
+        m = pattern.fullmatch(request.url.path)
+        if m and all(types.get(k) != "integer" or re.fullmatch(r"-?\d+", v) for k, v in m.groupdict().items()):
+            found = (found or set()) | methods
+    return found
+
+
 def allowed_methods(request: Request) -> list[str]:
     """The methods answered at this request's path, ``OPTIONS`` included, sorted.
 
-    Each candidate method is routed as the app would route it (the first route that fully matches);
+    A path the OpenAPI schema documents answers the methods documented there (its integer path
+    parameters read only from digits). Elsewhere each candidate method is routed as the app would
+    route it (the first route that fully matches);
     the web UI's file mount answers GET and HEAD, outside ``/api`` only. Starlette's own 405 names only the methods of
     the first route whose path matched (``POST`` for ``/api/runs``, which also lists runs with GET).
     """
-    allowed = {"OPTIONS"}
-    for method in CANDIDATE_METHODS:
+    documented = _documented_methods(request)
+    allowed = {"OPTIONS", *(documented or ())}
+    for method in CANDIDATE_METHODS if documented is None else ():
         scope = {**request.scope, "method": method}
         for route in request.app.router.routes:
             match, _ = route.matches(scope)
@@ -225,6 +265,12 @@ def _method_not_allowed(request: Request) -> Response:
     method = "HEAD" if request.scope.get(HEAD_SCOPE_KEY) else request.method
     msg = f"{method} is not allowed on {request.url.path[:200]}; allowed: {allow}"
     return JSONResponse(status_code=405, content={"detail": msg}, headers={"Allow": allow})
+
+
+async def _to_api(request: Request) -> Response:
+    """``GET /openapi.json`` → 308 to ``/api/openapi.json`` (``/docs`` → ``/api/docs``), not the web page."""
+    query = f"?{request.url.query}" if request.url.query else ""
+    return RedirectResponse(f"/api{request.url.path}{query}", status_code=308)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -255,6 +301,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.include_router(api_router)
     app.include_router(viewer_proxy.router)  # before the web UI's catch-all mount at /
+    for old_path in ("/openapi.json", "/docs"):  # FastAPI's usual places: the schema is under /api
+        app.add_api_route(old_path, _to_api, methods=["GET"], include_in_schema=False)
     app.add_middleware(HeadAsGet)  # innermost of the middleware: the checks below see the HEAD
     if settings.token:
         app.add_middleware(TokenMiddleware, token=settings.token)

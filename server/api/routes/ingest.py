@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import secrets
 from pathlib import Path
 from typing import Annotated, Any
@@ -90,6 +91,25 @@ def authorised(session: Session, run_id: int, authorization: str | None, *, ende
     if run.status != RunStatus.running and not ended_ok:
         raise HTTPException(409, detail=f"run {run_id} is {run.status}: it takes no more reports")
     return run
+
+
+_INGEST_RUN = re.compile(r"/api/ingest/runs/([0-9]{1,18})(/|$)")
+
+
+def credential_refusal(request: Request) -> HTTPException | None:
+    """For a request to an ingestion route that FastAPI refused before the route ran (a malformed
+    body, a bad parameter): the credential's refusal (401/403, an earlier attempt's 409), which
+    comes first, so a caller without a valid run token learns nothing about what it sent; None
+    when the credential holds (or the path names no run)."""
+    m = _INGEST_RUN.match(request.url.path)
+    if m is None:
+        return None
+    with read_session(request.app.state.engine) as session:
+        try:
+            authorised(session, int(m.group(1)), request.headers.get("authorization"), ended_ok=True)
+        except HTTPException as e:
+            return e
+    return None
 
 
 def _path_in(run_dir: Path, name: str) -> Path:

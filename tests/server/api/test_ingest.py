@@ -220,3 +220,26 @@ def test_the_http_sink_fails_the_run_with_a_clear_error_when_the_dashboard_stays
     with pytest.raises(ReportError):  # kept: the core's next report raises it too
         sink.metric("k", 2.0, 2)
     assert json.dumps(str(sink.error))
+
+
+def test_a_malformed_body_is_refused_for_its_credential_first(secured: Live) -> None:
+    """Issue 35: the run token is checked before the body, so a caller without a valid one learns
+    nothing from a 422 about what it sent (a bad body, a bad field, a bad query); with the right
+    token the same bodies are 422."""
+    run_id, token = claim(secured, "a")
+    other_id, other_token = claim(secured, "b")
+    bodies: list[dict[str, object]] = [
+        {"json": {"seq": 0}},
+        {"json": {"seq": 1, "metrics": "no"}},
+        {"content": b"{not json", "headers": {"content-type": "application/json"}},
+    ]
+    for given, code in ((None, 401), ("nonsense", 401), (other_token, 403), (f"{run_id}.0.old-attempt", 409)):
+        for kw in bodies:
+            r = ingest(secured, run_id, given, **kw)  # type: ignore[arg-type]
+            assert r.status_code == code, (given, kw, r.status_code, r.text)
+    assert ingest(secured, run_id, None, "/finish", json={"status": "nope"}).status_code == 401
+    for kw in bodies:
+        r = ingest(secured, run_id, token, **kw)  # type: ignore[arg-type]
+        assert r.status_code == 422, (kw, r.status_code, r.text)
+    assert ingest(secured, run_id, token, "/finish", json={"status": "nope"}).status_code == 422
+    assert counts(secured, run_id) == (0, 0, 0) and other_id != run_id

@@ -86,3 +86,20 @@ def test_cors_off_unless_configured(make_settings: Callable[..., Settings]) -> N
         r = lv.client.get("/api/health", headers=allowed)
         assert r.headers["access-control-allow-origin"] == "http://localhost:5173"
         assert "access-control-allow-origin" not in lv.client.get("/api/health", headers=origin).headers
+
+
+def test_fastapis_usual_schema_and_docs_paths_redirect_under_api(
+    make_settings: Callable[..., Settings], tmp_path: Path
+) -> None:
+    """Issue 35: ``GET /openapi.json`` answered the web page (the UI's index fallback); it and
+    ``/docs`` now redirect to where they are, ``/api/openapi.json`` and ``/api/docs``."""
+    dist = tmp_path / "dist"
+    dist.mkdir()
+    (dist / "index.html").write_text("<html>april</html>")
+    with ThreadServer(make_settings(dispatcher=False, web_dist=dist)) as lv:
+        for old, new in (("/openapi.json", "/api/openapi.json"), ("/docs", "/api/docs")):
+            r = lv.client.get(old, follow_redirects=False)
+            assert r.status_code == 308 and r.headers["location"] == new, (old, r.status_code, r.headers)
+        schema = lv.client.get("/openapi.json", follow_redirects=True)
+        assert schema.status_code == 200 and "paths" in schema.json()
+        assert "/openapi.json" not in schema.json()["paths"]  # not documented as an API route

@@ -31,11 +31,17 @@ def server(
 
 
 def _documented(live: Live) -> dict[str, set[str]]:
-    """Concrete path (every parameter 1) → the documented methods of every schema path it matches
-    (``/api/runs/cancel`` is also ``/api/runs/{run_id}`` to the router: GET there is a 422), upper case."""
+    """Concrete path (every parameter 1) → the documented methods of every schema path it matches, an
+    integer path parameter matching digits only (issue 35: ``/api/runs/cancel`` is no
+    ``/api/runs/{run_id}``, so its ``Allow`` is POST alone, not GET and DELETE too), upper case."""
     paths = live.client.get("/api/openapi.json").json()["paths"]
-    templates = [(re.compile(re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(p)) + "$"), {m.upper() for m in ops})
-                 for p, ops in paths.items()]  # fmt: skip
+    templates = []
+    for p, ops in paths.items():
+        types = {q["name"]: q.get("schema", {}).get("type") for op in ops.values() for q in op.get("parameters", [])
+                 if q.get("in") == "path"}  # fmt: skip
+        rx = re.sub(r"\\\{([^}]+)\\\}", lambda m, t=types: r"\d+" if t.get(m.group(1)) == "integer" else "[^/]+",
+                    re.escape(p))  # fmt: skip
+        templates.append((re.compile(rx + "$"), {m.upper() for m in ops}))
     concrete = [re.sub(r"\{[^}]+\}", "1", p) for p in paths]
     return {c: set().union(*(ms for rx, ms in templates if rx.match(c))) for c in concrete}
 
@@ -47,6 +53,7 @@ def _allow(value: str) -> set[str]:
 def test_options_and_wrong_methods_name_every_documented_method(server: Live) -> None:
     documented = _documented(server)
     assert documented["/api/runs"] == {"GET", "POST"}  # two routes, one path: both in Allow
+    assert documented["/api/runs/cancel"] == {"POST"}  # not /api/runs/{run_id}'s GET and DELETE
     checked = 0
     for path, methods in documented.items():
         methods = methods | ({"HEAD"} if "GET" in methods else set())  # HEAD wherever GET (HeadAsGet)
