@@ -146,6 +146,9 @@ PERC_LOSS_RECON = "perception/loss_recon"
 PERC_LOSS_COND = "perception/loss_cond"
 PERC_FRAMES = "perception/frames"  # frames the auto-encoder is fitted on (train + held out)
 PERC_ERR_PREFIX = "perception/err_m/"  # + x, y, z, gx, gy, gz: held-out per-axis error (m)
+# the keys of the fit phases (fit_gp, fit_perception and its fine-tunes), reported at their own steps
+# (0; the fit's epochs), not at RL iterations: a resume keeps or redoes them by phase, not by step
+FIT_KEY_PREFIXES = ("gp/", "perception/")
 # budget
 SIM_EPISODES = "budget/sim_episodes"
 SIM_STEPS = "budget/sim_steps"

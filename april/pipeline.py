@@ -89,7 +89,15 @@ from april.metrics import (
 )
 from april.perception import ARTIFACT_MODEL
 from april.replay import ReplayBuffer
-from april.variants import Inputs, PerceivedObserver, SimFrames, _reuse_explore, fit_perception, reencode
+from april.variants import (
+    Inputs,
+    PerceivedObserver,
+    SimFrames,
+    _reuse_explore,
+    fit_perception,
+    reencode,
+    uses_latent_policy,
+)
 
 log = logging.getLogger(__name__)
 
@@ -270,6 +278,23 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         )  # fmt: skip
     finally:
         env.close()
+
+
+def resume_keeps(cfg: RunConfig, after: int) -> int:
+    """The last step of the fit phases' rows (keys under :data:`april.metrics.FIT_KEY_PREFIXES`) that
+    a resumed attempt keeps, after a checkpoint at iteration ``after`` (-1: none): their steps are the
+    fits' epochs, not iterations, so a cut at ``after`` would drop the rows of a fit the attempt reuses
+    and never reports again. Kept: the GP's (step 0) and the first perception fit's (0 … epochs),
+    and for a latent run with ``perception.finetune`` the fine-tunes done before that checkpoint.
+    A fit the attempt redoes instead (no checkpoint: the GP; the auto-encoder when its fit key does
+    not match) reports the same steps again, and each such point replaces the kept one (the sink's
+    ``replace_upto`` reaches this step), so no retry leaves fewer keys or rows than a clean run."""
+    p = cfg.perception
+    keep = p.epochs
+    if p.finetune and uses_latent_policy(cfg) and after > 0:
+        done = min(after, cfg.budget.iterations - 1) // p.finetune_every  # rounds run at step < iters
+        keep += done * (p.finetune_epochs + 1)
+    return keep
 
 
 def _explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: bool, resumed: bool) -> Dataset:

@@ -17,6 +17,7 @@ from sqlalchemy import Engine, func, text, update
 from sqlmodel import Session, col, delete, select
 
 from april.config import RLInput, RunConfig
+from april.metrics import FIT_KEY_PREFIXES
 from server.models import (
     TERMINAL,
     Artifact,
@@ -645,18 +646,27 @@ def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, 
     return gone
 
 
-def forget_after(session: Session, *, run_id: int, after: int) -> int:
+def forget_after(session: Session, *, run_id: int, after: int, keep_fits_upto: int | None = None) -> int:
     """Before a resumed attempt, in the caller's write transaction: delete a run's metric rows with
     step > ``after`` and its episodes, make the event log agree (emptied ``metrics`` events and the
     ``episode`` events go), and append a ``status`` event with ``resumed_after_step`` telling live
-    clients to cut their series the same way. Return how many metric rows went."""
+    clients to cut their series the same way. Return how many metric rows went.
+
+    ``keep_fits_upto``: the fit phases' rows (``april.metrics.FIT_KEY_PREFIXES``) at steps <= it stay
+    (:func:`april.pipeline.resume_keeps`: the attempt reuses those fits and will not report them)."""
     conn = session.connection()
-    gone = conn.exec_driver_sql("DELETE FROM metric WHERE run_id = ? AND step > ?", (run_id, int(after)))
+    sql, args = "DELETE FROM metric WHERE run_id = ? AND step > ?", [run_id, int(after)]
+    if keep_fits_upto is not None:
+        fits = " OR ".join("substr(key, 1, ?) = ?" for _ in FIT_KEY_PREFIXES)
+        sql += f" AND NOT (step <= ? AND ({fits}))"
+        args += [int(keep_fits_upto), *(x for pre in FIT_KEY_PREFIXES for x in (len(pre), pre))]
+    gone = conn.exec_driver_sql(sql, tuple(args))
     conn.exec_driver_sql("DELETE FROM episode WHERE run_id = ?", (run_id,))
     conn.exec_driver_sql("DELETE FROM event WHERE run_id = ? AND kind = 'episode'", (run_id,))
     _drop_empty_metric_events(session, run_id=run_id)
     add_event(session, run_id=run_id, kind="status",
-              data={"run_id": run_id, "status": "running", "resumed_after_step": int(after)})  # fmt: skip
+              data={"run_id": run_id, "status": "running", "resumed_after_step": int(after),
+                    **({} if keep_fits_upto is None else {"kept_fits_upto": int(keep_fits_upto)})})  # fmt: skip
     return int(gone.rowcount or 0)
 
 

@@ -301,7 +301,8 @@ class IngestBatch(BaseModel):
     """What a worker reports in one request. ``seq`` counts the attempt's batches from 1; a batch
     whose ``seq`` was already stored (a retry after a lost reply) is acknowledged and not stored
     again. ``resume_after`` (first batch of a resumed attempt): drop what the run reported past the
-    checkpoint's step first. ``replace_upto``: a point at a step <= it replaces a stored one."""
+    checkpoint's step first, but the fit phases' rows up to ``resume_keep_fits_upto``.
+    ``replace_upto``: a point at a step <= it replaces a stored one."""
 
     seq: int = PField(ge=1, le=2**62)
     metrics: list[tuple[str, int, float | None, float]] = PField(
@@ -311,6 +312,7 @@ class IngestBatch(BaseModel):
     progress: list[ProgressIn] = PField(default=[], max_length=1000)
     artifacts: list[ArtifactIn] = PField(default=[], max_length=1000)
     resume_after: int | None = PField(default=None, ge=-1, le=2**62)
+    resume_keep_fits_upto: int | None = PField(default=None, ge=-1, le=2**62)
     replace_upto: int | None = PField(default=None, ge=-1, le=2**62)
 
 

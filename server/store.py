@@ -104,9 +104,10 @@ class RunStore(Protocol):
         return their names."""
         ...
 
-    def resume(self, after: int) -> int:
+    def resume(self, after: int, keep_fits_upto: int | None = None) -> int:
         """Drop what the run reported past step ``after`` (the checkpoint's iteration) and its
-        episodes; return how many metric points went."""
+        episodes, but the fit phases' rows up to ``keep_fits_upto`` (:func:`server.crud.forget_after`);
+        return how many metric points went."""
         ...
 
     def write(self, batch: Batch) -> bool:
@@ -188,9 +189,9 @@ class SQLStore:
     def fetch_files(self, run_dir: Path) -> list[str]:
         return []  # the run folder is this machine's: nothing to fetch
 
-    def resume(self, after: int) -> int:
+    def resume(self, after: int, keep_fits_upto: int | None = None) -> int:
         with write_session(self.engine) as session:
-            return crud.forget_after(session, run_id=self.run_id, after=after)
+            return crud.forget_after(session, run_id=self.run_id, after=after, keep_fits_upto=keep_fits_upto)
 
     def write(self, batch: Batch) -> bool:
         with write_session(self.engine) as session:

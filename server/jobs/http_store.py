@@ -153,8 +153,9 @@ class HTTPStore:
         self.seq = body.seq
         return reply
 
-    def resume(self, after: int) -> int:
-        return self._send(IngestBatch(seq=self.seq + 1, resume_after=after)).dropped
+    def resume(self, after: int, keep_fits_upto: int | None = None) -> int:
+        body = IngestBatch(seq=self.seq + 1, resume_after=after, resume_keep_fits_upto=keep_fits_upto)
+        return self._send(body).dropped
 
     def write(self, batch: Batch) -> bool:
         body = IngestBatch(

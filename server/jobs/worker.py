@@ -254,8 +254,8 @@ def _execute(job: Job, store: Any) -> int:
     return _core(job, store, cfg, after)
 
 
-def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
-    sink = StoreSink(store, job.run_dir, replace_upto=resumed_after, stop_on_cancel=job.remote)
+def _core(job: Job, store: Any, cfg: Any, replace_upto: int | None) -> int:
+    sink = StoreSink(store, job.run_dir, replace_upto=replace_upto, stop_on_cancel=job.remote)
     _ACTIVE_SINK.append(sink)
     try:
         # Lazy on purpose (also in _forget_after_checkpoint): the server process imports this module
@@ -329,8 +329,10 @@ class CheckpointUnreadable(ValueError):
 def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
-    dashboard's copy, for a remote worker); see :func:`server.crud.forget_after`."""
-    from april.pipeline import CHECKPOINT, load_checkpoint  # lazy on purpose: torch (see _core)
+    dashboard's copy, for a remote worker), keeping the rows of the fits it reuses
+    (:func:`april.pipeline.resume_keeps`); see :func:`server.crud.forget_after`. Return the last
+    step a point the attempt reports again replaces (a redone fit's, a redone evaluation's)."""
+    from april.pipeline import CHECKPOINT, load_checkpoint, resume_keeps  # lazy on purpose: torch (see _core)
 
     path = job.run_dir / CHECKPOINT
     try:
@@ -343,10 +345,11 @@ def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
             f"changed. Delete {path} and retry to start the run over."
         ) from None
     after = int(ckpt["iteration"]) if ckpt else -1
-    dropped = store.resume(after)
-    log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
-             job.run_id, after, dropped)  # fmt: skip
-    return after
+    keep = resume_keeps(cfg, after)
+    dropped = store.resume(after, keep)
+    log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped; "
+             "the fits' rows up to step %d kept)", job.run_id, after, dropped, keep)  # fmt: skip
+    return max(after, keep)
 
 
 def main(job: Job) -> None:

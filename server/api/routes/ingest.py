@@ -151,7 +151,9 @@ def batch(run_id: RunId, body: IngestBatch, engine: EngineDep, settings: Setting
         dropped = 0
         if stored:
             if body.resume_after is not None:
-                dropped = crud.forget_after(session, run_id=run_id, after=body.resume_after)
+                dropped = crud.forget_after(
+                    session, run_id=run_id, after=body.resume_after, keep_fits_upto=body.resume_keep_fits_upto
+                )
             points = [MetricPoint(k, s, v, t) for k, s, v, t in body.metrics]
             apply_batch(session, run_id=run_id, run_dir=run_dir, batch=Batch(
                 seq=body.seq, metrics=points, episodes=body.episodes, artifacts=arts,
