@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import errno
 import logging
+import multiprocessing
 import os
+import select
 import shutil
 import signal
 import sys
@@ -150,15 +152,35 @@ _ACTIVE_SINK: list[Any] = []  # the running job's sink, flushed by the watchdog 
 def _watch_parent(ppid: int) -> None:
     """Exit when the spawning server dies (so a restarted server never sees two workers), after
     writing what the sink still holds: the run resumes from its checkpoint, and every metric
-    reported before that checkpoint must already be in the database."""
+    reported before that checkpoint must already be in the database.
+
+    Woken at once by the spawn pipe (``multiprocessing.parent_process().sentinel`` reads EOF when the
+    server's end closes: its death, kill -9 included), confirmed by the parent pid; where the pipe
+    closed while the server lives (its process object gone) or there is none, the parent pid is
+    polled every 50 ms. (It polled every second: 2.25 s from a server's kill -9 to its worker's exit.)"""
+    parent = multiprocessing.parent_process()
+    sentinel = parent.sentinel if parent is not None else None
     while True:
-        time.sleep(1.0)
+        if sentinel is not None:
+            try:
+                readable, _, _ = select.select([sentinel], [], [], 1.0)
+            except (OSError, ValueError):
+                readable, sentinel = [], None
+            if readable and os.getppid() == ppid:
+                time.sleep(0.05)  # the server's exit closes the pipe just before the worker is reparented
+                if os.getppid() == ppid:
+                    sentinel = None  # closed while the server lives: poll instead
+        else:
+            time.sleep(0.05)
         if os.getppid() != ppid:
-            logging.getLogger(__name__).error("server process %d is gone; flushing and exiting", ppid)
+            logger = logging.getLogger(__name__)
+            logger.error("server process %d is gone; flushing and exiting", ppid)
+            t = time.monotonic()
             try:
                 for sink in _ACTIVE_SINK:
                     sink.close()
             finally:
+                logger.error("flushed in %.2f s; exiting", time.monotonic() - t)
                 os._exit(EXIT_CANCELLED)
 
 

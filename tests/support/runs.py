@@ -43,11 +43,17 @@ def worker_pid(live: Live, run_id: int) -> int:
 
 
 def pid_alive(pid: int) -> bool:
+    """Whether the process still runs: a zombie (exited, its parent gone and the new one — here PID 1
+    of the machine, which reaps late — not yet reaping it) has exited."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True  # no /proc (or it went meanwhile): kill(0) said it was there
+    return state not in ("Z", "X")
 
 
 def metric_rows(db: Path, run_id: int) -> list[tuple[str, int]]:

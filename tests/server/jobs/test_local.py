@@ -107,8 +107,16 @@ def test_restart_resumes_the_running_run_and_runs_the_queued_one(
         wait_for(lambda: a_progress() >= 5, 180, "run a to pass a checkpoint")
         pid = int(client.get(f"/api/runs/{a['id']}").json()["worker"])
         client.close()
+        killed, killed_at = time.monotonic(), f"{time.time() % 60:.3f} s past the minute"
         server.kill()  # SIGKILL: no shutdown hook runs
-        wait_for(lambda: not pid_alive(pid), 10, "the orphaned worker to exit on its own")
+        while pid_alive(pid) and time.monotonic() - killed < 10:
+            time.sleep(0.01)
+        gone_s = time.monotonic() - killed
+        # docs/reliability.md: the orphaned worker flushes and exits within a second (2.25 s before
+        # it was woken by its spawn pipe instead of polling its parent pid every second)
+        log = (server.settings.artifacts_dir / str(a["id"]) / "run.log").read_text()
+        gone = "\n".join(line for line in log.splitlines() if "is gone" in line or "flushed in" in line)
+        assert not pid_alive(pid) and gone_s < 1.0, f"the orphaned worker took {gone_s:.2f} s to exit (killed at {killed_at}):\n{gone}"
         client = server.start()
         first = client.get(f"/api/runs/{a['id']}").json()
         assert first["status"] in ("queued", "running") and first["attempts"] >= 1
