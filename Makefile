@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: system setup lock web types run test test-fast lint bench clean screenshot
+.PHONY: system setup lock web types run test test-fast lint bench clean screenshot loadgen bench-load
 
 # the system packages (Mesa EGL, Chromium, docker-compose): installed as root, named otherwise
 system:
@@ -30,6 +30,17 @@ $(VENV)/.installed: uv.lock pyproject.toml | $(UV)
 	touch $@
 
 setup: $(VENV)/.installed
+
+# the external load generator of `april bench load` (hey, Go; not part of `make test`): built from the
+# Go module proxy into .tools/bin, version pinned (benchmarks/loadgen.py: HEY_MODULE)
+HEY_MODULE := github.com/rakyll/hey@v0.1.5
+loadgen: .tools/bin/hey
+.tools/bin/hey:
+	GOBIN=$(CURDIR)/.tools/bin GOFLAGS=-modcacherw go install $(HEY_MODULE)
+
+# the load benchmark in one command (results/load.json / .md; ≈ 5 minutes): best on a quiet machine
+bench-load: setup loadgen
+	$(BIN)/april bench load
 
 # re-resolve every package to the newest inside pyproject's ranges (docs/development.md: the upgrade routine)
 lock: | $(UV)

@@ -26,6 +26,7 @@ import json
 import logging
 import os
 import random
+import subprocess
 import sys
 import tempfile
 import time
@@ -36,6 +37,7 @@ import httpx
 
 from april.config import RunConfig
 from april.results import markdown_table, write_results
+from benchmarks.loadgen import hey_binary, hey_version, measure_hey
 from benchmarks.process import ServerProcess
 
 log = logging.getLogger(__name__)
@@ -228,109 +230,226 @@ async def _measure(base: str, clients: int, duration_s: float, ids: list[int], s
     }  # fmt: skip
 
 
+OWN = "april-load (benchmarks/load.py: asyncio, minimal HTTP/1.1, one keep-alive connection a client)"
+
+
+def _hey_urls(ids: list[int]) -> dict[str, str]:
+    """One URL per route for hey (it requests one URL a process): the first of the own client's."""
+    first = {}
+    for url in _urls(ids, 0):
+        first.setdefault(_route(url), url)
+    return first
+
+
+def _pin(core: int | None) -> set[int] | None:
+    """Pin this process's main thread (the own client's event loop) to ``core``; the old mask."""
+    if core is None:
+        return None
+    old = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {core})
+    return old
+
+
 def measure(
     *,
     clients: tuple[int, ...] = (1, 10, 50),
     jobs: int = 2,
     duration_s: float = 30.0,
     work: Path | None = None,
+    generators: tuple[str, ...] = ("own", "hey"),
+    profile_s: float = 0.0,
 ) -> dict[str, Any]:
-    """Start a seeded server (executing ``jobs`` runs), measure each client count; the figures."""
+    """Start a seeded server (executing ``jobs`` runs), measure each client count with each
+    generator (the server pinned to core 0, the generator to core 1 where there are two); the
+    figures. ``profile_s``: then a fresh server sampled by py-spy while hey's 50 clients read that long."""
     load_avg = os.getloadavg()  # the machine may be shared: a reader needs to know how busy it was
     tmp = Path(work or tempfile.mkdtemp(prefix="april-load-"))
     db_url = f"sqlite:///{tmp / 'experiments.db'}"
     ids = seed(db_url)
+    pinned = (os.cpu_count() or 1) >= 2
+    server_core, client_core = (0, 1) if pinned else (None, None)
+    hey = hey_binary() if "hey" in generators else None
+    if "hey" in generators and hey is None:
+        raise RuntimeError("hey not found: run `make loadgen` (or set APRIL_HEY), or pass --generators own")
     srv = ServerProcess.in_folder(tmp, dispatcher=bool(jobs), concurrency=max(jobs, 1), token=None)
+    if pinned:  # its threads, and the workers it spawns, inherit the mask
+        srv.argv = ["taskset", "-c", str(server_core), *srv.argv]
     assert srv.db_url == db_url
     base = srv.url
     srv.start()
     try:
         if jobs:
-            job = {"budget": JOB_BUDGET, "explore": {"episodes": 2, "perception_episodes": 1},
-                   "gp": {"train_iters": 5}, "threads": 1}  # fmt: skip
-            for j in range(jobs):
-                httpx.post(
-                    f"{base}/api/runs", json={**job, "name": f"load job {j}"}, timeout=30
-                ).raise_for_status()
-            t = time.monotonic()
-            while time.monotonic() - t < 120:  # measure while they really execute (past their imports)
-                runs = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()
-                if runs["count"] >= jobs and all(r["progress"] > 0 for r in runs["data"]):
-                    break
-                time.sleep(0.5)
+            _start_jobs(base, jobs)
         for url in sorted(set(_urls(ids, 0)), key=_route):  # steady state: every table once, imports done
             httpx.get(f"{base}{url}", timeout=120).raise_for_status()
-        by: dict[str, Any] = {}
+        server_pid = srv.proc.pid if srv.proc else None
+        by: dict[str, dict[str, Any]] = {g: {} for g in generators}
         for n in clients:
-            by[str(n)] = asyncio.run(
-                _measure(base, n, duration_s, ids, server_pid=srv.proc.pid if srv.proc else None)
-            )
-            log.warning("load: %s", json.dumps(by[str(n)]))
+            for g in generators:
+                before, cpu0 = os.getloadavg()[0], _cpu_s(server_pid) if server_pid else 0.0
+                if g == "own":
+                    old = _pin(client_core)
+                    try:
+                        f = asyncio.run(_measure(base, n, duration_s, ids, server_pid=server_pid))
+                    finally:
+                        if old is not None:
+                            os.sched_setaffinity(0, old)
+                    f["generator"] = OWN
+                else:
+                    assert hey is not None
+                    f = measure_hey(hey, base, _hey_urls(ids), n, duration_s, client_core)
+                    f["generator"] = hey_version(hey)
+                    used = (_cpu_s(server_pid) - cpu0) if server_pid else None
+                    f["server_cpu_ms_per_request"] = (
+                        round(1000 * used / max(f["requests"], 1), 2) if used is not None else None
+                    )
+                f["load_avg_1m_before"], f["load_avg_1m_after"] = round(before, 2), round(os.getloadavg()[0], 2)
+                by[g][str(n)] = f
+                log.warning("load %s: %s", g, json.dumps({k: v for k, v in f.items() if k != "routes"}))
         running = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()[
             "count"
         ]
     finally:
         srv.close()
-    top = by[str(max(clients))]
+    profile = _profile(tmp, ids, hey, profile_s, server_core, client_core) if profile_s and hey else None
+    first = generators[0]
+    top = by[first][str(max(clients))]
     return {
         "clients": max(clients), "jobs": jobs, "jobs_running_at_end": running, "duration_s": duration_s,
-        "worker_nice": srv.settings.worker_nice,
+        "worker_nice": srv.settings.worker_nice, "pinned": {"server_core": server_core, "client_core": client_core},
         "load_avg_at_start": {"1m": round(load_avg[0], 2), "5m": round(load_avg[1], 2), "15m": round(load_avg[2], 2)},
         "load_avg_1m_at_end": round(os.getloadavg()[0], 2), "cpus": os.cpu_count(),
-        **{k: top[k] for k in ("requests", "errors", "read_p50_ms", "read_p95_ms", "read_p99_ms")},
-        "by_clients": by,
+        **{k: top.get(k) for k in ("requests", "errors", "read_p50_ms", "read_p95_ms", "read_p99_ms")},
+        "by_clients": by.get("own", by[first]), "by_generator": by, "profile": profile,
     }  # fmt: skip
 
 
+def _start_jobs(base: str, jobs: int) -> None:
+    job = {"budget": JOB_BUDGET, "explore": {"episodes": 2, "perception_episodes": 1},
+           "gp": {"train_iters": 5}, "threads": 1}  # fmt: skip
+    for j in range(jobs):
+        httpx.post(f"{base}/api/runs", json={**job, "name": f"load job {j}"}, timeout=30).raise_for_status()
+    t = time.monotonic()
+    while time.monotonic() - t < 120:  # measure while they really execute (past their imports)
+        runs = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()
+        if runs["count"] >= jobs and all(r["progress"] > 0 for r in runs["data"]):
+            break
+        time.sleep(0.5)
+
+
+def _profile(tmp: Path, ids: list[int], hey: Path, seconds: float, server_core: int | None,
+             client_core: int | None, clients: int = 50) -> dict[str, Any]:  # fmt: skip
+    """py-spy samples a fresh, warmed-up server (every thread, 100 Hz, idle samples left out) while
+    hey's ``clients`` read for ``seconds``: the load window only, not the start or the imports. The
+    five functions most often on top of a stack (their own time) and the five of the server's own
+    (``server/``) that most often appear in one (their cumulative time), each as a share of the samples."""
+    from collections import Counter
+
+    out = tmp / "server.pyspy.txt"
+    srv = ServerProcess.in_folder(tmp, dispatcher=False, token=None)
+    if server_core is not None:
+        srv.argv = ["taskset", "-c", str(server_core), *srv.argv]
+    srv.start()
+    try:
+        for url in sorted(set(_urls(ids, 0)), key=_route):
+            httpx.get(f"{srv.url}{url}", timeout=120).raise_for_status()
+        assert srv.proc is not None
+        spy = [str(Path(sys.executable).with_name("py-spy")), "record", "--pid", str(srv.proc.pid), "--rate", "100",
+               "--duration", str(max(1, round(seconds))), "--format", "raw", "--output", str(out), "--nonblocking"]
+        if client_core is not None:  # the sampler beside the load generator, not on the server's core
+            spy = ["taskset", "-c", str(client_core), *spy]
+        sampler = subprocess.Popen(spy, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        f = measure_hey(hey, srv.url, _hey_urls(ids), clients, seconds, client_core)
+        err = sampler.communicate(timeout=seconds + 60)[1]
+    finally:
+        srv.stop()
+    own: Counter[str] = Counter()
+    cumulative: Counter[str] = Counter()
+    total = 0
+    for line in out.read_text().splitlines() if out.exists() else ():
+        stack, _, n = line.rpartition(" ")
+        frames = [fr for fr in stack.split(";") if fr and not fr.startswith(("process ", "thread ("))]
+        if not frames or not n.isdigit():
+            continue
+        total += int(n)
+        own[frames[-1]] += int(n)
+        for fr in set(frames):  # the server's own functions (the event loop's frames are in every stack)
+            if "(server/" in fr and not fr.startswith(("<module> (server/__main__", "serve (server/main.py")):
+                cumulative[fr] += int(n)
+    if not total:
+        raise RuntimeError(f"py-spy recorded nothing: {err.strip()[-500:]}")
+
+    def rows(c: Counter[str]) -> list[dict[str, Any]]:
+        return [{"function": fr, "samples": k, "share": round(k / total, 3)} for fr, k in c.most_common(5)]
+
+    return {"clients": clients, "seconds": seconds, "requests": f["requests"], "samples": total,
+            "sampler": "py-spy record --rate 100 (all threads, idle left out)",
+            "top5_by_own_time": rows(own), "top5_by_cumulative_time": rows(cumulative)}  # fmt: skip
+
+
 def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
-    """``april bench load``: 1, 10 and 50 clients for 30 s each with 2 running jobs (``--quick``:
-    3 s each, no job; written to ``load_quick``, never over the real figures)."""
+    """``april bench load``: 1, 10 and 50 clients for 30 s each with 2 running jobs, through the own
+    client and through hey, then 20 s of hey's 50 clients on a server py-spy samples (``--quick``: 3 s
+    each, no job, no profile; written to ``load_quick``, never over the real figures)."""
     if quick:
-        kw = {"duration_s": 3.0, "jobs": 0, **kw}
+        kw = {"duration_s": 3.0, "jobs": 0, "profile_s": 0.0, **kw}
+    kw.setdefault("profile_s", 20.0)
     results_dir = kw.pop("results_dir", None)
     command = kw.pop("command", None) or "april bench load" + (" --quick" if quick else "")
     data = measure(**kw)
-    lo, hi = (
-        data["by_clients"][str(min(data["by_clients"], key=int))],
-        data["by_clients"][str(data["clients"])],
-    )
+    by = data["by_generator"]
+    judged = "hey" if "hey" in by else next(iter(by))  # the targets are judged on the external generator
+    counts = sorted(by[judged], key=int)
+    mid = by[judged]["10"] if "10" in by[judged] else by[judged][counts[0]]
+    hi = by[judged][counts[-1]]
+    data["targets_judged_on"] = judged
     data["targets"] = {
-        "errors == 0": data["errors"] == 0,
-        "read_p95_ms < 200": data["read_p95_ms"] < 200,
-        "throughput at the most clients >= at the fewest": hi["throughput_rps"] >= lo["throughput_rps"],
+        "errors == 0": hi["errors"] == 0,
+        "read_p95_ms < 200": hi["read_p95_ms"] is not None and hi["read_p95_ms"] < 200,
+        f"throughput at {counts[-1]} clients >= at {mid['clients']}": hi["throughput_rps"] >= mid["throughput_rps"],
     }
-    cols = [
-        "clients",
-        "duration_s",
-        "requests",
-        "errors",
-        "read_p50_ms",
-        "read_p95_ms",
-        "read_p99_ms",
-        "throughput_rps",
-        "server_cpu_ms_per_request",
-        "client_cpu_ms_per_request",
-        "load_avg_1m_at_start",
-    ]
-    rows = [{k: f[k] for k in cols} for f in data["by_clients"].values()]
-    routes = [{"clients": f["clients"], **{f"{r}_p95_ms": v for r, v in f["route_p95_ms"].items()}}
-              for f in data["by_clients"].values()]  # fmt: skip
+    cols = ["generator", "clients", "requests", "errors", "read_p95_ms", "throughput_rps",
+            "server_cpu_ms_per_request", "load_avg_1m_before", "load_avg_1m_after"]  # fmt: skip
+    rows = [{**{k: f.get(k) for k in cols}, "generator": g} for g, fs in by.items() for f in fs.values()]
+    routes = [{"generator": g, "clients": f["clients"], **{f"{r}_p95_ms": v for r, v in f["route_p95_ms"].items()}}
+              for g, fs in by.items() for f in fs.values()]  # fmt: skip
     la = data["load_avg_at_start"]
+    pin = data["pinned"]
+    names = "; ".join(f"`{g}`: {next(iter(fs.values()))['generator']}" for g, fs in by.items())
     body = (
-        f"`python -m server` on a seeded SQLite file, {data['jobs']} run(s) executing "
-        f"({data['jobs_running_at_end']} still running at the end; their workers "
-        f"`APRIL_WORKER_NICE={data['worker_nice']}` nicer than the server), loopback HTTP; see "
-        "`benchmarks/load.py`.\n\n"
+        f"`python -m server` on a seeded SQLite file (200 finished runs, 100k metric rows), {data['jobs']} run(s) "
+        f"executing ({data['jobs_running_at_end']} still running at the end; their workers "
+        f"`APRIL_WORKER_NICE={data['worker_nice']}` nicer than the server), loopback HTTP; the server "
+        f"pinned to core {pin['server_core']}, the load generator to core {pin['client_core']} (`taskset`). "
+        f"Generators — {names}. See `benchmarks/load.py`, `benchmarks/loadgen.py` and docs/reliability.md "
+        "(Load) for why the two differ.\n\n"
         f"**Machine load at the start**: 1-minute load average {la['1m']} on {data['cpus']} CPUs (5 min "
-        f"{la['5m']}, 15 min {la['15m']}; {data['load_avg_1m_at_end']} at the end) — the server, its "
-        f"{data['jobs']} training worker(s), the load generator and anything else on the machine share them.\n\n"
+        f"{la['5m']}, 15 min {la['15m']}; {data['load_avg_1m_at_end']} at the end); each row has the load "
+        "average before and after its count. The machine may be shared: re-run on a quiet one with "
+        "`make loadgen && april bench load`.\n\n"
         + markdown_table(rows, cols)
-        + "\n### p95 by route (ms)\n\n"
-        + markdown_table(routes, ["clients", "list_p95_ms", "run_p95_ms", "metrics_p95_ms", "compare_p95_ms"])
-        + "\n## Targets\n\n"
+        + "\nhey's `read_p95_ms` is the largest of its four routes' p95 (an upper bound on the p95 over all "
+        "requests: each route runs in its own hey process).\n\n### p95 by route (ms)\n\n"
+        + markdown_table(routes, ["generator", "clients", "list_p95_ms", "run_p95_ms", "metrics_p95_ms",
+                                  "compare_p95_ms"])  # fmt: skip
+    )
+    prof = data.get("profile")
+    if prof:
+        body += (
+            f"\n### Where the server's time goes at {prof['clients']} clients (py-spy)\n\n"
+            f"hey, {prof['clients']} clients for {prof['seconds']:g} s ({prof['requests']} requests) against the "
+            f"same database on a fresh server (no job), sampled by {prof['sampler']}: {prof['samples']} samples. "
+            "The five functions most often on top of the stack (their own time):\n\n"
+            + markdown_table(prof["top5_by_own_time"], ["function", "samples", "share"])
+            + "\nand the five of the server's own code (`server/`) most often anywhere in it (their cumulative "
+            "time):\n\n"
+            + markdown_table(prof["top5_by_cumulative_time"], ["function", "samples", "share"])
+        )
+    body += (
+        f"\n## Targets (judged on `{judged}`)\n\n"
         + markdown_table([{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()])
     )
-    write_results("load_quick" if quick else "load", data, body, title="Load (issue 23)", command=command,
+    write_results("load_quick" if quick else "load", data, body, title="Load (issues 23, 35)", command=command,
                   results_dir=results_dir)  # fmt: skip
     return data
 
@@ -343,6 +462,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clients", type=str, help="comma-separated client counts (default 1,10,50)")
     p.add_argument("--results-dir", type=Path, help="write load.json / .md here (default results/): a trial "
                    "run that leaves the committed figures alone")  # fmt: skip
+    p.add_argument("--generators", type=str, help="comma-separated: own, hey (default own,hey; hey: `make loadgen`)")
+    p.add_argument("--profile-s", type=float, help="seconds of hey's 50 clients on a server py-spy samples (default 20; 0: none)")
     a = p.parse_args(argv)
     kw: dict[str, Any] = {"command": " ".join(["python -m benchmarks.load", *(argv or sys.argv[1:])])}
     if a.duration is not None:
@@ -353,6 +474,10 @@ def main(argv: list[str] | None = None) -> None:
         kw["clients"] = tuple(int(c) for c in a.clients.split(","))
     if a.results_dir is not None:
         kw["results_dir"] = a.results_dir
+    if a.generators:
+        kw["generators"] = tuple(g.strip() for g in a.generators.split(","))
+    if a.profile_s is not None:
+        kw["profile_s"] = a.profile_s
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     data = run(quick=a.quick, **kw)
     print(json.dumps({k: v for k, v in data.items() if k != "by_clients"}, indent=2))  # noqa: T201

@@ -9,11 +9,16 @@ from pathlib import Path
 import httpx
 
 from benchmarks.load import _Connection, run
+from benchmarks.loadgen import hey_binary
 from tests.support.server import Live
 
 
 def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
-    data = run(clients=(1, 4), jobs=0, duration_s=1.0, work=tmp_path / "work", results_dir=tmp_path)
+    """Both generators where hey is built (`make loadgen`; the suite does not build it), each count's
+    issue-35 keys, and the profile's top five."""
+    gens = ("own", "hey") if hey_binary() else ("own",)
+    data = run(clients=(1, 4), jobs=0, duration_s=1.0, work=tmp_path / "work", results_dir=tmp_path,
+               generators=gens, profile_s=2.0 if "hey" in gens else 0.0)  # fmt: skip
     written = json.loads((tmp_path / "load.json").read_text())
     for d in (data, written):
         assert d["clients"] == 4 and d["jobs"] == 0 and d["duration_s"] == 1.0
@@ -25,10 +30,25 @@ def test_load_bench_writes_the_figures_the_issue_names(tmp_path: Path) -> None:
         assert d["load_avg_at_start"]["1m"] >= 0 and d["by_clients"]["1"]["load_avg_1m_at_start"] >= 0
         assert d["by_clients"]["4"]["server_cpu_ms_per_request"] > 0
         assert d["worker_nice"] == 10  # APRIL_WORKER_NICE's default: the workers' priority is recorded
+        assert set(d["by_generator"]) == set(gens)
+        for g in gens:
+            for n in ("1", "4"):
+                f = d["by_generator"][g][n]
+                for key in ("generator", "throughput_rps", "read_p95_ms", "errors", "server_cpu_ms_per_request",
+                            "load_avg_1m_before", "load_avg_1m_after"):  # fmt: skip
+                    assert f.get(key) is not None, (g, n, key)
+                assert f["errors"] == 0 and f["requests"] > 0, (g, n, f)
+        if "hey" in gens:
+            assert d["by_generator"]["hey"]["4"]["generator"].startswith("hey v0.1.5")
+            prof = d["profile"]
+            assert len(prof["top5_by_own_time"]) == 5 and len(prof["top5_by_cumulative_time"]) == 5
+            assert prof["samples"] > 50 and 0 < prof["top5_by_own_time"][0]["share"] <= 1
     assert data["errors"] == 0 and data["requests"] > 10, data
     assert data["read_p50_ms"] <= data["read_p95_ms"] <= data["read_p99_ms"]
     md = (tmp_path / "load.md").read_text()
     assert "| clients |" in md and "load average" in md
+    if "hey" in gens:
+        assert "(py-spy)" in md and "hey v0.1.5" in md
 
 
 def test_the_load_generators_connection_reads_what_httpx_reads(live: Live) -> None:
