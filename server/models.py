@@ -13,7 +13,7 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any, Literal, NamedTuple
 
-from pydantic import BaseModel, field_validator
+from pydantic import BaseModel, ConfigDict, field_validator
 from pydantic import Field as PField
 from sqlalchemy import Column, Index, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
@@ -250,9 +250,14 @@ class SweepCreate(BaseModel):
 
     ``grid`` maps a dotted field to its values, e.g. ``{"perception.omega": [0, 0.5, 1],
     "seed": [0, 1, 2]}``; ``base`` is the config every point starts from. ``preset`` instead expands
-    a paper table (``table2`` or ``table3``) over ``seeds``.
+    a paper table (``table2`` or ``table3``) over ``seeds``. One of the two is needed (the schema
+    says so too: issue 35).
     """
 
+    model_config = ConfigDict(
+        json_schema_extra={"anyOf": [{"required": ["grid"], "properties": {"grid": {"minProperties": 1}}},
+                                     {"required": ["preset"], "properties": {"preset": {"type": "string"}}}]},
+    )  # fmt: skip
     group: str = ""
     base: RunConfig = RunConfig()
     grid: dict[str, list[Any]] = {}

@@ -914,13 +914,18 @@ export interface components {
         };
         /**
          * CancelMany
-         * @description Runs to cancel: by id, by group, or both (every run that matches either).
+         * @description Runs to cancel: by id, by group, or both (every run that matches either); at least one of them
+         *     (the schema says so too: issue 35).
          */
         CancelMany: {
             /** Group */
             group?: string | null;
             /** Ids */
             ids?: number[];
+        } | {
+            ids: unknown;
+        } | {
+            group: string;
         };
         /**
          * CancelManyResult
@@ -1315,7 +1320,8 @@ export interface components {
          * @description What a worker reports in one request. ``seq`` counts the attempt's batches from 1; a batch
          *     whose ``seq`` was already stored (a retry after a lost reply) is acknowledged and not stored
          *     again. ``resume_after`` (first batch of a resumed attempt): drop what the run reported past the
-         *     checkpoint's step first. ``replace_upto``: a point at a step <= it replaces a stored one.
+         *     checkpoint's step first, but the fit phases' rows up to ``resume_keep_fits_upto``.
+         *     ``replace_upto``: a point at a step <= it replaces a stored one.
          */
         IngestBatch: {
             /**
@@ -1348,6 +1354,8 @@ export interface components {
             replace_upto?: number | null;
             /** Resume After */
             resume_after?: number | null;
+            /** Resume Keep Fits Upto */
+            resume_keep_fits_upto?: number | null;
             /** Seq */
             seq: number;
         };
@@ -2415,7 +2423,8 @@ export interface components {
          *
          *     ``grid`` maps a dotted field to its values, e.g. ``{"perception.omega": [0, 0.5, 1],
          *     "seed": [0, 1, 2]}``; ``base`` is the config every point starts from. ``preset`` instead expands
-         *     a paper table (``table2`` or ``table3``) over ``seeds``.
+         *     a paper table (``table2`` or ``table3``) over ``seeds``. One of the two is needed (the schema
+         *     says so too: issue 35).
          */
         SweepCreate: {
             /**
@@ -2582,6 +2591,10 @@ export interface components {
              * @default []
              */
             seeds: number[];
+        } | {
+            grid: unknown;
+        } | {
+            preset: string;
         };
         /**
          * SweepPublic

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request
@@ -15,6 +16,12 @@ from server.api.deps import INT64_MAX, FieldError
 from server.compare import CompareTable, to_csv
 from server.compare_cache import CACHE
 from server.db import read_session
+
+# one ``ids`` item: run ids (1 to 18 digits, no leading zero: each within int64) separated by commas,
+# empty items and spaces allowed; the OpenAPI schema documents this very pattern (issue 35: int()
+# also took "1_0", "+3" and other digits, which the schema did not promise)
+ID = r"[1-9][0-9]{0,17}"
+IDS_LIST = re.compile(rf"\s*({ID})?\s*(,\s*({ID})?\s*)*")
 
 router = APIRouter(prefix="/compare", tags=["compare"])
 
@@ -30,14 +37,17 @@ async def read_compare(
     group: Annotated[
         list[str], Query(description="Groups to compare (repeat or comma-separate); rows stay per group.")
     ] = [],  # noqa: B006
-    ids: Annotated[list[str], Query(description="Run ids (repeat or comma-separate).")] = [],  # noqa: B006
+    ids: Annotated[
+        list[str],
+        Query(description="Run ids (repeat or comma-separate).",
+              json_schema_extra={"items": {"type": "string", "pattern": f"^{IDS_LIST.pattern}$"}}),
+    ] = [],  # noqa: B006
     format: Literal["json", "csv"] = "json",
 ) -> Response:
     """Succeeded runs of groups (or ids) aggregated per setting, beside the paper's figures."""
-    try:
-        wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
-    except ValueError:
-        raise FieldError("ids", f"{','.join(ids)[:100]!r}: expected run ids, e.g. ids=3,4") from None
+    if not all(IDS_LIST.fullmatch(item) for item in ids):  # the schema's pattern, so the two agree
+        raise FieldError("ids", f"{','.join(ids)[:100]!r}: expected run ids, e.g. ids=3,4")
+    wanted = [int(i) for item in ids for i in item.split(",") if i.strip()]
     if any(not 1 <= i <= INT64_MAX for i in wanted):
         raise FieldError("ids", f"run ids lie between 1 and {INT64_MAX}")
     if format == "csv":  # a download: computed in the thread pool

@@ -18,6 +18,11 @@ from server.db import write_session
 from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
 from server.presets import RunRequest
 
+PARAM_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\[[0-9]{1,4}\])*")
+# what the schema says of a ``param`` item: a dotted path, then ``=`` (issue 35: it said any string;
+# the value's own checks — a JSON scalar, finite — are the route's)
+PARAM_ITEM = rf"^\s*{PARAM_PATH.pattern}\s*="
+
 router = APIRouter(prefix="/runs", tags=["runs"])
 
 
@@ -45,7 +50,9 @@ async def list_runs(
     omega: Annotated[float | None, Query(allow_inf_nan=False)] = None,
     name: Annotated[str | None, Query(description="Substring of the run name.")] = None,
     param: Annotated[
-        list[str], Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).")
+        list[str],
+        Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).",
+              json_schema_extra={"items": {"type": "string", "pattern": PARAM_ITEM}}),  # fmt: skip
     ] = [],  # noqa: B006
     sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]
     order: Literal["asc", "desc"] = "desc",
@@ -65,7 +72,6 @@ async def list_runs(
     return Response(body, media_type="application/json")
 
 
-PARAM_PATH = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*|\[[0-9]{1,4}\])*")
 
 
 def parse_param(item: str) -> tuple[str, Any]:
@@ -99,9 +105,14 @@ async def read_run(run_id: RunId, request: Request) -> Response:
 
 
 class CancelMany(BaseModel):
-    """Runs to cancel: by id, by group, or both (every run that matches either)."""
+    """Runs to cancel: by id, by group, or both (every run that matches either); at least one of them
+    (the schema says so too: issue 35)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"anyOf": [{"required": ["ids"], "properties": {"ids": {"minItems": 1}}},
+                                     {"required": ["group"], "properties": {"group": {"type": "string"}}}]},
+    )  # fmt: skip
     ids: list[Annotated[int, Field(ge=1, le=INT64_MAX)]] = Field(default_factory=list, max_length=10_000)
     group: str | None = Field(None, min_length=1, max_length=200)
 

@@ -199,3 +199,20 @@ def test_a_value_of_another_json_type_is_422(live: Live, path: str, body: dict[s
     before = live.client.get("/api/runs", params={"limit": 1}).json()["count"]
     _assert_422_shape(live.client.post(path, json=body), field)
     assert live.client.get("/api/runs", params={"limit": 1}).json()["count"] == before
+
+
+def test_the_schema_says_what_the_compare_ids_runs_param_and_cancel_take(live: Live, run_id: int) -> None:
+    """Issue 35: the schema and the validation agree. ``ids`` items match the documented pattern
+    (int() also took "1_0", "+3" and other scripts' digits); ``param`` items are ``path=…``; a
+    cancel body names ids or a group."""
+    schema = live.client.get("/api/openapi.json").json()
+    params = {p["name"]: p for p in schema["paths"]["/api/compare"]["get"]["parameters"]}
+    assert "pattern" in params["ids"]["schema"]["items"]
+    params = {p["name"]: p for p in schema["paths"]["/api/runs"]["get"]["parameters"]}
+    assert params["param"]["schema"]["items"]["pattern"].endswith("=")
+    for bad in ("1_0", "+3", "٣", "03", "1;2"):
+        _assert_422_shape(live.client.get("/api/compare", params={"ids": bad}), "ids")
+    assert live.client.get("/api/compare", params={"ids": f" {run_id} ,, "}).status_code == 200
+    cancel = schema["components"]["schemas"]["CancelMany"]
+    assert {tuple(b["required"]) for b in cancel["anyOf"]} == {("ids",), ("group",)}
+    _assert_422_shape(live.client.post("/api/runs/cancel", json={}), "ids")

@@ -1,6 +1,8 @@
-"""An OpenAPI-driven fuzzer over the live schema (schemathesis): no 5xx, and every response in the
-status codes, content types and shapes the schema documents. Bounded: a few examples per operation,
-dispatcher off (queued runs never execute), the never-ending SSE streams left out."""
+"""An OpenAPI-driven fuzzer over the live schema (schemathesis) with every check it has: no 5xx;
+every response in the status codes, content types, headers and shapes the schema documents; every
+request the schema allows accepted and every one it refuses refused (the schema and the validation
+agree; the operations in POSITIVE_EXEMPT excepted from that one check); ``Allow`` right on a 405. Bounded: a few examples per operation, dispatcher off (queued runs
+never execute), the never-ending SSE streams left out."""
 
 from __future__ import annotations
 
@@ -13,20 +15,30 @@ schemathesis = pytest.importorskip("schemathesis", reason="schemathesis is in th
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis.errors import Unsatisfiable  # noqa: E402
 from schemathesis import GenerationMode  # noqa: E402
-from schemathesis.checks import not_a_server_error  # noqa: E402
-from schemathesis.specs.openapi.checks import (  # noqa: E402
-    content_type_conformance,
-    response_schema_conformance,
-    status_code_conformance,
-)
+from schemathesis.checks import CHECKS as REGISTRY  # noqa: E402
+from schemathesis.specs.openapi import checks as _openapi_checks  # noqa: E402, F401 (registers them)
 
 from server.settings import Settings  # noqa: E402
 from tests.support.server import Live, ThreadServer, free_port  # noqa: E402
 
 pytestmark = pytest.mark.timeout(900)
 
-EXAMPLES = 30  # per operation and per mode (valid and invalid inputs), as issue 23's fuzzing
-CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance]
+EXAMPLES = 25  # per operation and per mode (valid and invalid inputs): ≈ 2-3 minutes here
+CHECKS = REGISTRY.get_all()  # all of them (issue 35): not only 0 × 5xx and the response shapes
+# Left over from issue 35, named so that nothing else slips by: operations where a schema-valid body
+# can still be refused (422), so positive_data_acceptance alone is not asked of them (every other
+# check is). Integer bounds of int64 / 2**62: schemathesis draws an integer-valued float the schema
+# compares as a double (9.223372036854776e18 "≤ 9223372036854775807") and sends it as the integer
+# 9223372036854776000, which the exact bound refuses — bounds exactly representable as decimals and
+# doubles (9e18, 4.6e18) would make the two agree, a change of the id range for the lead to decide.
+# A sweep grid's keys and values are checked against the config (a field path, a value of its type),
+# which no JSON schema of a free-form grid can say.
+POSITIVE_EXEMPT = {
+    "POST /api/runs/cancel": "ids near int64's largest, drawn as floats",
+    "POST /api/viewer/show": "run near int64's largest, drawn as a float",
+    "POST /api/ingest/runs/{run_id}/batch": "seq / resume_after / replace_upto near 2**62, drawn as floats",
+    "POST /api/sweeps": "grid keys and values are config paths and values of their type",
+}
 
 
 @pytest.fixture(scope="module")
@@ -49,13 +61,15 @@ def test_no_server_error_and_no_schema_violation(fuzz_server: Live) -> None:
     ops = _operations(fuzz_server)
     assert len(ops) >= 20, [op.label for op in ops]
     failures: dict[str, str] = {}
+    assert set(POSITIVE_EXEMPT) <= {op.label for op in ops}, "an exemption names no operation"
     for op, mode in [(op, mode) for op in ops for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE)]:
+        checks = [c for c in CHECKS if not (op.label in POSITIVE_EXEMPT and c.__name__ == "positive_data_acceptance")]
 
         @given(case=op.as_strategy(generation_mode=mode))
         @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),
                   derandomize=True, database=None)  # fmt: skip
         def fuzz(case: Any) -> None:
-            case.call_and_validate(checks=CHECKS, timeout=30)
+            case.call_and_validate(checks=checks, timeout=30)  # noqa: B023 (called in this iteration)
 
         try:
             fuzz()
