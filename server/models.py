@@ -13,7 +13,7 @@ from datetime import UTC, datetime
 from enum import StrEnum
 from typing import Any, Literal, NamedTuple
 
-from pydantic import BaseModel, field_validator
+from pydantic import BaseModel, ConfigDict, field_validator
 from pydantic import Field as PField
 from sqlalchemy import Column, Index, Text, UniqueConstraint
 from sqlmodel import Field, SQLModel
@@ -253,9 +253,14 @@ class SweepCreate(BaseModel):
 
     ``grid`` maps a dotted field to its values, e.g. ``{"perception.omega": [0, 0.5, 1],
     "seed": [0, 1, 2]}``; ``base`` is the config every point starts from. ``preset`` instead expands
-    a paper table (``table2`` or ``table3``) over ``seeds``.
+    a paper table (``table2`` or ``table3``) over ``seeds``. One of the two is needed (the schema
+    says so too: issue 35).
     """
 
+    model_config = ConfigDict(
+        json_schema_extra={"anyOf": [{"required": ["grid"], "properties": {"grid": {"minProperties": 1}}},
+                                     {"required": ["preset"], "properties": {"preset": {"type": "string"}}}]},
+    )  # fmt: skip
     group: str = ""
     base: RunConfig = RunConfig()
     grid: dict[str, list[Any]] = {}
@@ -310,7 +315,8 @@ class IngestBatch(BaseModel):
     """What a worker reports in one request. ``seq`` counts the attempt's batches from 1; a batch
     whose ``seq`` was already stored (a retry after a lost reply) is acknowledged and not stored
     again. ``resume_after`` (first batch of a resumed attempt): drop what the run reported past the
-    checkpoint's step first. ``replace_upto``: a point at a step <= it replaces a stored one."""
+    checkpoint's step first, but the fit phases' rows up to ``resume_keep_fits_upto``.
+    ``replace_upto``: a point at a step <= it replaces a stored one."""
 
     seq: int = PField(ge=1, le=2**62)
     metrics: list[tuple[str, int, float | None, float]] = PField(
@@ -320,6 +326,7 @@ class IngestBatch(BaseModel):
     progress: list[ProgressIn] = PField(default=[], max_length=1000)
     artifacts: list[ArtifactIn] = PField(default=[], max_length=1000)
     resume_after: int | None = PField(default=None, ge=-1, le=2**62)
+    resume_keep_fits_upto: int | None = PField(default=None, ge=-1, le=2**62)
     replace_upto: int | None = PField(default=None, ge=-1, le=2**62)
 
 

@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import errno
 import logging
+import multiprocessing
 import os
+import select
 import shutil
 import signal
 import sys
@@ -31,6 +33,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from april.config import RunConfig, format_validation_error
+from server.auth import install_log_redaction
 from server.jobs.http_store import HTTPStore
 from server.jobs.sink import RunStopped, StoreSink
 from server.lock import LockHeld, acquire_run_lock
@@ -151,15 +154,35 @@ _ACTIVE_SINK: list[Any] = []  # the running job's sink, flushed by the watchdog 
 def _watch_parent(ppid: int) -> None:
     """Exit when the spawning server dies (so a restarted server never sees two workers), after
     writing what the sink still holds: the run resumes from its checkpoint, and every metric
-    reported before that checkpoint must already be in the database."""
+    reported before that checkpoint must already be in the database.
+
+    Woken at once by the spawn pipe (``multiprocessing.parent_process().sentinel`` reads EOF when the
+    server's end closes: its death, kill -9 included), confirmed by the parent pid; where the pipe
+    closed while the server lives (its process object gone) or there is none, the parent pid is
+    polled every 50 ms. (It polled every second: 2.25 s from a server's kill -9 to its worker's exit.)"""
+    parent = multiprocessing.parent_process()
+    sentinel = parent.sentinel if parent is not None else None
     while True:
-        time.sleep(1.0)
+        if sentinel is not None:
+            try:
+                readable, _, _ = select.select([sentinel], [], [], 1.0)
+            except (OSError, ValueError):
+                readable, sentinel = [], None
+            if readable and os.getppid() == ppid:
+                time.sleep(0.05)  # the server's exit closes the pipe just before the worker is reparented
+                if os.getppid() == ppid:
+                    sentinel = None  # closed while the server lives: poll instead
+        else:
+            time.sleep(0.05)
         if os.getppid() != ppid:
-            logging.getLogger(__name__).error("server process %d is gone; flushing and exiting", ppid)
+            logger = logging.getLogger(__name__)
+            logger.error("server process %d is gone; flushing and exiting", ppid)
+            t = time.monotonic()
             try:
                 for sink in _ACTIVE_SINK:
                     sink.close()
             finally:
+                logger.error("flushed in %.2f s; exiting", time.monotonic() - t)
                 os._exit(EXIT_CANCELLED)
 
 
@@ -182,6 +205,8 @@ def run_job(job: Job) -> int:
     """Run one run to its end; return the process exit code (0 done, 1 failed, 143 stopped)."""
     if job.nice is not None:  # before any thread of this worker starts (the watcher, torch's)
         lower_priority(job.nice)
+    # run.log is served to users: neither the run token nor the user token may reach it
+    install_log_redaction([job.run_token or "", os.environ.get("APRIL_TOKEN", "")])
     if job.remote:  # a fresh scratch folder: the dashboard's copy is the run's truth
         shutil.rmtree(job.run_dir, ignore_errors=True)
         job.run_dir.mkdir(parents=True, exist_ok=True)
@@ -260,8 +285,8 @@ def _execute(job: Job, store: Any) -> int:
     return _core(job, store, cfg, after)
 
 
-def _core(job: Job, store: Any, cfg: Any, resumed_after: int | None) -> int:
-    sink = StoreSink(store, job.run_dir, replace_upto=resumed_after, stop_on_cancel=job.remote)
+def _core(job: Job, store: Any, cfg: Any, replace_upto: int | None) -> int:
+    sink = StoreSink(store, job.run_dir, replace_upto=replace_upto, stop_on_cancel=job.remote)
     _ACTIVE_SINK.append(sink)
     try:
         # Lazy on purpose (also in _forget_after_checkpoint): the server process imports this module
@@ -337,8 +362,10 @@ class CheckpointUnreadable(ValueError):
 def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
     """Before a resumed attempt: drop what the core will report again (metrics past the checkpoint's
     iteration, the final test episodes), so the store mirrors the run folder's checkpoint (the
-    dashboard's copy, for a remote worker); see :func:`server.store.crud.forget_after`."""
-    from april.pipeline import CHECKPOINT, load_checkpoint  # lazy on purpose: torch (see _core)
+    dashboard's copy, for a remote worker), keeping the rows of the fits it reuses
+    (:func:`april.pipeline.resume_keeps`); see :func:`server.store.crud.forget_after`. Return the last
+    step a point the attempt reports again replaces (a redone fit's, a redone evaluation's)."""
+    from april.pipeline import CHECKPOINT, load_checkpoint, resume_keeps  # lazy on purpose: torch (see _core)
 
     path = job.run_dir / CHECKPOINT
     try:
@@ -351,10 +378,11 @@ def _forget_after_checkpoint(store: Any, job: Job, cfg: Any) -> int:
             f"changed. Delete {path} and retry to start the run over."
         ) from None
     after = int(ckpt["iteration"]) if ckpt else -1
-    dropped = store.resume(after)
-    log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped)",
-             job.run_id, after, dropped)  # fmt: skip
-    return after
+    keep = resume_keeps(cfg, after)
+    dropped = store.resume(after, keep)
+    log.info("run %d resumes after iteration %d (%d later metric points and the test episodes dropped; "
+             "the fits' rows up to step %d kept)", job.run_id, after, dropped, keep)  # fmt: skip
+    return max(after, keep)
 
 
 def main(job: Job) -> None:

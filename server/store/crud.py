@@ -16,11 +16,12 @@ from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any, NamedTuple
 
-from sqlalchemy import Engine, String, exists, func, insert, type_coerce, update
+from sqlalchemy import Engine, String, and_, exists, func, insert, or_, type_coerce, update
 from sqlalchemy.engine import Connection
 from sqlmodel import Session, col, delete, select
 
 from april.config import RLInput, RunConfig
+from april.metrics import FIT_KEY_PREFIXES
 from server.models import (
     TERMINAL,
     Artifact,
@@ -743,18 +744,26 @@ def forget_points(session: Session, *, run_id: int, points: Sequence[tuple[str, 
     return gone
 
 
-def forget_after(session: Session, *, run_id: int, after: int) -> int:
+def forget_after(session: Session, *, run_id: int, after: int, keep_fits_upto: int | None = None) -> int:
     """Before a resumed attempt, in the caller's write transaction: delete a run's metric rows with
     step > ``after`` and its episodes, make the event log agree (emptied ``metrics`` events and the
     ``episode`` events go), and append a ``status`` event with ``resumed_after_step`` telling live
-    clients to cut their series the same way. Return how many metric rows went."""
+    clients to cut their series the same way. Return how many metric rows went.
+
+    ``keep_fits_upto``: the fit phases' rows (``april.metrics.FIT_KEY_PREFIXES``) at steps <= it stay
+    (:func:`april.pipeline.resume_keeps`: the attempt reuses those fits and will not report them)."""
     conn = session.connection()
-    gone = conn.execute(delete(M).where(M.c.run_id == run_id, M.c.step > int(after)))
+    gone_q = delete(M).where(M.c.run_id == run_id, M.c.step > int(after))
+    if keep_fits_upto is not None:  # substr, not LIKE: SQLite's LIKE ignores case
+        fit = or_(*(func.substr(M.c.key, 1, len(pre)) == pre for pre in FIT_KEY_PREFIXES))
+        gone_q = gone_q.where(~and_(M.c.step <= int(keep_fits_upto), fit))
+    gone = conn.execute(gone_q)
     conn.execute(delete(EP).where(EP.c.run_id == run_id))
     conn.execute(delete(E).where(E.c.run_id == run_id, E.c.kind == "episode"))
     _drop_empty_metric_events(session, run_id=run_id)
     add_event(session, run_id=run_id, kind="status",
-              data={"run_id": run_id, "status": "running", "resumed_after_step": int(after)})  # fmt: skip
+              data={"run_id": run_id, "status": "running", "resumed_after_step": int(after),
+                    **({} if keep_fits_upto is None else {"kept_fits_upto": int(keep_fits_upto)})})  # fmt: skip
     return int(gone.rowcount or 0)
 
 

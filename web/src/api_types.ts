@@ -616,7 +616,8 @@ export interface paths {
         put?: never;
         /**
          * Create Sweep
-         * @description Expand a grid or a paper table into runs sharing a group; queue them all (or none).
+         * @description Expand a grid or a paper table into runs sharing a group; queue them all (or none). With
+         *     ``?dry_run=true`` every point is validated and counted, nothing queued (the page's confirmation).
          */
         post: operations["create_sweep_api_sweeps_post"];
         delete?: never;
@@ -934,13 +935,18 @@ export interface components {
         };
         /**
          * CancelMany
-         * @description Runs to cancel: by id, by group, or both (every run that matches either).
+         * @description Runs to cancel: by id, by group, or both (every run that matches either); at least one of them
+         *     (the schema says so too: issue 35).
          */
         CancelMany: {
             /** Group */
             group?: string | null;
             /** Ids */
             ids?: number[];
+        } | {
+            ids: unknown;
+        } | {
+            group: string;
         };
         /**
          * CancelManyResult
@@ -952,6 +958,69 @@ export interface components {
             cancelled: number[];
             /** Skipped */
             skipped: number[];
+        };
+        /**
+         * ClaimPublic
+         * @description "A < B" judged on the paired difference A − B (:class:`april.stats.Claim`).
+         */
+        ClaimPublic: {
+            a: components["schemas"]["ClaimSide"];
+            b: components["schemas"]["ClaimSide"];
+            /** Ci High */
+            ci_high: number | null;
+            /**
+             * Ci Low
+             * @description 95% interval of the difference over seeds; null with one seed.
+             */
+            ci_low: number | null;
+            /** Claim */
+            claim: string;
+            /**
+             * Diff
+             * @description Mean of A − B over the paired seeds (and test episodes).
+             */
+            diff: number;
+            /**
+             * Episodes
+             * @description Test episodes a seed's difference averages; null: its finals.
+             */
+            episodes: number | null;
+            /**
+             * Method
+             * @description How the interval is made (april.stats.CLAIM_METHOD).
+             */
+            method: string;
+            /** Metric */
+            metric: string;
+            /**
+             * P Improve
+             * @description P(A_s < B_t) over all pairs of seeds, ties ½.
+             */
+            p_improve: number;
+            /** Seeds */
+            seeds: number;
+            /**
+             * Verdict
+             * @description One of: holds, not resolved, reversed, too few seeds.
+             */
+            verdict: string;
+        };
+        /**
+         * ClaimSide
+         * @description One side of a claim: its runs in seed order, their seeds and per-seed figures, and the mean.
+         */
+        ClaimSide: {
+            /** Mean */
+            mean: number;
+            /** Runs */
+            runs: number[];
+            /** Seeds */
+            seeds: number[];
+            /**
+             * Values
+             * @description Each run's final figure of the metric, in seed order.
+             */
+            values: number[];
         };
         /**
          * CompareClaim
@@ -978,64 +1047,6 @@ export interface components {
             seeds: number;
             /** Verdict */
             verdict: string;
-        };
-        /**
-         * ClaimPublic
-         * @description "A < B" judged on the paired difference A − B (:class:`april.stats.Claim`).
-         */
-        ClaimPublic: {
-            a: components["schemas"]["ClaimSide"];
-            b: components["schemas"]["ClaimSide"];
-            /**
-             * Ci Episodes
-             * @description Test episodes per seed resampled; null: seeds only.
-             */
-            ci_episodes: number | null;
-            /** Ci High */
-            ci_high: number | null;
-            /**
-             * Ci Low
-             * @description 95% bootstrap interval of the difference; null with one seed.
-             */
-            ci_low: number | null;
-            /** Claim */
-            claim: string;
-            /**
-             * Diff
-             * @description Mean of A − B over the paired seeds (and test episodes).
-             */
-            diff: number;
-            /** Metric */
-            metric: string;
-            /**
-             * P Improve
-             * @description P(A_s < B_t) over all pairs of seeds, ties ½.
-             */
-            p_improve: number;
-            /** Seeds */
-            seeds: number;
-            /**
-             * Verdict
-             * @description One of: holds, not resolved, reversed.
-             */
-            verdict: string;
-        };
-        /**
-         * ClaimSide
-         * @description One side of a claim: its runs in seed order, their seeds and per-seed figures, and the mean.
-         */
-        ClaimSide: {
-            /** Mean */
-            mean: number;
-            /** Runs */
-            runs: number[];
-            /** Seeds */
-            seeds: number[];
-            /**
-             * Values
-             * @description Each run's final figure of the metric, in seed order.
-             */
-            values: number[];
         };
         /**
          * CompareRow
@@ -1425,7 +1436,8 @@ export interface components {
          * @description What a worker reports in one request. ``seq`` counts the attempt's batches from 1; a batch
          *     whose ``seq`` was already stored (a retry after a lost reply) is acknowledged and not stored
          *     again. ``resume_after`` (first batch of a resumed attempt): drop what the run reported past the
-         *     checkpoint's step first. ``replace_upto``: a point at a step <= it replaces a stored one.
+         *     checkpoint's step first, but the fit phases' rows up to ``resume_keep_fits_upto``.
+         *     ``replace_upto``: a point at a step <= it replaces a stored one.
          */
         IngestBatch: {
             /**
@@ -1458,6 +1470,8 @@ export interface components {
             replace_upto?: number | null;
             /** Resume After */
             resume_after?: number | null;
+            /** Resume Keep Fits Upto */
+            resume_keep_fits_upto?: number | null;
             /** Seq */
             seq: number;
         };
@@ -2525,7 +2539,8 @@ export interface components {
          *
          *     ``grid`` maps a dotted field to its values, e.g. ``{"perception.omega": [0, 0.5, 1],
          *     "seed": [0, 1, 2]}``; ``base`` is the config every point starts from. ``preset`` instead expands
-         *     a paper table (``table2`` or ``table3``) over ``seeds``.
+         *     a paper table (``table2`` or ``table3``) over ``seeds``. One of the two is needed (the schema
+         *     says so too: issue 35).
          */
         SweepCreate: {
             /**
@@ -2697,6 +2712,10 @@ export interface components {
              * @description The resets every run's final evaluation reads (april.splits). Default: a grid compares settings, so `validation` (budget.eval_seed moved there, the episodes capped at its size); a preset is a paper table, so `test`. `test` keeps the base's evaluation as it is.
              */
             split?: ("validation" | "test") | null;
+        } | {
+            grid: unknown;
+        } | {
+            preset: string;
         };
         /**
          * SweepPublic
@@ -6261,7 +6280,10 @@ export interface operations {
     };
     create_sweep_api_sweeps_post: {
         parameters: {
-            query?: never;
+            query?: {
+                /** @description Validate and count the runs; queue nothing. */
+                dry_run?: boolean;
+            };
             header?: never;
             path?: never;
             cookie?: never;

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import secrets
 from pathlib import Path
 from typing import Annotated, Any
@@ -95,6 +96,25 @@ def authorised(session: Session, run_id: int, authorization: str | None, *, ende
     return run
 
 
+_INGEST_RUN = re.compile(r"/api/ingest/runs/([0-9]{1,18})(/|$)")
+
+
+def credential_refusal(request: Request) -> HTTPException | None:
+    """For a request to an ingestion route that FastAPI refused before the route ran (a malformed
+    body, a bad parameter): the credential's refusal (401/403, an earlier attempt's 409), which
+    comes first, so a caller without a valid run token learns nothing about what it sent; None
+    when the credential holds (or the path names no run)."""
+    m = _INGEST_RUN.match(request.url.path)
+    if m is None:
+        return None
+    with read_session(request.app.state.engine) as session:
+        try:
+            authorised(session, int(m.group(1)), request.headers.get("authorization"), ended_ok=True)
+        except HTTPException as e:
+            return e
+    return None
+
+
 def _path_in(run_dir: Path, name: str) -> Path:
     check_name(name)
     path = (run_dir / name).resolve()
@@ -136,7 +156,9 @@ def batch(run_id: RunId, body: IngestBatch, engine: EngineDep, settings: Setting
         dropped = 0
         if stored:
             if body.resume_after is not None:
-                dropped = crud.forget_after(session, run_id=run_id, after=body.resume_after)
+                dropped = crud.forget_after(
+                    session, run_id=run_id, after=body.resume_after, keep_fits_upto=body.resume_keep_fits_upto
+                )
             points = [MetricPoint(k, s, v, t) for k, s, v, t in body.metrics]
             apply_batch(session, run_id=run_id, run_dir=run_dir, batch=Batch(
                 seq=body.seq, metrics=points, episodes=body.episodes, artifacts=arts,
