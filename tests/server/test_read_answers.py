@@ -161,6 +161,7 @@ def test_the_lists_sql_selects_what_the_orm_query_selects(
                 "input": inp,
                 "seed": 4 - i,
                 "perception": {"omega": omega, "n": 8, "m": 5},
+                "budget": {"sim_per_iter": 8, "max_sim_episodes": 400},  # m < n learns from the simulator
             }
             if i == 2:
                 cfg["a2c"] = {"lr": 0.002}

@@ -320,15 +320,20 @@ def test_presets_sweep_and_reproduce_buttons(live: Any, page: Any) -> None:
     page.check('input[name="__mode"][value="sweep"]')
     page.fill('[name="group"]', "ui-sweep")
     page.select_option('[name="input"]', "perceived")
-    page.fill('[name="__grid.perception.omega"]', "0, 0.5")
+    # (ω = 0 needs simulator episodes: refused at submit, tests/web/test_newcomer.py)
+    page.fill('[name="__grid.perception.omega"]', "0.5, 1")
     page.fill('[name="__grid.seed"]', "0-1")
     assert page.locator(".sweep-count").inner_text() == "4 runs in the group"
     page.fill('[name="budget.iterations"]', "1")
     page.click('button[type="submit"]')
+    dialog = page.locator("dialog.confirm")  # a sweep asks first, with its count (issue 36)
+    dialog.wait_for()
+    assert "Queue 4 runs" in dialog.inner_text()
+    dialog.locator('button[value="ok"]').click()
     page.wait_for_url("**/#/runs?group=ui-sweep*")
     page.wait_for_function("() => document.querySelectorAll('table.runs tr.run').length === 4")
     runs = live.client.get("/api/runs", params={"group": "ui-sweep"}).json()["data"]
-    assert sorted((r["omega"], r["seed"]) for r in runs) == [(0, 0), (0, 1), (0.5, 0), (0.5, 1)]
+    assert sorted((r["omega"], r["seed"]) for r in runs) == [(0.5, 0), (0.5, 1), (1, 0), (1, 1)]
     cancel_all(live, "ui-sweep")
 
     # a sweep axis that does not parse is refused in place, before anything is sent

@@ -23,9 +23,13 @@ def _finished(live: Live, cfg: RunConfig, final: dict[str, float], status: str =
         return int(run.id or 0)
 
 
+SIM = {"sim_per_iter": 8, "max_sim_episodes": 400}  # m < n or ω = 0 learns from the simulator
+
+
 def _perceived(group: str, n: int, m: int, omega: float, seed: int) -> RunConfig:
     return RunConfig.model_validate({"group": group, "seed": seed, "name": f"p n{n} m{m} w{omega} s{seed}",
-                                     "input": "perceived", "perception": {"n": n, "m": m, "omega": omega}})  # fmt: skip
+                                     "input": "perceived", "perception": {"n": n, "m": m, "omega": omega},
+                                     "budget": SIM})  # fmt: skip
 
 
 def test_the_catalogue_names_every_metric_key_with_label_unit_and_direction(live: Live) -> None:
