@@ -252,8 +252,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 rounds += 1
                 finetune_round(rounds)
                 buffer, starts = refill()  # the stored inputs take the fine-tuned encoder's meaning
-            # the validation curve's points, its last one too (issue 34: the test figure is final/* only)
-            if cfg.budget.eval_every and step % cfg.budget.eval_every == 0:
+            # the validation curve's points, its last iteration too (issue 34: the test figure is
+            # final/* only, so a run shorter than eval_every still draws a monitoring curve)
+            if cfg.budget.eval_every and (step % cfg.budget.eval_every == 0 or step == iters):
                 monitor(env, agent, cfg, test_observe, sink, step)
             if step % cfg.budget.checkpoint_every == 0 or step == iters:
                 save_checkpoint(

@@ -270,18 +270,18 @@ def test_every_kind_of_run_monitors_every_eval_every_and_closes_its_envs(
     kind: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """gt, s̄-trained perceived, latent ω = 0, latent n = 8, m = 6 (GP, held dims) and gt+perceived
-    runs all report a monitoring point every ``budget.eval_every`` iterations before the final
-    one, and close the training, test and oracle envs."""
+    runs all report a monitoring point every ``budget.eval_every`` iterations and at the last, and close the training, test and oracle envs."""
     from april.variants import uses_latent_policy
 
-    cfg = _kind_config(kind, eval_every=1)
+    cfg = _kind_config(kind, eval_every=2)
     assert uses_latent_policy(cfg) == kind.startswith(("latent", "gt+"))
     envs = EnvsMade(monkeypatch)
     sink = MemorySink()
     run(cfg, sink, tmp_path, resume=False)
-    # monitored at 1, 2, 3 on validation; the test figure is final/* only, never the curve's last point
-    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [1, 2, 3]
-    assert [s for k, _, s in sink.metrics if k == M.EVAL_SUCCESS] == [1, 2, 3]
+    # monitored at 2 and at the last iteration, 3, on validation (a run shorter than eval_every still
+    # draws a curve); the test figure is final/* only, never the curve's last point
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_LEN] == [2, 3]
+    assert [s for k, _, s in sink.metrics if k == M.EVAL_SUCCESS] == [2, 3]
     assert [s for k, _, s in sink.metrics if k == M.FINAL_LEN] == [3]
     assert len(envs.made) == 3 and envs.open() == 0  # training, test and oracle envs
     fractions = [f for _, f, _ in sink.phases]
