@@ -199,7 +199,8 @@ def test_compare_two_groups_sort_and_download_the_csv(live: Any, page: Any) -> N
 
     # the server's one CSV for both groups: a row per group, with a group column
     with page.expect_download() as dl:
-        page.click('a.csv:has-text("cmp-a + cmp-b")')
+        page.click('a.csv:has-text("compare-cmp-a+cmp-b.csv")')  # the name it is saved under (issue 36)
+    assert dl.value.suggested_filename == "compare-cmp-a+cmp-b.csv"
     content = open(dl.value.path(), encoding="utf-8").read()
     table = list(csv.DictReader(io.StringIO(content)))
     assert [(t["group"], t["run_ids"], t["env"]) for t in table] == [
