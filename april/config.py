@@ -347,6 +347,18 @@ class PerceptionConfig(Section):
         "not pulled toward drawing the goal (issue 26: the weights reaching the encoder cost the s̄ policy's "
         "validation avg_len). One more decoder pass a step.",
     )
+    box_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=10_000.0,
+        description="Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and "
+        "the drawing decoder, where n > m (the free dims are the latent's only room for the box): each "
+        "box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free "
+        "on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no "
+        "box keeps eq. 9's plain mean, so `reach` is untouched. A departure from eq. 9 (docs/design.md, "
+        "Perception): under the plain mean the 3.5 cm box (about 26 of 4,096 pixels) is cheaper to leave out, "
+        "and no free dim held it (issue 33).",
+    )
     draw_epochs: int = Field(
         3,
         ge=0,

@@ -23,6 +23,12 @@ from typing import Any
 import numpy as np
 
 RED_MARGIN = 60  # grey levels
+# A box-coloured pixel (the `reach_obstacle` box, rgba (0.1, 0.3, 0.9)): blue at least BOX_BLUE_RATIO times
+# both other channels and at least BOX_BLUE_MIN grey levels. The arm's light-blue wrist (about (55, 200, 255))
+# fails the ratio; on 40 renders this rule finds 81% of the pixels MuJoCo's segmentation gives the box (the
+# others are mixed edge pixels) and no pixel elsewhere, on `reach` none at all (tests/test_box_mask.py).
+BOX_BLUE_RATIO = 1.8
+BOX_BLUE_MIN = 40
 ARM_DELTA = 25  # grey levels from the mean image: a moving thing's pixel
 GOAL_DIMS = (3, 4, 5)
 
@@ -31,6 +37,20 @@ def goal_mask(images: np.ndarray) -> np.ndarray:
     """(..., H, W, 3) uint8 → (..., H, W) bool: goal-coloured pixels."""
     x = np.asarray(images).astype(np.int16)
     return (x[..., 0] - np.maximum(x[..., 1], x[..., 2])) > RED_MARGIN
+
+
+def box_mask(images: np.ndarray) -> np.ndarray:
+    """(..., H, W, 3) uint8 → (..., H, W) bool: box-coloured pixels (``BOX_BLUE_RATIO``)."""
+    x = np.asarray(images).astype(np.float32)
+    b = x[..., 2]
+    return (b >= BOX_BLUE_RATIO * np.maximum(x[..., 0], x[..., 1])) & (b >= BOX_BLUE_MIN)
+
+
+def box_pixel_recall(inputs: np.ndarray, recons: np.ndarray) -> float:
+    """Share of the inputs' box-coloured pixels that the reconstructions draw box-coloured too."""
+    m_in, m_out = box_mask(inputs), box_mask(recons)
+    n = int(m_in.sum())
+    return float((m_in & m_out).sum() / n) if n else float("nan")
 
 
 def goal_pixel_recall(inputs: np.ndarray, recons: np.ndarray) -> float:

@@ -42,6 +42,7 @@ import torch
 from torch import nn
 
 from april.config import PerceptionConfig
+from april.decoder_checks import BOX_BLUE_MIN, BOX_BLUE_RATIO
 from april.files import written_whole
 from april.metrics import (
     PERC_ERR_PREFIX,
@@ -174,23 +175,41 @@ def _red(views: torch.Tensor) -> torch.Tensor:
     return views[:, :, 0:1] - torch.maximum(views[:, :, 1:2], views[:, :, 2:3]) > GOAL_RED_MARGIN
 
 
+def _blue(views: torch.Tensor) -> torch.Tensor:
+    """(B, V, 3, H, W) → (B, V, 1, H, W) bool: box-coloured pixels (:func:`april.decoder_checks.box_mask`)."""
+    b = views[:, :, 2:3]
+    bright = b >= BOX_BLUE_MIN / 255
+    return bright & (b >= BOX_BLUE_RATIO * torch.maximum(views[:, :, 0:1], views[:, :, 1:2]))
+
+
 def pixel_weights(
     x: torch.Tensor,
     mean_image: torch.Tensor,
     strength: float,
     goal_strength: float = 0.0,
     x_hat: torch.Tensor | None = None,
+    box_strength: float = 0.0,
 ) -> torch.Tensor | None:
     """(B, C, H, W) per-pixel weights of L_r (``perception.recon_weight`` / ``goal_weight``), None when
     both are 0 (eq. 9's plain mean): 1, plus ``strength`` · min(|o − ō| / 0.1, 1) for pixels that
     differ from the training frames' mean image (what moves: the arm, the goal, the box), plus
     ``goal_strength`` on the goal sphere's pixels — the scene's only red (:mod:`april.decoder_checks`;
     a mask that is free on frames we render) in the input, or in the reconstruction ``x_hat`` (a red
-    drawn where there is none costs as much as one left out). Each camera view is weighed on its own."""
-    if strength <= 0 and goal_strength <= 0:
-        return None
+    drawn where there is none costs as much as one left out), plus ``box_strength`` on the box's pixels
+    (``perception.box_weight``: the scene's only saturated blue, :func:`april.decoder_checks.box_mask`,
+    in the input or ``x_hat``) — counted only in a batch whose inputs show a box, so on `reach` the
+    loss stays eq. 9's plain mean to the bit. Each camera view is weighed on its own."""
     b, c, h, w = x.shape
     views = x.view(b, c // 3, 3, h, w)
+    box = None
+    if box_strength > 0:
+        box = _blue(views)
+        if not bool(box.any()):
+            box = None
+        elif x_hat is not None:
+            box = box | _blue(x_hat.detach().view(b, c // 3, 3, h, w))
+    if strength <= 0 and goal_strength <= 0 and box is None:
+        return None
     weight = torch.ones(b, c // 3, 1, h, w, dtype=x.dtype, device=x.device)
     if strength > 0:
         d = (views - mean_image.view(1, c // 3, 3, h, w)).abs().amax(dim=2, keepdim=True)
@@ -200,6 +219,8 @@ def pixel_weights(
         if x_hat is not None:
             red = red | _red(x_hat.detach().view(b, c // 3, 3, h, w))
         weight = weight + goal_strength * red.to(x.dtype)
+    if box is not None:
+        weight = weight + box_strength * box.to(x.dtype)
     return weight.expand(b, c // 3, 3, h, w).reshape(b, c, h, w)
 
 
@@ -232,6 +253,12 @@ def vp_losses(
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
 
+def box_weight(cfg: PerceptionConfig) -> float:
+    """The extra L_r weight of the box's pixels this fit uses: ``perception.box_weight`` where the
+    latent has free dims to hold the box (n > m), else 0 (the semantic dims hold no box)."""
+    return cfg.box_weight if cfg.n > cfg.m else 0.0
+
+
 def step_loss(
     net: AutoEncoder, x: torch.Tensor, s_norm: torch.Tensor, cfg: PerceptionConfig
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -240,10 +267,10 @@ def step_loss(
     the encoder only (through a decoder it cannot change) and the weighted one the decoder only
     (from a latent it cannot move): the encoder's gradient is the unweighted loss's, the decoder's the
     weighted loss's. The L_r returned is the weighted one."""
-    m, omega = cfg.m, cfg.omega
-    if not (cfg.weights_decoder_only and (cfg.recon_weight > 0 or cfg.goal_weight > 0)):
+    m, omega, box = cfg.m, cfg.omega, box_weight(cfg)
+    if not (cfg.weights_decoder_only and (cfg.recon_weight > 0 or cfg.goal_weight > 0 or box > 0)):
         z, x_hat = net(x)
-        w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
+        w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat, box)
         return vp_losses(x, x_hat, z, s_norm, m, omega, cfg.recon_loss, w)
     z = net.encode(x)
     decoder = _decoder_params(net)
@@ -256,7 +283,7 @@ def step_loss(
             prm.requires_grad_(True)
     _, l_plain, l_c = vp_losses(x, x_plain, z, s_norm, m, omega, cfg.recon_loss)
     x_hat = net.decode(z.detach())
-    w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat)
+    w = pixel_weights(x, net.mean_image, cfg.recon_weight, cfg.goal_weight, x_hat, box)
     _, l_r, _ = vp_losses(x, x_hat, z, s_norm, m, omega, cfg.recon_loss, w)
     return l_plain + l_r + omega * l_c, l_r, l_c
 
@@ -264,7 +291,8 @@ def step_loss(
 def _draw_loss(drawer: AutoEncoder, x: torch.Tensor, z: torch.Tensor, cfg: PerceptionConfig) -> torch.Tensor:
     """The drawing decoder's L_r: its reconstruction of ``x`` from ``z`` under the draw pixel weights."""
     x_hat = drawer.decode(z)
-    w = pixel_weights(x, drawer.mean_image, cfg.draw_recon_weight, cfg.draw_goal_weight, x_hat)
+    box = box_weight(cfg)
+    w = pixel_weights(x, drawer.mean_image, cfg.draw_recon_weight, cfg.draw_goal_weight, x_hat, box)
     return vp_losses(x, x_hat, z, z, 0, 0.0, cfg.recon_loss, w)[1]
 
 
@@ -649,7 +677,8 @@ def train_perception(
                 zs.append(z.cpu())
                 recons.append(xh.cpu())
             z, xh = torch.cat(zs), torch.cat(recons)
-            w = pixel_weights(xv, net.mean_image.cpu(), cfg.recon_weight, cfg.goal_weight, xh)
+            box = box_weight(cfg)
+            w = pixel_weights(xv, net.mean_image.cpu(), cfg.recon_weight, cfg.goal_weight, xh, box)
             _, vr, vc = vp_losses(
                 xv, xh, z, s_all[torch.as_tensor(split.val)], m, cfg.omega, cfg.recon_loss, w
             )

@@ -60,6 +60,7 @@ from april.files import write_text_whole
 from april.loop import dataset_episodes
 from april.metrics import PERC_FRAMES, EpisodeRecord, Sink
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
+from april.probes import ARTIFACT_PROBES, write_probes
 
 log = logging.getLogger(__name__)
 
@@ -269,6 +270,15 @@ def _read_key(path: Path) -> dict[str, Any] | None:
         return None
 
 
+def _probe(cfg: RunConfig, model: PerceptionModel, run_dir: str | Path, sink: Sink) -> None:
+    """What the free dims of a just-fitted model hold (:mod:`april.probes`), beside its ``perception.pt``,
+    for the viewer's slider labels; a model without free dims (n = m) has nothing to label."""
+    if model.n <= model.m:
+        return
+    path = write_probes(model, cfg.env, Path(run_dir) / ARTIFACT_PROBES)
+    sink.artifact(ARTIFACT_PROBES, path)
+
+
 def fit_perception(
     cfg: RunConfig,
     ds: Dataset,
@@ -310,11 +320,14 @@ def fit_perception(
         if same_fit and path.exists() and _read_key(key_path) == key:
             log.info("perception: %s was fitted as this run would fit it; not refitted", path)
             sink.artifact(ARTIFACT_MODEL, path)
-            return PerceptionModel.load(path, device=device), {"reused": True}
+            model = PerceptionModel.load(path, device=device)
+            _probe(cfg, model, run_dir, sink)
+            return model, {"reused": True}
         fitted = train_perception(
             frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
         )
         write_text_whole(key_path, json.dumps(key))
+        _probe(cfg, fitted[0], run_dir, sink)
         return fitted
     if init is None:
         raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")
@@ -337,6 +350,8 @@ def fit_perception(
         step_offset=p.epochs + 1 + (round_ - 1) * (p.finetune_epochs + 1),
         device=device,
     )
+    if run_dir is not None:
+        _probe(cfg, tuned, run_dir, sink)
     rl_frames = sum(map(len, kept.frames)) if kept is not None else 0
     log.info(
         "fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m")

@@ -204,6 +204,10 @@ def build_demo_db(
             sink.artifact("gp.pt", g_path)
             if (run_dir / "reconstructions.png").exists():  # train_perception's input | reconstruction grid
                 sink.artifact("reconstructions.png", run_dir / "reconstructions.png")
+            if perception.n > perception.m:  # what the free dims hold, as a fit writes it (april.probes)
+                from april.probes import ARTIFACT_PROBES, write_probes
+
+                sink.artifact(ARTIFACT_PROBES, write_probes(perception, env_cfg, run_dir / ARTIFACT_PROBES))
         sink.artifact("policy.pt", write_policy(cfgs[key], recs, arts / str(run_id)))
         sink.close()
         from server.db import read_session

@@ -51,6 +51,7 @@ import numpy as np
 import torch
 import typer
 
+from april.bench.box import BOX_TARGETS, box_frames, measure_box
 from april.config import EnvConfig, ExploreConfig, PerceptionConfig, load_config
 from april.decoder_checks import (
     arm_l1,
@@ -68,10 +69,17 @@ from april.metrics import SEMANTIC_NAMES, NullSink
 from april.perception import evaluate_perception, probe_r2, train_perception
 from april.replay import GOAL
 from april.results import markdown_table, write_results
-from april.splits import VALIDATION_SEED
+from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
 from april.variants import fit_perception, perception_groups
 
 log = logging.getLogger(__name__)
+# Issue 33's candidates: what makes the (8,6) free dims hold the box, each a config override of the default
+# (8,6) `reach_obstacle` fit; BOX_BEFORE is the recipe before issue 33 (eq. 9's plain mean).
+BOX_BEFORE = "eq. 9, plain L1 (before)"
+BOX_CANDIDATES: dict[str, dict[str, Any]] = {
+    BOX_BEFORE: {"perception.box_weight": 0.0},
+    "(a) box pixels weigh 1 + 100": {"perception.box_weight": 100.0},
+}
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the issue's upper ends
 
@@ -110,15 +118,51 @@ def hidden_goal_split(err_m: np.ndarray, visible_px: np.ndarray, radius: float) 
     return out
 
 
-def box_probe(quick: bool) -> dict[str, Any]:
-    """The ``box_probe`` figures (module doc); the encoder is fitted as a Table 3 (8,6) run fits it."""
-    overrides = {"env.name": "reach_obstacle", "input": "perceived", "perception.n": 8, "perception.m": 6}
-    cfg = load_config(overrides={**overrides, **({"perception.epochs": 2} if quick else {})})
-    env_cfg = cfg.env
+def box_candidates(quick: bool) -> tuple[dict[str, Any], Any, Any, dict[str, Any]]:
+    """Issue 33's candidates (:data:`BOX_CANDIDATES`), each fitted as a Table 3 (8,6) run fits it on the same
+    `reach_obstacle` exploration data and measured by :func:`april.bench.box.measure_box` on the validation
+    resets; returns the section, the data, and the default's model and fit report."""
+    base = {"env.name": "reach_obstacle", "input": "perceived", "perception.n": 8, "perception.m": 6}
+    quick_fit = {"perception.epochs": 2} if quick else {}
+    cfg = load_config(overrides={**base, **quick_fit})
     episodes = 3 if quick else cfg.explore_total
-    ds = collect_random(env_cfg, episodes, seed=3_000_000, **explore_options(cfg.explore))
+    ds = collect_random(cfg.env, episodes, seed=3_000_000, **explore_options(cfg.explore))
+    frames = box_frames(cfg.env, 30 if quick else VALIDATION_EPISODES, 5 if quick else 30)
+    rows: dict[str, Any] = {}
+    default = None
+    for name, overrides in BOX_CANDIDATES.items():
+        c = load_config(overrides={**base, **quick_fit, **overrides})
+        model, report = fit_perception(c, ds, NullSink(), None)
+        rows[name] = {
+            **measure_box(model, frames),
+            "fit_s": report["fit_s"],
+            "overrides": overrides,
+            "is_default": c.perception == cfg.perception,
+        }
+        if c.perception == cfg.perception:
+            default = (model, report)
+    if default is None:
+        raise ValueError("box_candidates: no candidate is the default recipe; list it in BOX_CANDIDATES")
+    before = rows[BOX_BEFORE]
+    chosen = next(name for name, r in rows.items() if r["is_default"])
+    section = {
+        "candidates": rows,
+        "default": chosen,
+        "before": BOX_BEFORE,
+        "episodes": episodes,
+        "fit_s_ratio": rows[chosen]["fit_s"] / before["fit_s"],
+        **{k: rows[chosen][k] for k in (*BOX_TARGETS, "box_sweep_corr", "goal_err_cm", "gripper_err_cm")},
+    }
+    return section, ds, default[0], default[1]
+
+
+def box_probe(quick: bool) -> dict[str, Any]:
+    """The ``box_probe`` figures (module doc) of the default (8,6) encoder, fitted as a Table 3 run fits it,
+    and issue 33's candidates (``box_probe.candidates``)."""
+    section, ds, model, report = box_candidates(quick)
+    env_cfg = ds.env_config
+    episodes = section["episodes"]
     frames, _ = ds.perception_frames()
-    model, report = fit_perception(cfg, ds, NullSink(), None)
     env = make(env_cfg)
     images, boxes, sbar, visible = [], [], [], []
     try:
@@ -148,6 +192,7 @@ def box_probe(quick: bool) -> dict[str, Any]:
         "free_std_resets": z[:, 6:].std(axis=0).tolist(),
         "goal_first_frame": hidden_goal_split(goal_err, np.asarray(visible), env_cfg.distance_threshold),
         "fit_s": report["fit_s"],
+        "free_dims": section,
     }
 
 
@@ -192,9 +237,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         "load_avg_1m": load,
         "config": cfg.model_dump(mode="json"),
         "quick": quick,
-        "box_probe": box_probe(quick),
+        "box_probe": (box := box_probe(quick)),
         "decoder": decoder,
         **{k: decoder[k] for k in DECODER_TARGETS},
+        **{k: box["free_dims"][k] for k in (*BOX_TARGETS, "box_sweep_corr")},
+        "box_goal_err_cm": box["free_dims"]["goal_err_cm"],
+        "box_gripper_err_cm": box["free_dims"]["gripper_err_cm"],
     }
     rows = [
         {
@@ -215,6 +263,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         + markdown_table(rows)
         + f"\nFit: {data['fit_s']:.0f} s on 2 threads (1-minute load average at the start: {load:.1f}; "
         f"the machine is shared). Final L_r {data['loss_recon']:.4f}, L_c {data['loss_cond']:.4f}.\n"
+        + _candidates_md(data["box_probe"]["free_dims"])
         + _box_section(data["box_probe"])
         + _decoder_section_md(decoder)
         + (
@@ -300,6 +349,46 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
         + markdown_table(rows)
         + "\nTargets (the drawing decoder; `arm_l1_ratio` = drawing / own; the errors in cm are the "
         "encoder's, shared):\n\n"
+        + "\n".join(checks)
+        + "\n"
+    )
+
+
+def _candidates_md(sec: dict[str, Any]) -> str:
+    """Issue 33's candidates table and the targets of the chosen default."""
+    keys = ("box_probe_r2", "box_pixel_recall", "box_sweep_corr", "goal_err_cm", "gripper_err_cm", "fit_s")
+    rows = [
+        {
+            "candidate": name + (" **(default)**" if r["is_default"] else ""),
+            **{k: r[k] for k in keys},
+            "box x / y / z R²": " / ".join(f"{r['box_probe_r2_xyz'][a]:.2f}" for a in ("x", "y", "z")),
+            "own decoder recall": r["box_pixel_recall_own"],
+            "false box px": r["false_box_px"],
+        }
+        for name, r in sec["candidates"].items()
+    ]
+    chosen, before = sec["candidates"][sec["default"]], sec["candidates"][sec["before"]]
+    checks = [
+        f"- [{'x' if sec[k] >= t else ' '}] {k} {sec[k]:.2f} ≥ {t}"
+        + ("" if sec[k] >= t else f" (gap {sec[k] - t:+.2f})")
+        for k, t in BOX_TARGETS.items()
+    ]
+    ratio = sec["fit_s_ratio"]
+    checks.append(f"- [{'x' if ratio <= 1.2 else ' '}] fit wall time {ratio:.2f}× the plain fit's ≤ 1.2×")
+    return (
+        "\n## Do the free dims hold the box? The candidates (issue 33)\n\nEach candidate is an (n = 8, m = 6, "
+        f"ω = 1) fit as a Table 3 run fits it, on the same `reach_obstacle` exploration ({sec['episodes']} random "
+        f"episodes), measured on the validation resets: `box_probe_r2`, the leave-one-out linear probe from the "
+        f"free dims 6, 7 alone of the first frame's encoding to the box centre, mean over x, y, on "
+        f"{chosen['resets']} resets (the exact s̄'s: {before['box_probe_r2_state']:.2f}); `box_pixel_recall`, the "
+        "share of the input's box-coloured pixels the decode (the drawing decoder, what the viewer shows) draws "
+        f"box-coloured, on {chosen['path_frames']} frames along the oracle's paths (the input shows "
+        f"{chosen['input_box_px']:.1f} a frame; the fit's own decoder beside it); `box_sweep_corr`, the probe's "
+        "named dim for box x and for box y swept ±2 std, the decoded box's centroid against the value; the "
+        "encoder's goal and gripper errors (cm, mean over axes) on those frames; the fit's seconds (2 threads, "
+        "the same run, a shared machine).\n\n"
+        + markdown_table(rows)
+        + "\nTargets (the default):\n\n"
         + "\n".join(checks)
         + "\n"
     )

@@ -248,6 +248,12 @@ class _Models:
             self._decoders[run.id] = (model, "")
         return model, ""
 
+    def probe_labels(self, run: RunInfo) -> dict[int, str]:
+        """The free dims' slider labels from the run's probes ({dim: label}; {} without a probes file)."""
+        from april.probes import ARTIFACT_PROBES, read_probes
+
+        return read_probes(self.source.artifact(run.id, ARTIFACT_PROBES))
+
     def gp(self, run: RunInfo) -> Any:
         with self._lock:
             if run.id in self._gps:
@@ -446,6 +452,7 @@ class Session:
                 current_frame=self._current_frame,
                 reason=why,
                 flush=self.client.flush,
+                labels=self.app.models.probe_labels(run) if decoder is not None else None,
             )
         folder = self.gui.add_folder("Ask the policy a question")
         self._folders.append(folder)

@@ -2,7 +2,9 @@
 
 The first m sliders are the semantic dims, named after s̄ = (x, y, z, gx, gy, gz) and ranging over
 the decoder's training range in metres (``PerceptionModel.semantic_range``); the other n − m are
-auxiliary dims ranging over ±3 std of their training distribution (``latent_mean``/``latent_std``).
+auxiliary dims ranging over ±3 std of their training distribution (``latent_mean``/``latent_std``),
+each labelled with what the run's own probes found it holds (``probes.json``, :mod:`april.probes`:
+"z7 · box y, R² 0.86", "z6 · nothing linear"; "aux z6" for a run fitted without them).
 Moving a slider decodes the latent at once and shows the image (upscaled), and moves the
 perceived gripper/goal marker in the scene for a semantic dim. "Encode this frame" sets the sliders
 to φ_enc of the current playback frame; "reset" returns to that encoding.
@@ -60,8 +62,9 @@ class Decoder(Protocol):
     def decode(self, latents: np.ndarray) -> np.ndarray: ...
 
 
-def slider_ranges(decoder: Decoder) -> list[tuple[str, float, float]]:
-    """(label, min, max) of each latent dim (module doc), unrounded (see :func:`slider_grid`)."""
+def slider_ranges(decoder: Decoder, labels: dict[int, str] | None = None) -> list[tuple[str, float, float]]:
+    """(label, min, max) of each latent dim (module doc), unrounded (see :func:`slider_grid`);
+    ``labels``: the free dims' labels from the run's probes ({dim: label})."""
     out = []
     for i in range(decoder.n):
         if i < decoder.m:
@@ -71,18 +74,20 @@ def slider_ranges(decoder: Decoder) -> list[tuple[str, float, float]]:
             mu, sd = float(decoder.latent_mean[i]), float(decoder.latent_std[i])
             sd = sd if sd > 1e-6 else 1.0
             lo, hi = mu - AUX_STD * sd, mu + AUX_STD * sd
-            name = f"aux z{i}"
+            name = (labels or {}).get(i, f"aux z{i}")
         if hi <= lo:
             hi = lo + 1e-3
         out.append((name, lo, hi))
     return out
 
 
-def slider_grid(decoder: Decoder) -> list[tuple[str, float, float, float]]:
+def slider_grid(
+    decoder: Decoder, labels: dict[int, str] | None = None
+) -> list[tuple[str, float, float, float]]:
     """(label, min, max, step) of each slider: 1 mm steps on the semantic dims, a power of ten on the
     others, the ends moved outwards onto the grid."""
     out = []
-    for i, (name, lo, hi) in enumerate(slider_ranges(decoder)):
+    for i, (name, lo, hi) in enumerate(slider_ranges(decoder, labels)):
         step = SEMANTIC_STEP if i < decoder.m else nice_step(hi - lo)
         lo_s, hi_s = snap(math.floor(lo / step) * step, step), snap(math.ceil(hi / step) * step, step)
         out.append((name, lo_s, hi_s if hi_s > lo_s else snap(lo_s + step, step), step))
@@ -102,6 +107,7 @@ class LatentSliders:
         current_frame: Callable[[], np.ndarray | None] = lambda: None,
         reason: str = "",
         flush: Callable[[], None] = lambda: None,
+        labels: dict[int, str] | None = None,
     ) -> None:
         self.gui, self.scene, self.decoder = gui, scene, decoder
         self.flush = flush  # send now instead of at the end of viser's 1/60 s message window
@@ -129,7 +135,7 @@ class LatentSliders:
         self.image = gui.add_image(upscale(blank), label="decoded φ_dec(z)", format="png")
         self.encode_button = gui.add_button("Encode this frame")
         self.reset_button = gui.add_button("Reset")
-        grid = slider_grid(decoder)
+        grid = slider_grid(decoder, labels)
         start = np.array([snap((lo + hi) / 2, step) for _, lo, hi, step in grid])
         for i, (name, lo, hi, step) in enumerate(grid):
             s = gui.add_slider(name, min=lo, max=hi, step=step, initial_value=float(start[i]))
