@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from april.config import EnvConfig
+from april.config import EnvConfig, PerceptionConfig
 from april.decoder_checks import box_mask, box_pixel_recall
 from april.envs import make
 from april.perception import pixel_weights, to_tensor, vp_losses
@@ -102,3 +102,22 @@ def test_box_pixels_weigh_one_plus_box_weight_in_l_r(obstacle_env) -> None:
     n, k = mask.numel(), int(mask.sum())
     assert float(weighted) == pytest.approx(float(plain) * n / k * 101 * k / (n + 100 * k), rel=1e-4)
     assert box_pixel_recall(obs["image"][None], obs["image"][None]) == 1.0
+
+
+def test_a_reach_fit_with_box_weight_is_the_plain_fit_to_the_bit() -> None:
+    """``perception.box_weight`` acts only on batches whose inputs show a box: on `reach` a seeded (8,6) fit
+    with it is, weight for weight, the fit without (so making it the default leaves `reach` untouched)."""
+    from april.envs.dataset import collect_random
+    from april.perception import train_perception
+    from april.variants import perception_groups
+
+    ds = collect_random(EnvConfig(max_steps=8), 2, seed=5, goal_resamples=1)
+    images, states = ds.perception_frames()
+    fits = []
+    for w in (0.0, 100.0):
+        cfg = PerceptionConfig(n=8, m=6, epochs=1, batch_size=16, box_weight=w, draw_epochs=1)
+        model, _ = train_perception(images, states, cfg, seed=0, groups=perception_groups(ds))
+        fits.append(model)
+    for net in ("net", "drawer"):
+        a, b = (getattr(m, net).state_dict() for m in fits)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), net
