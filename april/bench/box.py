@@ -7,6 +7,7 @@ test split), for a model fitted on exploration data:
   (:func:`april.perception.probe_r2`) from the **free dims alone** (m:n) of the first frame's encoding
   (what ``perception.hold_free`` gives the policy) over the resets; ``box_probe_r2_xyz`` per axis and
   ``box_probe_r2_state``: the exact s̄'s, the baseline (what gripper and goal tell of the box);
+  ``box_probe_r2_all``: the same probe from all n dims (does the box sit in the semantic dims instead?);
 - ``box_pixel_recall``: the share of the input's box-coloured pixels
   (:func:`april.decoder_checks.box_mask`, one rule for inputs and reconstructions) that the decode
   (the drawing decoder, what the viewer shows) draws box-coloured, on the frames along the scripted
@@ -169,6 +170,7 @@ def measure_box(model: PerceptionModel, frames: BoxFrames, sweeps: int = 10) -> 
         "box_probe_r2": float(np.mean(r2[: len(BOX_AXES)])),
         "box_probe_r2_xyz": dict(zip(("x", "y", "z"), r2.tolist(), strict=True)),
         "box_probe_r2_state": float(np.mean(probe_r2(frames.states, frames.boxes)[: len(BOX_AXES)])),
+        "box_probe_r2_all": float(np.mean(probe_r2(z, frames.boxes)[: len(BOX_AXES)])),
         "named_dims": {a: {"dim": model.m + d, "r2": r} for a, (d, r, _) in zip(BOX_AXES, dims, strict=True)},
         "box_pixel_recall": box_pixel_recall(inputs, recon[..., :3]),
         "box_pixel_recall_own": box_pixel_recall(inputs, own[..., :3]),

@@ -90,7 +90,11 @@ def _box_aware_md(out: dict) -> str:
                 if n in out.get("box_aware_oracle_len", {})
                 else "–"
             ),
-            "box-aware success": out.get("box_aware_oracle_success", {}).get(n, float("nan")),
+            "box-aware success": (
+                f"{out['box_aware_oracle_success'][n]:.2f}"
+                if n in out.get("box_aware_oracle_success", {})
+                else "–"
+            ),
         }
         for n in ALL_ENVS
     ]

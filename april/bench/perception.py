@@ -79,6 +79,7 @@ BOX_BEFORE = "eq. 9, plain L1 (before)"
 BOX_CANDIDATES: dict[str, dict[str, Any]] = {
     BOX_BEFORE: {"perception.box_weight": 0.0},
     "(a) box pixels weigh 1 + 100": {"perception.box_weight": 100.0},
+    "(b) box pixels weigh 1 + 300": {"perception.box_weight": 300.0},
 }
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the upper ends
@@ -362,6 +363,7 @@ def _candidates_md(sec: dict[str, Any]) -> str:
             "candidate": name + (" **(default)**" if r["is_default"] else ""),
             **{k: r[k] for k in keys},
             "box x / y / z R²": " / ".join(f"{r['box_probe_r2_xyz'][a]:.2f}" for a in ("x", "y", "z")),
+            "R² from all n dims": r["box_probe_r2_all"],
             "own decoder recall": r["box_pixel_recall_own"],
             "false box px": r["false_box_px"],
         }
