@@ -357,7 +357,9 @@ class PerceptionConfig(Section):
         "on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no "
         "box keeps eq. 9's plain mean, so `reach` is untouched. A departure from eq. 9 (docs/design.md, "
         "Perception): under the plain mean the 3.5 cm box (about 26 of 4,096 pixels) is cheaper to leave out, "
-        "and no free dim held it (issue 33).",
+        "and no free dim held it (issue 33). Off (0) by default: at 100 and 300 the decoders draw a quarter "
+        "to a third of the box's pixels but no dim holds the box linearly (probe R² about -0.05) and the "
+        "goal error grows (results/perception.md).",
     )
     draw_epochs: int = Field(
         3,
