@@ -80,6 +80,10 @@ BOX_CANDIDATES: dict[str, dict[str, Any]] = {
     BOX_BEFORE: {"perception.box_weight": 0.0},
     "(a) box pixels weigh 1 + 100": {"perception.box_weight": 100.0},
     "(b) box pixels weigh 1 + 300": {"perception.box_weight": 300.0},
+    "(c) moving pixels weigh 1 + 10 (whole fit)": {
+        "perception.recon_weight": 10.0,
+        "perception.weights_decoder_only": False,
+    },
 }
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the upper ends
