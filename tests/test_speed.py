@@ -209,3 +209,25 @@ def test_only_re_measures_the_named_part_and_carries_every_other_figure(tmp_path
     assert set(after["remeasured"]) == {"quick"}
     text = (tmp_path / "speed_quick.md").read_text()
     assert "`quick` re-measured on" in text and f"full run of {before['meta']['date']}" in text
+
+
+def test_every_preset_the_train_help_lists_is_accepted() -> None:
+    """Issue 36: `april train --help` and --preset read one registry (april.recipes): each preset the
+    help names resolves (`april config --preset X` prints its config), and no other is listed."""
+    import json
+    import re
+
+    from typer.testing import CliRunner
+
+    from april.cli import app
+    from april.recipes import RECIPES
+
+    runner = CliRunner()
+    out = runner.invoke(app, ["train", "--help"], terminal_width=400).output
+    help_text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", out).split())  # rich's box, wrapped lines joined
+    listed = re.findall(r"(?:under the file and --set: |; )(\w+) \(", help_text)
+    assert listed and set(listed) == set(RECIPES), help_text
+    for name in listed:
+        res = runner.invoke(app, ["config", "--preset", name])
+        assert res.exit_code == 0, res.output
+        assert json.loads(res.output)["name"]  # a whole RunConfig, validated
