@@ -19,7 +19,7 @@ import json
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, StringConstraints
 
 from april import stats
 from april.metrics import FINAL_LEN
@@ -29,6 +29,8 @@ from server.models import Run, RunStatus
 from server.store import crud
 
 router = APIRouter(prefix="/compare", tags=["compare"])
+# run ids as the schema says them, so a schema-valid query is one the route takes (digits, commas)
+RunIds = Annotated[str, StringConstraints(pattern=r"^[0-9]{1,19}(,[0-9]{1,19})*$", max_length=4000)]
 
 
 class ClaimSide(BaseModel):
@@ -95,8 +97,8 @@ def _side(session: SessionDep, field: str, ids: list[int], metric: str) -> tuple
 @router.get("/claim")
 def read_claim(
     session: SessionDep,
-    a: Annotated[list[str], Query(description="Runs of A (repeat or comma-separate), one per seed.")],
-    b: Annotated[list[str], Query(description="Runs of B, on the same seeds as A.")],
+    a: Annotated[list[RunIds], Query(min_length=1, description="Runs of A (repeat or comma-separate), one per seed.")],
+    b: Annotated[list[RunIds], Query(min_length=1, description="Runs of B, on the same seeds as A.")],
     metric: Annotated[
         str, Query(min_length=1, max_length=200, description="A final metric key (lower is better).")
     ] = FINAL_LEN,

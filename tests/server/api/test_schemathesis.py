@@ -38,6 +38,11 @@ POSITIVE_EXEMPT = {
     "POST /api/viewer/show": "run near int64's largest, drawn as a float",
     "POST /api/ingest/runs/{run_id}/batch": "seq / resume_after / replace_upto near 2**62, drawn as floats",
     "POST /api/sweeps": "grid keys and values are config paths and values of their type",
+    # a RunConfig's rules across fields (issue 36 moved every start-time check into the one
+    # validation): env.image_size divisible by 2**len(perception.channels), m <= n, a latent
+    # variant's simulator budget, eval ranges apart from training — no JSON schema can say these
+    "POST /api/runs": "a config's cross-field rules (model validators)",
+    "POST /api/estimate": "a config's cross-field rules (model validators)",
 }
 
 
@@ -45,7 +50,10 @@ POSITIVE_EXEMPT = {
 def fuzz_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
     tmp = tmp_path_factory.mktemp("fuzz")
     settings = Settings(database_url=f"sqlite:///{tmp / 'experiments.db'}", artifacts_dir=tmp / "artifacts",
-                        port=free_port(), viewer=False, dispatcher=False, web_dist=tmp / "no-web")  # fmt: skip
+                        port=free_port(), viewer=False, dispatcher=False, web_dist=tmp / "no-web",
+                        max_body_bytes=1 << 28)  # fmt: skip
+    # (a body over the cap is a 413, which schemathesis does not count as refusing invalid data;
+    # the cap has its own tests: a body schemathesis draws past the default 1 MiB reaches validation)
     with ThreadServer(settings) as lv:
         lv.client.post("/api/runs", json={"name": "seed run"})  # something for ids 1.. to find
         yield lv
