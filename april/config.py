@@ -165,6 +165,15 @@ class ExploreConfig(Section):
         "draws it, from the current gripper to the new goal), so the perception data holds many box "
         "placements, not one per episode. No effect on `reach`.",
     )
+    box_resamples: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description="`reach_obstacle`: extra renders per exploration step with only the box re-placed "
+        "(drawn as the env draws it, from the current gripper to the episode's goal; arm, goal and s̄ "
+        "unchanged), beside the goal re-renders: frames that differ by the box alone (issue 33's data-side "
+        "try). Each counts as simulator time. 0: none. No effect on `reach`.",
+    )
 
     def total(self, images: bool) -> int:
         """Random episodes a run collects: ``episodes``, plus ``perception_episodes`` with images."""

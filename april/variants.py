@@ -241,7 +241,7 @@ def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
     same = (
         ds.env_config == cfg.env.model_copy(update={"render": True})
         and ds.n_episodes == cfg.explore_total
-        and len(ds.extra_images) == len(ds) * cfg.explore.goal_resamples
+        and len(ds.extra_images) == len(ds) * (cfg.explore.goal_resamples + options["box_resamples"])
         and all(getattr(ds, k) == v for k, v in options.items())
     )
     return ds if same else None

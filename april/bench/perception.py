@@ -84,6 +84,11 @@ BOX_CANDIDATES: dict[str, dict[str, Any]] = {
         "perception.recon_weight": 10.0,
         "perception.weights_decoder_only": False,
     },
+    "(d) 3 box-only re-renders per step": {"explore.box_resamples": 3},
+    "(e) 3 box-only re-renders + box pixels 1 + 100": {
+        "explore.box_resamples": 3,
+        "perception.box_weight": 100.0,
+    },
 }
 DECODER_TARGETS = {"goal_pixel_recall": 0.6, "goal_sweep_corr": 0.9, "arm_l1_ratio": 1.1}
 REFERENCE_CM = {"x": 1.7, "y": 1.7, "z": 1.7, "gx": 2.3, "gy": 2.3, "gz": 2.3}  # the upper ends
@@ -131,20 +136,29 @@ def box_candidates(quick: bool) -> tuple[dict[str, Any], Any, Any, dict[str, Any
     quick_fit = {"perception.epochs": 2} if quick else {}
     cfg = load_config(overrides={**base, **quick_fit})
     episodes = 3 if quick else cfg.explore_total
-    ds = collect_random(cfg.env, episodes, seed=3_000_000, **explore_options(cfg.explore))
+    data: dict[tuple, Any] = {}  # one collection (same seed) per candidate's explore options
+
+    def explore_data(c: Any) -> Any:
+        key = tuple(sorted(explore_options(c.explore).items()))
+        if key not in data:
+            data[key] = collect_random(c.env, episodes, seed=3_000_000, **explore_options(c.explore))
+        return data[key]
+
+    ds = explore_data(cfg)
     frames = box_frames(cfg.env, 30 if quick else VALIDATION_EPISODES, 5 if quick else 30)
     rows: dict[str, Any] = {}
     default = None
     for name, overrides in BOX_CANDIDATES.items():
         c = load_config(overrides={**base, **quick_fit, **overrides})
-        model, report = fit_perception(c, ds, NullSink(), None)
+        model, report = fit_perception(c, explore_data(c), NullSink(), None)
         rows[name] = {
             **measure_box(model, frames),
             "fit_s": report["fit_s"],
             "overrides": overrides,
-            "is_default": c.perception == cfg.perception,
+            "is_default": c.perception == cfg.perception and c.explore == cfg.explore,
         }
-        if c.perception == cfg.perception:
+        log.info("box candidate %s: %s", name, {k: v for k, v in rows[name].items() if isinstance(v, float)})
+        if rows[name]["is_default"]:
             default = (model, report)
     if default is None:
         raise ValueError("box_candidates: no candidate is the default recipe; list it in BOX_CANDIDATES")

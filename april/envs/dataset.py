@@ -3,7 +3,8 @@
 One :class:`Dataset` holds N transitions (s̄_t, a_t, s̄_{t+1}, r_t) with the image o_t and the joint
 positions at s̄_t, plus optional goal-diverse frames: the same arm pose rendered with the goal
 re-placed at random (``ExploreConfig.goal_resamples`` per step), because each random episode has
-only one goal and a perception network trained on 15 goals cannot place a new one. Every extra
+only one goal and a perception network trained on 15 goals cannot place a new one; on an env with a
+box, ``ExploreConfig.box_resamples`` more per step with only the box re-placed (same s̄). Every extra
 render is counted in ``renders`` (simulator time).
 
 Saved as one ``.npz`` with the env config (JSON) beside the arrays.
@@ -25,7 +26,12 @@ from april.envs.policies import random_action
 from april.files import written_whole
 
 # how the goal re-renders were drawn (recorded_options), with the type each is read back as
-_OPTIONS: dict[str, type] = {"near_fraction": float, "near_radius": float, "obstacle_resample": bool}
+_OPTIONS: dict[str, type] = {
+    "near_fraction": float,
+    "near_radius": float,
+    "obstacle_resample": bool,
+    "box_resamples": int,
+}
 _SCALARS = ("env_config", "renders", *_OPTIONS)
 
 
@@ -39,20 +45,21 @@ class Dataset:
     episode: np.ndarray  # (N,) episode index
     qpos: np.ndarray  # (N, nq) joint positions at s̄_t
     images: np.ndarray  # (N, H, W, 3) uint8 o_t, or (0,) when not rendered
-    extra_images: np.ndarray  # (K, H, W, 3) uint8 goal-resampled frames
-    extra_states: np.ndarray  # (K, 6) their s̄ (same arm, new goal)
+    extra_images: np.ndarray  # (K, H, W, 3) uint8 goal- (then box-) resampled frames, per step
+    extra_states: np.ndarray  # (K, 6) their s̄ (same arm, new goal; a box re-render: the step's s̄)
     renders: int
     env_config: EnvConfig
     near_fraction: float = 0.0  # how the goal re-renders were drawn (see collect_random)
     near_radius: float = 0.0
     obstacle_resample: bool = False  # the goal re-renders also re-placed the obstacle
+    box_resamples: int = 0  # box-only re-renders per step, after the goal re-renders
 
     def __len__(self) -> int:
         return len(self.states)
 
     @property
     def resamples_per_step(self) -> int:
-        """Goal re-renders per transition (``extra_images`` hold them in transition order)."""
+        """Extra renders per transition, goal and box (``extra_images`` hold them in transition order)."""
         return len(self.extra_images) // max(len(self), 1)
 
     @property
@@ -120,6 +127,7 @@ def explore_options(explore: ExploreConfig) -> dict[str, Any]:
         "near_fraction": explore.near_fraction,
         "near_radius": explore.near_radius,
         "obstacle_resample": explore.obstacle_resample,
+        "box_resamples": explore.box_resamples,
     }
 
 
@@ -129,14 +137,16 @@ def recorded_options(
     near_fraction: float,
     near_radius: float,
     obstacle_resample: bool,
+    box_resamples: int = 0,
 ) -> dict[str, Any]:
-    """How the goal re-renders are drawn, as a :class:`Dataset` records it (and a reuse check compares)."""
+    """How the extra renders are drawn, as a :class:`Dataset` records it (and a reuse check compares)."""
     return {
         "near_fraction": near_fraction if goal_resamples else 0.0,
         "near_radius": near_radius if goal_resamples and near_fraction else 0.0,
         "obstacle_resample": bool(
             obstacle_resample and goal_resamples > 0 and REGISTRY[env_cfg.name.value].has_obstacle
         ),
+        "box_resamples": box_resamples if REGISTRY[env_cfg.name.value].has_obstacle else 0,
     }
 
 
@@ -149,21 +159,27 @@ def collect_random(
     near_fraction: float = 0.0,
     near_radius: float = 0.08,
     obstacle_resample: bool = False,
+    box_resamples: int = 0,
 ) -> Dataset:
     """Run ``episodes`` random-policy episodes (reset seeds ``seed``, ``seed+1``, ...).
 
     Each of the ``goal_resamples`` extra renders per step draws its goal as the env does, or, with
     probability ``near_fraction``, within ``near_radius`` of the gripper (clipped to the env's goal
     box): the arrival views, where the gripper is about to hide the goal, that a policy's test
-    episodes end in and random episodes rarely show.
+    episodes end in and random episodes rarely show. On an env with a box, each of the
+    ``box_resamples`` renders after them keeps arm and goal and re-places only the box, drawn by the
+    env's own rule (:meth:`~april.envs.obstacle.ReachObstacleEnv._rearrange`), its s̄ the step's.
     """
     if episodes < 0:
         raise ValueError(f"explore.episodes: must be ≥ 0, got {episodes}")
     env = make(env_cfg)
     rng = np.random.default_rng(seed)
     goal_rng = np.random.default_rng(seed + 7919)
-    options = recorded_options(env_cfg, goal_resamples, near_fraction, near_radius, obstacle_resample)
+    options = recorded_options(
+        env_cfg, goal_resamples, near_fraction, near_radius, obstacle_resample, box_resamples
+    )
     obstacle_rng = np.random.default_rng(seed + 104729) if options["obstacle_resample"] else None
+    box_rng = np.random.default_rng(seed + 130363) if options["box_resamples"] else None
     cols: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "term", "ep", "q", "img", "ximg", "xs")}
     try:
         for ep in range(episodes):
@@ -179,6 +195,9 @@ def collect_random(
                             g = env.goal_near(s[:3], near_radius, goal_rng)
                         cols["ximg"].append(env.render_with_goal(g, obstacle_rng))
                         cols["xs"].append(np.concatenate([s[:3], g]))
+                    for _ in range(options["box_resamples"]):
+                        cols["ximg"].append(env.render_with_goal(s[3:], box_rng))
+                        cols["xs"].append(s)
                 a = random_action(rng)
                 obs, r, term, trunc, info = env.step(a)
                 for k, v in (
