@@ -6,6 +6,7 @@ validation frames; one JSON line per candidate appended to ``--out`` as it finis
 results/: those come only from ``april bench``). For when the whole bench (~17+ min) does not fit.
 
     .venv/bin/python scripts/box_candidates.py --out out/box_driver.jsonl "(d) ..." "(e) ..."
+    .venv/bin/python scripts/box_candidates.py '{"explore.box_resamples": 8, "perception.box_weight": 100}'
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ def main(names: list[str], out: Path = Path("out/box_driver.jsonl"), quick: bool
     frames = box_frames(cfg.env, 30 if quick else VALIDATION_EPISODES, 5 if quick else 30)
     out.parent.mkdir(parents=True, exist_ok=True)
     for name in names:
-        overrides = BOX_CANDIDATES[name]
+        overrides = (
+            BOX_CANDIDATES[name] if name in BOX_CANDIDATES else json.loads(name)
+        )  # or a JSON override dict
         c = load_config(overrides={**base, **quick_fit, **overrides})
         t0 = time.perf_counter()
         ds = collect_random(c.env, episodes, seed=3_000_000, **explore_options(c.explore))
