@@ -14,7 +14,7 @@ import httpx
 import pytest
 
 from april.probes import ARTIFACT_PROBES, MIN_R2, read_probes
-from benchmarks.viewer_demo import serve_dashboard
+from benchmarks.viewer_demo import serve_dashboard, wait_ready
 from benchmarks.viser_client import ViserWsClient
 from server.settings import Settings
 from server.viewer.app import start_viewer
@@ -56,7 +56,7 @@ def test_the_free_dims_sliders_are_labelled_from_the_probes(viewer, demo) -> Non
     labels = read_probes(path)
     assert labels == {d["dim"]: d["label"] for d in json.loads(path.read_text())["dims"]}
     with ViserWsClient(viewer.url, headers=viewer.headers, search=f"?run={demo.perceived_run}"):
-        (session,) = viewer.app.wait_ready(1)
+        (session,) = wait_ready(viewer.app, 1)
         shown = [s.label for s in session.sliders.sliders]
     assert shown[:6] == ["x (m)", "y (m)", "z (m)", "gx (m)", "gy (m)", "gz (m)"]
     assert shown[6:] == [labels[6], labels[7]]

@@ -1259,6 +1259,12 @@ export interface components {
          */
         ExploreConfig: {
             /**
+             * Box Resamples
+             * @description `reach_obstacle`: extra renders per exploration step with only the box re-placed (drawn as the env draws it, from the current gripper to the episode's goal; arm, goal and s̄ unchanged), beside the goal re-renders: frames that differ by the box alone (issue 33's data-side try). Each counts as simulator time. 0: none. No effect on `reach`.
+             * @default 0
+             */
+            box_resamples: number;
+            /**
              * Episodes
              * @description Random-policy simulator episodes.
              * @default 15
@@ -1643,6 +1649,12 @@ export interface components {
              */
             batch_size: number;
             /**
+             * Box Weight
+             * @description Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and the drawing decoder, where n > m (the free dims are the latent's only room for the box): each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no box keeps eq. 9's plain mean, so `reach` is untouched. A departure from eq. 9 (docs/design.md, Perception): under the plain mean the 3.5 cm box (about 26 of 4,096 pixels) is cheaper to leave out, and no free dim held it (issue 33). Off (0) by default: at 100 and 300 the decoders draw a quarter to a third of the box's pixels but no dim holds the box linearly (probe R² about -0.05) and the goal error grows (results/perception.md).
+             * @default 0
+             */
+            box_weight: number;
+            /**
              * Channels
              * @description Encoder conv channels, one stride-2 layer each (the decoder mirrors them); env.image_size must be divisible by 2**len(channels).
              * @default [
@@ -1996,6 +2008,7 @@ export interface components {
             env: components["schemas"]["EnvConfig"];
             /**
              * @default {
+             *       "box_resamples": 0,
              *       "episodes": 15,
              *       "goal_resamples": 4,
              *       "near_fraction": 0.25,
@@ -2046,6 +2059,7 @@ export interface components {
             /**
              * @default {
              *       "batch_size": 32,
+             *       "box_weight": 0,
              *       "channels": [
              *         16,
              *         32,
@@ -2280,6 +2294,7 @@ export interface components {
             env: components["schemas"]["EnvConfig"];
             /**
              * @default {
+             *       "box_resamples": 0,
              *       "episodes": 15,
              *       "goal_resamples": 4,
              *       "near_fraction": 0.25,
@@ -2330,6 +2345,7 @@ export interface components {
             /**
              * @default {
              *       "batch_size": 32,
+             *       "box_weight": 0,
              *       "channels": [
              *         16,
              *         32,
@@ -2615,6 +2631,7 @@ export interface components {
              *         "render": true
              *       },
              *       "explore": {
+             *         "box_resamples": 0,
              *         "episodes": 15,
              *         "goal_resamples": 4,
              *         "near_fraction": 0.25,
@@ -2642,6 +2659,7 @@ export interface components {
              *       "name": "run",
              *       "perception": {
              *         "batch_size": 32,
+             *         "box_weight": 0,
              *         "channels": [
              *           16,
              *           32,
