@@ -30,7 +30,7 @@ from server.store import crud
 
 router = APIRouter(prefix="/compare", tags=["compare"])
 # run ids as the schema says them, so a schema-valid query is one the route takes (digits, commas)
-RunIds = Annotated[str, StringConstraints(pattern=r"^[0-9]{1,19}(,[0-9]{1,19})*$", max_length=4000)]
+RunIds = Annotated[str, StringConstraints(pattern=r"^[1-9][0-9]{0,17}(,[1-9][0-9]{0,17})*$", max_length=4000)]
 
 
 class ClaimSide(BaseModel):

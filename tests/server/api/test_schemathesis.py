@@ -43,6 +43,9 @@ POSITIVE_EXEMPT = {
     # variant's simulator budget, eval ranges apart from training — no JSON schema can say these
     "POST /api/runs": "a config's cross-field rules (model validators)",
     "POST /api/estimate": "a config's cross-field rules (model validators)",
+    # ids the schema describes (digits, from 1) name runs whose state decides: succeeded, one a seed,
+    # the same seeds on both sides — the seed run here is queued, so an existing id is a 422 naming it
+    "GET /api/compare/claim": "the runs' state and seeds, not their ids' form",
 }
 
 
