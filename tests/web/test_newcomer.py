@@ -49,7 +49,7 @@ def test_empty_state_says_this_machines_time_and_cancel_group_is_not_drawn(live:
     page.goto(f"{live.url}/#/runs")
     empty = page.locator(".empty-state")
     empty.wait_for(state="visible")
-    page.wait_for_function("!document.querySelector('.quick-time').textContent.includes('timing')")
+    page.wait_for_function("() => !document.querySelector('.quick-time').textContent.includes('timing')")
     text = empty.inner_text()
     assert "about a minute" not in text
     # what GET /api/estimate?preset=quick says on this server: no finished quick run yet
