@@ -124,6 +124,8 @@ def _seed_runs(db_url: str, count: int) -> None:
                 "name": f"bench-{i}", "group": f"g{i % 20}", "seed": i % 5,
                 "input": rng.choice(["gt", "perceived"]), "env": {"name": rng.choice(["reach", "reach_obstacle"])},
                 "perception": {"omega": rng.choice([0.0, 0.5, 1.0]), "m": rng.choice([0, 6])},
+                # m < n or ω = 0 learns from the simulator: a config that says so (refused otherwise)
+                "budget": {"sim_per_iter": 8, "max_sim_episodes": 400},
             })  # fmt: skip
             run = crud.create_run(s, cfg=cfg)
             status = statuses[i % len(statuses)]
