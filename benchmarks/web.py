@@ -82,6 +82,8 @@ def seed_runs(db_url: str, count: int, seed: int = 0) -> list[int]:
                     "input": inp,
                     "env": {"name": env},
                     "perception": {"n": n, "m": m, "omega": w},
+                    # m < n or ω = 0 learns from the simulator: a config that says so (refused otherwise)
+                    "budget": {"sim_per_iter": 8, "max_sim_episodes": 400},
                 }
             )
             run = crud.create_run(session, cfg=cfg)
