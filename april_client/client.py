@@ -60,6 +60,26 @@ SMOKE: dict[str, Any] = {
 }
 
 
+
+def parse_sse(lines: Iterable[str]) -> Iterator[tuple[str, str | None, Any]]:
+    """``text/event-stream`` lines as (event, id, data) dispatches, as they arrive: ``data`` is the
+    JSON of the event's data lines, None for a dispatch without data (a keep-alive after a comment)."""
+    event, data, eid = "message", [], None
+    for line in lines:
+        if line == "":
+            yield event, eid, (json.loads("\n".join(data)) if data else None)
+            event, data, eid = "message", [], None
+        elif not line.startswith(":"):
+            name, _, value = line.partition(":")
+            value = value.removeprefix(" ")
+            if name == "event":
+                event = value
+            elif name == "data":
+                data.append(value)
+            elif name == "id":
+                eid = value
+
+
 class ClientError(RuntimeError):
     """The dashboard refused a request (or could not be reached): ``status`` and the server's message."""
 
@@ -348,23 +368,9 @@ class Client:
             if r.is_error:
                 r.read()
                 raise self._fail(r)
-            event, data, eid = "message", [], None
-            for line in r.iter_lines():
-                if line == "":
-                    if data:
-                        yield event, eid, json.loads("\n".join(data))
-                    else:
-                        yield "ping", None, None  # a keep-alive: the caller checks its deadline
-                    event, data, eid = "message", [], None
-                elif not line.startswith(":"):
-                    name, _, value = line.partition(":")
-                    value = value.removeprefix(" ")
-                    if name == "event":
-                        event = value
-                    elif name == "data":
-                        data.append(value)
-                    elif name == "id":
-                        eid = value
+            for event, eid, data in parse_sse(r.iter_lines()):
+                # an empty dispatch is the server's keep-alive: the caller checks its deadline
+                yield (event, eid, data) if data is not None else ("ping", None, None)
 
     def wait(
         self,

@@ -7,13 +7,13 @@ Fixtures that build on these live in ``tests/server/conftest.py``; test modules 
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
 import httpx
 
+from april_client.client import parse_sse
 from benchmarks.process import Live, ServerProcess, ThreadServer, free_port
 
 __all__ = ["TINY", "SSE", "Live", "ServerProcess", "ThreadServer", "free_port", "sse_events", "stored_counts"]
@@ -37,24 +37,11 @@ class SSE:
 
 
 def sse_events(response: httpx.Response) -> Iterator[SSE]:
-    """Parse a ``text/event-stream`` response into events as they arrive (keep-alive comments skipped)."""
-    event, data, eid = "message", [], None
-    for line in response.iter_lines():
-        if line == "":
-            if data:
-                yield SSE(event, json.loads("\n".join(data)), eid)
-            event, data, eid = "message", [], None
-        elif line.startswith(":"):
-            continue
-        else:
-            name, _, value = line.partition(":")
-            value = value.removeprefix(" ")
-            if name == "event":
-                event = value
-            elif name == "data":
-                data.append(value)
-            elif name == "id":
-                eid = value
+    """Parse a ``text/event-stream`` response into events as they arrive (keep-alive comments skipped),
+    with the client's parser (:func:`april_client.client.parse_sse`)."""
+    for event, eid, data in parse_sse(response.iter_lines()):
+        if data is not None:
+            yield SSE(event, data, eid)
 
 
 def stored_counts(database_url: str, run_id: int) -> tuple[int, int, int]:
