@@ -362,3 +362,31 @@ def test_the_drawing_decoder_leaves_the_fit_as_it_was_and_survives_a_save(tmp_pa
     del old["draw_state_dict"]
     torch.save(old, tmp_path / "old.pt")
     assert PerceptionModel.load(tmp_path / "old.pt").drawer is None
+
+
+def test_the_fit_reports_its_progress_within_each_epoch(data: dict, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 36.2: the bar stood still through 6-8 s epochs (one report an epoch). The fit reports
+    at most every PROGRESS_EVERY_S within an epoch too; at 0 s it reports every batch, so each
+    epoch's reports are forward, name their batch, and fall strictly between its end-of-epoch ones."""
+    from april import perception
+
+    monkeypatch.setattr(perception, "PROGRESS_EVERY_S", 0.0)
+    torch.set_num_threads(1)
+    cfg = PerceptionConfig(
+        n=6, m=6, omega=1.0, epochs=2, batch_size=32, val_fraction=0.25, draw_epochs=0, **SMALL
+    )
+    sink = MemorySink()
+    train_perception(data["frames"], data["states"], cfg, sink, seed=0, groups=data["groups"])
+    fit = [(f, msg) for phase, f, msg in sink.phases if phase == "fit_perception"]
+    fractions = [f for f, _ in fit]
+    assert fractions == sorted(fractions), fit
+    ends = [f for f, msg in fit if "L_r" in msg]  # the end-of-epoch reports
+    assert len(ends) == 2, fit
+    within = [(f, msg) for f, msg in fit if ", batch " in msg]
+    first = [f for f, msg in within if msg.startswith("epoch 1/2")]
+    second = [f for f, msg in within if msg.startswith("epoch 2/2")]
+    assert len(first) >= 3 and len(second) >= 3, fit
+    assert max(first) < ends[0] <= min(second) < max(second) < ends[1], (
+        fit
+    )  # batch 1 starts where the last epoch ended
+    assert len(set(first)) == len(first), "a report within the epoch that did not move the bar"

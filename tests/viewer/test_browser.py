@@ -126,10 +126,21 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page
     obs_before = obs.screenshot()
     # timed inside the browser: the click's time, and a MutationObserver in the viewer's document
     # that notes when the new episode's label appears (Date.now(): one clock for both documents)
+    # ... and which observation image was drawn at that moment (issue 36.8: the label went out at
+    # once and changed 1.8-3.1 s before the image did; now it travels with the episode's first frame)
     viewer_frame.evaluate(
-        """(label) => { window.__aprilShownAt = null; const seen = () => document.body.innerText.includes(label);
-        new MutationObserver((_, obs) => { if (seen()) { window.__aprilShownAt = Date.now(); obs.disconnect(); } })
-          .observe(document.body, { childList: true, subtree: true, characterData: true }); }""",
+        """(label) => { window.__aprilShownAt = null;
+        const obsImg = () => document.evaluate(
+          "//*[normalize-space(text())='observation o_t']/ancestor::*[.//img][1]//img", document, null,
+          XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
+        const srcBefore = obsImg()?.src; window.__aprilObsBefore = srcBefore;
+        const seen = () => document.body.innerText.includes(label);
+        window.__aprilObsAt = null;
+        new MutationObserver((_, obs) => {
+            if (window.__aprilShownAt === null && seen()) window.__aprilShownAt = Date.now();
+            if (window.__aprilObsAt === null && obsImg()?.src !== srcBefore) window.__aprilObsAt = Date.now();
+            if (window.__aprilShownAt !== null && window.__aprilObsAt !== null) obs.disconnect(); })
+          .observe(document.body, { childList: true, subtree: true, characterData: true, attributes: true }); }""",
         f"eval #{second_index}",
     )
     clicked_at = page.evaluate(
@@ -138,6 +149,12 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page
     )
     frame.get_by_text(f"eval #{second_index}", exact=True).first.wait_for(timeout=30_000)
     switch_ms = viewer_frame.evaluate("() => window.__aprilShownAt") - clicked_at
+    deadline = time.monotonic() + 20
+    while viewer_frame.evaluate("() => window.__aprilObsAt") is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    label_at, obs_at = viewer_frame.evaluate("() => [window.__aprilShownAt, window.__aprilObsAt]")
+    print(f"label at {label_at - clicked_at} ms, observation at {obs_at - clicked_at if obs_at else None} ms")  # noqa: T201
+    assert obs_at is not None and abs(obs_at - label_at) < 300, (label_at, obs_at)
     assert viewer_frame.evaluate("() => window.__aprilMark") == "loaded once"  # the same document
     assert iframe.get_attribute("src") == src  # the iframe was not navigated
     # the tab's address follows once the page's POST is answered, which may come after the label
@@ -211,6 +228,12 @@ def test_asking_the_policy_by_dragging_the_goal_records_a_live_episode(page, das
         time.sleep(0.1)
     print(f"live policy started {time.monotonic() - clicked:.1f} s after the click")  # noqa: T201
     live = session.live.live
+    # before any drag the panel says what it waits for (issue 36.4: it said "new goal: stepping"
+    # while t stayed 0 for 30 s), and it takes no step
+    frame.get_by_text("waiting for a drag: move the goal sphere", exact=False).first.wait_for(timeout=30_000)
+    assert not frame.get_by_text("new goal: stepping", exact=False).count()
+    time.sleep(1.0)
+    assert live.steps_taken == 0 and live.t == 0
     target = live.goal + np.array([0.05, 0.04, -0.02])
     # the message a drag of the goal's gizmo sends, handed to the tab's connection as viser's
     # websocket loop does with every message it receives

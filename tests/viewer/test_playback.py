@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -84,6 +86,51 @@ def test_step_t_sets_the_poses_recorded_at_step_t(viser_server, obstacle_episode
         assert "robot0:shoulder_pan_link" in pb._moving
     finally:
         pb.close()
+
+
+def test_a_new_episodes_label_goes_out_with_its_first_frame(viser_server, obstacle_episode) -> None:
+    """Issue 36.8: the label changed 1.8-3.1 s before the image did (it was sent at once, the frame
+    after the episode was prepared). viser sends a change at once unless it is inside an atomic
+    group, so the label must change only inside the group that draws the new episode's first frame:
+    at every group's start and end, and after load, a label of episode B sits beside B's frame."""
+    record_a, _, _ = obstacle_episode
+    record_b, _, _ = drive_oracle("reach_obstacle", seed=9, noise=0.3)
+    assert not np.array_equal(record_a.frames[0], record_b.frames[0])
+    env = make("reach_obstacle", render=False)
+    env.reset(seed=0)
+    scene = build_scene(viser_server.scene, env.model, env.data, env.cfg.camera)
+    seen: list[tuple[str, str, bool]] = []  # (where, label, shows B's first frame)
+    holder: dict[str, Playback] = {}
+
+    def look(where: str) -> None:
+        pb = holder["pb"]
+        frame_b = pb.obs_image.image is not None and np.array_equal(
+            pb.obs_image.image, upscale(record_b.frames[0])
+        )
+        seen.append((where, pb.info.content, frame_b))
+
+    @contextlib.contextmanager
+    def atomic() -> Iterator[None]:
+        look("group start")
+        yield
+        look("group end")
+
+    pb = Playback(scene, viser_server.gui, atomic, np.zeros((64, 64, 3), np.uint8))
+    holder["pb"] = pb
+    try:
+        pb.load(prepare_episode(record_a, env.model, env.data))
+        label_a = pb.info.content
+        seen.clear()
+        pb.load(prepare_episode(record_b, env.model, env.data))
+        look("after load")
+        label_b = pb.info.content
+        assert label_b != label_a and f"#{record_b.index}" in label_b
+        wrong = [(w, lab) for w, lab, frame_b in seen if lab == label_b and not frame_b]
+        assert not wrong, f"episode B's label beside another frame: {wrong}"
+        assert ("group end", label_b, True) in seen
+    finally:
+        pb.close()
+        env.close()
 
 
 def test_play_reaches_the_last_step_and_stops(viser_server, obstacle_episode) -> None:

@@ -23,6 +23,8 @@ from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_p
 
 pytestmark = pytest.mark.timeout(400)
 
+ITERATIONS = 40
+
 
 def test_second_server_and_kill9_restart_leave_no_duplicate(
     make_settings: Callable[..., Settings], tmp_path: Path
@@ -33,10 +35,17 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
     server = ServerProcess(settings, tmp_path / "server.log")
     try:
         client = server.start()
-        a = client.post("/api/runs", json=long_run(80, name="a")).json()
+        # 100 updates an iteration (~0.8 s on a quiet core, not ~0.07 s): the run must outlast the
+        # second server's refusal (~2 s), which a quiet CI machine's 80 light iterations did not.
+        paced = long_run(ITERATIONS, name="a")
+        a = client.post(
+            "/api/runs", json={**paced, "budget": {**paced["budget"], "updates_per_iter": 100}}
+        ).json()
 
         def a_step() -> int:
-            s = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()["series"]
+            s = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()[
+                "series"
+            ]
             return (s.get(RL_BUFFER_EPISODES) or {"steps": [0]})["steps"][-1]
 
         wait_for(lambda: a_step() >= 5, 240, "run a to pass a checkpoint")
@@ -60,7 +69,7 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
         dup_rows = [kv for kv, n in Counter(rows).items() if n > 1]
         assert not dup_rows, dup_rows[:10]
         steps = sorted(s for k, s in rows if k == RL_BUFFER_EPISODES)
-        assert steps == list(range(1, 81))  # none lost, none twice
+        assert steps == list(range(1, ITERATIONS + 1))  # none lost, none twice
         with httpx.Client(base_url=client.base_url, timeout=httpx.Timeout(10, read=60)) as c:
             points = event_points(c, a["id"])
         dup_points = [kv for kv, n in Counter(points).items() if n > 1]
