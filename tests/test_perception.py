@@ -386,7 +386,6 @@ def test_the_fit_reports_its_progress_within_each_epoch(data: dict, monkeypatch:
     first = [f for f, msg in within if msg.startswith("epoch 1/2")]
     second = [f for f, msg in within if msg.startswith("epoch 2/2")]
     assert len(first) >= 3 and len(second) >= 3, fit
-    assert max(first) < ends[0] <= min(second) < max(second) < ends[1], (
-        fit
-    )  # batch 1 starts where the last epoch ended
+    # batch 1 of an epoch starts where the last epoch ended
+    assert max(first) < ends[0] <= min(second) < max(second) < ends[1], fit
     assert len(set(first)) == len(first), "a report within the epoch that did not move the bar"
