@@ -283,13 +283,27 @@ class SweepPublic(BaseModel):
 
 
 # --- the ingestion API (workers anywhere report over HTTP) --------------------------------------
+# A JSON body's integers stay within I-JSON's exact range (RFC 7493 §2.2: ±(2**53 − 1), what every
+# JSON reader, a browser's included, holds exactly; a bound beyond it is one a double cannot state, so
+# the schema and the validation disagreed at the edge, issue 35). Path and query integers keep int64.
+JSON_INT_MAX = 2**53 - 1
+
+# An artifact's name (a file under the run's folder): '/'-separated parts of ASCII letters, digits and
+# ``._+=,@-``, none '.', '..' or starting '..', nothing absolute or starting '~', at most 255 characters
+# (so no part over a file system's 255 bytes). The schema's pattern is the check itself
+# (server.api.routes.artifacts.check_name), so the two cannot disagree (issue 35).
+_NAME_PART = r"(?:[A-Za-z0-9_+=,@-][A-Za-z0-9._+=,@-]*|\.[A-Za-z0-9_+=,@-][A-Za-z0-9._+=,@-]*)"
+ARTIFACT_NAME_PATTERN = rf"^{_NAME_PART}(?:/{_NAME_PART})*$"
+ARTIFACT_NAME_MAX = 255
+
+
 class EpisodeIn(BaseModel):
     """One reported episode: summary columns, the trajectory JSON, its frames file (a name under the
     run folder, uploaded first through ``PUT …/files/{name}``)."""
 
     phase: str = PField(max_length=100)
-    index: int = PField(ge=0, le=2**62)
-    length: int = PField(ge=0, le=2**62)
+    index: int = PField(ge=0, le=JSON_INT_MAX)
+    length: int = PField(ge=0, le=JSON_INT_MAX)
     success: bool
     data: dict[str, Any]
     frames: str | None = PField(default=None, max_length=300)
@@ -306,7 +320,7 @@ class ProgressIn(BaseModel):
 class ArtifactIn(BaseModel):
     """An artifact to record; its bytes were uploaded to ``PUT …/files/{name}`` first."""
 
-    name: str = PField(min_length=1, max_length=300)
+    name: str = PField(min_length=1, max_length=ARTIFACT_NAME_MAX, pattern=ARTIFACT_NAME_PATTERN)
     size: int = PField(ge=0)
     sha256: str = PField(min_length=64, max_length=64)
 
@@ -318,16 +332,16 @@ class IngestBatch(BaseModel):
     checkpoint's step first, but the fit phases' rows up to ``resume_keep_fits_upto``.
     ``replace_upto``: a point at a step <= it replaces a stored one."""
 
-    seq: int = PField(ge=1, le=2**62)
+    seq: int = PField(ge=1, le=JSON_INT_MAX)
     metrics: list[tuple[str, int, float | None, float]] = PField(
         default=[], max_length=100_000, description="MetricPoints: [key, step, value, wall_time]."
     )
     episodes: list[EpisodeIn] = PField(default=[], max_length=1000)
     progress: list[ProgressIn] = PField(default=[], max_length=1000)
     artifacts: list[ArtifactIn] = PField(default=[], max_length=1000)
-    resume_after: int | None = PField(default=None, ge=-1, le=2**62)
-    resume_keep_fits_upto: int | None = PField(default=None, ge=-1, le=2**62)
-    replace_upto: int | None = PField(default=None, ge=-1, le=2**62)
+    resume_after: int | None = PField(default=None, ge=-1, le=JSON_INT_MAX)
+    resume_keep_fits_upto: int | None = PField(default=None, ge=-1, le=JSON_INT_MAX)
+    replace_upto: int | None = PField(default=None, ge=-1, le=JSON_INT_MAX)
 
 
 class IngestReply(BaseModel):

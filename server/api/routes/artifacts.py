@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path, PurePosixPath
+import re
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query
@@ -10,27 +11,21 @@ from fastapi.responses import FileResponse, PlainTextResponse
 
 from server.api.deps import RunDep, SessionDep, SettingsDep
 from server.jobs.worker import log_tail
-from server.models import ArtifactPublic
+from server.models import ARTIFACT_NAME_MAX, ARTIFACT_NAME_PATTERN, ArtifactPublic
 from server.store import crud
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["artifacts"])
+_PLAIN = re.compile(ARTIFACT_NAME_PATTERN.removeprefix("^").removesuffix("$"))  # fullmatch: no $-before-newline
 
 
 def check_name(name: str) -> None:
-    """Refuse artifact names that could leave the run's folder (absolute, ``..``, backslashes) or that
-    no file system takes (control characters such as NUL, more than 255 bytes a part)."""
-    p = PurePosixPath(name)
-    if (
-        not name
-        or p.is_absolute()
-        or "\\" in name
-        or ".." in p.parts
-        or name.startswith("~")
-        or any(ord(c) < 32 or ord(c) == 127 for c in name)
-        or any(len(part.encode()) > 255 for part in p.parts)
-    ):
+    """Refuse artifact names outside the plain-name rule (:data:`server.models.ARTIFACT_NAME_PATTERN`:
+    nothing that could leave the run's folder, no control character, no part a file system refuses)."""
+    if len(name) > ARTIFACT_NAME_MAX or _PLAIN.fullmatch(name) is None:
         raise HTTPException(
-            400, detail=f"artifact name {name!r} refused: use a plain name such as 'policy.pt'"
+            400,
+            detail=f"artifact name {name!r} refused: use a plain name such as 'policy.pt' or "
+            "'episodes/eval-0.npz' (ASCII letters, digits and ._+=,@- in '/'-separated parts)",
         )
 
 

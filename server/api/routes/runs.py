@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from server.api import cache
 from server.api.deps import INT64_MAX, EngineDep, FieldError, RunDep, RunId, SettingsDep, wake_dispatcher
-from server.models import TERMINAL, RunPublic, RunsPublic, RunStatus
+from server.models import JSON_INT_MAX, TERMINAL, RunPublic, RunsPublic, RunStatus
 from server.presets import RunRequest
 from server.store import crud
 from server.store.db import write_session
@@ -115,7 +115,7 @@ class CancelMany(BaseModel):
         json_schema_extra={"anyOf": [{"required": ["ids"], "properties": {"ids": {"minItems": 1}}},
                                      {"required": ["group"], "properties": {"group": {"type": "string"}}}]},
     )  # fmt: skip
-    ids: list[Annotated[int, Field(ge=1, le=INT64_MAX)]] = Field(default_factory=list, max_length=10_000)
+    ids: list[Annotated[int, Field(ge=1, le=JSON_INT_MAX)]] = Field(default_factory=list, max_length=10_000)
     group: str | None = Field(None, min_length=1, max_length=200)
 
 

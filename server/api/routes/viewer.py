@@ -13,7 +13,8 @@ import anyio
 from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.api.deps import INT64_MAX, SessionDep
+from server.api.deps import SessionDep
+from server.models import JSON_INT_MAX
 from server.store import crud
 
 router = APIRouter(prefix="/viewer", tags=["meta"])
@@ -31,10 +32,10 @@ class ViewerShow(BaseModel):
             description="The tab's name, as in the viewer URL's `?tab=` (8-64 letters, digits, - or _).",
         ),
     ]
-    run: Annotated[int, Field(ge=1, le=INT64_MAX, description="The run to show.")]
+    run: Annotated[int, Field(ge=1, le=JSON_INT_MAX, description="The run to show.")]
     episode: Annotated[
         int | None,
-        Field(ge=1, le=INT64_MAX, description="One of the run's episode ids; none: its default episode."),
+        Field(ge=1, le=JSON_INT_MAX, description="One of the run's episode ids; none: its default episode."),
     ] = None
 
 

@@ -27,16 +27,11 @@ EXAMPLES = 25  # per operation and per mode (valid and invalid inputs): ≈ 2-3 
 CHECKS = REGISTRY.get_all()  # all of them (issue 35): not only 0 × 5xx and the response shapes
 # Left over from issue 35, named so that nothing else slips by: operations where a schema-valid body
 # can still be refused (422), so positive_data_acceptance alone is not asked of them (every other
-# check is). Integer bounds of int64 / 2**62: schemathesis draws an integer-valued float the schema
-# compares as a double (9.223372036854776e18 "≤ 9223372036854775807") and sends it as the integer
-# 9223372036854776000, which the exact bound refuses — bounds exactly representable as decimals and
-# doubles (9e18, 4.6e18) would make the two agree, a change of the id range for the lead to decide.
+# check is). (Body integers bounded at int64 / 2**62 were three more: schemathesis drew the bound as
+# a double and sent one past it; bodies now keep I-JSON's exact range, server.models.JSON_INT_MAX.)
 # A sweep grid's keys and values are checked against the config (a field path, a value of its type),
 # which no JSON schema of a free-form grid can say.
 POSITIVE_EXEMPT = {
-    "POST /api/runs/cancel": "ids near int64's largest, drawn as floats",
-    "POST /api/viewer/show": "run near int64's largest, drawn as a float",
-    "POST /api/ingest/runs/{run_id}/batch": "seq / resume_after / replace_upto near 2**62, drawn as floats",
     "POST /api/sweeps": "grid keys and values are config paths and values of their type",
     # a RunConfig's rules across fields (issue 36 moved every start-time check into the one
     # validation): env.image_size divisible by 2**len(perception.channels), m <= n, a latent
