@@ -1,7 +1,10 @@
-"""The training loop's phases and bookkeeping (the loop itself is :func:`april.pipeline.run`): a
-simulator phase, an update phase, monitoring, the final report, the GP fit, HER, checkpoints and
-the run folder's file names. Nothing here depends on where the policy's input comes from
-(:class:`april.variants.Inputs`), so :mod:`april.variants` can use these pieces too.
+"""The training loop's phases (paper §3.3, §4.1), in the order :func:`april.pipeline.run` calls them:
+**explore** (:func:`explore`), **fit_gp** (:func:`fit_gp`), then — after the auto-encoder
+(:meth:`april.variants.Inputs.fit`) — the RL loop's state (:class:`Training`: the learner, Ω and
+the counters) with its **imagine**, **relabel** and **update** phases, monitoring and checkpoints,
+and the **evaluate** phase with the final report. Where a phase depends on the policy's input it
+asks the run's :class:`april.variants.RunInputs`, which hands nothing back but data. Below them:
+the simulator and update steps, HER, checkpoints and the run folder's file names.
 """
 
 from __future__ import annotations
@@ -17,9 +20,10 @@ import torch
 
 from april.a2c import A2C
 from april.config import A2CConfig, RunConfig
-from april.envs.dataset import Dataset
+from april.envs import make
+from april.envs.dataset import Dataset, collect_random, explore_options, recorded_options
 from april.episodes import EpisodeBatch
-from april.evaluate import Observe, Policy, evaluate, rollout_sim
+from april.evaluate import EvalResult, Observe, Policy, evaluate, oracle_policy, rollout_sim
 from april.files import written_whole
 from april.gp import GPDynamics
 from april.metrics import (
@@ -35,24 +39,36 @@ from april.metrics import (
     GP_NLL,
     IMAGINED_STEPS,
     PHASE_DONE,
+    PHASE_EVALUATE,
+    PHASE_EXPLORE,
+    PHASE_FIT_GP,
+    PHASE_IMAGINE,
+    PHASE_RELABEL,
+    PHASE_UPDATE,
     RL_BUFFER_EPISODES,
     RL_ENTROPY,
     RL_GRAD_NORM,
+    RL_IMAGINED_LEN,
+    RL_IMAGINED_SUCCESS,
     RL_LOG_STD,
     RL_LOSS,
     RL_LOSS_POLICY,
     RL_LOSS_VALUE,
     RL_SIM_LEN,
+    SHARES_GT,
+    SHARES_PERCEIVED,
     SIM_EPISODES,
     SIM_RENDERS,
     SIM_STEPS,
     EpisodeRecord,
     Sink,
+    begin_progress,
     report_progress,
 )
 from april.model_env import ModelEnv
 from april.replay import ReplayBuffer, her_relabel
 from april.splits import TRAIN_SEED_BASE, train_seed
+from april.variants import Inputs, RunInputs
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +85,275 @@ _UPDATE_LOG = {
     "grad_norm": RL_GRAD_NORM,
     "log_std": RL_LOG_STD,
 }
+
+
+# --- 1. explore -------------------------------------------------------------------------------
+
+
+def explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: bool, resumed: bool) -> Dataset:
+    """Phase ``explore``: the run's progress bar begun (each phase's share is its measured cost,
+    ``april.metrics.SHARES_*``), and the exploration data — read back from the run folder when
+    resuming (an image input: whenever it is what this config would collect, :func:`reuse_explore`),
+    else ``cfg.explore_total`` random-policy episodes collected (frames only for perceived inputs)."""
+    begin_progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT,
+                   f"{cfg.explore_total} random episodes" + (" (rendered)" if src.perceived else ""))  # fmt: skip
+    path = run_dir / EXPLORE_DATA
+    if src.perceived:  # rendered data (april reproduce's rows copy the base run's): the same episodes
+        ds = reuse_explore(path, cfg) if resume else None
+    else:
+        ds = Dataset.load(path) if resumed and path.exists() else None
+    if ds is None:
+        ds = collect_random(
+            cfg.env.model_copy(update={"render": src.perceived}),
+            cfg.explore_total,
+            seed=train_seed(cfg.seed),  # april.splits: the run seed's training resets
+            progress=lambda f: report_progress(sink, PHASE_EXPLORE, f),
+            **(explore_options(cfg.explore) if src.perceived else {}),  # gt: no images
+        )
+        ds.save(path)
+    return ds
+
+
+def reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
+    """The run folder's exploration data when it is what this config would collect, else None."""
+    if not path.exists():
+        return None
+    try:
+        ds = Dataset.load(path)
+    except Exception as e:  # noqa: BLE001 - a file it cannot read is one to collect again, not a failed run
+        log.warning("exploration data %s unreadable (%s: %s); collecting it again", path, type(e).__name__, e)
+        return None
+    options = recorded_options(cfg.env, **explore_options(cfg.explore))
+    same = (
+        ds.env_config == cfg.env.model_copy(update={"render": True})
+        and ds.n_episodes == cfg.explore_total
+        and len(ds.extra_images) == len(ds) * (cfg.explore.goal_resamples + options["box_resamples"])
+        and all(getattr(ds, k) == v for k, v in options.items())
+    )
+    return ds if same else None
+
+
+# --- 2. fit_gp --------------------------------------------------------------------------------
+
+
+def fit_gp(
+    cfg: RunConfig, src: Inputs, ds: Dataset, env: Any, sink: Sink, run_dir: Path, device: str, reuse: bool
+) -> ModelEnv | None:
+    """Phase ``fit_gp``: the GP dynamics D̂ (eq. 6-8) on ``ds``'s transitions, fitted (or, when
+    resuming, loaded) and wrapped as an imagined-rollout env; None where the run imagines nothing
+    (``use_gp=False``, or a latent input without semantic dims)."""
+    if not src.gp:
+        why = "use_gp=false" if not cfg.use_gp else "no GP episodes for this input"
+        report_progress(sink, PHASE_FIT_GP, 0.0, f"skipped ({why})")
+        return None
+    report_progress(sink, PHASE_FIT_GP, 0.0, f"GP on {len(ds)} transitions")
+    path = run_dir / GP_FILE
+    if reuse and path.exists():
+        gp = GPDynamics.load(path, device=device)
+    else:
+        t = time.perf_counter()
+        gp = GPDynamics.from_dataset(ds, cfg.gp, device=device)
+        sink.metric(GP_FIT_S, time.perf_counter() - t, 0)
+        if gp.train_loss:
+            sink.metric(GP_NLL, gp.train_loss[-1], 0)
+        gp.save(path)
+    sink.artifact(GP_FILE, path)
+    return ModelEnv(gp, env)
+
+
+# --- 4. the RL loop: imagine → relabel → update, monitoring and checkpoints ---------------------
+
+
+class Training:
+    """The RL loop's state: the learner, Ω, the counters and the generator, and what feeds Ω (the
+    run's inputs, the GP env, the training env). Built once a run's inputs are fitted; its methods are the loop's
+    phases, one iteration ``step`` (1-based) at a time."""
+
+    cfg: RunConfig
+    her_cfg: RunConfig  # cfg, with HER off where the input has no goal dims (Inputs.her)
+    sink: Sink
+    run_dir: Path
+    env: Any
+    inputs: RunInputs
+    model_env: ModelEnv | None
+    rl_ds: Dataset  # the exploration episodes Ω holds
+    rng: np.random.Generator
+    counts: dict[str, Any]
+    agent: A2C
+    buffer: ReplayBuffer
+    iteration: int  # the last iteration done (a resumed run's checkpoint's; 0 for a fresh one)
+    wall_before: float  # seconds of earlier attempts (a resumed run)
+    t0: float
+
+    def __init__(
+        self,
+        cfg: RunConfig,
+        src: Inputs,
+        sink: Sink,
+        run_dir: Path,
+        env: Any,
+        device: str,
+        ds: Dataset,
+        inputs: RunInputs,
+        model_env: ModelEnv | None,
+        ckpt: dict[str, Any] | None,
+        t0: float,
+    ) -> None:
+        """Ω seeded with the exploration episodes (+ HER), and the learner: fresh (its input
+        normaliser from Ω) or, with ``ckpt``, the checkpoint's networks, generator and counters."""
+        if cfg.her.enabled and cfg.her.k > 0 and not src.her:
+            log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
+                     cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
+        her_cfg = (
+            cfg if src.her else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
+        )
+        # Ω's and the GP's episodes: all of them, or the first (the rest trains the auto-encoder only)
+        rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
+        counts = {
+            "sim_episodes": ds.n_episodes,
+            "sim_steps": len(ds),
+            "imagined_steps": 0,
+            "renders": ds.renders,
+        }
+        rng = np.random.default_rng(cfg.seed)
+        buffer = fill_replay(her_cfg, src.dim, inputs, rl_ds, env, rng)
+        agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
+        iteration = 0
+        if ckpt:
+            agent.load_state_dict(ckpt["a2c"])
+            rng.bit_generator.state = ckpt["rng"]
+            counts.update(ckpt["counts"])
+            iteration = int(ckpt["iteration"])
+            inputs.resume(iteration)
+            log.info("resuming %s at iteration %d of %d", run_dir, iteration, cfg.budget.iterations)
+        else:
+            agent.net.set_normalizer(buffer_inputs(buffer, rng))
+        wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
+        self.cfg, self.her_cfg, self.sink, self.run_dir, self.env = cfg, her_cfg, sink, run_dir, env
+        self.inputs, self.model_env, self.rl_ds, self.rng, self.counts = inputs, model_env, rl_ds, rng, counts
+        self.agent, self.buffer, self.iteration, self.wall_before, self.t0 = (
+            agent,
+            buffer,
+            iteration,
+            wall_before,
+            t0,
+        )
+
+    def _progress(self, phase: str, step: int, part: float = 0.0) -> None:
+        iters = self.cfg.budget.iterations
+        report_progress(self.sink, phase, (step - 1 + part) / max(iters, 1), f"iteration {step}/{iters}")
+
+    def imagine(self, step: int) -> list[EpisodeBatch]:
+        """Phase ``imagine``: ``budget.imagined_per_iter`` GP episodes with the current (stochastic)
+        policy, plus this iteration's simulator episodes (:func:`sim_phase`, the policy acting on the
+        training input); returns them."""
+        self._progress(PHASE_IMAGINE, step)
+        new: list[EpisodeBatch] = []
+        n = self.cfg.budget.imagined_per_iter
+        if self.model_env is not None and n > 0:
+            imagined = self.inputs.imagine(
+                self.model_env, self.agent.policy(deterministic=False), n, self.rng
+            )
+            self.counts["imagined_steps"] += int(imagined.lengths.sum())
+            self.sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
+            self.sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
+            new.append(imagined)
+        got = sim_phase(self.env, self.agent.policy(deterministic=False), self.cfg, self.counts, self.sink, step,
+                        self.inputs.observe, record=self.inputs.record, inputs=True)  # fmt: skip
+        if got is not None:
+            self.inputs.saw(*got)
+            new.append(got[0])
+        return new
+
+    def relabel(self, step: int, new: list[EpisodeBatch]) -> None:
+        """Phase ``relabel``: ``her.k`` HER copies of every new episode; all of them go into Ω."""
+        self._progress(PHASE_RELABEL, step)
+        for batch in new:
+            add_with_her(self.buffer, batch, self.her_cfg, self.env, self.rng)
+
+    def update(self, step: int) -> None:
+        """Phase ``update``: A2C steps on batches drawn uniformly over Ω's steps (:func:`update_phase`)."""
+        self._progress(PHASE_UPDATE, step, 0.5)
+        update_phase(self.agent, self.buffer, self.cfg, self.rng, self.sink, step, self.counts)
+
+    def refill(self) -> None:
+        """Ω filled again, after a fine-tune: the stored inputs take the fine-tuned encoder's meaning."""
+        self.buffer = fill_replay(
+            self.her_cfg, self.inputs.src.dim, self.inputs, self.rl_ds, self.env, self.rng
+        )
+
+    def validate(self, step: int) -> None:
+        """The validation curve's points (:func:`monitor`): every ``budget.eval_every`` iterations and
+        at the last (issue 34: the test figure is final/* only, so a run shorter than eval_every still
+        draws a monitoring curve)."""
+        every, iters = self.cfg.budget.eval_every, self.cfg.budget.iterations
+        if every and (step % every == 0 or step == iters):
+            monitor(self.env, self.agent, self.cfg, self.inputs.test_observe, self.sink, step)
+
+    def checkpoint(self, step: int) -> None:
+        """``policy.pt`` every ``budget.checkpoint_every`` iterations and at the last."""
+        if step % self.cfg.budget.checkpoint_every == 0 or step == self.cfg.budget.iterations:
+            save_checkpoint(self.run_dir, self.cfg, self.agent, self.rng, step, self.counts, self.wall())
+
+    def wall(self) -> float:
+        """Seconds of this run so far, earlier attempts included."""
+        return self.wall_before + time.perf_counter() - self.t0
+
+    # --- 5. evaluate ---------------------------------------------------------------------------
+
+    def evaluate(self) -> dict[str, float]:
+        """Phase ``evaluate``: the fixed test set (``budget.eval_episodes``) for the policy, on the
+        run's test-time input with its episodes recorded, and for the scripted oracle on s̄; then
+        the final report (:func:`report_final`); returns the FINAL_* metrics."""
+        cfg, inputs = self.cfg, self.inputs
+        report_progress(self.sink, PHASE_EVALUATE, 0.0, f"{cfg.budget.eval_episodes} test episodes")
+        policy = self.agent.policy(deterministic=cfg.budget.eval_deterministic)
+        result = _test(cfg, policy, inputs.test_observe, render=inputs.src.perceived)
+        for record in result.records:
+            self.sink.episode(record)
+        oracle = _test(cfg, oracle_policy, None, render=False)  # the straight-line reference acts on s̄
+        artifacts, extra = inputs.final()
+        return report_final(
+            self.sink, self.run_dir, cfg, self.agent, self.rng, cfg.budget.iterations, self.counts, self.wall(),
+            result, oracle, extra_artifacts=artifacts, extra_json=extra,
+        )  # fmt: skip
+
+
+def _test(cfg: RunConfig, policy: Policy, observe: Observe | None, render: bool) -> EvalResult:
+    """The fixed test set on an env of its own, closed after: the policy's (``observe``: its
+    test-time input, episodes recorded) or, without ``observe``, the oracle's on s̄."""
+    env = make(cfg.env, render=render)
+    try:
+        if observe is None:
+            return evaluate(env, policy, cfg.budget.eval_episodes, cfg.budget.eval_seed)
+        return evaluate(
+            env,
+            policy,
+            cfg.budget.eval_episodes,
+            cfg.budget.eval_seed,
+            observe,
+            record=True,
+            record_frames=cfg.budget.record_frames,
+        )
+    finally:
+        env.close()
+
+
+def fill_replay(
+    cfg: RunConfig, dim: int, inputs: RunInputs, ds: Dataset, env: Any, rng: np.random.Generator
+) -> ReplayBuffer:
+    """Ω (inputs of size ``dim``) filled with the episodes ``inputs`` gives for it (the exploration
+    episodes of ``ds``; a latent run after a fine-tune: its simulator episodes too, encoded again),
+    each with its HER copies."""
+    buf = ReplayBuffer(
+        cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
+    )
+    for batch in inputs.episodes(ds, cfg.env.max_steps):
+        add_with_her(buf, batch, cfg, env, rng)
+    return buf
+
+
+# --- the pieces the phases call ------------------------------------------------------------------
 
 
 def monitor(env: Any, agent: A2C, cfg: RunConfig, observe: Observe, sink: Sink, step: int) -> Any:
@@ -183,9 +468,6 @@ def report_final(
     return final
 
 
-# --- the pieces the loop above calls ----------------------------------------------------------
-
-
 def resolve_device(device: str) -> str:
     """`auto` → cuda when torch sees a GPU, else cpu; `cuda` without a GPU is refused."""
     if device == "auto":
@@ -193,45 +475,6 @@ def resolve_device(device: str) -> str:
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device: 'cuda' was asked for but torch sees no GPU; use device=auto or cpu")
     return device
-
-
-def fit_gp(cfg: RunConfig, ds: Dataset, env: Any, sink: Sink, run_dir: Path, device: str, reuse: bool) -> Any:
-    """Fit (or, when resuming, load) the GP dynamics and wrap it as an imagined-rollout env."""
-    path = run_dir / GP_FILE
-    if reuse and path.exists():
-        gp = GPDynamics.load(path, device=device)
-    else:
-        t = time.perf_counter()
-        gp = GPDynamics.from_dataset(ds, cfg.gp, device=device)
-        sink.metric(GP_FIT_S, time.perf_counter() - t, 0)
-        if gp.train_loss:
-            sink.metric(GP_NLL, gp.train_loss[-1], 0)
-        gp.save(path)
-    sink.artifact(GP_FILE, path)
-    return ModelEnv(gp, env)
-
-
-def dataset_episodes(ds: Dataset, horizon: int, inputs: np.ndarray | None = None) -> EpisodeBatch:
-    """The exploration transitions regrouped into whole episodes (an EpisodeBatch, source "sim").
-
-    With ``inputs`` (N, D), one per transition, the episodes hold those instead of s̄; the step after
-    the last action has no input of its own (no frame), so it repeats the last one."""
-    ids = np.unique(ds.episode)
-    n = len(ids)
-    states = np.zeros((n, horizon + 1, 6 if inputs is None else inputs.shape[1]))
-    actions = np.zeros((n, horizon, 3))
-    rewards = np.zeros((n, horizon))
-    lengths = np.zeros(n, dtype=np.int64)
-    success = np.zeros(n, dtype=bool)
-    for b, e in enumerate(ids):
-        rows = np.flatnonzero(ds.episode == e)
-        j = len(rows)
-        states[b, :j] = ds.states[rows] if inputs is None else inputs[rows]
-        states[b, j:] = ds.next_states[rows[-1]] if inputs is None else inputs[rows[-1]]
-        actions[b, :j] = ds.actions[rows]
-        rewards[b, :j] = ds.rewards[rows]
-        lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])
-    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
 
 
 def add_with_her(

@@ -53,12 +53,11 @@ from typing import Any
 import numpy as np
 
 from april.config import RLInput, RunConfig, latent_gp, latent_her, uses_latent_policy
-from april.envs.dataset import Dataset, explore_options, recorded_options
+from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, observe_gt
 from april.files import write_text_whole
-from april.loop import dataset_episodes
-from april.metrics import PERC_FRAMES, EpisodeRecord, Sink
+from april.metrics import PERC_FRAMES, PHASE_FIT_PERCEPTION, EpisodeRecord, Sink, report_progress
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
 from april.probes import ARTIFACT_PROBES, write_probes
 
@@ -195,6 +194,29 @@ def reencode(batch: EpisodeBatch, start: int, kept: SimFrames, observe_batch: An
     return EpisodeBatch(states, batch.actions, batch.rewards, batch.lengths, batch.success, "sim")
 
 
+def dataset_episodes(ds: Dataset, horizon: int, inputs: np.ndarray | None = None) -> EpisodeBatch:
+    """The exploration transitions regrouped into whole episodes (an EpisodeBatch, source "sim").
+
+    With ``inputs`` (N, D), one per transition, the episodes hold those instead of s̄; the step after
+    the last action has no input of its own (no frame), so it repeats the last one."""
+    ids = np.unique(ds.episode)
+    n = len(ids)
+    states = np.zeros((n, horizon + 1, 6 if inputs is None else inputs.shape[1]))
+    actions = np.zeros((n, horizon, 3))
+    rewards = np.zeros((n, horizon))
+    lengths = np.zeros(n, dtype=np.int64)
+    success = np.zeros(n, dtype=bool)
+    for b, e in enumerate(ids):
+        rows = np.flatnonzero(ds.episode == e)
+        j = len(rows)
+        states[b, :j] = ds.states[rows] if inputs is None else inputs[rows]
+        states[b, j:] = ds.next_states[rows[-1]] if inputs is None else inputs[rows[-1]]
+        actions[b, :j] = ds.actions[rows]
+        rewards[b, :j] = ds.rewards[rows]
+        lengths[b], success[b] = j, bool(ds.terminals[rows[-1]])
+    return EpisodeBatch(states, actions, rewards, lengths, success, "sim")
+
+
 def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> EpisodeBatch:
     """The exploration episodes with their inputs encoded from their own frames (start frames only).
 
@@ -202,25 +224,6 @@ def encode_dataset_episodes(ds: Dataset, observe_batch: Any, horizon: int) -> Ep
     that final input is never a training input (only s_0..s_{j-1} enter Ω), so it repeats the last.
     """
     return dataset_episodes(ds, horizon, observe_batch(ds.images, ds.states))
-
-
-def _reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
-    """The run folder's exploration data when it is what this config would collect, else None."""
-    if not path.exists():
-        return None
-    try:
-        ds = Dataset.load(path)
-    except Exception as e:  # noqa: BLE001 - a file it cannot read is one to collect again, not a failed run
-        log.warning("exploration data %s unreadable (%s: %s); collecting it again", path, type(e).__name__, e)
-        return None
-    options = recorded_options(cfg.env, **explore_options(cfg.explore))
-    same = (
-        ds.env_config == cfg.env.model_copy(update={"render": True})
-        and ds.n_episodes == cfg.explore_total
-        and len(ds.extra_images) == len(ds) * (cfg.explore.goal_resamples + options["box_resamples"])
-        and all(getattr(ds, k) == v for k, v in options.items())
-    )
-    return ds if same else None
 
 
 # --- the perception phase ---------------------------------------------------------------------
@@ -340,8 +343,8 @@ def fit_perception(
 
 @dataclass(frozen=True)
 class Inputs:
-    """One run's policy input and data sources, read off its config (:meth:`of`); the training loop
-    (:func:`april.pipeline.run`) asks it everything that differs between the kinds of run.
+    """One run's policy input and data sources, read off its config (:meth:`of`) before anything runs;
+    :meth:`fit_encoder` then makes the run's :class:`RunInputs`, which the training loop asks the rest.
 
     ``latent`` False: the policy is trained on s̄ (``gt``; ``perceived`` with m = n, ω > 0, whose
     auto-encoder is for the test only). True: it is trained and tested on φ_enc(o_t) (``[s̄, φ_enc]``
@@ -372,28 +375,172 @@ class Inputs:
             replay_all=latent and cfg.perception.latent_replay_all,
         )
 
-    def observers(self, model: PerceptionModel | None) -> tuple[Observe, Observe]:
-        """(training, test-time) ``observe``: s̄ for an s̄-trained policy (φ_enc at test time when
-        perceived), the one :class:`PerceivedObserver` for a latent one."""
-        if not self.latent:
-            return observe_gt, observe_gt if model is None else PerceivedObserver(model, with_gt=False)
+    def fit_encoder(
+        self,
+        cfg: RunConfig,
+        ds: Dataset,
+        sink: Sink,
+        run_dir: Path,
+        device: str,
+        *,
+        reuse: bool,
+        same_fit: bool,
+    ) -> RunInputs:
+        """Phase ``fit_perception``: the auto-encoder on the exploration frames (:func:`fit_perception`;
+        nothing for ``input=gt``), and the run's inputs on it."""
+        p = cfg.perception
+        report_progress(sink, PHASE_FIT_PERCEPTION, 0.0,
+                        f"auto-encoder n={p.n} m={p.m}" if self.perceived else "not needed for input=gt")  # fmt: skip
+        model = (
+            fit_perception(cfg, ds, sink, run_dir, device, reuse=reuse, same_fit=same_fit)[0]
+            if self.perceived
+            else None
+        )
+        refit = _Refit(cfg, ds, sink, run_dir, device)
+        return LatentInputs(self, refit, model) if self.latent else StateInputs(self, refit, model)
+
+
+@dataclass(frozen=True)
+class _Refit:
+    """What a fine-tune fits on and reports to (:func:`fit_perception` with ``round_`` ≥ 1)."""
+
+    cfg: RunConfig
+    ds: Dataset
+    sink: Sink
+    run_dir: Path
+    device: str
+
+
+class RunInputs:
+    """One run's policy inputs as they stand, for the training loop (:mod:`april.loop`) to ask:
+    ``observe`` (training) and ``test_observe`` (monitoring and the test), Ω's episodes when it is
+    (re)filled, GP episodes, and §3.2's fine-tunes of the auto-encoder on the RL simulator frames
+    (``record``: those frames are kept, in :attr:`kept`). :class:`StateInputs` and
+    :class:`LatentInputs` are the two kinds; the loop never asks which one it has."""
+
+    observe: Observe
+    test_observe: Observe
+
+    def __init__(self, src: Inputs, refit: _Refit) -> None:
+        p = refit.cfg.perception
+        self.src, self._refit = src, refit
+        self.record = src.perceived and p.finetune  # keep the RL simulator frames, to fine-tune on
+        self.kept = SimFrames([], [])  # frames of the RL simulator episodes (only with ``record``)
+        self.starts: list[np.ndarray] = []  # the first inputs of Ω's real episodes
+        self.rounds = 0  # fine-tunes done
+        self._every = p.finetune_every
+
+    def episodes(self, ds: Dataset, horizon: int) -> list[EpisodeBatch]:
+        """The episodes Ω is (re)filled with, as it stores them: the exploration episodes first."""
+        batches = [self._explore_episodes(ds, horizon)]
+        self.starts = [batches[0].states[:, 0]]
+        return batches
+
+    def _explore_episodes(self, ds: Dataset, horizon: int) -> EpisodeBatch:
+        raise NotImplementedError
+
+    def saw(self, sim: EpisodeBatch, records: list[EpisodeRecord]) -> None:
+        """An iteration's simulator episodes (``records``: with their frames where ``record``)."""
+        self.kept.add(records)
+        self.starts.append(sim.states[:, 0])
+
+    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+        """``n`` GP episodes with ``policy``."""
+        raise NotImplementedError
+
+    def resume(self, iteration: int) -> None:
+        """Continue after ``iteration`` (a checkpoint's): the fine-tunes done by then."""
+
+    def finetune_due(self, step: int, iters: int) -> bool:
+        """Whether iteration ``step`` of ``iters`` ends with a fine-tune (then Ω is filled again)."""
+        return False
+
+    def finetune_before_test(self) -> bool:
+        """Whether the auto-encoder is fine-tuned once after the loop, before the test."""
+        return False
+
+    def fine_tune(self) -> None:
+        """§3.2's next fine-tune on the exploration + RL frames; ``test_observe`` (and a latent
+        ``observe``, the same observer) encodes with it from now on."""
+        self.rounds += 1
+        r = self._refit
+        report_progress(
+            r.sink,
+            PHASE_FIT_PERCEPTION,
+            1.0,
+            f"fine-tune {self.rounds} on {len(self.kept.frames)} RL episodes",
+        )
+        perceiver = self.test_observe
+        assert isinstance(perceiver, PerceivedObserver)  # fine-tuning needs a perceived input
+        perceiver.model, _ = fit_perception(
+            r.cfg, r.ds, r.sink, r.run_dir, r.device, init=perceiver.model, kept=self.kept, round_=self.rounds
+        )
+
+    def final(self) -> tuple[tuple[str, ...], dict[str, Any] | None]:
+        """The run's extra artifacts and ``final.json`` entries."""
+        return (), None
+
+
+class StateInputs(RunInputs):
+    """An s̄-trained policy (``gt``; ``perceived`` with m = n, ω > 0): trained on s̄ (GP episodes from
+    the env's own starts and goals), tested on s̄ or, perceived, on φ_enc(o_t); a perceived run with
+    ``perception.finetune`` fine-tunes once, after the loop (the policy never saw φ_enc)."""
+
+    def __init__(self, src: Inputs, refit: _Refit, model: PerceptionModel | None) -> None:
+        super().__init__(src, refit)
+        self.observe = observe_gt
+        self.test_observe = observe_gt if model is None else PerceivedObserver(model, with_gt=False)
+
+    def _explore_episodes(self, ds: Dataset, horizon: int) -> EpisodeBatch:
+        return dataset_episodes(ds, horizon)
+
+    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+        return model_env.rollout(policy, n, rng)
+
+    def finetune_before_test(self) -> bool:
+        return self.record and bool(self.kept.frames)
+
+
+class LatentInputs(RunInputs):
+    """A policy trained and tested on φ_enc(o_t) (``[s̄, φ_enc]`` for gt+perceived), one
+    :class:`PerceivedObserver` for both, dims 6: held where the plan holds them. GP episodes run in
+    input space from real start inputs (:func:`imagine_latent`); with ``perception.finetune``, a
+    fine-tune every ``perception.finetune_every`` iterations, after which Ω is encoded again."""
+
+    def __init__(self, src: Inputs, refit: _Refit, model: PerceptionModel | None) -> None:
+        super().__init__(src, refit)
         assert model is not None
-        observer = PerceivedObserver(model, self.with_gt, hold=self.hold)
-        return observer, observer
+        self.observer = PerceivedObserver(model, src.with_gt, hold=src.hold)
+        self.observe = self.test_observe = self.observer
+        self._sims: list[tuple[int, EpisodeBatch]] = []  # (index of its first episode in kept, batch)
 
-    def explore_episodes(self, ds: Dataset, observe: Observe, horizon: int) -> EpisodeBatch:
-        """The exploration episodes as Ω holds them: s̄, or their frames encoded (dims held)."""
-        if not self.latent:
-            return dataset_episodes(ds, horizon)
-        assert isinstance(observe, PerceivedObserver)
-        return observe.held(encode_dataset_episodes(ds, observe.inputs, horizon))
+    def _explore_episodes(self, ds: Dataset, horizon: int) -> EpisodeBatch:
+        return self.observer.held(encode_dataset_episodes(ds, self.observer.inputs, horizon))
 
-    def imagine(
-        self, model_env: Any, policy: Policy, n: int, starts: list[np.ndarray], rng: np.random.Generator
-    ) -> EpisodeBatch:
-        """``n`` GP episodes: from the env's own starts and goals (s̄), or in input space from real
-        start inputs drawn from ``starts`` (:func:`imagine_latent`)."""
-        if not self.latent:
-            return model_env.rollout(policy, n, rng)
-        pool = np.concatenate(starts)
+    def episodes(self, ds: Dataset, horizon: int) -> list[EpisodeBatch]:
+        """The exploration episodes, then the RL simulator episodes kept so far, encoded again."""
+        batches = super().episodes(ds, horizon)
+        for first, batch in self._sims:
+            again = self.observer.held(reencode(batch, first, self.kept, self.observer.inputs))
+            batches.append(again)
+            self.starts.append(again.states[:, 0])
+        return batches
+
+    def saw(self, sim: EpisodeBatch, records: list[EpisodeRecord]) -> None:
+        first = len(self.kept.frames)
+        super().saw(sim, records)
+        if self.record:
+            self._sims.append((first, sim))
+
+    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+        pool = np.concatenate(self.starts)
         return imagine_latent(model_env, policy, pool[rng.integers(0, len(pool), size=n)], rng)
+
+    def resume(self, iteration: int) -> None:
+        self.rounds = iteration // self._every if self.record else 0
+
+    def finetune_due(self, step: int, iters: int) -> bool:
+        return self.record and bool(self.kept.frames) and step % self._every == 0 and step < iters
+
+    def final(self) -> tuple[tuple[str, ...], dict[str, Any] | None]:
+        return (ARTIFACT_MODEL,), {"her": self.src.her, "finetunes": self.rounds, "hold_free": self.src.hold}

@@ -13,7 +13,7 @@ import numpy as np
 from april.config import EnvConfig, ExploreConfig, load_config
 from april.decoder_checks import box_mask, centroid
 from april.envs.dataset import Dataset, collect_random, explore_options
-from april.variants import _reuse_explore
+from april.loop import reuse_explore
 
 K, GOALS = 3, 2
 CFG = EnvConfig(name="reach_obstacle", max_steps=6)  # 64 px: the 3.5 cm box is ~26 pixels
@@ -104,6 +104,6 @@ def test_run_folder_data_reused_only_with_the_same_box_resamples(tmp_path):
     env_cfg = cfg.env.model_copy(update={"render": True})
     ds = collect_random(env_cfg, cfg.explore_total, seed=0, **explore_options(cfg.explore))
     path = ds.save(tmp_path / "explore.npz")
-    assert _reuse_explore(path, cfg) is not None
+    assert reuse_explore(path, cfg) is not None
     for other in ("explore.box_resamples=0", "explore.box_resamples=1"):
-        assert _reuse_explore(path, load_config(overrides=[*ov, other])) is None, other
+        assert reuse_explore(path, load_config(overrides=[*ov, other])) is None, other

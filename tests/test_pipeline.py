@@ -238,13 +238,15 @@ def _kind_config(kind: str, **budget: int):
 
 
 class EnvsMade:
-    """Every env the loop makes (real ones, through april.pipeline.make), and which were closed."""
+    """Every env the loop makes (real ones, through april.pipeline.make and april.loop.make), and which were closed."""
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
         import april.pipeline as pipeline
 
         self.made: list[object] = []
         self.closed: set[int] = set()
+        import april.loop as loop
+
         real = pipeline.make
 
         def make(*args, **kwargs):
@@ -259,7 +261,8 @@ class EnvsMade:
             self.made.append(env)
             return env
 
-        monkeypatch.setattr(pipeline, "make", make)
+        monkeypatch.setattr(pipeline, "make", make)  # the training env
+        monkeypatch.setattr(loop, "make", make)  # the test and oracle envs
 
     def open(self) -> int:
         return sum(id(e) not in self.closed for e in self.made)
@@ -332,7 +335,9 @@ def test_a_run_takes_a_fit_made_exactly_as_its_own_would_be_and_refits_otherwise
     assert (d / "perception.pt").read_bytes() == (base / "perception.pt").read_bytes()
     for k in (M.FINAL_LEN, M.FINAL_SUCCESS):
         assert reused[k] == own[k], k
-    other, other_sink, d = with_base_files("other", {**longer, "perception": {**longer["perception"], "omega": 0.5}})
+    other, other_sink, d = with_base_files(
+        "other", {**longer, "perception": {**longer["perception"], "omega": 0.5}}
+    )
     assert any(k == M.PERC_LOSS for k, _, _ in other_sink.metrics)  # refitted
     assert json.loads((d / FIT_KEY).read_text())["perception"]["omega"] == 0.5
 

@@ -121,7 +121,7 @@ def test_imagined_latents_keep_aux_dims_and_relabel_goal_dims() -> None:
 
 def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> None:
     """A run folder's explore.npz is reused for the config that would collect it, not for another."""
-    from april.variants import _reuse_explore
+    from april.loop import reuse_explore
 
     ov = [
         "env.name=reach_obstacle",
@@ -136,7 +136,7 @@ def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> N
     env_cfg = cfg.env.model_copy(update={"render": True})
     ds = collect_random(env_cfg, cfg.explore_total, seed=0, **explore_options(cfg.explore))
     path = ds.save(tmp_path / "explore.npz")
-    assert ds.n_episodes == 3 and ds.obstacle_resample and _reuse_explore(path, cfg) is not None
+    assert ds.n_episodes == 3 and ds.obstacle_resample and reuse_explore(path, cfg) is not None
     for other in (
         "explore.obstacle_resample=false",
         "explore.near_fraction=0.5",
@@ -144,7 +144,7 @@ def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> N
         "explore.perception_episodes=2",
     ):
         changed = load_config(overrides=[*ov, "explore.goal_resamples=1", other])
-        assert _reuse_explore(path, changed) is None, other
+        assert reuse_explore(path, changed) is None, other
 
 
 SMALL_AE = {"channels": [8, 8, 8, 8], "hidden": 32, "epochs": 1}
