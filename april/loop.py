@@ -251,7 +251,7 @@ class Training:
         new: list[EpisodeBatch] = []
         n = self.cfg.budget.imagined_per_iter
         if self.model_env is not None and n > 0:
-            imagined = self.inputs.imagine(
+            imagined = self.inputs.gp_episodes(
                 self.model_env, self.agent.policy(deterministic=False), n, self.rng
             )
             self.counts["imagined_steps"] += int(imagined.lengths.sum())

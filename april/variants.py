@@ -444,7 +444,7 @@ class RunInputs:
         self.kept.add(records)
         self.starts.append(sim.states[:, 0])
 
-    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+    def gp_episodes(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
         """``n`` GP episodes with ``policy``."""
         raise NotImplementedError
 
@@ -494,7 +494,7 @@ class StateInputs(RunInputs):
     def _explore_episodes(self, ds: Dataset, horizon: int) -> EpisodeBatch:
         return dataset_episodes(ds, horizon)
 
-    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+    def gp_episodes(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
         return model_env.rollout(policy, n, rng)
 
     def finetune_before_test(self) -> bool:
@@ -532,7 +532,7 @@ class LatentInputs(RunInputs):
         if self.record:
             self._sims.append((first, sim))
 
-    def imagine(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
+    def gp_episodes(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
         pool = np.concatenate(self.starts)
         return imagine_latent(model_env, policy, pool[rng.integers(0, len(pool), size=n)], rng)
 
