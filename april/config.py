@@ -178,9 +178,8 @@ class EnvConfig(Section):
     antialias: Literal["msaa", "supersample", "none"] = Field(
         "supersample",
         description="Anti-aliasing of the rendered observation: 'supersample' renders at twice the size "
-        "and averages 2×2 blocks (four samples a pixel, as 'msaa', MuJoCo's 4× multisampling, which the "
-        "recipe `v1` used); on Mesa's software renderer it is 2.1× faster than 'msaa'. 'none': one sample "
-        "a pixel, 2.8× faster, aliased edges that place the few-pixel goal less finely.",
+        "and averages 2×2 blocks (four samples a pixel); 'msaa', MuJoCo's 4× multisampling (the recipe "
+        "`v1`'s); 'none', one sample a pixel (aliased edges). Speeds: docs/design.md.",
     )
     camera: CameraConfig = CameraConfig()
     obstacle: ObstacleConfig = ObstacleConfig()
@@ -272,10 +271,8 @@ class GPConfig(Section):
     max_std: float | None = Field(
         None,
         gt=0.0,
-        description="Truncate an imagined episode after a step whose predictive std (m, max over axes) "
-        "exceeds this. Default null (never): with the linear prior mean, far from the data the GP falls "
-        "back to the linear map with std √(s²+σ²) ≈ 4 mm on `reach` (≈ 1.8 mm near the data; "
-        "results/gp.md), so a useful bound lies between the two, e.g. 0.003.",
+        description="Truncate an imagined episode after a step whose predictive std (metres, max over "
+        "axes) exceeds this; null: never (the default; docs/design.md says where a bound would lie).",
     )
 
 
@@ -320,10 +317,8 @@ class A2CConfig(Section):
     positive_advantage: bool = Field(
         True,
         description="Use max(A, 0) in L_p (eq. 4), as self-imitation learning (Oh et al. 2018) does with "
-        "replayed Monte-Carlo returns. A departure: with the signed A of eq. (4) the off-policy replay "
-        "data pushes μ away from every worse-than-expected old action, without bound; under the "
-        "clamped version's hyper-parameters it collapsed after it first succeeded, and tuned alike on the "
-        "validation resets it still does (best of 8 points 46.16 steps against 2.61 on validation, results/gt_agent_signed.md).",
+        "replayed Monte-Carlo returns; false: the signed A of eq. (4). A departure from the paper "
+        "(docs/design.md).",
     )
 
 
@@ -334,8 +329,7 @@ class ReplayConfig(Section):
         20_000,
         ge=1,
         le=10_000_000,
-        description="M: episodes kept, oldest forgotten first. 20,000 holds ~16 iterations of 256 imagined "
-        "episodes with their 4 HER copies each; a buffer of 2 iterations learned slower and less stably.",
+        description="M: episodes kept in Ω (HER copies included), oldest forgotten first.",
     )
     failure_tail: bool = Field(
         True,
@@ -411,8 +405,7 @@ class PerceptionConfig(Section):
         False,
         description="With recon_weight or goal_weight set: the weighted L_r trains the decoder alone, and the "
         "encoder learns from eq. 9's plain mean (and L_c) as without weights, so what the policy reads is "
-        "not pulled toward drawing the goal (issue 26: the weights reaching the encoder cost the s̄ policy's "
-        "validation avg_len). One more decoder pass a step.",
+        "not pulled toward drawing the goal. One more decoder pass a step.",
     )
     box_weight: float = Field(
         0.0,
@@ -422,11 +415,8 @@ class PerceptionConfig(Section):
         "the drawing decoder, where n > m (the free dims are the latent's only room for the box): each "
         "box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free "
         "on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no "
-        "box keeps eq. 9's plain mean, so `reach` is untouched. A departure from eq. 9 (docs/design.md, "
-        "Perception): under the plain mean the 3.5 cm box (about 26 of 4,096 pixels) is cheaper to leave out, "
-        "and no free dim held it (issue 33). Off (0) by default: at 100 and 300 the decoders draw a quarter "
-        "to a third of the box's pixels but no dim holds the box linearly (probe R² about -0.05) and the "
-        "goal error grows (results/perception.md).",
+        "box keeps eq. 9's plain mean, so `reach` is untouched. 0: off (the default). A departure from "
+        "eq. 9 (docs/design.md).",
     )
     draw_epochs: int = Field(
         3,
@@ -475,10 +465,7 @@ class PerceptionConfig(Section):
         6,
         ge=0,
         le=10_000,
-        description="Training epochs over the frames. 6 at batch 32 and peak lr 6e-3: the fit is ≈ 4.7× faster "
-        "than 30 epochs at batch 64 and lr 3e-3 (the recipe `v1`'s) with the s̄ policy's validation avg_len "
-        "4.27 against 4.43 (mean of 3 seeds, results/speed.md). What counts is the number of steps, "
-        "and small batches are cheaper a step on a CPU.",
+        description="Training epochs over the frames (a step is one batch of batch_size frames).",
     )
     batch_size: int = Field(32, ge=1, le=4096, description="Frames per step (see epochs).")
     lr: float = Field(
@@ -513,8 +500,7 @@ class PerceptionConfig(Section):
         description="Latent-input runs put every exploration episode, the perception-only ones "
         "(explore.perception_episodes) too, into Ω and the GP's data: a latent policy learns from "
         "simulator episodes, and these are ones the run has already paid for. Off: only the first "
-        "explore.episodes, as an s̄-trained policy (which always keeps those). Measured on "
-        "reach_obstacle, n=8, m=6 (docs/results.md).",
+        "explore.episodes, as an s̄-trained policy (which always keeps those).",
     )
     hold_free: bool = Field(
         True,
@@ -670,8 +656,7 @@ class RunConfig(Section):
         1,
         ge=1,
         le=256,
-        description="torch.set_num_threads for this run. 1 by default: on 2 cores the renderer and the "
-        "dashboard need the other, and 2 threads on a busy machine were 5× slower (docs/design.md).",
+        description="torch.set_num_threads for this run (CPU threads).",
     )
     env: EnvConfig = EnvConfig()
     explore: ExploreConfig = ExploreConfig()
