@@ -66,7 +66,7 @@ from april.metrics import (
     report_progress,
 )
 from april.model_env import ModelEnv
-from april.replay import ReplayBuffer, her_relabel
+from april.replay import ReplayBuffer, add_with_her
 from april.splits import TRAIN_SEED_BASE, train_seed
 from april.variants import Inputs, RunInputs
 
@@ -95,13 +95,13 @@ def explore(cfg: RunConfig, src: Inputs, sink: Sink, run_dir: Path, resume: bool
     ``april.metrics.SHARES_*``), and the exploration data — read back from the run folder when
     resuming (an image input: whenever it is what this config would collect, :func:`reuse_explore`),
     else ``cfg.explore_total`` random-policy episodes collected (frames only for perceived inputs)."""
-    begin_progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT,
-                   f"{cfg.explore_total} random episodes" + (" (rendered)" if src.perceived else ""))  # fmt: skip
     path = run_dir / EXPLORE_DATA
     if src.perceived:  # rendered data (april reproduce's rows copy the base run's): the same episodes
         ds = reuse_explore(path, cfg) if resume else None
     else:
         ds = Dataset.load(path) if resumed and path.exists() else None
+    begin_progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT,
+                   f"{cfg.explore_total} random episodes" + (" (rendered)" if src.perceived else ""))  # fmt: skip
     if ds is None:
         ds = collect_random(
             cfg.env.model_copy(update={"render": src.perceived}),
@@ -170,7 +170,7 @@ class Training:
     phases, one iteration ``step`` (1-based) at a time."""
 
     cfg: RunConfig
-    her_cfg: RunConfig  # cfg, with HER off where the input has no goal dims (Inputs.her)
+    her_k: int  # HER copies of every episode (0: HER off, or the input has no goal dims: Inputs.her)
     sink: Sink
     run_dir: Path
     env: Any
@@ -204,9 +204,7 @@ class Training:
         if cfg.her.enabled and cfg.her.k > 0 and not src.her:
             log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
                      cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
-        her_cfg = (
-            cfg if src.her else cfg.model_copy(update={"her": cfg.her.model_copy(update={"enabled": False})})
-        )
+        her_k = cfg.her.k if src.her and cfg.her.enabled else 0  # HER copies of every episode Ω gets
         # Ω's and the GP's episodes: all of them, or the first (the rest trains the auto-encoder only)
         rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
         counts = {
@@ -216,7 +214,7 @@ class Training:
             "renders": ds.renders,
         }
         rng = np.random.default_rng(cfg.seed)
-        buffer = fill_replay(her_cfg, src.dim, inputs, rl_ds, env, rng)
+        buffer = fill_replay(cfg, her_k, src.dim, inputs, rl_ds, env, rng)
         agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
         iteration = 0
         if ckpt:
@@ -229,7 +227,7 @@ class Training:
         else:
             agent.net.set_normalizer(buffer_inputs(buffer, rng))
         wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
-        self.cfg, self.her_cfg, self.sink, self.run_dir, self.env = cfg, her_cfg, sink, run_dir, env
+        self.cfg, self.her_k, self.sink, self.run_dir, self.env = cfg, her_k, sink, run_dir, env
         self.inputs, self.model_env, self.rl_ds, self.rng, self.counts = inputs, model_env, rl_ds, rng, counts
         self.agent, self.buffer, self.iteration, self.wall_before, self.t0 = (
             agent,
@@ -269,17 +267,26 @@ class Training:
         """Phase ``relabel``: ``her.k`` HER copies of every new episode; all of them go into Ω."""
         self._progress(PHASE_RELABEL, step)
         for batch in new:
-            add_with_her(self.buffer, batch, self.her_cfg, self.env, self.rng)
+            add_with_her(self.buffer, batch, self.her_k, self.env, self.rng)
 
     def update(self, step: int) -> None:
-        """Phase ``update``: A2C steps on batches drawn uniformly over Ω's steps (:func:`update_phase`)."""
+        """Phase ``update``: ``budget.updates_per_iter`` A2C steps (eq. 2-5) on batches drawn uniformly over
+        Ω's steps, then this iteration's loss and budget metrics."""
         self._progress(PHASE_UPDATE, step, 0.5)
-        update_phase(self.agent, self.buffer, self.cfg, self.rng, self.sink, step, self.counts)
+        stats: dict[str, float] = {}
+        for _ in range(self.cfg.budget.updates_per_iter):
+            stats = self.agent.update(self.buffer.sample(self.cfg.a2c.batch_size, self.rng))
+        for name, value in stats.items():
+            self.sink.metric(_UPDATE_LOG[name], value, step)
+        self.sink.metric(RL_BUFFER_EPISODES, len(self.buffer), step)
+        self.sink.metric(SIM_EPISODES, self.counts["sim_episodes"], step)
+        self.sink.metric(SIM_STEPS, self.counts["sim_steps"], step)
+        self.sink.metric(IMAGINED_STEPS, self.counts["imagined_steps"], step)
 
     def refill(self) -> None:
         """Ω filled again, after a fine-tune: the stored inputs take the fine-tuned encoder's meaning."""
         self.buffer = fill_replay(
-            self.her_cfg, self.inputs.src.dim, self.inputs, self.rl_ds, self.env, self.rng
+            self.cfg, self.her_k, self.inputs.src.dim, self.inputs, self.rl_ds, self.env, self.rng
         )
 
     def validate(self, step: int) -> None:
@@ -340,16 +347,16 @@ def _test(cfg: RunConfig, policy: Policy, observe: Observe | None, render: bool)
 
 
 def fill_replay(
-    cfg: RunConfig, dim: int, inputs: RunInputs, ds: Dataset, env: Any, rng: np.random.Generator
+    cfg: RunConfig, her_k: int, dim: int, inputs: RunInputs, ds: Dataset, env: Any, rng: np.random.Generator
 ) -> ReplayBuffer:
     """Ω (inputs of size ``dim``) filled with the episodes ``inputs`` gives for it (the exploration
     episodes of ``ds``; a latent run after a fine-tune: its simulator episodes too, encoded again),
-    each with its HER copies."""
+    each with its ``her_k`` HER copies."""
     buf = ReplayBuffer(
         cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
     )
     for batch in inputs.episodes(ds, cfg.env.max_steps):
-        add_with_her(buf, batch, cfg, env, rng)
+        add_with_her(buf, batch, her_k, env, rng)
     return buf
 
 
@@ -399,28 +406,6 @@ def sim_phase(
     counts["sim_steps"] += int(sim.lengths.sum())
     sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
     return sim, recs
-
-
-def update_phase(
-    agent: A2C,
-    buffer: ReplayBuffer,
-    cfg: RunConfig,
-    rng: np.random.Generator,
-    sink: Sink,
-    step: int,
-    counts: dict[str, Any],
-) -> None:
-    """update: ``budget.updates_per_iter`` A2C steps on uniform batches from Ω, then the loss and
-    budget metrics of this iteration."""
-    stats: dict[str, float] = {}
-    for _ in range(cfg.budget.updates_per_iter):
-        stats = agent.update(buffer.sample(cfg.a2c.batch_size, rng))
-    for name, value in stats.items():
-        sink.metric(_UPDATE_LOG[name], value, step)
-    sink.metric(RL_BUFFER_EPISODES, len(buffer), step)
-    sink.metric(SIM_EPISODES, counts["sim_episodes"], step)
-    sink.metric(SIM_STEPS, counts["sim_steps"], step)
-    sink.metric(IMAGINED_STEPS, counts["imagined_steps"], step)
 
 
 def report_final(
@@ -475,15 +460,6 @@ def resolve_device(device: str) -> str:
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device: 'cuda' was asked for but torch sees no GPU; use device=auto or cpu")
     return device
-
-
-def add_with_her(
-    buffer: ReplayBuffer, batch: EpisodeBatch, cfg: RunConfig, env: Any, rng: np.random.Generator
-) -> None:
-    """Put ``batch`` and its ``her.k`` relabelled copies (when HER is enabled) into Ω."""
-    buffer.add(batch)
-    if cfg.her.enabled and cfg.her.k > 0:
-        buffer.add(her_relabel(batch, cfg.her.k, rng, env.compute_reward, env.is_success))
 
 
 def buffer_inputs(buffer: ReplayBuffer, rng: np.random.Generator, n: int = 4096) -> np.ndarray:

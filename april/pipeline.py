@@ -75,10 +75,10 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(run_dir, cfg) if resume else None
     resumed = ckpt is not None
+    # 1. explore: random-policy simulator episodes (paper §4.1)
+    ds = explore(cfg, src, sink, run_dir, resume, resumed)
     env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
     try:
-        # 1. explore: random-policy simulator episodes (paper §4.1)
-        ds = explore(cfg, src, sink, run_dir, resume, resumed)
         # 2. fit_gp: D̂ on the exploration transitions Ω gets (eq. 6-8)
         rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
         model_env = fit_gp(cfg, src, rl_ds, env, sink, run_dir, device, reuse=resumed)

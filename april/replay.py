@@ -24,7 +24,7 @@ s̄ does not contain. With γ = 1 the tail counts the T − j steps left to the 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -178,3 +178,13 @@ class ReplayBuffer:
         ep = np.searchsorted(cum, flat, side="right")
         t = flat - (cum[ep] - self.lengths[ep])
         return Transitions(self.states[ep, t], self.actions[ep, t], self.returns[ep, t])
+
+
+def add_with_her(
+    buffer: ReplayBuffer, batch: EpisodeBatch, k: int, env: Any, rng: np.random.Generator
+) -> None:
+    """Put ``batch`` and ``k`` relabelled copies of every episode (:func:`her_relabel`; none for k = 0)
+    into Ω; ``env`` scores a relabelled step (``compute_reward``, ``is_success``)."""
+    buffer.add(batch)
+    if k > 0:
+        buffer.add(her_relabel(batch, k, rng, env.compute_reward, env.is_success))

@@ -293,21 +293,23 @@ def fit_perception(
     p = cfg.perception
     if round_ == 0:
         sink.metric(PERC_FRAMES, float(len(frames)), 0)
-        if path is None:  # nowhere to keep a fit: nothing to reuse or record
-            return train_perception(frames, states, p, sink, seed=cfg.seed, groups=groups, device=device)
-        key, key_path = fit_key(cfg, frames, states, device), path.with_name(FIT_KEY)
-        if same_fit and path.exists() and _read_key(key_path) == key:
+        key = (
+            None if path is None else fit_key(cfg, frames, states, device)
+        )  # no path: nothing to reuse or record
+        reused = path is not None and same_fit and path.exists() and _read_key(path.with_name(FIT_KEY)) == key
+        if reused:
             log.info("perception: %s was fitted as this run would fit it; not refitted", path)
             sink.artifact(ARTIFACT_MODEL, path)
-            model = PerceptionModel.load(path, device=device)
+            model, fitted = PerceptionModel.load(path, device=device), {"reused": True}
+        else:
+            model, fitted = train_perception(
+                frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
+            )
+        if path is not None:
+            if not reused:
+                write_text_whole(path.with_name(FIT_KEY), json.dumps(key))
             _probe(cfg, model, run_dir, sink)
-            return model, {"reused": True}
-        fitted = train_perception(
-            frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
-        )
-        write_text_whole(key_path, json.dumps(key))
-        _probe(cfg, fitted[0], run_dir, sink)
-        return fitted
+        return model, fitted
     if init is None:
         raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")
     if run_dir is not None:  # perception.pt is about to be a fine-tuned model: no round-0 fit's any more
