@@ -1,6 +1,6 @@
 """The training loop's phases (paper §3.3, §4.1), in the order :func:`april.pipeline.run` calls them:
 **explore** (:func:`explore`), **fit_gp** (:func:`fit_gp`), then — after the auto-encoder
-(:meth:`april.variants.Inputs.fit`) — the RL loop's state (:class:`Training`: the learner, Ω and
+(:meth:`april.variants.Inputs.fit_encoder`) — the RL loop's state (:class:`Training`: the learner, Ω and
 the counters) with its **imagine**, **relabel** and **update** phases, monitoring and checkpoints,
 and the **evaluate** phase with the final report. Where a phase depends on the policy's input it
 asks the run's :class:`april.variants.RunInputs`, which hands nothing back but data. Below them:
@@ -166,8 +166,8 @@ def fit_gp(
 
 class Training:
     """The RL loop's state: the learner, Ω, the counters and the generator, and what feeds Ω (the
-    run's inputs, the GP env, the training env). Built once a run's inputs are fitted; its methods are the loop's
-    phases, one iteration ``step`` (1-based) at a time."""
+    run's inputs, the GP env, the training env), built once the run's inputs are fitted; its methods
+    are the loop's phases, one iteration ``step`` (1-based) at a time."""
 
     cfg: RunConfig
     her_k: int  # HER copies of every episode (0: HER off, or the input has no goal dims: Inputs.her)
@@ -194,48 +194,39 @@ class Training:
         env: Any,
         device: str,
         ds: Dataset,
+        rl_ds: Dataset,
         inputs: RunInputs,
         model_env: ModelEnv | None,
         ckpt: dict[str, Any] | None,
         t0: float,
     ) -> None:
-        """Ω seeded with the exploration episodes (+ HER), and the learner: fresh (its input
+        """Ω seeded with the exploration episodes ``rl_ds`` (+ HER), and the learner: fresh (its input
         normaliser from Ω) or, with ``ckpt``, the checkpoint's networks, generator and counters."""
         if cfg.her.enabled and cfg.her.k > 0 and not src.her:
             log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
                      cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
-        her_k = cfg.her.k if src.her and cfg.her.enabled else 0  # HER copies of every episode Ω gets
-        # Ω's and the GP's episodes: all of them, or the first (the rest trains the auto-encoder only)
-        rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
-        counts = {
+        self.cfg, self.sink, self.run_dir, self.env, self.t0 = cfg, sink, run_dir, env, t0
+        self.inputs, self.model_env, self.rl_ds = inputs, model_env, rl_ds
+        self.her_k = cfg.her.k if src.her and cfg.her.enabled else 0
+        self.counts = {
             "sim_episodes": ds.n_episodes,
             "sim_steps": len(ds),
             "imagined_steps": 0,
             "renders": ds.renders,
         }
-        rng = np.random.default_rng(cfg.seed)
-        buffer = fill_replay(cfg, her_k, src.dim, inputs, rl_ds, env, rng)
-        agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
-        iteration = 0
+        self.rng = np.random.default_rng(cfg.seed)
+        self.buffer = fill_replay(cfg, self.her_k, src.dim, inputs, rl_ds, env, self.rng)
+        self.agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
+        self.iteration, self.wall_before = 0, 0.0
         if ckpt:
-            agent.load_state_dict(ckpt["a2c"])
-            rng.bit_generator.state = ckpt["rng"]
-            counts.update(ckpt["counts"])
-            iteration = int(ckpt["iteration"])
-            inputs.resume(iteration)
-            log.info("resuming %s at iteration %d of %d", run_dir, iteration, cfg.budget.iterations)
+            self.agent.load_state_dict(ckpt["a2c"])
+            self.rng.bit_generator.state = ckpt["rng"]
+            self.counts.update(ckpt["counts"])
+            self.iteration, self.wall_before = int(ckpt["iteration"]), float(ckpt["wall_s"])
+            inputs.resume(self.iteration)
+            log.info("resuming %s at iteration %d of %d", run_dir, self.iteration, cfg.budget.iterations)
         else:
-            agent.net.set_normalizer(buffer_inputs(buffer, rng))
-        wall_before = float(ckpt["wall_s"]) if ckpt else 0.0
-        self.cfg, self.her_k, self.sink, self.run_dir, self.env = cfg, her_k, sink, run_dir, env
-        self.inputs, self.model_env, self.rl_ds, self.rng, self.counts = inputs, model_env, rl_ds, rng, counts
-        self.agent, self.buffer, self.iteration, self.wall_before, self.t0 = (
-            agent,
-            buffer,
-            iteration,
-            wall_before,
-            t0,
-        )
+            self.agent.net.set_normalizer(self.buffer.sample(4096, self.rng).states)  # a sample of Ω's inputs
 
     def _progress(self, phase: str, step: int, part: float = 0.0) -> None:
         iters = self.cfg.budget.iterations
@@ -269,7 +260,7 @@ class Training:
         for batch in new:
             add_with_her(self.buffer, batch, self.her_k, self.env, self.rng)
 
-    def update(self, step: int) -> None:
+    def update_policy(self, step: int) -> None:
         """Phase ``update``: ``budget.updates_per_iter`` A2C steps (eq. 2-5) on batches drawn uniformly over
         Ω's steps, then this iteration's loss and budget metrics."""
         self._progress(PHASE_UPDATE, step, 0.5)
@@ -460,11 +451,6 @@ def resolve_device(device: str) -> str:
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device: 'cuda' was asked for but torch sees no GPU; use device=auto or cpu")
     return device
-
-
-def buffer_inputs(buffer: ReplayBuffer, rng: np.random.Generator, n: int = 4096) -> np.ndarray:
-    """A uniform sample of stored inputs (for the input normaliser)."""
-    return buffer.sample(n, rng).states
 
 
 def _config_key(cfg: RunConfig) -> dict[str, Any]:

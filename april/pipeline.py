@@ -3,8 +3,9 @@ loop, for every RL input of Tables 2 and 3.
 
 What differs between the kinds of run — whether the policy is trained on s̄ or on φ_enc(o_t)
 (with or without held free dims), and which sources feed Ω (GP-imagined episodes, simulator
-episodes, HER copies) — is read off the config once, as :class:`april.variants.Inputs`; the loop
-below asks it, and runs the same phases for all. The phases are the names the dashboard shows
+episodes, HER copies) — is read off the config once, as :class:`april.variants.Inputs`, and once
+the auto-encoder is fitted it is the run's :class:`april.variants.RunInputs` (``StateInputs`` or
+``LatentInputs``); the loop below (:mod:`april.loop`) asks them, and runs the same phases for all. The phases are the names the dashboard shows
 (``april.metrics.PHASE_*``):
 
 1. **explore**         ``explore.episodes`` random-policy simulator episodes (paper: 15), plus
@@ -79,19 +80,20 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     ds = explore(cfg, src, sink, run_dir, resume, resumed)
     env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
     try:
-        # 2. fit_gp: D̂ on the exploration transitions Ω gets (eq. 6-8)
+        # 2. fit_gp: D̂ on the exploration transitions Ω gets (eq. 6-8): all of them, or the first
+        # (the rest trains the auto-encoder only)
         rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
         model_env = fit_gp(cfg, src, rl_ds, env, sink, run_dir, device, reuse=resumed)
         # 3. fit_perception: the auto-encoder (eq. 9-11), and the policy's inputs on it
         inputs = src.fit_encoder(cfg, ds, sink, run_dir, device, reuse=resumed, same_fit=resume)
         # Ω seeded with the exploration episodes (+ HER), and the learner (or the checkpoint's)
-        loop = Training(cfg, src, sink, run_dir, env, device, ds, inputs, model_env, ckpt, t0)
+        loop = Training(cfg, src, sink, run_dir, env, device, ds, rl_ds, inputs, model_env, ckpt, t0)
         # 4. the loop: imagine → relabel → update, fine-tunes, monitoring, checkpoints
         iters = cfg.budget.iterations
         for step in range(loop.iteration + 1, iters + 1):  # after a resumed run's checkpoint
             new = loop.imagine(step)
             loop.relabel(step, new)
-            loop.update(step)
+            loop.update_policy(step)
             if inputs.finetune_due(step, iters):  # a latent run: Ω is encoded again after it
                 inputs.fine_tune()
                 loop.refill()
