@@ -465,6 +465,13 @@ class PerceptionConfig(Section):
         description="Add a spatial soft-argmax (expected x/y per channel, Finn et al. [13]) of one "
         "encoder map to the flattened features.",
     )
+    free_keypoints: bool = Field(
+        False,
+        description="The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt feature "
+        "maps of the soft-argmax level, Finn et al.'s deep spatial auto-encoder) instead of outputs of the "
+        "encoder's MLP head; the first m dims stay the head's. A departure from the paper's unspecified "
+        "architecture (docs/design.md, Perception): a position is then linear in the dim by construction.",
+    )
     softmax_level: int = Field(
         1,
         ge=0,

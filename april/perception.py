@@ -114,7 +114,15 @@ class AutoEncoder(nn.Module):
         flat = cfg.channels[-1] * self.bottom**2 + (
             2 * cfg.channels[self.kp_level] if cfg.spatial_softmax else 0
         )
-        self.enc_head = nn.Sequential(nn.Linear(flat, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, cfg.n))
+        # free_keypoints: the n − m free dims are the (x, y) of soft-argmax keypoints of learnt maps
+        self.free = cfg.n - cfg.m if cfg.free_keypoints else 0
+        if self.free:
+            k = (self.free + 1) // 2
+            self.free_maps = nn.Conv2d(cfg.channels[self.kp_level], k, 1)
+            self.free_points = SpatialSoftArgmax(k)
+        self.enc_head = nn.Sequential(
+            nn.Linear(flat, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, cfg.n - self.free)
+        )
         rev = list(reversed(cfg.channels))
         self.dec_fc = nn.Sequential(
             nn.Linear(cfg.n, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, rev[0] * self.bottom**2)
@@ -139,13 +147,17 @@ class AutoEncoder(nn.Module):
     def encode(self, x: torch.Tensor) -> torch.Tensor:
         """φ_enc: (B, C, H, W) in [0, 1] → (B, n)."""
         h = self._with_coords(x - self.mean_image if self.cfg.mean_image else x)
-        kp = None
+        kp = free = None
         for i, layer in enumerate(self.enc_conv):
             h = layer(h)
-            if self.keypoints is not None and i == 3 * self.kp_level + 2:
-                kp = self.keypoints(h)
+            if i == 3 * self.kp_level + 2:
+                if self.keypoints is not None:
+                    kp = self.keypoints(h)
+                if self.free:
+                    free = FREE_KEYPOINT_SCALE * self.free_points(self.free_maps(h))[:, : self.free]
         feats = [h.flatten(1)] if kp is None else [h.flatten(1), kp]
-        return self.enc_head(torch.cat(feats, dim=1))
+        z = self.enc_head(torch.cat(feats, dim=1))
+        return z if free is None else torch.cat([z, free], dim=1)
 
     def decode(self, z: torch.Tensor) -> torch.Tensor:
         """φ_dec: (B, n) → (B, C, H, W) in [0, 1]."""
@@ -161,6 +173,7 @@ class AutoEncoder(nn.Module):
         return z, self.decode(z)
 
 
+FREE_KEYPOINT_SCALE = 3.0  # a keypoint's [-1, 1] image coordinate, spread about as a normalised s̄ dim's
 DRAW_EPOCH_COST = (
     0.75  # a drawing-decoder epoch's time in fit epochs (the decoder is most of a step; latents once)
 )

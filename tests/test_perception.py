@@ -58,6 +58,39 @@ def test_shapes_and_losses(n: int, m: int, omega: float) -> None:
     assert all(p.grad is not None for p in net.parameters())
 
 
+@pytest.mark.parametrize(("n", "m"), [(8, 6), (9, 6), (16, 0)])
+def test_free_keypoints_are_the_free_dims(n: int, m: int) -> None:
+    """perception.free_keypoints (issue 33): the n − m free dims are soft-argmax image coordinates
+    (times FREE_KEYPOINT_SCALE, so within ±it) of learnt maps, which the loss trains; the first m
+    stay the head's."""
+    from april.perception import FREE_KEYPOINT_SCALE
+
+    cfg = PerceptionConfig(n=n, m=m, omega=1.0, free_keypoints=True, **SMALL)
+    net = AutoEncoder(cfg, 32)
+    assert net.enc_head[-1].out_features == m
+    z, x_hat = net(torch.rand(4, 3, 32, 32))
+    assert z.shape == (4, n) and float(z[:, m:].abs().max()) <= FREE_KEYPOINT_SCALE
+    loss, _, _ = vp_losses(torch.rand(4, 3, 32, 32), x_hat, z, torch.randn(4, 6), m, 1.0)
+    loss.backward()
+    assert float(net.free_maps.weight.grad.abs().sum()) > 0
+
+
+def test_a_keypoint_follows_a_spot_linearly() -> None:
+    """What makes a keypoint dim a position: the soft-argmax of a map that fires on a spot sits at
+    the spot, so a spot moved by equal steps moves the dim by equal steps."""
+    from april.perception import SpatialSoftArgmax
+
+    kp = SpatialSoftArgmax(1)
+    xs = []
+    for col in (2, 6, 10):
+        feat = torch.zeros(1, 1, 16, 16)
+        feat[0, 0, 7:9, col : col + 2] = 20.0
+        xs.append(kp(feat).detach().numpy()[0])
+    (x0, y0), (x1, y1), (x2, y2) = xs
+    assert x0 < x1 < x2 and x2 - x1 == pytest.approx(x1 - x0, rel=1e-3)
+    assert y0 == pytest.approx(y1, abs=1e-3) == pytest.approx(y2, abs=1e-3)
+
+
 def test_bce_reconstruction_loss() -> None:
     """perception.recon_loss = bce: L_r is the mean per-pixel cross-entropy, lowest at ô = o."""
     x = torch.tensor([[0.0, 1.0], [0.25, 0.9]]).reshape(1, 1, 2, 2).expand(2, 3, 2, 2).contiguous()
