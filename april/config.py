@@ -415,7 +415,7 @@ class PerceptionConfig(Section):
         "validation avg_len). One more decoder pass a step.",
     )
     box_weight: float = Field(
-        0.0,
+        100.0,
         ge=0.0,
         le=10_000.0,
         description="Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and "
@@ -466,11 +466,11 @@ class PerceptionConfig(Section):
         "encoder map to the flattened features.",
     )
     free_keypoints: bool = Field(
-        False,
-        description="The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt feature "
-        "maps of the soft-argmax level, Finn et al.'s deep spatial auto-encoder) instead of outputs of the "
-        "encoder's MLP head; the first m dims stay the head's. A departure from the paper's unspecified "
-        "architecture (docs/design.md, Perception): a position is then linear in the dim by construction.",
+        True,
+        description="The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps "
+        "of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of "
+        "the encoder's MLP head; the first m dims stay the head's. A departure from the paper's unspecified "
+        "architecture (docs/design.md, Perception).",
     )
     softmax_level: int = Field(
         1,

@@ -19,6 +19,9 @@ Departures from the paper, each a config field (:class:`april.config.PerceptionC
 - Images are normalised by the training frames' mean image ō (the camera is fixed): the encoder
   sees o_t − ō, the decoder predicts logits around ō. Together with the soft-argmax this is what
   places the goal sphere (a few pixels) to about 2 cm (``april bench perception``).
+- Where 0 < m < n, the n − m free dims are soft-argmax keypoints of learnt 1×1 maps of o − ō
+  (``perception.free_keypoints``) and the box's pixels weigh 1 + ``perception.box_weight`` in L_r:
+  the recipe under which the free dims hold the box (issue 33, docs/design.md).
 - Adam with a one-cycle learning-rate schedule.
 - ``recon_loss = "bce"`` (off by default, so L_r stays eq. 9) swaps the L1 for the per-pixel
   binary cross-entropy: it is the loss under which the (8,6) encoder's two free dims start to hold
@@ -114,11 +117,14 @@ class AutoEncoder(nn.Module):
         flat = cfg.channels[-1] * self.bottom**2 + (
             2 * cfg.channels[self.kp_level] if cfg.spatial_softmax else 0
         )
-        # free_keypoints: the n − m free dims are the (x, y) of soft-argmax keypoints of learnt maps
-        self.free = cfg.n - cfg.m if cfg.free_keypoints else 0
+        # free_keypoints: the n − m free dims are the (x, y) of soft-argmax keypoints of learnt 1×1
+        # maps of the encoder's input (o − ō and the coordinate channels: the static scene is 0 there,
+        # so a map that fires on one colour puts its mass on that object; read from the 16×16 features
+        # instead, the mass stayed on the background and the keypoint barely moved: docs/design.md)
+        self.free = cfg.n - cfg.m if cfg.free_keypoints and partially_semantic(cfg) else 0
         if self.free:
             k = (self.free + 1) // 2
-            self.free_maps = nn.Conv2d(cfg.channels[self.kp_level], k, 1)
+            self.free_maps = nn.Conv2d(channels + extra, k, 1)
             self.free_points = SpatialSoftArgmax(k)
         self.enc_head = nn.Sequential(
             nn.Linear(flat, cfg.hidden), nn.SiLU(), nn.Linear(cfg.hidden, cfg.n - self.free)
@@ -148,13 +154,13 @@ class AutoEncoder(nn.Module):
         """φ_enc: (B, C, H, W) in [0, 1] → (B, n)."""
         h = self._with_coords(x - self.mean_image if self.cfg.mean_image else x)
         kp = free = None
+        if self.free:
+            free = FREE_KEYPOINT_SCALE * self.free_points(self.free_maps(h))[:, : self.free]
         for i, layer in enumerate(self.enc_conv):
             h = layer(h)
             if i == 3 * self.kp_level + 2:
                 if self.keypoints is not None:
                     kp = self.keypoints(h)
-                if self.free:
-                    free = FREE_KEYPOINT_SCALE * self.free_points(self.free_maps(h))[:, : self.free]
         feats = [h.flatten(1)] if kp is None else [h.flatten(1), kp]
         z = self.enc_head(torch.cat(feats, dim=1))
         return z if free is None else torch.cat([z, free], dim=1)
@@ -269,10 +275,16 @@ def vp_losses(
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
 
+def partially_semantic(cfg: PerceptionConfig) -> bool:
+    """§3.2's second case, 0 < m < n: free dims beside conditioned ones (where the box recipe acts)."""
+    return 0 < cfg.m < cfg.n
+
+
 def box_weight(cfg: PerceptionConfig) -> float:
     """The extra L_r weight of the box's pixels this fit uses: ``perception.box_weight`` where the
-    latent has free dims to hold the box (n > m), else 0 (the semantic dims hold no box)."""
-    return cfg.box_weight if cfg.n > cfg.m else 0.0
+    latent has free dims beside semantic ones to hold the box (0 < m < n), else 0: the semantic dims
+    hold no box, and an unconditioned latent (m = 0) stays Lange & Riedmiller's plain auto-encoder."""
+    return cfg.box_weight if partially_semantic(cfg) else 0.0
 
 
 def step_loss(

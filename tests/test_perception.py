@@ -58,12 +58,16 @@ def test_shapes_and_losses(n: int, m: int, omega: float) -> None:
     assert all(p.grad is not None for p in net.parameters())
 
 
-@pytest.mark.parametrize(("n", "m"), [(8, 6), (9, 6), (16, 0)])
+@pytest.mark.parametrize(("n", "m"), [(8, 6), (9, 6)])
 def test_free_keypoints_are_the_free_dims(n: int, m: int) -> None:
     """perception.free_keypoints (issue 33): the n − m free dims are soft-argmax image coordinates
     (times FREE_KEYPOINT_SCALE, so within ±it) of learnt maps, which the loss trains; the first m
-    stay the head's."""
+    stay the head's. Only beside semantic dims (0 < m < n): m = 0 and m = n keep the head alone."""
     from april.perception import FREE_KEYPOINT_SCALE
+
+    for plain in ((16, 0), (6, 6)):
+        net = AutoEncoder(PerceptionConfig(n=plain[0], m=plain[1], free_keypoints=True, **SMALL), 32)
+        assert net.free == 0 and net.enc_head[-1].out_features == plain[0]
 
     cfg = PerceptionConfig(n=n, m=m, omega=1.0, free_keypoints=True, **SMALL)
     net = AutoEncoder(cfg, 32)
