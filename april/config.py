@@ -408,7 +408,7 @@ class PerceptionConfig(Section):
         "not pulled toward drawing the goal. One more decoder pass a step.",
     )
     box_weight: float = Field(
-        0.0,
+        100.0,
         ge=0.0,
         le=10_000.0,
         description="Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and "
@@ -454,6 +454,13 @@ class PerceptionConfig(Section):
         True,
         description="Add a spatial soft-argmax (expected x/y per channel, Finn et al. [13]) of one "
         "encoder map to the flattened features.",
+    )
+    free_keypoints: bool = Field(
+        True,
+        description="The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps "
+        "of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of "
+        "the encoder's MLP head; the first m dims stay the head's. A departure from the paper's unspecified "
+        "architecture (docs/design.md, Perception).",
     )
     softmax_level: int = Field(
         1,
