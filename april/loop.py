@@ -63,6 +63,7 @@ from april.metrics import (
     EpisodeRecord,
     Sink,
     begin_progress,
+    make_durable,
     report_progress,
 )
 from april.model_env import ModelEnv
@@ -291,6 +292,7 @@ class Training:
     def checkpoint(self, step: int) -> None:
         """``policy.pt`` every ``budget.checkpoint_every`` iterations and at the last."""
         if step % self.cfg.budget.checkpoint_every == 0 or step == self.cfg.budget.iterations:
+            make_durable(self.sink)  # the points of the iterations a resume will skip are stored first
             save_checkpoint(self.run_dir, self.cfg, self.agent, self.rng, step, self.counts, self.wall())
 
     def wall(self) -> float:
@@ -431,6 +433,7 @@ def report_final(
     sink.metric(SIM_RENDERS, counts["renders"], step)
     for key, value in final.items():
         sink.metric(key, value, step)
+    make_durable(sink)  # as at every checkpoint: what the resume would skip is stored first
     save_checkpoint(run_dir, cfg, agent, rng, iters, counts, wall)
     sink.artifact(CHECKPOINT, run_dir / CHECKPOINT)
     for name in extra_artifacts:

@@ -304,6 +304,16 @@ class Sink(Protocol):
     def progress(self, phase: str, fraction: float, message: str = "") -> None: ...
 
 
+def make_durable(sink: Sink) -> None:
+    """Everything reported so far is stored before this returns: a sink that batches (the server's,
+    a Ray worker's over HTTP) has a ``flush``; one that holds nothing back has none. The loop calls it
+    before a checkpoint, which a retry resumes after without running those iterations again: a point
+    still in a batch when the worker is killed would be gone for good (issue 35)."""
+    flush = getattr(sink, "flush", None)
+    if callable(flush):
+        flush()
+
+
 class NullSink:
     """Discards everything (tests, benchmarks)."""
 
@@ -443,3 +453,7 @@ class TeeSink(NullSink):
     def progress(self, phase: str, fraction: float, message: str = "") -> None:
         for s in self.sinks:
             s.progress(phase, fraction, message)
+
+    def flush(self) -> None:
+        for s in self.sinks:
+            make_durable(s)

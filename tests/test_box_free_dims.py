@@ -1,9 +1,9 @@
 """Issue 33: a short seeded (8,6) fit on `reach_obstacle` under the default recipe puts the box in its free
 dims, clearly beyond what the exact s̄ tells of it.
 
-No recipe tried does (docs/design.md, Perception, "The box in the free dims"): the default is still eq. 9's
-plain mean and this test is a strict xfail, the target's record; it turns into a failure (XPASS) the day a
-default holds the box, and then the marker goes. Measured 2026-12-24: free dims R² -0.01, exact s̄ -0.16.
+The default recipe does since 2026-12-25 (docs/design.md, Perception, "The box in the free dims": the free
+dims are keypoints of o − ō and the box's pixels weigh 1 + 100): free dims R² 0.67, exact s̄ -0.16. Under
+eq. 9's plain mean (the default until then, when this test was a strict xfail): free dims -0.01.
 
 The probe (:func:`april.perception.probe_r2`, leave-one-out, linear) reads the free dims 6, 7 alone of the
 first frames of 40 validation resets and predicts the box centre's x and y; the exact s̄ (gripper and goal)
@@ -27,9 +27,6 @@ def _r2(features: np.ndarray, boxes: np.ndarray) -> float:
     return float(np.mean(probe_r2(features, boxes)[:2]))
 
 
-@pytest.mark.xfail(
-    strict=True, reason="issue 33: no recipe tried puts the box in the free dims (docs/design.md)"
-)
 def test_the_free_dims_hold_the_box_clearly_beyond_what_s_bar_tells() -> None:
     fit = box_decoder()
     f = fit.frames

@@ -3,8 +3,8 @@ tests/viewer/test_box_browser.py): one short seeded fit on `reach_obstacle`, onc
 
 The data are a short version of a perceived run's exploration: random episodes whose every step is also
 rendered with re-placed goals and boxes (``explore.obstacle_resample``), so the box moves across frames.
-``box_decoder(w)`` fits with ``perception.box_weight = w`` (None: the default's, today 0, eq. 9's plain
-mean, which does not hold the box); each is cached. The figures are read
+``box_decoder(w)`` fits with ``perception.box_weight = w`` (None: the default's, today 100, under which
+the free dims, keypoints by default, hold the box); each is cached. The figures are read
 on the first frames of validation resets (:func:`april.bench.box.box_frames`).
 """
 

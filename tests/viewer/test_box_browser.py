@@ -9,8 +9,9 @@ of its range to the other, and each time reads the decoded image the page shows:
 (:func:`april.decoder_checks.box_mask`, the same rule in JavaScript) are there, they are the server's, and
 their centroid moves along the image.
 
-No recipe tried holds the box in a free dim (docs/design.md, Perception), so the probes name none and the
-test is a strict xfail until one does (tests/test_box_free_dims.py says the same).
+Under the default recipe since 2026-12-25 (the free dims are keypoints of o − ō, the box's pixels weigh
+1 + 100: docs/design.md, Perception) the probes name z6 "box y" (R² 0.68 here) and scrubbing it moved the
+drawn box's centroid from column 83 to 195 of 256; under eq. 9's plain mean no probe named one.
 """
 
 from __future__ import annotations
@@ -116,10 +117,6 @@ def _same(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
     return a["n"] == 0 or (abs(a["cx"] - b["cx"]) < 1e-6 and abs(a["cy"] - b["cy"]) < 1e-6)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 33: no recipe tried puts the box in a free dim, so no probe names one (docs/design.md)",
-)
 def test_scrubbing_the_box_dim_moves_box_coloured_pixels_in_the_decoded_image(
     page, dashboard, box_demo
 ) -> None:
@@ -139,8 +136,8 @@ def test_scrubbing_the_box_dim_moves_box_coloured_pixels_in_the_decoded_image(
     session = _session(dashboard.state.viewer, run)
     handle = session.sliders.sliders[dim["dim"]]
     assert handle.label == dim["label"]  # the slider says what the dim holds
-    slider = page.locator(
-        f"xpath=//*[normalize-space(text())='{dim['label']}']/ancestor::*[.//*[@role='slider']][1]//*[@role='slider']"
+    slider = page.locator(  # the label's text, whole: viser breaks a long one after its '.' (<wbr>)
+        f"xpath=//label[normalize-space(.)='{dim['label']}']/ancestor::*[.//*[@role='slider']][1]//*[@role='slider']"
     ).first
     slider.wait_for(state="visible", timeout=60_000)
     page.wait_for_function(f"() => ({READ_BLUE})({LABEL!r}) !== null", timeout=60_000)

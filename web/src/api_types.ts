@@ -1650,8 +1650,8 @@ export interface components {
             batch_size: number;
             /**
              * Box Weight
-             * @description Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and the drawing decoder, where n > m (the free dims are the latent's only room for the box): each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no box keeps eq. 9's plain mean, so `reach` is untouched. 0: off (the default). A departure from eq. 9 (docs/design.md).
-             * @default 0
+             * @description Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and the drawing decoder, where 0 < m < n (free dims beside semantic ones: the latent's room for the box): each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no box keeps eq. 9's plain mean, so `reach` is untouched. 0: off. A departure from eq. 9 (docs/design.md, Perception).
+             * @default 100
              */
             box_weight: number;
             /**
@@ -1725,6 +1725,12 @@ export interface components {
              * @default 0.001
              */
             finetune_lr: number;
+            /**
+             * Free Keypoints
+             * @description The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of the encoder's MLP head, where 0 < m < n; the first m dims stay the head's (m = 0 and m = n: the head alone). A departure from the paper's unspecified architecture (docs/design.md, Perception).
+             * @default true
+             */
+            free_keypoints: boolean;
             /**
              * Goal Weight
              * @description Extra L_r weight of the goal sphere's pixels (the scene's only red, in the input or in the reconstruction; the mask is free on frames we render). Off by default: see recon_weight.
@@ -2059,7 +2065,7 @@ export interface components {
             /**
              * @default {
              *       "batch_size": 32,
-             *       "box_weight": 0,
+             *       "box_weight": 100,
              *       "channels": [
              *         16,
              *         32,
@@ -2076,6 +2082,7 @@ export interface components {
              *       "finetune_epochs": 3,
              *       "finetune_every": 10,
              *       "finetune_lr": 0.001,
+             *       "free_keypoints": true,
              *       "goal_weight": 0,
              *       "group_norm": true,
              *       "hidden": 256,
@@ -2345,7 +2352,7 @@ export interface components {
             /**
              * @default {
              *       "batch_size": 32,
-             *       "box_weight": 0,
+             *       "box_weight": 100,
              *       "channels": [
              *         16,
              *         32,
@@ -2362,6 +2369,7 @@ export interface components {
              *       "finetune_epochs": 3,
              *       "finetune_every": 10,
              *       "finetune_lr": 0.001,
+             *       "free_keypoints": true,
              *       "goal_weight": 0,
              *       "group_norm": true,
              *       "hidden": 256,
@@ -2659,7 +2667,7 @@ export interface components {
              *       "name": "run",
              *       "perception": {
              *         "batch_size": 32,
-             *         "box_weight": 0,
+             *         "box_weight": 100,
              *         "channels": [
              *           16,
              *           32,
@@ -2676,6 +2684,7 @@ export interface components {
              *         "finetune_epochs": 3,
              *         "finetune_every": 10,
              *         "finetune_lr": 0.001,
+             *         "free_keypoints": true,
              *         "goal_weight": 0,
              *         "group_norm": true,
              *         "hidden": 256,

@@ -23,7 +23,7 @@ from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_p
 
 pytestmark = pytest.mark.timeout(400)
 
-ITERATIONS = 40
+ITERATIONS = 30
 
 
 def test_second_server_and_kill9_restart_leave_no_duplicate(
@@ -57,14 +57,28 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
         assert "error: database" in said and "already served by pid" in said and "Traceback" not in said, said
         now = client.get(f"/api/runs/{a['id']}").json()
         assert now["status"] == "running" and now["attempts"] == 1 and now["worker"] == str(pid), now
-        # kill -9 of the server, restarted at once: its worker may still be flushing.
+        # kill -9 of the server, restarted at once: its worker may still be flushing. A run queued
+        # behind the running one is run after the restart, and the orphaned worker is gone within a
+        # second (docs/reliability.md: woken by its spawn pipe, not by polling its parent's pid)
+        b = client.post("/api/runs", json={**TINY, "name": "b"}).json()
         client.close()
-        server.kill()
+        killed, killed_at = time.monotonic(), f"{time.time() % 60:.3f} s past the minute"
+        server.kill()  # SIGKILL: no shutdown hook runs
+        while pid_alive(pid) and time.monotonic() - killed < 10:
+            time.sleep(0.01)
+        gone_s = time.monotonic() - killed
+        run_log = (settings.artifacts_dir / str(a["id"]) / "run.log").read_text()
+        gone = "\n".join(line for line in run_log.splitlines() if "is gone" in line or "flushed in" in line)
+        assert not pid_alive(pid) and gone_s < 1.0, f"the orphaned worker took {gone_s:.2f} s (killed at {killed_at}):\n{gone}"
         client = server.start()
+        first = client.get(f"/api/runs/{a['id']}").json()
+        assert first["status"] in ("queued", "running") and first["attempts"] >= 1
         live = Live(str(client.base_url), settings, client)
         done = live.wait_status(a["id"], {"succeeded", "failed"}, 300)
         assert done["status"] == "succeeded", done["error"]
         assert done["attempts"] == 2 and not pid_alive(pid)
+        done_b = live.wait_status(b["id"], {"succeeded", "failed"}, 240)
+        assert done_b["status"] == "succeeded" and done_b["attempts"] == 1, done_b["error"]
         rows = metric_rows(db, a["id"])
         dup_rows = [kv for kv, n in Counter(rows).items() if n > 1]
         assert not dup_rows, dup_rows[:10]

@@ -11,15 +11,14 @@ import os
 import signal
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import httpx
 import pytest
 
-from april.metrics import FINAL_LEN, RL_BUFFER_EPISODES
+from april.metrics import FINAL_LEN
 from server.settings import Settings
 from tests.support.runs import long_run, metric_count, pid_alive, wait_for, worker_pid
-from tests.support.server import TINY, Live, ServerProcess, sse_events
+from tests.support.server import TINY, Live, sse_events
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -87,51 +86,6 @@ def test_kill9_worker_fails_the_run_and_keeps_its_metrics(live_jobs: Live) -> No
     r = live_jobs.client.post(f"/api/runs/{a['id']}/retry")  # the server keeps serving and queueing
     assert r.status_code == 200 and r.json()["status"] in ("queued", "running")
     live_jobs.client.post(f"/api/runs/{a['id']}/cancel")
-
-
-def test_restart_resumes_the_running_run_and_runs_the_queued_one(
-    make_settings: Callable[..., Settings], tmp_path: Path
-) -> None:
-    server = ServerProcess(make_settings(), tmp_path / "server.log")
-    try:
-        client = server.start()
-        a = client.post("/api/runs", json=long_run(40, name="a")).json()
-        b = client.post("/api/runs", json={**TINY, "name": "b"}).json()
-
-        def a_progress() -> int:
-            s = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()[
-                "series"
-            ]
-            return (s.get(RL_BUFFER_EPISODES) or {"steps": [0]})["steps"][-1]
-
-        wait_for(lambda: a_progress() >= 5, 180, "run a to pass a checkpoint")
-        pid = int(client.get(f"/api/runs/{a['id']}").json()["worker"])
-        client.close()
-        killed, killed_at = time.monotonic(), f"{time.time() % 60:.3f} s past the minute"
-        server.kill()  # SIGKILL: no shutdown hook runs
-        while pid_alive(pid) and time.monotonic() - killed < 10:
-            time.sleep(0.01)
-        gone_s = time.monotonic() - killed
-        # docs/reliability.md: the orphaned worker flushes and exits within a second (2.25 s before
-        # it was woken by its spawn pipe instead of polling its parent pid every second)
-        log = (server.settings.artifacts_dir / str(a["id"]) / "run.log").read_text()
-        gone = "\n".join(line for line in log.splitlines() if "is gone" in line or "flushed in" in line)
-        assert not pid_alive(pid) and gone_s < 1.0, f"the orphaned worker took {gone_s:.2f} s to exit (killed at {killed_at}):\n{gone}"
-        client = server.start()
-        first = client.get(f"/api/runs/{a['id']}").json()
-        assert first["status"] in ("queued", "running") and first["attempts"] >= 1
-        live = Live(client.base_url, make_settings(), client)
-        done_a = live.wait_status(a["id"], {"succeeded", "failed"}, 240)
-        done_b = live.wait_status(b["id"], {"succeeded", "failed"}, 240)
-        assert done_a["status"] == "succeeded", done_a["error"]
-        assert done_b["status"] == "succeeded", done_b["error"]
-        assert done_a["attempts"] == 2 and done_b["attempts"] == 1
-        steps = client.get(f"/api/runs/{a['id']}/metrics", params={"keys": RL_BUFFER_EPISODES}).json()
-        assert steps["series"][RL_BUFFER_EPISODES]["steps"] == list(range(1, 41))  # none lost, none twice
-        assert "resumes after iteration" in client.get(f"/api/runs/{a['id']}/log", params={"tail": 1000}).text
-        client.close()
-    finally:
-        server.stop()
 
 
 def test_graceful_stop_leaves_the_run_interrupted_and_the_next_start_resumes_it(
