@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 SLIDER_STEPS = 200  # about this many steps over each slider's range (the step is rounded: nice_step)
 SEMANTIC_STEP = 0.001  # metres: a semantic slider moves by 1 mm
 AUX_STD = 3.0
+# a free dim's slider moves by at least this (latent units), so it shows 3 decimals at most: a free
+# keypoint that barely moves across frames (issue 33: spread 0.001 where it follows nothing) would
+# otherwise get a 1e-5 step and five-decimal values
+AUX_MIN_STEP = 0.001
 
 
 def nice_step(span: float, steps: int = SLIDER_STEPS) -> float:
@@ -88,7 +92,7 @@ def slider_grid(
     others, the ends moved outwards onto the grid."""
     out = []
     for i, (name, lo, hi) in enumerate(slider_ranges(decoder, labels)):
-        step = SEMANTIC_STEP if i < decoder.m else nice_step(hi - lo)
+        step = SEMANTIC_STEP if i < decoder.m else max(nice_step(hi - lo), AUX_MIN_STEP)
         lo_s, hi_s = snap(math.floor(lo / step) * step, step), snap(math.ceil(hi / step) * step, step)
         out.append((name, lo_s, hi_s if hi_s > lo_s else snap(lo_s + step, step), step))
     return out

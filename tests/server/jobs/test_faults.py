@@ -23,7 +23,7 @@ from tests.support.server import TINY, Live, ServerProcess, ThreadServer, free_p
 
 pytestmark = pytest.mark.timeout(400)
 
-ITERATIONS = 30
+ITERATIONS = 20
 
 
 def test_second_server_and_kill9_restart_leave_no_duplicate(

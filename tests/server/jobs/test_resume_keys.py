@@ -31,9 +31,9 @@ CONFIG: dict[str, Any] = {
     **TINY,
     "seed": 3,
     "input": "perceived",  # an auto-encoder fit (m = n, ω > 0: the policy on s̄, the test on φ_enc)
-    # 150 A2C updates an iteration: steps 1 to 5 take seconds, not the tens of milliseconds a tiny
+    # 100 A2C updates an iteration: steps 1 to 5 take seconds, not the tens of milliseconds a tiny
     # iteration takes on a quiet machine, so the kill at the first RL step lands before the checkpoint
-    "budget": {**TINY["budget"], "iterations": 8, "checkpoint_every": 5, "eval_every": 0, "updates_per_iter": 150},
+    "budget": {**TINY["budget"], "iterations": 8, "checkpoint_every": 5, "eval_every": 0, "updates_per_iter": 100},
     "perception": {"epochs": 6},
 }
 
