@@ -46,6 +46,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -413,7 +414,7 @@ class _Refit:
     device: str
 
 
-class RunInputs:
+class RunInputs(ABC):
     """One run's policy inputs as they stand, for the training loop (:mod:`april.loop`) to ask:
     ``observe`` (training) and ``test_observe`` (monitoring and the test), Ω's episodes when it is
     (re)filled, GP episodes, and §3.2's fine-tunes of the auto-encoder on the RL simulator frames
@@ -438,20 +439,22 @@ class RunInputs:
         self.starts = [batches[0].states[:, 0]]
         return batches
 
+    @abstractmethod
     def _explore_episodes(self, ds: Dataset, horizon: int) -> EpisodeBatch:
-        raise NotImplementedError
+        """The exploration episodes as Ω stores them (this kind's inputs)."""
 
     def saw(self, sim: EpisodeBatch, records: list[EpisodeRecord]) -> None:
         """An iteration's simulator episodes (``records``: with their frames where ``record``)."""
         self.kept.add(records)
         self.starts.append(sim.states[:, 0])
 
+    @abstractmethod
     def gp_episodes(self, model_env: Any, policy: Policy, n: int, rng: np.random.Generator) -> EpisodeBatch:
         """``n`` GP episodes with ``policy``."""
-        raise NotImplementedError
 
     def resume(self, iteration: int) -> None:
-        """Continue after ``iteration`` (a checkpoint's): the fine-tunes done by then."""
+        """Continue after ``iteration`` (a checkpoint's): the fine-tunes done by then (none here)."""
+        del iteration
 
     def finetune_due(self, step: int, iters: int) -> bool:
         """Whether iteration ``step`` of ``iters`` ends with a fine-tune (then Ω is filled again)."""
