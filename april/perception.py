@@ -158,9 +158,8 @@ class AutoEncoder(nn.Module):
             free = FREE_KEYPOINT_SCALE * self.free_points(self.free_maps(h))[:, : self.free]
         for i, layer in enumerate(self.enc_conv):
             h = layer(h)
-            if i == 3 * self.kp_level + 2:
-                if self.keypoints is not None:
-                    kp = self.keypoints(h)
+            if self.keypoints is not None and i == 3 * self.kp_level + 2:
+                kp = self.keypoints(h)
         feats = [h.flatten(1)] if kp is None else [h.flatten(1), kp]
         z = self.enc_head(torch.cat(feats, dim=1))
         return z if free is None else torch.cat([z, free], dim=1)
