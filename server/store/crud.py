@@ -34,7 +34,7 @@ from server.models import (
     RunStatus,
     utcnow,
 )
-from server.store.dialect import json_agg, json_equals, json_row
+from server.store.dialect import index_order_only, json_agg, json_equals, json_row
 
 EXTERNAL_EXECUTOR = "reproduce"  # runs `april reproduce` records itself; never queued
 SORTABLE = ("id", "created_at", "started_at", "finished_at", "name", "status", "seed", "n", "m", "omega")
@@ -778,27 +778,39 @@ def read_metrics_json(
     """A run's series as the JSON text of ``{key: {"steps", "values", "wall_time"}}``, the last step
     and whether any series was downsampled.
 
-    The database builds each array itself (:class:`server.store.dialect.json_agg`: SQLite over the
-    covering index ``(run_id, key, step, value, wall_time)``, which hands rows over in key, step
-    order; PostgreSQL ordered by step), so 100k points cost no Python object per point. Values are
-    rendered as the database writes numbers (SQLite: 15 significant digits; PostgreSQL: shortest exact).
-    A series longer than ``max_points`` is strided down (every k-th point; the last is kept).
+    The database builds each array itself (:class:`server.store.dialect.json_agg`), so 100k points cost
+    no Python object per point, and in both the rows reach the aggregate in the covering index's order
+    ``(key, step, value, wall_time)``, read off ``ix_metric_cover`` without a sort (ties at one step come
+    in the same order on both). SQLite's GROUP BY scans that index by itself (an ordered subquery would
+    add a temporary B-tree: measured 210 against 115 ms). PostgreSQL's aggregate takes the order of an
+    ordered subquery (an ``ORDER BY`` inside each of the three aggregates sorts each group three times:
+    98 against 60 ms), and :func:`server.store.dialect.index_order_only` keeps the planner on the index:
+    a run's freshly written rows are estimated ~100× too few until autovacuum's ANALYZE, and the plan it
+    then picks sorts 100k rows on disk (130-200 ms against 60). Values are rendered as the database
+    writes numbers (SQLite: 15 significant digits; PostgreSQL: shortest exact). A series longer than
+    ``max_points`` is strided down (every k-th point; the last is kept).
     ``engine``: an Engine, or a Connection to read in its transaction.
     """
-    q = select(
-        M.c.key, json_agg(M.c.step, M.c.step, M.c.id), json_agg(M.c.value, M.c.step, M.c.id),
-        json_agg(M.c.wall_time, M.c.step, M.c.id), func.max(M.c.step), func.count(),
-    ).where(M.c.run_id == run_id)  # fmt: skip
+    pts = select(M.c.key, M.c.step, M.c.value, M.c.wall_time).where(M.c.run_id == run_id)
     if keys:
-        q = q.where(M.c.key.in_(list(keys)))
+        pts = pts.where(M.c.key.in_(list(keys)))
     if since_step is not None:
-        q = q.where(M.c.step > since_step)
-    q = q.group_by(M.c.key).order_by(M.c.key)  # SQLite: off ix_metric_cover (the one index led by run_id)
+        pts = pts.where(M.c.step > since_step)
+    if engine.dialect.name == "postgresql":
+        pts = pts.order_by(M.c.key, M.c.step, M.c.value, M.c.wall_time)
+    p = pts.subquery()  # SQLite: no order, so it is flattened into the GROUP BY over the index
+    q = (
+        select(p.c.key, json_agg(p.c.step), json_agg(p.c.value), json_agg(p.c.wall_time), func.max(p.c.step),
+               func.count())  # fmt: skip
+        .group_by(p.c.key)
+        .order_by(p.c.key)
+    )
     if isinstance(engine, Engine):
-        with engine.connect() as conn:
+        with engine.connect() as conn, index_order_only(conn):
             rows = conn.execute(q).all()
     else:  # a Connection: read in its transaction
-        rows = engine.execute(q).all()
+        with index_order_only(engine):
+            rows = engine.execute(q).all()
     parts, downsampled = [], False
     for key, steps, values, wall, _last, n in rows:
         if max_points and n > max_points:  # only long series are parsed, strided and re-encoded

@@ -8,17 +8,22 @@ SQLAlchemy expression that both dialects compile (issue 38).
   SQLite compares both as the SQL values ``JSON_EXTRACT`` gives, PostgreSQL both as JSONB (on both
   ``1 = 1.0``; a field of another type is no match, never an error).
 - :func:`json_agg`: an aggregate building a JSON array in SQL (``json_group_array`` in SQLite, which
-  keeps the rows' order, the covering index's; ``json_agg(… ORDER BY …)`` in PostgreSQL), and
-  :func:`json_row`, one JSON array of values (``json_array`` / ``json_build_array``), so 100k metric
-  points cost no Python object each on either database.
+  keeps the rows' order; ``json_agg(… [ORDER BY …])`` in PostgreSQL), and :func:`json_row`, one JSON
+  array of values (``json_array`` / ``json_build_array``), so 100k metric points cost no Python object
+  each on either database.
+
+And one planner setting: :func:`index_order_only`, PostgreSQL's counterpart of naming an index (SQLite
+keeps to the covering index by itself).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, String, type_coerce
+from sqlalchemy import JSON, Boolean, Connection, String, text, type_coerce
 from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.ext.compiler import compiles
 from sqlalchemy.sql.elements import ColumnElement
@@ -84,7 +89,8 @@ def json_equals(column: Any, path: tuple[str | int, ...], value: Any) -> ColumnE
 
 class json_agg(FunctionElement[Any]):  # noqa: N801  (used like func.*)
     """``json_agg(expr, *order_by)``: the JSON array (as text) of ``expr`` over a group, in
-    ``order_by`` order (SQLite: the scan's order, which the query makes the same)."""
+    ``order_by`` order, or without it in the order the rows come (SQLite always: the scan's order, which
+    the query makes the same)."""
 
     type = String()
     inherit_cache = True
@@ -101,10 +107,27 @@ def _json_agg_sqlite(element: json_agg, compiler: Any, **kw: Any) -> str:
 
 @compiles(json_agg, "postgresql")
 def _json_agg_pg(element: json_agg, compiler: Any, **kw: Any) -> str:
-    # as text: psycopg would parse a json value into Python objects, one per point
+    # as text: psycopg would parse a json value into Python objects, one per point. Without order_by the
+    # input's order (json_agg has no combine function, so no parallel plan splits it).
     expr, *order = list(element.clauses)
     by = ", ".join(compiler.process(o, **kw) for o in order)
-    return f"CAST(json_agg({compiler.process(expr, **kw)} ORDER BY {by}) AS TEXT)"
+    return f"CAST(json_agg({compiler.process(expr, **kw)}{f' ORDER BY {by}' if by else ''}) AS TEXT)"
+
+
+@contextmanager
+def index_order_only(conn: Connection) -> Iterator[None]:
+    """Within ``conn``'s transaction, PostgreSQL plans without a sort node (``enable_sort`` off, put back
+    as it was afterwards), so a query whose order an index gives is read off that index whatever the
+    row estimate says; on SQLite nothing to do."""
+    if conn.dialect.name != "postgresql":
+        yield
+        return
+    was = conn.execute(text("SELECT current_setting('enable_sort')")).scalar_one()
+    conn.execute(text("SELECT set_config('enable_sort', 'off', true)"))
+    try:
+        yield
+    finally:
+        conn.execute(text("SELECT set_config('enable_sort', :v, true)"), {"v": was})
 
 
 class json_row(FunctionElement[Any]):  # noqa: N801
