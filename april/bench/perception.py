@@ -74,18 +74,24 @@ from april.variants import fit_perception, perception_groups
 
 log = logging.getLogger(__name__)
 # Issue 33's candidates: what makes the (8,6) free dims hold the box, each a config override of the default
-# (8,6) `reach_obstacle` fit; BOX_BEFORE is the recipe before issue 33 (eq. 9's plain mean).
+# (8,6) `reach_obstacle` fit; BOX_BEFORE is the recipe before issue 33 (eq. 9's plain mean, dense free dims).
+# (a)-(c) and (e) keep the dense free dims of eq. 9; (d), the free dims as soft-argmax keypoints with the box
+# weight of (a), is the default since issue 33 (docs/design.md).
 BOX_BEFORE = "eq. 9, plain L1 (before)"
+DENSE = {"perception.free_keypoints": False}
 BOX_CANDIDATES: dict[str, dict[str, Any]] = {
-    BOX_BEFORE: {"perception.box_weight": 0.0},
-    "(a) box pixels weigh 1 + 100": {"perception.box_weight": 100.0},
-    "(b) box pixels weigh 1 + 300": {"perception.box_weight": 300.0},
+    BOX_BEFORE: {**DENSE, "perception.box_weight": 0.0},
+    "(a) box pixels weigh 1 + 100": {**DENSE, "perception.box_weight": 100.0},
+    "(b) box pixels weigh 1 + 300": {**DENSE, "perception.box_weight": 300.0},
     "(c) moving pixels weigh 1 + 10 (whole fit)": {
+        **DENSE,
+        "perception.box_weight": 0.0,
         "perception.recon_weight": 10.0,
         "perception.weights_decoder_only": False,
     },
-    "(d) 3 box-only re-renders per step": {"explore.box_resamples": 3},
+    "(d) free dims as keypoints + box pixels 1 + 100": {},
     "(e) 3 box-only re-renders + box pixels 1 + 100": {
+        **DENSE,
         "explore.box_resamples": 3,
         "perception.box_weight": 100.0,
     },
@@ -367,9 +373,7 @@ def _decoder_section_md(d: dict[str, Any]) -> str:
         "more than 3 pixels from the input's sphere; `arm_l1`: reconstruction L1 on the moving pixels other than the goal.\n\n"
         + markdown_table(rows)
         + "\nTargets (the drawing decoder; `arm_l1_ratio` = drawing / own; the errors in cm are the "
-        "encoder's, shared):\n\n"
-        + "\n".join(checks)
-        + "\n"
+        "encoder's, shared):\n\n" + "\n".join(checks) + "\n"
     )
 
 

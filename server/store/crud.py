@@ -800,8 +800,14 @@ def read_metrics_json(
         pts = pts.order_by(M.c.key, M.c.step, M.c.value, M.c.wall_time)
     p = pts.subquery()  # SQLite: no order, so it is flattened into the GROUP BY over the index
     q = (
-        select(p.c.key, json_agg(p.c.step), json_agg(p.c.value), json_agg(p.c.wall_time), func.max(p.c.step),
-               func.count())  # fmt: skip
+        select(
+            p.c.key,
+            json_agg(p.c.step),
+            json_agg(p.c.value),
+            json_agg(p.c.wall_time),
+            func.max(p.c.step),
+            func.count(),
+        )  # fmt: skip
         .group_by(p.c.key)
         .order_by(p.c.key)
     )
