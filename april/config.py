@@ -412,7 +412,8 @@ class PerceptionConfig(Section):
         ge=0.0,
         le=10_000.0,
         description="Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and "
-        "the drawing decoder, where 0 < m < n (free dims beside semantic ones: the latent's room for the box): "
+        "the drawing decoder, where 0 < m < n (free dims beside semantic ones: the latent's room for the box; "
+        "m = 0 too with unconditioned_box): "
         "each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is "
         "free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs "
         "show no box keeps eq. 9's plain mean, so `reach` is untouched. 0: off. A departure from eq. 9 "
@@ -459,8 +460,15 @@ class PerceptionConfig(Section):
         True,
         description="The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps "
         "of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of "
-        "the encoder's MLP head, where 0 < m < n; the first m dims stay the head's (m = 0 and m = n: the head "
+        "the encoder's MLP head, where 0 < m < n (m = 0 too with unconditioned_box); the first m dims stay the "
+        "head's (otherwise m = 0 and m = n: the head "
         "alone). A departure from the paper's unspecified architecture (docs/design.md, Perception).",
+    )
+    unconditioned_box: bool = Field(
+        False,
+        description="Apply the box recipe (free_keypoints, box_weight) also where m = 0, every dim free: for "
+        "gt+perceived, whose latent beside s̄ has only the box to add. Off: an m = 0 latent is the plain "
+        "auto-encoder (docs/results.md, Targets missed: tried on reach_obstacle, not resolved).",
     )
     softmax_level: int = Field(
         1,

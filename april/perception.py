@@ -121,7 +121,7 @@ class AutoEncoder(nn.Module):
         # maps of the encoder's input (o − ō and the coordinate channels: the static scene is 0 there,
         # so a map that fires on one colour puts its mass on that object; read from the 16×16 features
         # instead, the mass stayed on the background and the keypoint barely moved: docs/design.md)
-        self.free = cfg.n - cfg.m if cfg.free_keypoints and partially_semantic(cfg) else 0
+        self.free = cfg.n - cfg.m if cfg.free_keypoints and box_recipe(cfg) else 0
         if self.free:
             k = (self.free + 1) // 2
             self.free_maps = nn.Conv2d(channels + extra, k, 1)
@@ -274,16 +274,19 @@ def vp_losses(
     return l_r + omega * l_c, l_r, l_c  # eq. (11)
 
 
-def partially_semantic(cfg: PerceptionConfig) -> bool:
-    """§3.2's second case, 0 < m < n: free dims beside conditioned ones (where the box recipe acts)."""
-    return 0 < cfg.m < cfg.n
+def box_recipe(cfg: PerceptionConfig) -> bool:
+    """Where the box recipe (``free_keypoints``, ``box_weight``) acts: §3.2's second case, 0 < m < n,
+    free dims beside conditioned ones; with ``perception.unconditioned_box`` also m = 0 (every dim
+    free). m = n has no free dim to hold the box."""
+    return 0 < cfg.m < cfg.n or (cfg.m == 0 and cfg.unconditioned_box)
 
 
 def box_weight(cfg: PerceptionConfig) -> float:
     """The extra L_r weight of the box's pixels this fit uses: ``perception.box_weight`` where the
-    latent has free dims beside semantic ones to hold the box (0 < m < n), else 0: the semantic dims
-    hold no box, and an unconditioned latent (m = 0) stays Lange & Riedmiller's plain auto-encoder."""
-    return cfg.box_weight if partially_semantic(cfg) else 0.0
+    latent has free dims to hold the box (:func:`box_recipe`), else 0: the semantic dims hold no box,
+    and an unconditioned latent (m = 0) stays Lange & Riedmiller's plain auto-encoder unless
+    ``perception.unconditioned_box`` says otherwise."""
+    return cfg.box_weight if box_recipe(cfg) else 0.0
 
 
 def step_loss(

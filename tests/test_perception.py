@@ -79,6 +79,25 @@ def test_free_keypoints_are_the_free_dims(n: int, m: int) -> None:
     assert float(net.free_maps.weight.grad.abs().sum()) > 0
 
 
+def test_the_box_recipe_reaches_an_unconditioned_latent_only_when_asked() -> None:
+    """perception.unconditioned_box: with m = 0 every dim is a keypoint and the box pixels weigh
+    1 + box_weight; without it (the default) an m = 0 latent is the plain auto-encoder, and m = n
+    never gets the recipe (no free dim)."""
+    from april.perception import box_weight
+
+    for flag in (False, True):
+        cfg = PerceptionConfig(n=6, m=0, omega=0.0, unconditioned_box=flag, box_weight=100.0, **SMALL)
+        net = AutoEncoder(cfg, 32)
+        assert net.free == (6 if flag else 0) and net.enc_head[-1].out_features == (0 if flag else 6)
+        assert box_weight(cfg) == (100.0 if flag else 0.0)
+        full = PerceptionConfig(n=6, m=6, omega=1.0, unconditioned_box=flag, box_weight=100.0, **SMALL)
+        assert AutoEncoder(full, 32).free == 0 and box_weight(full) == 0.0
+    z, _ = AutoEncoder(PerceptionConfig(n=6, m=0, omega=0.0, unconditioned_box=True, **SMALL), 32)(
+        torch.rand(2, 3, 32, 32)
+    )
+    assert z.shape == (2, 6)
+
+
 def test_a_keypoint_follows_a_spot_linearly() -> None:
     """What makes a keypoint dim a position: the soft-argmax of a map that fires on a spot sits at
     the spot, so a spot moved by equal steps moves the dim by equal steps."""

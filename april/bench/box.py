@@ -153,6 +153,12 @@ def box_sweep_corr(model: PerceptionModel, latents: np.ndarray, frames: BoxFrame
     return float(np.mean(scores)) if scores else float("nan")
 
 
+def _cm(err: dict[str, float], axes: tuple[str, ...]) -> float:
+    """The mean error over ``axes`` in cm; NaN where the model has no such semantic dims (m = 0)."""
+    got = [err[a] for a in axes if a in err]
+    return 100 * float(np.mean(got)) if len(got) == len(axes) else float("nan")
+
+
 def measure_box(model: PerceptionModel, frames: BoxFrames, sweeps: int = 10) -> dict[str, Any]:
     """The module doc's figures of ``model`` (n > m) on ``frames``."""
     if model.n <= model.m:
@@ -177,8 +183,8 @@ def measure_box(model: PerceptionModel, frames: BoxFrames, sweeps: int = 10) -> 
         "false_box_px": float((box_mask(recon[..., :3]) & ~box_mask(inputs)).sum() / len(inputs)),
         "input_box_px": float(box_mask(inputs).sum() / len(inputs)),
         "box_sweep_corr": box_sweep_corr(model, z[pick], frames, dims),
-        "goal_err_cm": 100 * float(np.mean([err[k] for k in ("gx", "gy", "gz")])),
-        "gripper_err_cm": 100 * float(np.mean([err[k] for k in ("x", "y", "z")])),
+        "goal_err_cm": _cm(err, ("gx", "gy", "gz")),
+        "gripper_err_cm": _cm(err, ("x", "y", "z")),
         "free_std_resets": free.std(axis=0).tolist(),
         "resets": len(z),
         "path_frames": len(frames.path),

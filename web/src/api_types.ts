@@ -1650,7 +1650,7 @@ export interface components {
             batch_size: number;
             /**
              * Box Weight
-             * @description Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and the drawing decoder, where 0 < m < n (free dims beside semantic ones: the latent's room for the box): each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no box keeps eq. 9's plain mean, so `reach` is untouched. 0: off. A departure from eq. 9 (docs/design.md, Perception).
+             * @description Extra L_r weight (eq. 9) of the box's pixels, for the whole fit (encoder and decoder) and the drawing decoder, where 0 < m < n (free dims beside semantic ones: the latent's room for the box; m = 0 too with unconditioned_box): each box-coloured pixel of the input or the reconstruction (april.decoder_checks.box_mask; the mask is free on frames we render) weighs 1 + box_weight, and L_r is the weighted mean. A batch whose inputs show no box keeps eq. 9's plain mean, so `reach` is untouched. 0: off. A departure from eq. 9 (docs/design.md, Perception).
              * @default 100
              */
             box_weight: number;
@@ -1727,7 +1727,7 @@ export interface components {
             finetune_lr: number;
             /**
              * Free Keypoints
-             * @description The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of the encoder's MLP head, where 0 < m < n; the first m dims stay the head's (m = 0 and m = n: the head alone). A departure from the paper's unspecified architecture (docs/design.md, Perception).
+             * @description The n − m free dims are spatial soft-argmax keypoints (x, y of (n − m)/2 learnt 1×1 maps of the encoder's input o − ō, after Finn et al.'s deep spatial auto-encoder) instead of outputs of the encoder's MLP head, where 0 < m < n (m = 0 too with unconditioned_box); the first m dims stay the head's (otherwise m = 0 and m = n: the head alone). A departure from the paper's unspecified architecture (docs/design.md, Perception).
              * @default true
              */
             free_keypoints: boolean;
@@ -1828,6 +1828,12 @@ export interface components {
              * @default true
              */
             spatial_softmax: boolean;
+            /**
+             * Unconditioned Box
+             * @description Apply the box recipe (free_keypoints, box_weight) also where m = 0, every dim free: for gt+perceived, whose latent beside s̄ has only the box to add. Off: an m = 0 latent is the plain auto-encoder (docs/results.md, Targets missed: tried on reach_obstacle, not resolved).
+             * @default false
+             */
+            unconditioned_box: boolean;
             /**
              * Val Fraction
              * @description Share of episodes held out to report the per-axis error.
@@ -2099,6 +2105,7 @@ export interface components {
              *       "recon_weight": 0,
              *       "softmax_level": 1,
              *       "spatial_softmax": true,
+             *       "unconditioned_box": false,
              *       "val_fraction": 0.1,
              *       "weights_decoder_only": false
              *     }
@@ -2386,6 +2393,7 @@ export interface components {
              *       "recon_weight": 0,
              *       "softmax_level": 1,
              *       "spatial_softmax": true,
+             *       "unconditioned_box": false,
              *       "val_fraction": 0.1,
              *       "weights_decoder_only": false
              *     }
@@ -2701,6 +2709,7 @@ export interface components {
              *         "recon_weight": 0,
              *         "softmax_level": 1,
              *         "spatial_softmax": true,
+             *         "unconditioned_box": false,
              *         "val_fraction": 0.1,
              *         "weights_decoder_only": false
              *       },
