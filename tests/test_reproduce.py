@@ -348,6 +348,32 @@ def test_parallel_seeds_are_kept_and_resumed(tmp_path: Path) -> None:
     assert _load_seed(state, 2, 0, True, extra, "") is not None
 
 
+def test_a_field_added_at_its_neutral_value_keeps_the_seeds_kept_before_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A kept seed's fingerprint from before ``perception.unconditioned_box`` existed (the row configs
+    without it) still matches while the field holds its neutral value; any other value is a new config."""
+    import hashlib
+
+    from april.reproduce import running
+    from april.reproduce.rows import row_config, table_rows
+
+    def before_the_field(extra: dict[str, Any] | None) -> str:
+        dumps = []
+        for r in table_rows(3):
+            d = row_config(r, 0, False, extra).model_dump(
+                mode="json", exclude={"threads", "device", "resources"}
+            )
+            del d["perception"]["unconditioned_box"]
+            dumps.append(d)
+        return hashlib.sha256(json.dumps(dumps, sort_keys=True).encode()).hexdigest()
+
+    assert running._fingerprint(3, 0, False, None) == before_the_field(None)
+    assert running._fingerprint(3, 0, False, {"perception.unconditioned_box": True}) != before_the_field(None)
+    monkeypatch.setattr(running, "NEUTRAL_NEW_FIELDS", {})  # without the rule the new field would count
+    assert running._fingerprint(3, 0, False, None) != before_the_field(None)
+
+
 @pytest.mark.timeout(900)
 def test_lanes_run_a_seeds_own_rows_beside_the_base_run_with_the_same_figures(tmp_path: Path) -> None:
     """``run_seed(lanes=2)`` (``--jobs 2`` with one seed): the rows that train a policy of their own
