@@ -339,10 +339,10 @@ def test_parallel_seeds_are_kept_and_resumed(tmp_path: Path) -> None:
     assert not any((tmp_path / "w2").rglob("*.npz")), "a kept seed was run again"
     assert [r["per_seed"] for r in again] == [r["per_seed"] for r in first]
     meta = json.loads((tmp_path / "r2" / "table2_quick.json").read_text())
-    assert (
-        meta["kept_seeds"] == [0, 1]
-        and "kept from an earlier one" in (tmp_path / "r2" / "table2_quick.md").read_text()
-    )
+    md = (tmp_path / "r2" / "table2_quick.md").read_text()
+    assert meta["kept_seeds"] == [0, 1] and "kept from an earlier one" in md
+    # the time target is not judged on seeds this command did not run
+    assert "for the 0 seed(s) run (2 kept from --state)" in md and "≤ 60 min" not in md
     # another budget is another experiment: the kept seeds are not taken for it
     assert _load_seed(state, 2, 0, True, {**extra, "budget.iterations": 2}, "") is None
     assert _load_seed(state, 2, 0, True, extra, "") is not None

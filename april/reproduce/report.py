@@ -142,9 +142,11 @@ def targets(
     total_s: float,
     seeds: int,
     judged: list[dict[str, Any]] | None = None,
+    kept: int = 0,
 ) -> list[str]:
     """The issue's targets, each as a `- [x]`/`- [ ]` line with its gap; an ordering is met when
-    every claim of it (``judged``, :func:`claims`) holds, not when the means are in order."""
+    every claim of it (``judged``, :func:`claims`) holds, not when the means are in order.
+    ``kept``: seeds taken from ``--state``, which ``total_s`` did not run (no time target on them)."""
 
     def line(ok: bool, text: str) -> str:
         return f"- [{'x' if ok else ' '}] {text}"
@@ -188,8 +190,13 @@ def targets(
             )
         )
         minutes = total_s / 60
-        note = "" if seeds == 3 else f" (measured with --seeds {seeds}; the target is for --seeds 3)"
-        out.append(line(seeds == 3 and minutes <= 60, f"wall time {minutes:.1f} min ≤ 60 min{note}"))
+        if kept:
+            out.append(
+                f"- wall time {minutes:.1f} min for the {seeds - kept} seed(s) run ({kept} kept from --state)"
+            )
+        else:
+            note = "" if seeds == 3 else f" (measured with --seeds {seeds}; the target is for --seeds 3)"
+            out.append(line(seeds == 3 and minutes <= 60, f"wall time {minutes:.1f} min ≤ 60 min{note}"))
     else:
         a, b, c = (
             _find(rows, "perceived", 8, 6, 1.0),
@@ -211,7 +218,8 @@ def targets(
                 f"(8,6) at least 20% better than (6,6) at the same budget: {100 * gain:.0f}% (paper ≈ 27%)",
             )
         )
-        out.append(f"- wall time {total_s / 60:.1f} min for {seeds} seed(s)")
+        run = f"the {seeds - kept} seed(s) run ({kept} kept from --state)" if kept else f"{seeds} seed(s)"
+        out.append(f"- wall time {total_s / 60:.1f} min for {run}")
     return out
 
 
@@ -316,7 +324,7 @@ def write_table(
         ),
         "## Targets",
         "",
-        *targets(table, rows, total_s, seeds, judged),
+        *targets(table, rows, total_s, seeds, judged, kept=len(kept_seeds or [])),
         "",
         "## How the rows were made",
         "",
