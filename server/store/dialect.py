@@ -117,17 +117,15 @@ def _json_agg_pg(element: json_agg, compiler: Any, **kw: Any) -> str:
 @contextmanager
 def index_order_only(conn: Connection) -> Iterator[None]:
     """Within ``conn``'s transaction, PostgreSQL plans without a sort node (``enable_sort`` off, put back
-    as it was afterwards), so a query whose order an index gives is read off that index whatever the
-    row estimate says; on SQLite nothing to do."""
+    as it was once the block ends without an error), so a query whose order an index gives is read off
+    that index whatever the row estimate says; on SQLite nothing to do."""
     if conn.dialect.name != "postgresql":
         yield
         return
     was = conn.execute(text("SELECT current_setting('enable_sort')")).scalar_one()
     conn.execute(text("SELECT set_config('enable_sort', 'off', true)"))
-    try:
-        yield
-    finally:
-        conn.execute(text("SELECT set_config('enable_sort', :v, true)"), {"v": was})
+    yield  # a read that raised leaves an aborted transaction, and the LOCAL setting ends with it
+    conn.execute(text("SELECT set_config('enable_sort', :v, true)"), {"v": was})
 
 
 class json_row(FunctionElement[Any]):  # noqa: N801
