@@ -821,6 +821,29 @@ def parse_override(item: str) -> tuple[str, Any]:
     return key.strip(), value
 
 
+# Fields added after runs were stored, with the value that reproduces those runs. The keys that decide
+# whether stored work is reused — a checkpoint (april.loop), a perception fit (april.variants.fit_key),
+# a kept reproduce seed (april.reproduce.running) — leave such a field out while it holds that value,
+# so adding it throws no stored work away; any other value is a new config, as it should be.
+NEUTRAL_NEW_FIELDS: dict[tuple[str, str], Any] = {("perception", "unconditioned_box"): False}
+
+
+def key_dump(cfg: Section, exclude: set[str] | None = None) -> dict[str, Any]:
+    """``cfg`` (a RunConfig or one of its sections) as JSON for a reuse key: the dump without
+    :data:`NEUTRAL_NEW_FIELDS` fields at their neutral value (and without ``exclude``)."""
+    tree = cfg.model_dump(mode="json", exclude=exclude)
+    for (section, name), neutral in NEUTRAL_NEW_FIELDS.items():
+        if isinstance(cfg, RunConfig):
+            part = tree.get(section)
+        elif isinstance(cfg, RunConfig.model_fields[section].annotation):  # the section itself
+            part = tree
+        else:
+            continue
+        if isinstance(part, dict) and part.get(name, neutral) == neutral:
+            part.pop(name, None)
+    return tree
+
+
 def load_config(
     path: str | Path | None = None,
     overrides: list[str] | dict[str, Any] | None = None,

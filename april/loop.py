@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from april.a2c import A2C
-from april.config import A2CConfig, RunConfig
+from april.config import A2CConfig, RunConfig, key_dump
 from april.envs import make
 from april.envs.dataset import Dataset, collect_random, explore_options, recorded_options
 from april.episodes import EpisodeBatch
@@ -458,7 +458,7 @@ def resolve_device(device: str) -> str:
 
 def _config_key(cfg: RunConfig) -> dict[str, Any]:
     """What must match for a checkpoint to be resumed (not name, group, device, threads or resources)."""
-    return cfg.model_dump(mode="json", exclude={"name", "group", "device", "threads", "resources"})
+    return key_dump(cfg, exclude={"name", "group", "device", "threads", "resources"})
 
 
 def save_checkpoint(

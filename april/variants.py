@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from april.config import RLInput, RunConfig, latent_gp, latent_her, uses_latent_policy
+from april.config import RLInput, RunConfig, key_dump, latent_gp, latent_her, uses_latent_policy
 from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, observe_gt
@@ -238,7 +238,7 @@ def fit_key(cfg: RunConfig, frames: np.ndarray, states: np.ndarray, device: str)
     the frames and states it learns from (the fit is deterministic given these)."""
     digest = hashlib.sha1(np.ascontiguousarray(frames).data)
     digest.update(np.ascontiguousarray(states).data)
-    return {"perception": cfg.perception.model_dump(mode="json"), "seed": cfg.seed, "threads": cfg.threads,
+    return {"perception": key_dump(cfg.perception), "seed": cfg.seed, "threads": cfg.threads,
             "device": device, "data": digest.hexdigest()}  # fmt: skip
 
 

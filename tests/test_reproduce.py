@@ -355,6 +355,7 @@ def test_a_field_added_at_its_neutral_value_keeps_the_seeds_kept_before_it(
     without it) still matches while the field holds its neutral value; any other value is a new config."""
     import hashlib
 
+    from april import config
     from april.reproduce import running
     from april.reproduce.rows import row_config, table_rows
 
@@ -370,7 +371,7 @@ def test_a_field_added_at_its_neutral_value_keeps_the_seeds_kept_before_it(
 
     assert running._fingerprint(3, 0, False, None) == before_the_field(None)
     assert running._fingerprint(3, 0, False, {"perception.unconditioned_box": True}) != before_the_field(None)
-    monkeypatch.setattr(running, "NEUTRAL_NEW_FIELDS", {})  # without the rule the new field would count
+    monkeypatch.setattr(config, "NEUTRAL_NEW_FIELDS", {})  # without the rule the new field would count
     assert running._fingerprint(3, 0, False, None) != before_the_field(None)
 
 

@@ -161,6 +161,7 @@ def targets(
         )
 
     out: list[str] = []
+    ran = f"the {seeds - kept} seed(s) run ({kept} kept from --state)"  # the seeds total_s timed
     if table == 2:
         w1, w05, w0 = (
             _find(rows, "perceived", 6, 6, 1.0),
@@ -191,9 +192,7 @@ def targets(
         )
         minutes = total_s / 60
         if kept:
-            out.append(
-                f"- wall time {minutes:.1f} min for the {seeds - kept} seed(s) run ({kept} kept from --state)"
-            )
+            out.append(f"- wall time {minutes:.1f} min for {ran}")
         else:
             note = "" if seeds == 3 else f" (measured with --seeds {seeds}; the target is for --seeds 3)"
             out.append(line(seeds == 3 and minutes <= 60, f"wall time {minutes:.1f} min ≤ 60 min{note}"))
@@ -218,8 +217,7 @@ def targets(
                 f"(8,6) at least 20% better than (6,6) at the same budget: {100 * gain:.0f}% (paper ≈ 27%)",
             )
         )
-        run = f"the {seeds - kept} seed(s) run ({kept} kept from --state)" if kept else f"{seeds} seed(s)"
-        out.append(f"- wall time {total_s / 60:.1f} min for {run}")
+        out.append(f"- wall time {total_s / 60:.1f} min for {ran if kept else f'{seeds} seed(s)'}")
     return out
 
 

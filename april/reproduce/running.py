@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from april.config import RunConfig
+from april.config import RunConfig, key_dump
 from april.files import write_text_whole
 from april.metrics import (
     FINAL_LEN,
@@ -545,24 +545,11 @@ def seed_state_path(state_dir: Path, table: int, seed: int, quick: bool, tag: st
     return Path(state_dir) / f"{table_name(table, quick, tag)}-seed{seed}.json"
 
 
-# Config fields added after seeds were kept, with the value that reproduces the runs made before them:
-# a row config holding exactly that value fingerprints as it did before the field existed, so adding
-# such a field does not throw away every kept seed (any other value is a new config, as it should be).
-NEUTRAL_NEW_FIELDS: dict[tuple[str, str], Any] = {("perception", "unconditioned_box"): False}
-
-
 def _fingerprint(table: int, seed: int, quick: bool, extra: dict[str, Any] | None) -> str:
     """What must match for a kept seed to be taken: every row's config (not its threads or device;
-    not a :data:`NEUTRAL_NEW_FIELDS` field at its neutral value)."""
-    cfgs = []
-    for r in table_rows(table):
-        dump = row_config(r, seed, quick, extra).model_dump(
-            mode="json", exclude={"threads", "device", "resources"}
-        )
-        for (section, name), neutral in NEUTRAL_NEW_FIELDS.items():
-            if dump.get(section, {}).get(name, neutral) == neutral:
-                dump.get(section, {}).pop(name, None)
-        cfgs.append(dump)
+    :func:`april.config.key_dump`)."""
+    cfgs = [key_dump(row_config(r, seed, quick, extra), exclude={"threads", "device", "resources"})
+            for r in table_rows(table)]  # fmt: skip
     return hashlib.sha256(json.dumps(cfgs, sort_keys=True).encode()).hexdigest()
 
 
