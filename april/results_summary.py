@@ -1,11 +1,13 @@
 """The summary at the top of ``docs/results.md``, made from the results files (never typed by hand).
 
 ``python -m april.results_summary`` rewrites the block between :data:`BEGIN` and :data:`END` in
-``docs/results.md`` from ``results/table2.json`` and ``results/table3.json``; ``tests/test_results.py``
-fails when the block differs from what the files say, so a re-made table cannot leave the page
-behind. A table made on the test split (``meta.split`` = ``test``, issue 21) gives one line per
-claim of its ``claims`` list (paper | ours [95% interval] | verdict) and one per row; a file from
-before the split is named as such, with its date and seeds, and gives no verdicts.
+``docs/results.md`` from ``results/table2.json``, ``results/table3.json``, ``results/atlas.json``
+and ``results/fresh.json``; ``tests/test_results.py`` fails when the block differs from what the
+files say, so a re-made table cannot leave the page behind. A table made on the test split
+(``meta.split`` = ``test``, issue 21) gives one line per claim of its ``claims`` list (paper | ours
+[95% interval] | verdict) and one per row; a file from before the split is named as such, with its
+date and seeds, and gives no verdicts. The atlas's claims (not in the paper) follow the tables', and
+the fresh-reset check gives one line per policy (fresh resets beside the test ones).
 """
 
 from __future__ import annotations
@@ -35,6 +37,69 @@ def _row_label(r: dict[str, Any]) -> str:
 def _load(results_dir: Path, table: int) -> dict[str, Any] | None:
     path = results_dir / f"table{table}.json"
     return json.loads(path.read_text()) if path.exists() else None
+
+
+def _atlas_env(claim: str) -> str:
+    """The env an atlas claim was judged on, from the claims it can be (:data:`ATLAS_CLAIMS`)."""
+    from april.reproduce.report import _row_name
+    from april.reproduce.rows import ATLAS_CLAIMS, table_rows
+
+    for table, pairs in ATLAS_CLAIMS.items():
+        if any(f"{_row_name(a)} < {_row_name(b)}" == claim for a, b in pairs):
+            return table_rows(table)[0].env
+    return "?"
+
+
+def _atlas(out: Path) -> tuple[list[str], list[str]]:
+    """The atlas's claims (``results/atlas.json``, not a ``--quick`` one) as lines of the claims table,
+    and its line of the notes."""
+    path = out / "atlas.json"
+    if not path.exists():
+        return [], []
+    data = json.loads(path.read_text())
+    meta = data.get("meta", {})
+    first, count = meta["test_seeds"]["first"], meta["test_seeds"]["count"]
+    note = (
+        f"- Atlas (ω × (n − m), not in the paper): [atlas](../results/atlas.md), `{meta.get('command', '')}`, "
+        f"{meta.get('date', '')[:10]}, {len(data['points'])} points × {data['seeds']} seeds on the test resets "
+        f"{first}-{first + count - 1}."
+    )
+    lines = []
+    for c in data["claims"]:
+        ours = (
+            f"{c['a_mean']:.2f}, {c['b_mean']:.2f}; "
+            f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
+        )
+        lines.append(
+            f"| atlas ({_atlas_env(c['claim'])}): {c['claim']} | – | {ours} | {c.get('method', OLD_METHOD)} | "
+            f"**{c['verdict']}** | [atlas](../results/atlas.md) |"
+        )
+    return lines, [note]
+
+
+def _fresh(out: Path) -> list[str]:
+    """The fresh-reset check (``results/fresh.json``): a line per policy, fresh resets beside the test ones."""
+    path = out / "fresh.json"
+    if not path.exists():
+        return []
+    data = json.loads(path.read_text())
+    by = {(r["policy"], r["resets"]): r for r in data["rows"]}
+    fresh = next(r for r in data["rows"] if r["resets"] == "fresh")
+    lines = [
+        f"Fresh resets ([fresh](../results/fresh.md), `{data['meta'].get('command', '')}`, "
+        f"{data['meta'].get('date', '')[:10]}, {len(data['seeds'])} seeds): Table 2's s̄ policy on "
+        f"{fresh['episodes']} resets in no split beside the test resets.",
+        "",
+        "| policy | fresh [95% interval] | success | test [95% interval] | success |",
+        "|---|---|---|---|---|",
+    ]
+    for policy in dict.fromkeys(r["policy"] for r in data["rows"]):
+        f, t = by[(policy, "fresh")], by[(policy, "test")]
+        lines.append(
+            f"| {policy} | {format_interval(f['mean_len'], f['ci_low'], f['ci_high'])} | {f['success']:.2f} | "
+            f"{format_interval(t['mean_len'], t['ci_low'], t['ci_high'])} | {t['success']:.2f} |"
+        )
+    return [*lines, ""]
 
 
 def summary(results_dir: Path | None = None) -> str:
@@ -102,9 +167,12 @@ def summary(results_dir: Path | None = None) -> str:
         f"({OLD_METHOD!r}); the appendix compares both on the same data.",
         "",
     ]
+    atlas_claims, atlas_note = _atlas(out)
+    claims_md += atlas_claims
     if len(claims_md) > 2:
         parts += [*claims_md, "", *rows_md, ""]
-    parts += notes
+    parts += _fresh(out)
+    parts += [*notes, *atlas_note]
     return "\n".join(parts)
 
 

@@ -21,7 +21,7 @@ import hmac
 import json
 import logging
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from http.cookies import SimpleCookie
 from urllib.parse import parse_qs, unquote_plus
 
@@ -154,13 +154,17 @@ def _scrub(record: logging.LogRecord) -> None:
         record.exc_text = redact(logging.Formatter().formatException(record.exc_info))
 
 
-def _redacting_factory(base: object) -> object:
+_RecordFactory = Callable[..., logging.LogRecord]
+_OURS: list[_RecordFactory] = []  # the factories install_log_redaction made (so a second call adds none)
+
+
+def _redacting_factory(base: _RecordFactory) -> _RecordFactory:
     def factory(*args: object, **kwargs: object) -> logging.LogRecord:
-        record = base(*args, **kwargs)  # type: ignore[operator]
+        record = base(*args, **kwargs)
         _scrub(record)
         return record
 
-    factory.april_redacts = True  # type: ignore[attr-defined]
+    _OURS.append(factory)
     return factory
 
 
@@ -169,5 +173,5 @@ def install_log_redaction(secrets: Iterable[str] = ()) -> None:
     (the user token, a run token) are taken out wherever they appear. Idempotent."""
     _SECRETS.update(x for x in secrets if x)
     base = logging.getLogRecordFactory()
-    if not getattr(base, "april_redacts", False):
-        logging.setLogRecordFactory(_redacting_factory(base))  # type: ignore[arg-type]
+    if base not in _OURS:
+        logging.setLogRecordFactory(_redacting_factory(base))

@@ -51,6 +51,36 @@ def test_results_summary_judges_a_test_split_table_and_names_an_old_one(tmp_path
     assert "T3:" not in text
 
 
+def test_results_summary_gives_the_atlas_claims_with_their_env_and_the_fresh_check(tmp_path):
+    import json
+
+    from april.results_summary import summary
+
+    meta = {"split": "test", "test_seeds": {"first": 10000, "count": 100}, "command": "april reproduce --atlas",
+            "date": "2026-12-25T08:00:00Z"}  # fmt: skip
+    claim = dict(claim="(12,6) ω=1.0 < (6,6) ω=1.0 [latent budget]", a_mean=9.5, b_mean=10.5, diff=-1.0,
+                 ci_low=-1.8, ci_high=-0.2, p_improve=0.97, verdict="holds", method="paired t over seeds")  # fmt: skip
+    reach = dict(claim="(6,6) ω=0.1 < (6,6) ω=0.0", a_mean=5.0, b_mean=44.0, diff=-39.0, ci_low=-41.0,
+                 ci_high=-37.0, p_improve=1.0, verdict="holds", method="paired t over seeds")  # fmt: skip
+    points = [{"env": "reach"}] * 7 + [{"env": "reach_obstacle"}] * 6
+    (tmp_path / "atlas.json").write_text(json.dumps({"meta": meta, "points": points, "claims": [reach, claim],
+                                                     "seeds": 5}))  # fmt: skip
+    rows = [dict(policy=p, resets=r, episodes=300 if r == "fresh" else 100, mean_len=v, ci_low=v - 0.5,
+                 ci_high=v + 0.5, success=1.0) for p, v in (("gt", 2.6), ("oracle", 2.1)) for r in ("fresh", "test")]  # fmt: skip
+    (tmp_path / "fresh.json").write_text(json.dumps({"meta": {"command": "april bench fresh", "date": "2026-12-25"},
+                                                     "rows": rows, "seeds": [0, 1, 2]}))  # fmt: skip
+    text = summary(tmp_path)
+    assert (
+        "| atlas (reach_obstacle): (12,6) ω=1.0 < (6,6) ω=1.0 [latent budget] | – | 9.50, 10.50; "
+        "-1.00 [-1.80, -0.20], 0.97 | paired t over seeds | **holds** | [atlas](../results/atlas.md) |"
+    ) in text
+    assert "| atlas (reach): (6,6) ω=0.1 < (6,6) ω=0.0 |" in text
+    assert "13 points × 5 seeds on the test resets 10000-10099" in text
+    assert "Table 2's s̄ policy on 300 resets in no split" in text and "3 seeds" in text
+    assert "| gt | 2.60 [2.10, 3.10] | 1.00 | 2.60 [2.10, 3.10] | 1.00 |" in text
+    assert "| oracle | 2.10 [1.60, 2.60] |" in text
+
+
 def test_every_committed_table_names_the_test_split():
     """results/table*.json (not results/archive/) come from test resets nothing was tuned on."""
     import json
