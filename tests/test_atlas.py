@@ -78,6 +78,9 @@ def test_a_smoke_atlas_writes_its_files_and_sweep_groups(tmp_path: Path) -> None
         (claim["diff"], claim["ci_low"], claim["ci_high"])
     )
     assert len(runs) == 4 and all(r["status"] == "succeeded" for r in runs)
+    # every run carries the same final metrics, a row that reuses the base run's policy too (the
+    # Compare page's columns are not blank for it)
+    assert all(set(r["final"]) == set(runs[0]["final"]) >= {"final/avg_len", "final/std_len"} for r in runs)
     (line,) = view.json()["lines"]
     by_x = {pt["x"]: pt for pt in line["points"]}
     for p in points:

@@ -21,6 +21,7 @@ from april.config import RunConfig, key_dump
 from april.files import write_text_whole
 from april.metrics import (
     FINAL_LEN,
+    FINAL_LEN_STD,
     FINAL_ORACLE_LEN,
     FINAL_SIM_EPISODES,
     FINAL_SUCCESS,
@@ -171,7 +172,7 @@ def _evaluate_semantic(
         env.close()
     for record in res.records if sink is not None else []:
         sink.episode(record)
-    final = {FINAL_LEN: res.avg_len, FINAL_SUCCESS: res.success_rate}
+    final = {FINAL_LEN: res.avg_len, FINAL_LEN_STD: res.std_len, FINAL_SUCCESS: res.success_rate}
     return final, time.perf_counter() - t, [float(v) for v in res.lengths]
 
 
