@@ -68,7 +68,9 @@ def test_results_summary_gives_the_atlas_claims_with_their_env_and_the_fresh_che
     rows = [dict(policy=p, resets=r, episodes=300 if r == "fresh" else 100, mean_len=v, ci_low=v - 0.5,
                  ci_high=v + 0.5, success=1.0) for p, v in (("gt", 2.6), ("oracle", 2.1)) for r in ("fresh", "test")]  # fmt: skip
     (tmp_path / "fresh.json").write_text(json.dumps({"meta": {"command": "april bench fresh", "date": "2026-12-25"},
-                                                     "rows": rows, "seeds": [0, 1, 2]}))  # fmt: skip
+                                                     "rows": rows, "seeds": [0, 1, 2, 3, 4],
+                                                     "claims": [dict(claim="gt: fresh < test", diff=0.1, ci_low=-0.2,
+                                                                     ci_high=0.4, verdict="not resolved", seeds=5)]}))  # fmt: skip
     text = summary(tmp_path)
     assert (
         "| atlas (reach_obstacle): (12,6) ω=1.0 < (6,6) ω=1.0 [latent budget] | – | 9.50, 10.50; "
@@ -76,9 +78,10 @@ def test_results_summary_gives_the_atlas_claims_with_their_env_and_the_fresh_che
     ) in text
     assert "| atlas (reach): (6,6) ω=0.1 < (6,6) ω=0.0 |" in text
     assert "13 points × 5 seeds on the test resets 10000-10099" in text
-    assert "Table 2's s̄ policy on 300 resets in no split" in text and "3 seeds" in text
+    assert "Table 2's s̄ policy on 300 resets in no split" in text and "5 seeds" in text
     assert "| gt | 2.60 [2.10, 3.10] | 1.00 | 2.60 [2.10, 3.10] | 1.00 |" in text
     assert "| oracle | 2.10 [1.60, 2.60] |" in text
+    assert "| gt: fresh < test | 0.10 [-0.20, 0.40] | not resolved | 5 |" in text
 
 
 def test_every_committed_table_names_the_test_split():

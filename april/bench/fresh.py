@@ -10,7 +10,9 @@ is the mean over seeds with its 95% interval (:func:`april.stats.summarise`, see
 Writes ``results/fresh.json`` and ``.md`` (``fresh_quick.*`` with ``--quick``: one seed, the
 reproduce smoke budget, 30 fresh resets). Keys: ``rows[]`` with ``policy``, ``resets`` (``fresh``
 or ``test``), ``first_seed``, ``episodes``, ``seeds``, ``mean_len``, ``ci_low``, ``ci_high``,
-``success``, ``per_seed``.
+``success``, ``per_seed``; ``claims[]`` (``claim``, ``diff``, ``ci_low``, ``ci_high``, ``method``,
+``verdict``, ``seeds``, ``p_improve``): ``gt < perceived`` on each range and each policy's
+``fresh < test``. Five seeds (0-4), so that its claims get a verdict (:data:`april.stats.MIN_CLAIM_SEEDS`).
 """
 
 from __future__ import annotations
@@ -73,28 +75,45 @@ def _seed_job(seed: int, quick: bool, threads: int) -> dict[str, dict[str, list[
     return out
 
 
+def summarise_seeds(by_seed: list[dict[str, dict[str, list[float]]]]) -> tuple[list[dict], list[dict]]:
+    """The rows (a policy on a reset range, over the seeds) and the claims of the per-seed results
+    :func:`_seed_job` returns: ``gt < perceived`` on each range (paired by seed and reset), and each
+    policy's ``fresh < test`` (paired by seed; the ranges' resets differ, so their per-seed means)."""
+    rows: list[dict[str, Any]] = []
+    mats: dict[tuple[str, str], np.ndarray] = {}
+    for resets in ("fresh", "test"):
+        for i, policy in enumerate(POLICIES):
+            mat = np.array([s[resets][policy] for s in by_seed], dtype=float)
+            mats[(policy, resets)] = mat
+            summ = stats.summarise(mat.mean(axis=1), mat)
+            rows.append(
+                {
+                    "policy": policy, "resets": resets,
+                    "first_seed": FRESH_SEED if resets == "fresh" else TEST_SEED, "episodes": int(mat.shape[1]),
+                    "seeds": len(by_seed), "mean_len": summ.mean, "ci_low": summ.ci_low, "ci_high": summ.ci_high,
+                    "success": float(np.mean([s[resets]["success"][i] for s in by_seed])),
+                    "per_seed": [round(float(v), 3) for v in mat.mean(axis=1)],
+                }
+            )  # fmt: skip
+    claims = []
+    for resets in ("fresh", "test"):
+        a, b = mats[("gt", resets)], mats[("perceived", resets)]
+        claims.append(stats.compare_claim(f"gt < perceived ({resets} resets)", a.mean(axis=1), b.mean(axis=1), a, b))
+    for policy in POLICIES:
+        a, b = mats[(policy, "fresh")], mats[(policy, "test")]
+        claims.append(stats.compare_claim(f"{policy}: fresh < test", a.mean(axis=1), b.mean(axis=1)))
+    return rows, [c.as_dict() for c in claims]
+
+
 def run(quick: bool = False) -> dict[str, Any]:
-    seeds = [0] if quick else [0, 1, 2]
+    seeds = [0] if quick else list(range(stats.MIN_CLAIM_SEEDS))
     jobs = min(2, len(seeds), os.cpu_count() or 1)
     threads = max(1, (os.cpu_count() or 1) // jobs)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
         by_seed = list(pool.map(_seed_job, seeds, [quick] * len(seeds), [threads] * len(seeds)))
     wall = time.perf_counter() - t0
-    rows = []
-    for resets in ("fresh", "test"):
-        for i, policy in enumerate(POLICIES):
-            mat = np.array([s[resets][policy] for s in by_seed])
-            summ = stats.summarise(mat.mean(axis=1), mat)
-            rows.append(
-                {
-                    "policy": policy, "resets": resets,
-                    "first_seed": FRESH_SEED if resets == "fresh" else TEST_SEED, "episodes": int(mat.shape[1]),
-                    "seeds": len(seeds), "mean_len": summ.mean, "ci_low": summ.ci_low, "ci_high": summ.ci_high,
-                    "success": float(np.mean([s[resets]["success"][i] for s in by_seed])),
-                    "per_seed": [round(float(v), 3) for v in mat.mean(axis=1)],
-                }
-            )  # fmt: skip
+    rows, claims = summarise_seeds(by_seed)
     table = [
         {
             "policy": r["policy"], "resets": f"{r['resets']} ({r['first_seed']}-{r['first_seed'] + r['episodes'] - 1})",
@@ -102,6 +121,13 @@ def run(quick: bool = False) -> dict[str, Any]:
             "success": f"{r['success']:.1%}", "per seed": " ".join(f"{v:.2f}" for v in r["per_seed"]),
         }
         for r in rows
+    ]  # fmt: skip
+    claim_table = [
+        {
+            "claim": c["claim"], "diff A − B [95%, paired t over seeds]": stats.format_interval(
+                c["diff"], c["ci_low"], c["ci_high"]), "verdict": c["verdict"], "seeds": c["seeds"],
+        }
+        for c in claims
     ]  # fmt: skip
     body = (
         "Table 2's s̄ policy ((6,6) ω = 1 base run on `reach`, the `april reproduce` row config) per seed "
@@ -111,8 +137,12 @@ def run(quick: bool = False) -> dict[str, Any]:
         "seeds [95% interval over seeds × resets, `april.stats`; none with one seed]. Lower is better; 50 on "
         f"failure. Wall time {wall:.0f} s, {jobs} seed(s) at a time, {threads} thread(s) each"
         f"{' — QUICK smoke budget, not a result' if quick else ''}.\n\n" + markdown_table(table)
+        + "\n\nClaims, each A − B paired by seed (the verdict's interval is a paired t over the seeds, "
+        f"`april.stats.compare_claim`; fewer than {stats.MIN_CLAIM_SEEDS} seeds get no verdict). "
+        "\"fresh < test\" reversed would be a generalisation gap: a policy worse on resets nothing chose.\n\n"
+        + markdown_table(claim_table)
     )
-    data = {"rows": rows, "seeds": seeds, "quick": quick, "wall_s": wall,
+    data = {"rows": rows, "claims": claims, "seeds": seeds, "quick": quick, "wall_s": wall,
             "fresh_seeds": {"first": FRESH_SEED, "count": rows[0]["episodes"]}}  # fmt: skip
     import torch  # noqa: F401  (so that the results' machine line names the torch build)
 
