@@ -39,7 +39,7 @@ def cpu_model(cpuinfo: str = "/proc/cpuinfo") -> str:
 
 
 def machine() -> str:
-    """`Linux x86_64, AMD EPYC, 2 cores, 23.4 GiB, Python 3.11.7, torch 2.x (cpu)`."""
+    """`Linux x86_64, AMD EPYC, 2 cores, 23.4 GiB, Python 3.11.7, torch 2.x (cpu, AVX2 kernels)`."""
     mem = ""
     try:
         pages = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
@@ -49,7 +49,10 @@ def machine() -> str:
     torch_v = ""
     if "torch" in sys.modules:
         t = sys.modules["torch"]
-        torch_v = f", torch {t.__version__} ({'cuda' if t.cuda.is_available() else 'cpu'})"
+        # the kernels' instruction set (AVX2, AVX512 …) too: oneDNN's convolutions sum in another
+        # order on another one, so a perceived row's figure moves with it (docs/results.md, notes)
+        cap = t.backends.cpu.get_cpu_capability()
+        torch_v = f", torch {t.__version__} ({'cuda' if t.cuda.is_available() else 'cpu'}, {cap} kernels)"
     return (
         f"{platform.system()} {platform.machine()}, {cpu_model()}, {os.cpu_count()} cores{mem}, "
         f"Python {platform.python_version()}{torch_v}"

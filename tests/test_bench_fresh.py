@@ -35,14 +35,28 @@ def test_rows_hold_every_policy_on_both_ranges_and_claims_find_a_known_gap():
     for resets in ("fresh", "test"):
         c = by[f"gt < perceived ({resets} resets)"]
         assert c["verdict"] == "holds" and abs(c["diff"] + 1.0) < 0.1 and c["method"] == stats.CLAIM_METHOD
-    # the fresh resets are 2 steps longer for every policy: "fresh < test" is reversed
-    for policy in ("gt", "perceived", "oracle"):
-        c = by[f"{policy}: fresh < test"]
-        assert c["verdict"] == "reversed" and c["ci_low"] > 1.0
+    # the fresh resets are 2 steps longer for every policy, the oracle too: that is the resets'
+    # difficulty (reversed for the oracle), not a gap of the policies over it (not resolved)
+    oracle = by["oracle: fresh < test (the resets' own difficulty)"]
+    assert oracle["verdict"] == "reversed" and oracle["ci_low"] > 1.0
+    for policy in ("gt", "perceived"):
+        c = by[f"{policy} − oracle: fresh < test"]
+        assert c["verdict"] == "not resolved" and abs(c["diff"]) < 0.3
+    assert np.array(rows[0]["lengths"]).shape == (5, 30)
+
+
+def test_a_policy_that_falls_behind_the_oracle_on_fresh_resets_is_a_gap():
+    by_seed = _seeds(5, perceived_extra=0.0, fresh_shift=0.0)
+    for s in by_seed:
+        s["fresh"]["perceived"] = [v + 1.5 for v in s["fresh"]["perceived"]]
+    _, claims = summarise_seeds(by_seed)
+    by = {c["claim"]: c for c in claims}
+    assert by["perceived − oracle: fresh < test"]["verdict"] == "reversed"
+    assert by["gt − oracle: fresh < test"]["verdict"] == "not resolved"
 
 
 def test_no_gap_is_not_resolved_and_few_seeds_get_no_verdict():
     _, claims = summarise_seeds(_seeds(5, perceived_extra=0.0, fresh_shift=0.0))
-    assert {c["claim"]: c["verdict"] for c in claims}["gt: fresh < test"] == "not resolved"
+    assert {c["claim"]: c["verdict"] for c in claims}["gt − oracle: fresh < test"] == "not resolved"
     _, few = summarise_seeds(_seeds(3, perceived_extra=1.0, fresh_shift=2.0))
     assert {c["verdict"] for c in few} == {"too few seeds"}

@@ -20,6 +20,13 @@ def test_machine_line_holds_the_cpu_model():
     assert " cores" in line
 
 
+def test_machine_line_names_the_torch_kernels_once_torch_is_loaded():
+    import torch
+
+    assert f"torch {torch.__version__} (" in machine()
+    assert f", {torch.backends.cpu.get_cpu_capability()} kernels)" in machine()
+
+
 def test_results_doc_summary_is_what_the_results_files_say():
     """docs/results.md's summary block is made from results/table{2,3}.json (python -m april.results_summary)."""
     from april.results_summary import DOC, render, summary

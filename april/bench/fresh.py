@@ -11,8 +11,9 @@ Writes ``results/fresh.json`` and ``.md`` (``fresh_quick.*`` with ``--quick``: o
 reproduce smoke budget, 30 fresh resets). Keys: ``rows[]`` with ``policy``, ``resets`` (``fresh``
 or ``test``), ``first_seed``, ``episodes``, ``seeds``, ``mean_len``, ``ci_low``, ``ci_high``,
 ``success``, ``per_seed``; ``claims[]`` (``claim``, ``diff``, ``ci_low``, ``ci_high``, ``method``,
-``verdict``, ``seeds``, ``p_improve``): ``gt < perceived`` on each range and each policy's
-``fresh < test``. Five seeds (0-4), so that its claims get a verdict (:data:`april.stats.MIN_CLAIM_SEEDS`).
+``verdict``, ``seeds``, ``p_improve``): ``gt < perceived`` on each range, gt's and perceived's
+excess over the oracle ``fresh < test``, and the oracle's own ``fresh < test`` (how much harder one
+range is). Each row also holds ``lengths`` (seeds × episodes), so a claim can be judged again. Five seeds (0-4), so that its claims get a verdict (:data:`april.stats.MIN_CLAIM_SEEDS`).
 """
 
 from __future__ import annotations
@@ -93,15 +94,21 @@ def summarise_seeds(by_seed: list[dict[str, dict[str, list[float]]]]) -> tuple[l
                     "seeds": len(by_seed), "mean_len": summ.mean, "ci_low": summ.ci_low, "ci_high": summ.ci_high,
                     "success": float(np.mean([s[resets]["success"][i] for s in by_seed])),
                     "per_seed": [round(float(v), 3) for v in mat.mean(axis=1)],
+                    "lengths": mat.tolist(),
                 }
             )  # fmt: skip
     claims = []
     for resets in ("fresh", "test"):
         a, b = mats[("gt", resets)], mats[("perceived", resets)]
         claims.append(stats.compare_claim(f"gt < perceived ({resets} resets)", a.mean(axis=1), b.mean(axis=1), a, b))
-    for policy in POLICIES:
-        a, b = mats[(policy, "fresh")], mats[(policy, "test")]
-        claims.append(stats.compare_claim(f"{policy}: fresh < test", a.mean(axis=1), b.mean(axis=1)))
+    # The ranges differ in how far the goals lie (the oracle's length says by how much), so a policy's
+    # own fresh − test difference mixes that in; its excess over the oracle on the same resets does not.
+    excess = {k: (mats[k] - mats[("oracle", k[1])]).mean(axis=1) for k in mats if k[0] != "oracle"}
+    for policy in POLICIES[:2]:
+        a, b = excess[(policy, "fresh")], excess[(policy, "test")]
+        claims.append(stats.compare_claim(f"{policy} − oracle: fresh < test", a, b))
+    a, b = mats[("oracle", "fresh")], mats[("oracle", "test")]
+    claims.append(stats.compare_claim("oracle: fresh < test (the resets' own difficulty)", a.mean(axis=1), b.mean(axis=1)))
     return rows, [c.as_dict() for c in claims]
 
 
@@ -139,7 +146,9 @@ def run(quick: bool = False) -> dict[str, Any]:
         f"{' — QUICK smoke budget, not a result' if quick else ''}.\n\n" + markdown_table(table)
         + "\n\nClaims, each A − B paired by seed (the verdict's interval is a paired t over the seeds, "
         f"`april.stats.compare_claim`; fewer than {stats.MIN_CLAIM_SEEDS} seeds get no verdict). "
-        "\"fresh < test\" reversed would be a generalisation gap: a policy worse on resets nothing chose.\n\n"
+        "A policy's \"− oracle: fresh < test\" compares its excess over the scripted straight line on each range "
+        "(the ranges' goals lie at different distances: the oracle's own fresh − test says how far); reversed "
+        "would be a generalisation gap, a policy further from the oracle on resets nothing chose.\n\n"
         + markdown_table(claim_table)
     )
     data = {"rows": rows, "claims": claims, "seeds": seeds, "quick": quick, "wall_s": wall,
