@@ -140,6 +140,13 @@ def test_sensitivity_view_from_the_sweep(live: Any, sweep: list[dict[str, Any]],
     )
     assert "avg episode length (steps)" in view.locator("table.sensitivity thead").inner_text()
     assert "4 runs used" in view.locator(".sens-note").inner_text()
+    # the ω axis ticks at the ω swept (a symmetric-log scale: web/test's omegaAxis), not uPlot's spacing
+    page.wait_for_function("() => !!document.querySelector('.sens-chart figure.chart')?.dataset.xTickPos")
+    fig = view.locator(".sens-chart figure.chart")
+    assert [float(t) for t in (fig.get_attribute("data-x-ticks") or "").split(",")] == [0.5, 1.0]
+    left, right = (int(v) for v in (fig.get_attribute("data-x-tick-pos") or "").split(","))
+    assert 0 <= left < right
+    assert fig.get_attribute("data-x-tick-labels") == "0.5,1"  # each ω labelled (none filtered out)
     shot(page, "sensitivity-omega")
 
     # against n − m: a line per ω, each at n − m = 0; whole-number ticks

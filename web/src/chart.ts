@@ -5,6 +5,7 @@
 
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
+import { spanOf } from "./series";
 
 export const PALETTE = ["#2563eb", "#dc2626", "#16a34a", "#9333ea", "#ea580c", "#0891b2", "#be185d", "#4d7c0f"];
 
@@ -24,6 +25,13 @@ export interface ChartOptions {
   height?: number;
   /** x ticks only at whole numbers (training steps: no 2.25, 2.5) */
   integerX?: boolean;
+  /** x ticks at exactly these values (a grid's settings, e.g. the ω swept), not uPlot's spacing */
+  xTicks?: number[];
+  /**
+   * A symmetric-log x scale (uPlot's asinh distribution), linear within ± this value: for a grid
+   * over decades that includes 0 (ω ∈ {0, 0.1, …, 4}), which a linear axis bunches at its left.
+   */
+  xAsinh?: number;
 }
 
 /** Tick spacings for a whole-number axis (1, 2, 5, 10, …). */
@@ -81,8 +89,30 @@ export class Chart {
         height: opts.height ?? 170,
         series,
         bands,
-        scales: { x: { time: false } },
-        axes: [{ label: opts.xLabel, size: 40, ...(opts.integerX ? { incrs: INT_INCRS } : {}) }, { size: 56 }],
+        scales: {
+          x: {
+            time: false,
+            // the data's own span: uPlot's asinh range would pad out to the next "nice" value (4 → 8);
+            // one x value alone gets room either side (a zero span places nothing)
+            ...(opts.xAsinh ? { distr: 4 as const, asinh: opts.xAsinh, range: spanOf } : {}),
+          },
+        },
+        axes: [
+          {
+            label: opts.xLabel,
+            size: 40,
+            ...(opts.integerX ? { incrs: INT_INCRS } : {}),
+            // every grid value labelled: uPlot's log filter would keep only 1-2-5 decades (0.5 hidden)
+            ...(opts.xTicks
+              ? {
+                  splits: () => opts.xTicks ?? [],
+                  filter: (_u: uPlot, splits: number[]) => splits,
+                  values: (_u: uPlot, splits: number[]) => splits.map((v) => String(v)),
+                }
+              : {}),
+          },
+          { size: 56 },
+        ],
         legend: { live: true },
         // the x ticks drawn, on the figure (data-x-ticks): the browser tests read what the canvas shows
         hooks: { draw: [(u: uPlot) => this.noteTicks(u)] },
@@ -115,6 +145,11 @@ export class Chart {
   private noteTicks(u: uPlot): void {
     const splits = (u.axes[0] as { _splits?: number[] })._splits; // uPlot's own, after it laid out the axis
     if (splits) this.el.dataset.xTicks = splits.join(",");
+    // where each tick sits on the canvas (CSS px) and the labels drawn there (uPlot's own, null where
+    // its filter hid one): the browser tests read the axis's spacing and what it says
+    if (splits) this.el.dataset.xTickPos = splits.map((t) => Math.round(u.valToPos(t, "x"))).join(",");
+    const labels = (u.axes[0] as { _values?: (string | number | null)[] })._values;
+    if (labels) this.el.dataset.xTickLabels = labels.map((v) => (v === null ? "" : String(v))).join(",");
   }
 
   points(): number {

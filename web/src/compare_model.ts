@@ -7,7 +7,7 @@
 
 import type { Catalogue } from "./catalogue";
 import { FINAL_LEN, FINAL_SUCCESS } from "./runs_model";
-import type { CompareRow, CompareTable, Stat } from "./types";
+import type { CompareRow, CompareTable, Sensitivity, Stat } from "./types";
 
 export type { CompareRow, CompareTable, Stat };
 
@@ -143,4 +143,14 @@ export function compareUrl(groups: string[], ids: number[] | string[] = [], form
 export function sensitivityUrl(group: string, metric: string, x: string): string {
   const path = group.split("/").map(encodeURIComponent).join("/");
   return `/api/sweeps/${path}/sensitivity?${new URLSearchParams({ metric, x }).toString()}`;
+}
+
+/**
+ * The ω axis: ticks at the ω values swept (every line's, sorted) and a symmetric-log scale linear
+ * within half the smallest ω above 0, so 0, 0.1, 0.25 … 4 spread evenly instead of bunching left.
+ */
+export function omegaAxis(s: Sensitivity): { ticks: number[]; asinh: number } {
+  const ticks = [...new Set(s.lines.flatMap((l) => l.points.map((p) => p.x)))].sort((a, b) => a - b);
+  const positive = ticks.filter((x) => x > 0);
+  return { ticks, asinh: positive.length ? positive[0] / 2 : 1 };
 }

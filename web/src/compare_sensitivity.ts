@@ -8,7 +8,7 @@ import type { ApiError } from "./api";
 import { get } from "./api";
 import type { Catalogue } from "./catalogue";
 import { Chart, type LineSpec, PALETTE } from "./chart";
-import { sensitivityUrl } from "./compare_model";
+import { omegaAxis, sensitivityUrl } from "./compare_model";
 import { esc } from "./dom";
 import { fmtNum } from "./format";
 import { FINAL_LEN } from "./runs_model";
@@ -152,6 +152,7 @@ export function mountSensitivity(
       bands,
       height: 320,
       integerX: s.x === "n_minus_m",
+      ...(s.x === "omega" ? (({ ticks, asinh }) => ({ xTicks: ticks, xAsinh: asinh }))(omegaAxis(s)) : {}),
     });
     chart.setData(align(xs, ys));
   }

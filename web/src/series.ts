@@ -131,3 +131,10 @@ export function align(xs: number[][], ys: number[][]): [number[], ...(number | n
   });
   return [all, ...cols];
 }
+
+/** An x range that is the data's span, widened around a single value. */
+export function spanOf(_u: unknown, lo: number, hi: number): [number, number] {
+  if (lo !== hi) return [lo, hi];
+  const pad = Math.max(Math.abs(lo), 1) / 2;
+  return [lo - pad, hi + pad];
+}

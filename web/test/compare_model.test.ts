@@ -8,6 +8,7 @@ import {
   fmtInterval,
   fmtMean,
   intervalNote,
+  omegaAxis,
   ratio,
   rowId,
   runRefs,
@@ -15,7 +16,7 @@ import {
   sortRows,
   type Stat,
 } from "../src/compare_model";
-import type { MetricInfo } from "../src/types";
+import type { MetricInfo, Sensitivity } from "../src/types";
 
 function row(over: Partial<CompareRow>): CompareRow {
   return {
@@ -124,5 +125,25 @@ describe("interval cells", () => {
     expect(intervalNote(one)).toContain("no spread");
     expect(fmtInterval(stat(0.95, 0.02, 2, [0.93, 0.97]), 0, 100)).toBe("95% [93, 97]");
     expect(fmtInterval(undefined)).toBe("–");
+  });
+});
+
+describe("omegaAxis", () => {
+  const sens = (lines: number[][]) =>
+    ({ lines: lines.map((xs) => ({ label: "l", points: xs.map((x) => ({ x })) })) }) as unknown as Sensitivity;
+
+  it("ticks at every line's ω, once each, sorted; linear within half the smallest ω above 0", () => {
+    const a = omegaAxis(sens([[0.1, 0.25, 0.5, 1, 2, 4], [4, 0, 0.5]]));
+    expect(a.ticks).toEqual([0, 0.1, 0.25, 0.5, 1, 2, 4]);
+    expect(a.asinh).toBe(0.05);
+    // on uPlot's asinh scale (x ↦ asinh(x / a)) the grid spreads: 0 → 0.1 takes over half the room of
+    // 2 → 4 (a linear axis gives it 1/20 of it)
+    const pos = (x: number) => Math.asinh(x / a.asinh);
+    expect((pos(0.1) - pos(0)) / (pos(4) - pos(2))).toBeGreaterThan(0.5);
+  });
+
+  it("only ω = 0 (or none): a threshold of 1, never 0", () => {
+    expect(omegaAxis(sens([[0]]))).toEqual({ ticks: [0], asinh: 1 });
+    expect(omegaAxis(sens([]))).toEqual({ ticks: [], asinh: 1 });
   });
 });

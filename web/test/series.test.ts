@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { align, appendPoints, emptySeries, meanStd, smooth } from "../src/series";
+import { align, appendPoints, emptySeries, meanStd, smooth, spanOf } from "../src/series";
 
 describe("appendPoints", () => {
   it("keeps steps sorted, replaces a repeated step and counts only new points", () => {
@@ -51,5 +51,13 @@ describe("align", () => {
       [10, null, 30],
       [null, 20, null],
     ]);
+  });
+});
+
+describe("spanOf", () => {
+  it("is the data's span, and widens a single value so the axis has room", () => {
+    expect(spanOf(null, 0, 4)).toEqual([0, 4]);
+    expect(spanOf(null, 0, 0)).toEqual([-0.5, 0.5]);
+    expect(spanOf(null, 4, 4)).toEqual([2, 6]);
   });
 });
