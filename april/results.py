@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from april.files import write_text_whole
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 RESULTS_DIR = REPO_ROOT / "results"
 
@@ -130,11 +132,13 @@ def write_results(
     out.mkdir(parents=True, exist_ok=True)
     m: dict[str, Any] = {**meta(command), **(meta_extra or {})}
     jpath, mpath = out / f"{name}.json", out / f"{name}.md"
-    jpath.write_text(json.dumps({"meta": m, **data}, indent=2, default=float) + "\n")
+    # each file whole (a temporary file moved into place): a bench killed mid-write, or two at once,
+    # leaves the old file or the new one, never a truncated one the results summary cannot read
+    write_text_whole(jpath, json.dumps({"meta": m, **data}, indent=2, default=float) + "\n")
     header = (
         f"# {title or name}\n\n"
         f"- command: `{m['command']}`\n- date: {m['date']}\n- machine: {m['machine']}\n"
         f"- versions: {', '.join(f'{k} {v}' for k, v in m['versions'].items())}\n\n"
     )
-    mpath.write_text(header + body_md.rstrip() + "\n")
+    write_text_whole(mpath, header + body_md.rstrip() + "\n")
     return jpath, mpath

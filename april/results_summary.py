@@ -39,13 +39,21 @@ def _load(results_dir: Path, table: int) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def _ours(c: dict[str, Any]) -> str:
+    """A claim's "ours" cell: both means; A − B [95% interval], P(A better)."""
+    return (
+        f"{c['a_mean']:.2f}, {c['b_mean']:.2f}; "
+        f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
+    )
+
+
 def _atlas_env(claim: str) -> str:
     """The env an atlas claim was judged on, from the claims it can be (:data:`ATLAS_CLAIMS`)."""
-    from april.reproduce.report import _row_name
+    from april.reproduce.report import claim_text
     from april.reproduce.rows import ATLAS_CLAIMS, table_rows
 
     for table, pairs in ATLAS_CLAIMS.items():
-        if any(f"{_row_name(a)} < {_row_name(b)}" == claim for a, b in pairs):
+        if any(claim_text(a, b) == claim for a, b in pairs):
             return table_rows(table)[0].env
     return "?"
 
@@ -66,12 +74,8 @@ def _atlas(out: Path) -> tuple[list[str], list[str]]:
     )
     lines = []
     for c in data["claims"]:
-        ours = (
-            f"{c['a_mean']:.2f}, {c['b_mean']:.2f}; "
-            f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
-        )
         lines.append(
-            f"| atlas ({_atlas_env(c['claim'])}): {c['claim']} | – | {ours} | {c.get('method', OLD_METHOD)} | "
+            f"| atlas ({_atlas_env(c['claim'])}): {c['claim']} | – | {_ours(c)} | {c.get('method', OLD_METHOD)} | "
             f"**{c['verdict']}** | [atlas](../results/atlas.md) |"
         )
     return lines, [note]
@@ -144,14 +148,10 @@ def summary(results_dir: Path | None = None) -> str:
             )
             continue
         for c in data["claims"]:
-            ours = (
-                f"{c['a_mean']:.2f}, {c['b_mean']:.2f}; "
-                f"{format_interval(c['diff'], c['ci_low'], c['ci_high'])}, {c['p_improve']:.2f}"
-            )
             paper = f"{c['paper'][0]:.2f} < {c['paper'][1]:.2f}"
             method = c.get("method", OLD_METHOD)
             claims_md.append(
-                f"| T{table}: {c['claim']} | {paper} | {ours} | {method} | **{c['verdict']}** | {link} |"
+                f"| T{table}: {c['claim']} | {paper} | {_ours(c)} | {method} | **{c['verdict']}** | {link} |"
             )
         for r in data["rows"]:
             std = "" if r.get("std_len") is None else f"{r['std_len']:.2f}"

@@ -20,7 +20,7 @@ import numpy as np
 import typer
 
 from april import stats
-from april.reproduce.report import EPISODES, _find_row, _per_seed, _row_name
+from april.reproduce.report import EPISODES, _find_row, _per_seed, claim_text
 from april.reproduce.rows import CLAIMS
 from april.results import RESULTS_DIR, markdown_table, write_results
 
@@ -54,7 +54,7 @@ def table_claims(results_dir: Path, table: int) -> list[dict[str, Any]]:
         out.append(
             {
                 "table": table,
-                "claim": f"{_row_name(a_id)} < {_row_name(b_id)}",
+                "claim": claim_text(a_id, b_id),
                 "seeds": len(va),
                 "diff": float(d.mean()),
                 "per_seed_diff": [round(float(x), 4) for x in d],

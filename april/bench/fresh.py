@@ -13,7 +13,8 @@ or ``test``), ``first_seed``, ``episodes``, ``seeds``, ``mean_len``, ``ci_low``,
 ``success``, ``per_seed``; ``claims[]`` (``claim``, ``diff``, ``ci_low``, ``ci_high``, ``method``,
 ``verdict``, ``seeds``, ``p_improve``): ``gt < perceived`` on each range, gt's and perceived's
 excess over the oracle ``fresh < test``, and the oracle's own ``fresh < test`` (how much harder one
-range is). Each row also holds ``lengths`` (seeds × episodes), so a claim can be judged again. Five seeds (0-4), so that its claims get a verdict (:data:`april.stats.MIN_CLAIM_SEEDS`).
+range is). Each row also holds ``lengths`` (seeds × episodes), so a claim can be judged again.
+Five seeds (0-4), so that its claims get a verdict (:data:`april.stats.MIN_CLAIM_SEEDS`).
 """
 
 from __future__ import annotations
@@ -78,8 +79,9 @@ def _seed_job(seed: int, quick: bool, threads: int) -> dict[str, dict[str, list[
 
 def summarise_seeds(by_seed: list[dict[str, dict[str, list[float]]]]) -> tuple[list[dict], list[dict]]:
     """The rows (a policy on a reset range, over the seeds) and the claims of the per-seed results
-    :func:`_seed_job` returns: ``gt < perceived`` on each range (paired by seed and reset), and each
-    policy's ``fresh < test`` (paired by seed; the ranges' resets differ, so their per-seed means)."""
+    :func:`_seed_job` returns: ``gt < perceived`` on each range (paired by seed and reset), gt's and
+    perceived's excess over the oracle ``fresh < test`` and the oracle's own ``fresh < test`` (paired by
+    seed; the ranges' resets differ, so their per-seed means)."""
     rows: list[dict[str, Any]] = []
     mats: dict[tuple[str, str], np.ndarray] = {}
     for resets in ("fresh", "test"):

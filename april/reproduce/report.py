@@ -93,6 +93,12 @@ def _row_name(rid: RowId) -> str:
     return name + (f" [{budget} budget]" if budget else "")
 
 
+def claim_text(a_id: RowId, b_id: RowId) -> str:
+    """A claim's text, "A < B" in row names: how the tables, ``april bench claims`` and the results
+    summary name it."""
+    return f"{_row_name(a_id)} < {_row_name(b_id)}"
+
+
 def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Each ordering of the paper's table (:data:`CLAIMS`) judged on our rows (:func:`april.stats.compare_claim`):
     ``claim``, ``diff`` (A − B, steps), ``ci_low``, ``ci_high`` (the paired t-interval over seeds),
@@ -103,7 +109,7 @@ def claims(table: int, rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         a, b = _find_row(rows, a_id), _find_row(rows, b_id)
         if a is None or b is None or not a["seeds"] or a["seeds"] != b["seeds"]:
             continue
-        text = f"{_row_name(a_id)} < {_row_name(b_id)}"
+        text = claim_text(a_id, b_id)
         c = stats.compare_claim(
             text, _per_seed(a), _per_seed(b), a.get(EPISODES) or None, b.get(EPISODES) or None
         )

@@ -145,6 +145,7 @@ export function mountSensitivity(
       lines.push({ label: line.label, color }, { label: `${line.label} 95% high`, color, edge: true }, { label: `${line.label} 95% low`, color, edge: true });
       bands.push([3 * j + 2, 3 * j + 3]);
     });
+    const omega = s.x === "omega" ? omegaAxis(s) : null;
     chart = new Chart($(".sens-chart"), {
       title: `${label} against ${s.x_label}${dir}`,
       xLabel: s.x === "omega" ? "ω" : "n − m",
@@ -152,7 +153,7 @@ export function mountSensitivity(
       bands,
       height: 320,
       integerX: s.x === "n_minus_m",
-      ...(s.x === "omega" ? (({ ticks, asinh }) => ({ xTicks: ticks, xAsinh: asinh }))(omegaAxis(s)) : {}),
+      ...(omega ? { xTicks: omega.ticks, xAsinh: omega.asinh } : {}),
     });
     chart.setData(align(xs, ys));
   }
