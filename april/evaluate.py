@@ -24,10 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from april.config import RunConfig
+from april.envs import make
 from april.envs.policies import oracle_action
 from april.envs.reach import ReachEnv
 from april.episodes import EpisodeBatch
-from april.metrics import EpisodeRecord
+from april.metrics import EVAL_LEN, EVAL_SUCCESS, RL_SIM_LEN, EpisodeRecord, Sink
 
 Policy = Callable[[np.ndarray], np.ndarray]  # inputs (B, D) → actions (B, 3) in [-1, 1]
 Observe = Callable[[dict[str, np.ndarray]], np.ndarray]
@@ -178,3 +180,63 @@ def evaluate(
         env, policy, np.arange(seed, seed + episodes), observe, record, record_frames, phase="eval"
     )
     return EvalResult(batch.episode_lengths(), batch.success.copy(), records)
+
+
+# --- a run's simulator episodes (april.pipeline.run): training, monitoring, the test --------------
+
+
+def sim_episodes(
+    env: ReachEnv,
+    policy: Policy,
+    cfg: RunConfig,
+    first: int,
+    counts: dict[str, Any],
+    sink: Sink,
+    step: int,
+    observe: Observe,
+    record: bool,
+) -> tuple[EpisodeBatch, list[EpisodeRecord]] | None:
+    """Iteration ``step``'s simulator episodes (``budget.sim_per_iter``, while ``max_sim_episodes``
+    allows; None once it is spent) from reset seeds ``first``, ``first + 1`` … (the run seed's next
+    training resets, :func:`april.splits.train_seed`), the batch holding the policy inputs
+    ``observe`` made (``record``: frames too): counted in ``counts`` (episodes, steps, renders), their
+    mean length logged."""
+    n_sim = min(cfg.budget.sim_per_iter, cfg.budget.max_sim_episodes - counts["sim_episodes"])
+    if n_sim <= 0:
+        return None
+    seeds = first + np.arange(n_sim)
+    before = env.renders
+    sim, recs = rollout_sim(env, policy, seeds, observe, record=record, record_frames=n_sim, inputs=True)
+    counts["renders"] += env.renders - before
+    counts["sim_episodes"] += sim.size
+    counts["sim_steps"] += int(sim.lengths.sum())
+    sink.metric(RL_SIM_LEN, float(sim.episode_lengths().mean()), step)
+    return sim, recs
+
+
+def monitor(env: ReachEnv, policy: Policy, cfg: RunConfig, observe: Observe, sink: Sink, step: int) -> EvalResult:
+    """A monitoring evaluation (``budget.eval_every``): ``budget.eval_every_episodes`` episodes from
+    ``budget.monitor_seed`` (the validation resets, never the test ones), acting on ``observe``, the
+    run's test-time input (a perceived run: render → encode → act), so the ``eval/*`` curve shows
+    what the final test measures. Reports ``eval/avg_len`` and ``eval/success`` at ``step``."""
+    budget = cfg.budget
+    result = evaluate(env, policy, budget.eval_every_episodes, budget.monitor_seed, observe)
+    sink.metric(EVAL_LEN, result.avg_len, step)
+    sink.metric(EVAL_SUCCESS, result.success_rate, step)
+    return result
+
+
+def evaluate_test_set(cfg: RunConfig, policy: Policy, observe: Observe | None, render: bool) -> EvalResult:
+    """The fixed test set (``budget.eval_episodes`` from ``budget.eval_seed``) on an env of its own,
+    closed after: the policy's (``observe``: its test-time input, episodes recorded, the first
+    ``budget.record_frames`` with frames) or, without ``observe``, the oracle's on s̄."""
+    budget = cfg.budget
+    env = make(cfg.env, render=render)
+    try:
+        if observe is None:
+            return evaluate(env, policy, budget.eval_episodes, budget.eval_seed)
+        return evaluate(
+            env, policy, budget.eval_episodes, budget.eval_seed, observe, record=True, record_frames=budget.record_frames
+        )
+    finally:
+        env.close()

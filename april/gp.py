@@ -26,6 +26,8 @@ Departures from the paper, named:
 - Hyper-parameters start from the least-squares line and maximise the marginal likelihood of a
   seeded subset of at most ``GPConfig.fit_points`` (400) transitions; the posterior conditions on
   all of them (up to ``max_points``). Far fewer Adam steps, the same held-out NLPD.
+
+:func:`fit_gp` is a run's phase of that name: the model fitted (or read back) and saved.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import copy
 import json
 import logging
 import math
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -42,7 +45,8 @@ import gpytorch
 import numpy as np
 import torch
 
-from april.config import GPConfig
+from april.config import GPConfig, RunConfig
+from april.metrics import GP_FIT_S, GP_NLL, PhaseProgress, Sink
 
 if TYPE_CHECKING:
     from april.envs.dataset import Dataset
@@ -451,3 +455,37 @@ def _safe_std(a: np.ndarray) -> np.ndarray:
 def _sqdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     d2 = (a**2).sum(-1, keepdim=True) + (b**2).sum(-1).unsqueeze(-2) - 2.0 * a @ b.transpose(-1, -2)
     return d2.clamp_min(0.0)
+
+
+# --- a run's fit_gp phase (april.pipeline.run) ----------------------------------------------------
+
+
+def fit_gp(
+    cfg: RunConfig,
+    wanted: bool,
+    ds: Dataset,
+    sink: Sink,
+    progress: PhaseProgress,
+    path: Path,
+    device: str,
+    reuse: bool,
+) -> GPDynamics | None:
+    """Phase ``fit_gp``: D̂ (eq. 6-8) on ``ds``'s transitions, fitted and saved to ``path`` (or, with
+    ``reuse``, read back from it); None where the run imagines nothing (not ``wanted``:
+    ``use_gp=False``, or a latent input without semantic dims)."""
+    if not wanted:
+        why = "use_gp=false" if not cfg.use_gp else "no GP episodes for this input"
+        progress(0.0, f"skipped ({why})")
+        return None
+    progress(0.0, f"GP on {len(ds)} transitions")
+    if reuse and path.exists():
+        gp = GPDynamics.load(path, device=device)
+    else:
+        t = time.perf_counter()
+        gp = GPDynamics.from_dataset(ds, cfg.gp, device=device)
+        sink.metric(GP_FIT_S, time.perf_counter() - t, 0)
+        if gp.train_loss:
+            sink.metric(GP_NLL, gp.train_loss[-1], 0)
+        gp.save(path)
+    sink.artifact(path.name, path)
+    return gp

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -71,36 +72,27 @@ def run_fraction(shares: Shares, phase: str, fraction: float) -> float:
     return min(before, 1.0) if key == PHASE_EVALUATE else 0.0
 
 
-@dataclass
-class _Track:
-    shares: Shares
-    floor: float = 0.0
+class Progress:
+    """One run's progress bar, told to its sink: a phase's own fraction (0-1) as the run's
+    (:func:`run_fraction` over the run's ``shares``), never below what it told last — the bar only
+    moves forward (a fine-tune of the auto-encoder inside the loop, or a resumed phase, holds it
+    where it is). :func:`april.pipeline.run` makes one per run and hands it to the phases; a fit run
+    on its own (a benchmark) takes none."""
+
+    def __init__(self, sink: Sink, shares: Shares = SHARES_PERCEIVED) -> None:
+        self.sink, self.shares, self.floor = sink, shares, 0.0
+
+    def __call__(self, phase: str, fraction: float, message: str = "") -> None:
+        f = max(run_fraction(self.shares, phase, fraction), self.floor)
+        self.floor = f
+        self.sink.progress(phase, f, message)
+
+    def of(self, phase: str) -> PhaseProgress:
+        """One phase's reports, ``(its fraction, message)``: what a fit that knows no phases is given."""
+        return lambda fraction, message: self(phase, fraction, message)
 
 
-def begin_progress(sink: Sink, shares: Shares, message: str = "") -> None:
-    """A run's first report (explore, 0): remember its phase shares and start its floor at 0."""
-    track = _Track(shares)
-    try:
-        sink._april_progress = track  # type: ignore[attr-defined]  # a Sink is a Protocol: the tracker rides on the instance
-    except AttributeError:  # a sink with __slots__: mapped, not clamped
-        pass
-    sink.progress(PHASE_EXPLORE, 0.0, message)
-
-
-def report_progress(sink: Sink, phase: str, fraction: float, message: str = "") -> None:
-    """Report ``phase`` as ``fraction`` (0-1) done, as the run's fraction (:func:`run_fraction`),
-    never below what this sink was last told for the run: the bar only moves forward (a fine-tune
-    of the auto-encoder inside the loop, or a resumed phase, holds it where it is)."""
-    track = getattr(sink, "_april_progress", None)
-    if not isinstance(track, _Track):
-        track = _Track(SHARES_PERCEIVED)  # a phase run on its own (a benchmark): never clamped before
-        try:
-            sink._april_progress = track  # type: ignore[attr-defined]  # a Sink is a Protocol: the tracker rides on the instance
-        except AttributeError:
-            pass
-    f = max(run_fraction(track.shares, phase, fraction), track.floor)
-    track.floor = f
-    sink.progress(phase, f, message)
+PhaseProgress = Callable[[float, str], None]  # one phase's report: its own fraction (0-1), a message
 
 
 def eta_seconds(elapsed_s: float, fraction: float) -> float | None:

@@ -52,11 +52,10 @@ from april.metrics import (
     PERC_LOSS,
     PERC_LOSS_COND,
     PERC_LOSS_RECON,
-    PHASE_FIT_PERCEPTION,
     SEMANTIC_NAMES,
     NullSink,
+    PhaseProgress,
     Sink,
-    report_progress,
 )
 
 log = logging.getLogger(__name__)
@@ -597,16 +596,18 @@ def train_perception(
     epochs: int | None = None,
     step_offset: int = 0,
     device: str = "cpu",
-    progress: Callable[[float], None] | None = None,
+    progress: PhaseProgress | None = None,
 ) -> tuple[PerceptionModel, dict[str, Any]]:
     """Fit φ_enc, φ_dec on L_VP (eq. 11); report losses and held-out per-axis error in metres.
 
     ``frames`` (N, H, W, 3) uint8 and ``states`` (N, 6) s̄ (e.g. ``Dataset.perception_frames()``);
     ``groups`` (N,) keeps whole episodes out for validation. ``init`` fine-tunes a trained model
     (its normaliser is kept). Writes ``perception.pt`` and ``reconstructions.png`` to ``out_dir``
-    and tells the sink about them. Returns the model and a report dict.
+    and tells the sink about them. ``progress`` hears the fit's own fraction done (0-1, a drawing
+    epoch weighted by its cost) with a message. Returns the model and a report dict.
     """
     sink = sink or NullSink()
+    say = progress or (lambda fraction, message: None)
     frames = np.asarray(frames)
     states = np.asarray(states, dtype=np.float64)
     if (
@@ -658,14 +659,7 @@ def train_perception(
             if time.perf_counter() - reported >= PROGRESS_EVERY_S:  # the bar moves within an epoch too
                 reported = time.perf_counter()
                 within = (epoch + i / len(perm)) / work
-                report_progress(
-                    sink,
-                    PHASE_FIT_PERCEPTION,
-                    within,
-                    f"epoch {epoch + 1}/{n_epochs}, batch {i // cfg.batch_size + 1}/{steps_per_epoch}",
-                )
-                if progress is not None:
-                    progress(within)
+                say(within, f"epoch {epoch + 1}/{n_epochs}, batch {i // cfg.batch_size + 1}/{steps_per_epoch}")
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
             loss, l_r, l_c = step_loss(net, x, s, cfg)
@@ -679,25 +673,14 @@ def train_perception(
         sink.metric(PERC_LOSS, loss_ep, step_offset + epoch)
         sink.metric(PERC_LOSS_RECON, l_r_ep, step_offset + epoch)
         sink.metric(PERC_LOSS_COND, l_c_ep, step_offset + epoch)
-        frac = (epoch + 1) / work
-        report_progress(  # the run's fraction: this fit's share of it (a fine-tune's is held)
-            sink,
-            PHASE_FIT_PERCEPTION,
-            frac,
-            f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}",
-        )
-        if progress is not None:
-            progress(frac)
+        say((epoch + 1) / work, f"epoch {epoch + 1}/{n_epochs} L_r {l_r_ep:.4f} L_c {l_c_ep:.4f}")
     net.eval()
     model, z_train = _finish(net, frames[tr], states[tr], s_mean, s_std)
     fit_s = time.perf_counter() - t0
     if draw_epochs > 0:
 
         def drawn(epoch: int) -> None:
-            frac = (n_epochs + DRAW_EPOCH_COST * epoch) / work
-            report_progress(sink, PHASE_FIT_PERCEPTION, frac, f"drawing decoder, epoch {epoch}/{draw_epochs}")
-            if progress is not None:
-                progress(frac)
+            say((n_epochs + DRAW_EPOCH_COST * epoch) / work, f"drawing decoder, epoch {epoch}/{draw_epochs}")
 
         model.drawer = fit_drawing_decoder(net, x_all, tr, z_train, cfg, seed, device, draw_epochs, drawn)
     report: dict[str, Any] = {

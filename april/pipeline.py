@@ -41,29 +41,70 @@ exploration between a table's rows); its renders still count.
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from april.config import RunConfig
-from april.envs import make
-from april.loop import (  # noqa: F401 (re-exported: april.pipeline is where callers look)
+from april.a2c import A2C
+from april.checkpoint import (  # noqa: F401 (re-exported: april.pipeline is where callers look)
     CHECKPOINT,
     EXPLORE_DATA,
-    EXPLORE_SEED_BASE,
     FINAL,
     GP_FILE,
-    Training,
-    explore,
-    fit_gp,
     load_checkpoint,
     load_policy,
     resolve_device,
     save_checkpoint,
+    write_final,
 )
-from april.metrics import Sink
+from april.config import RunConfig
+from april.envs import make
+from april.envs.dataset import explore
+from april.evaluate import evaluate_test_set, monitor, oracle_policy, sim_episodes
+from april.gp import fit_gp
+from april.metrics import (
+    IMAGINED_STEPS,
+    PHASE_EVALUATE,
+    PHASE_EXPLORE,
+    PHASE_FIT_GP,
+    PHASE_IMAGINE,
+    PHASE_RELABEL,
+    PHASE_UPDATE,
+    RL_BUFFER_EPISODES,
+    RL_ENTROPY,
+    RL_GRAD_NORM,
+    RL_IMAGINED_LEN,
+    RL_IMAGINED_SUCCESS,
+    RL_LOG_STD,
+    RL_LOSS,
+    RL_LOSS_POLICY,
+    RL_LOSS_VALUE,
+    SHARES_GT,
+    SHARES_PERCEIVED,
+    SIM_EPISODES,
+    SIM_STEPS,
+    Progress,
+    Sink,
+    make_durable,
+)
+from april.model_env import ModelEnv
+from april.replay import add_with_her, fill_replay
+from april.splits import train_seed
 from april.variants import Inputs, uses_latent_policy
+
+log = logging.getLogger(__name__)
+
+_UPDATE_LOG = {  # A2C.update's terms → their metric keys
+    "loss": RL_LOSS,
+    "loss_value": RL_LOSS_VALUE,
+    "loss_policy": RL_LOSS_POLICY,
+    "entropy": RL_ENTROPY,
+    "grad_norm": RL_GRAD_NORM,
+    "log_std": RL_LOG_STD,
+}
 
 
 def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[str, float]:
@@ -76,33 +117,100 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     device = resolve_device(cfg.device)
     ckpt = load_checkpoint(run_dir, cfg) if resume else None
     resumed = ckpt is not None
-    # 1. explore: random-policy simulator episodes (paper §4.1)
-    ds = explore(cfg, src, sink, run_dir, resume, resumed)
+    progress = Progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT)  # each phase's measured cost
+    # 1. explore: random-policy simulator episodes (paper §4.1), frames only for an image input
+    seed = train_seed(cfg.seed)  # the run seed's training resets (april.splits)
+    ds = explore(cfg, src.perceived, seed, run_dir / EXPLORE_DATA, progress.of(PHASE_EXPLORE), resume=resume, resumed=resumed)
     env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
     try:
         # 2. fit_gp: D̂ on the exploration transitions Ω gets (eq. 6-8): all of them, or the first
         # (the rest trains the auto-encoder only)
         rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
-        model_env = fit_gp(cfg, src, rl_ds, env, sink, run_dir, device, reuse=resumed)
+        gp = fit_gp(cfg, src.gp, rl_ds, sink, progress.of(PHASE_FIT_GP), run_dir / GP_FILE, device, reuse=resumed)
+        model_env = None if gp is None else ModelEnv(gp, env)  # imagined episodes
         # 3. fit_perception: the auto-encoder (eq. 9-11), and the policy's inputs on it
-        inputs = src.fit_encoder(cfg, ds, sink, run_dir, device, reuse=resumed, same_fit=resume)
-        # Ω seeded with the exploration episodes (+ HER), and the learner (or the checkpoint's)
-        loop = Training(cfg, src, sink, run_dir, env, device, ds, rl_ds, inputs, model_env, ckpt, t0)
-        # 4. the loop: imagine → relabel → update, fine-tunes, monitoring, checkpoints
-        iters = cfg.budget.iterations
-        for step in range(loop.iteration + 1, iters + 1):  # after a resumed run's checkpoint
-            new = loop.imagine(step)
-            loop.relabel(step, new)
-            loop.update_policy(step)
+        inputs = src.fit_encoder(cfg, ds, sink, progress, run_dir, device, reuse=resumed, same_fit=resume)
+        # Ω seeded with the exploration episodes (+ HER copies where the input has goal dims)
+        her_k = cfg.her.k if src.her and cfg.her.enabled else 0
+        if cfg.her.enabled and cfg.her.k > 0 and not src.her:
+            log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
+                     cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
+        counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
+        done, wall_before = 0, 0.0  # the last iteration done, seconds of earlier attempts
+        horizon = cfg.env.max_steps
+        episodes = inputs.episodes(rl_ds, horizon)
+        if ckpt:  # a resumed run: the fine-tunes done by its checkpoint
+            done, wall_before = int(ckpt["iteration"]), float(ckpt["wall_s"])
+            inputs.resume(done)
+        rng = np.random.default_rng(cfg.seed)
+        buffer = fill_replay(cfg, src.dim, her_k, episodes, env, rng)
+        # the learner: fresh (its input normaliser from a sample of Ω's inputs) or the checkpoint's
+        sample = None if ckpt else buffer.sample(4096, rng).states
+        agent = A2C(obs_dim=src.dim, cfg=cfg.a2c, device=device, seed=cfg.seed)
+        if ckpt:
+            agent.load_state_dict(ckpt["a2c"])
+            rng.bit_generator.state = ckpt["rng"]
+            counts.update(ckpt["counts"])
+            log.info("resuming %s at iteration %d of %d", run_dir, done, cfg.budget.iterations)
+        else:
+            agent.net.set_normalizer(sample)
+        budget, iters = cfg.budget, cfg.budget.iterations
+        # 4. the loop, after a resumed run's checkpoint
+        for step in range(done + 1, iters + 1):
+            at = f"iteration {step}/{iters}"
+            # imagine: GP episodes with the current (stochastic) policy, and the simulator's
+            progress(PHASE_IMAGINE, (step - 1) / max(iters, 1), at)
+            new = []
+            if model_env is not None and budget.imagined_per_iter > 0:
+                imagined = inputs.gp_episodes(model_env, agent.policy(), budget.imagined_per_iter, rng)
+                counts["imagined_steps"] += int(imagined.lengths.sum())
+                sink.metric(RL_IMAGINED_LEN, float(imagined.episode_lengths().mean()), step)
+                sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
+                new.append(imagined)
+            first = train_seed(cfg.seed, counts["sim_episodes"])  # the run seed's next training reset
+            got = sim_episodes(env, agent.policy(), cfg, first, counts, sink, step, inputs.observe, inputs.record)
+            if got is not None:  # None once budget.max_sim_episodes is spent
+                inputs.saw(*got)
+                new.append(got[0])
+            # relabel: her.k HER copies of every new episode; all of them go into Ω
+            progress(PHASE_RELABEL, (step - 1) / max(iters, 1), at)
+            for batch in new:
+                add_with_her(buffer, batch, her_k, env, rng)
+            # update: A2C steps (eq. 2-5) on batches drawn uniformly over Ω's steps
+            progress(PHASE_UPDATE, (step - 0.5) / max(iters, 1), at)
+            stats: dict[str, float] = {}
+            for _ in range(budget.updates_per_iter):
+                batch = buffer.sample(cfg.a2c.batch_size, rng)
+                stats = agent.update(batch)
+            for name, value in stats.items():
+                sink.metric(_UPDATE_LOG[name], value, step)
+            for key, value in ((RL_BUFFER_EPISODES, len(buffer)), (SIM_EPISODES, counts["sim_episodes"]),
+                               (SIM_STEPS, counts["sim_steps"]), (IMAGINED_STEPS, counts["imagined_steps"])):  # fmt: skip
+                sink.metric(key, value, step)
             if inputs.finetune_due(step, iters):  # a latent run: Ω is encoded again after it
                 inputs.fine_tune()
-                loop.refill()
-            loop.validate(step)
-            loop.checkpoint(step)
+                episodes = inputs.episodes(rl_ds, horizon)
+                buffer = fill_replay(cfg, src.dim, her_k, episodes, env, rng)
+            # the validation curve every budget.eval_every iterations and at the last (a run shorter
+            # than eval_every still draws one), on the run's test-time input
+            if budget.eval_every and (step % budget.eval_every == 0 or step == iters):
+                monitor(env, agent.policy(budget.eval_deterministic), cfg, inputs.test_observe, sink, step)
+            if step % budget.checkpoint_every == 0 or step == iters:
+                make_durable(sink)  # the points of the iterations a resume will skip are stored first
+                save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
         if inputs.finetune_before_test():  # an s̄-trained perceived run: the RL frames used once
             inputs.fine_tune()
-        # 5. evaluate: the fixed test set, the policy beside the scripted oracle
-        return loop.evaluate()
+        # 5. evaluate: the fixed test set, the policy on its test-time input (episodes recorded)
+        # beside the scripted oracle on s̄
+        progress(PHASE_EVALUATE, 0.0, f"{budget.eval_episodes} test episodes")
+        policy = agent.policy(budget.eval_deterministic)
+        result = evaluate_test_set(cfg, policy, inputs.test_observe, render=src.perceived)
+        for record in result.records:
+            sink.episode(record)
+        oracle = evaluate_test_set(cfg, oracle_policy, None, render=False)
+        artifacts, extra = inputs.final()
+        wall = wall_before + time.perf_counter() - t0
+        return write_final(sink, progress, run_dir, cfg, agent, rng, counts, wall, result, oracle, artifacts, extra)
     finally:
         env.close()
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from april.config import EnvConfig
 from april.files import write_text_whole
+from april.metrics import Sink
 from april.perception import PerceptionModel, probe_r2
 from april.splits import VALIDATION_SEED
 
@@ -93,9 +94,17 @@ def latent_probes(
 def write_probes(model: PerceptionModel, env_cfg: EnvConfig, path: str | Path) -> Path:
     """Probe ``model`` on ``env_cfg``'s validation frames and write the result as JSON to ``path``."""
     frames, targets = probe_frames(env_cfg)
+    report = latent_probes(model, frames, targets)
     p = Path(path)
-    write_text_whole(p, json.dumps(latent_probes(model, frames, targets), indent=1))
+    write_text_whole(p, json.dumps(report, indent=1))
     return p
+
+
+def probe_fit(model: PerceptionModel, env_cfg: EnvConfig, run_dir: str | Path, sink: Sink) -> None:
+    """What the free dims of a just-fitted model hold, written beside its ``perception.pt`` and told
+    to the sink (the viewer's slider labels); a model without free dims (n = m) has nothing to label."""
+    if model.n > model.m:
+        sink.artifact(ARTIFACT_PROBES, write_probes(model, env_cfg, Path(run_dir) / ARTIFACT_PROBES))
 
 
 def read_probes(path: str | Path | None) -> dict[int, str]:

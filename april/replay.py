@@ -23,11 +23,12 @@ s̄ does not contain. With γ = 1 the tail counts the T − j steps left to the 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from april.config import RunConfig
 from april.episodes import EpisodeBatch
 
 ACHIEVED = slice(0, 3)  # s̄ columns holding the achieved position (x, y, z)
@@ -188,3 +189,16 @@ def add_with_her(
     buffer.add(batch)
     if k > 0:
         buffer.add(her_relabel(batch, k, rng, env.compute_reward, env.is_success))
+
+
+def fill_replay(
+    cfg: RunConfig, dim: int, her_k: int, episodes: Iterable[EpisodeBatch], env: Any, rng: np.random.Generator
+) -> ReplayBuffer:
+    """A run's Ω (``replay.capacity`` episodes of inputs of size ``dim``, returns at ``a2c.gamma``)
+    filled with ``episodes``, each with its ``her_k`` HER copies (:func:`add_with_her`)."""
+    buf = ReplayBuffer(
+        cfg.replay.capacity, cfg.env.max_steps, dim, 3, cfg.a2c.gamma, failure_tail=cfg.replay.failure_tail
+    )
+    for batch in episodes:
+        add_with_her(buf, batch, her_k, env, rng)
+    return buf

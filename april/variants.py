@@ -58,9 +58,9 @@ from april.envs.dataset import Dataset
 from april.episodes import EpisodeBatch
 from april.evaluate import Observe, Policy, observe_gt
 from april.files import write_text_whole
-from april.metrics import PERC_FRAMES, PHASE_FIT_PERCEPTION, EpisodeRecord, Sink, report_progress
+from april.metrics import PERC_FRAMES, PHASE_FIT_PERCEPTION, EpisodeRecord, PhaseProgress, Progress, Sink
 from april.perception import ARTIFACT_MODEL, PerceptionModel, train_perception
-from april.probes import ARTIFACT_PROBES, write_probes
+from april.probes import probe_fit
 
 log = logging.getLogger(__name__)
 
@@ -250,15 +250,6 @@ def _read_key(path: Path) -> dict[str, Any] | None:
         return None
 
 
-def _probe(cfg: RunConfig, model: PerceptionModel, run_dir: str | Path, sink: Sink) -> None:
-    """What the free dims of a just-fitted model hold (:mod:`april.probes`), beside its ``perception.pt``,
-    for the viewer's slider labels; a model without free dims (n = m) has nothing to label."""
-    if model.n <= model.m:
-        return
-    path = write_probes(model, cfg.env, Path(run_dir) / ARTIFACT_PROBES)
-    sink.artifact(ARTIFACT_PROBES, path)
-
-
 def fit_perception(
     cfg: RunConfig,
     ds: Dataset,
@@ -268,9 +259,7 @@ def fit_perception(
     *,
     reuse: bool = False,
     same_fit: bool = False,
-    init: PerceptionModel | None = None,
-    kept: SimFrames | None = None,
-    round_: int = 0,
+    progress: PhaseProgress | None = None,
 ) -> tuple[PerceptionModel, dict[str, Any]]:
     """Phase ``fit_perception``: the auto-encoder (eq. 9-11) on the exploration frames, by
     :func:`april.perception.train_perception`; returns the model and the fit's report.
@@ -280,45 +269,58 @@ def fit_perception(
     - ``same_fit`` with a ``perception.pt`` whose :data:`FIT_KEY` says it was fitted exactly as this
       fit would be (:func:`fit_key`; ``april reproduce`` copies the base run's into a row whose fit is
       the same): that model, not refitted (report ``{"reused": True}``). Every fit writes its key.
-    - ``round_`` ≥ 1 with ``init``: §3.2's fine-tune number ``round_`` — ``init`` trained further on
-      the exploration frames and the RL simulator frames in ``kept``, ``perception.finetune_epochs``
-      epochs at ``perception.finetune_lr`` from its own normaliser; the metrics continue the fit's
-      steps and ``perception.pt`` is replaced.
+
+    ``progress`` hears the fit's own fraction done, as :func:`~april.perception.train_perception` says
+    it. §3.2's fine-tunes of the model are :func:`fine_tune_perception`.
     """
     path = None if run_dir is None else Path(run_dir) / ARTIFACT_MODEL
-    if reuse and round_ == 0 and path is not None and path.exists():
+    if reuse and path is not None and path.exists():
         sink.artifact(ARTIFACT_MODEL, path)
         return PerceptionModel.load(path, device=device), {}
     frames, states = ds.perception_frames()
-    groups = perception_groups(ds)
-    p = cfg.perception
-    if round_ == 0:
-        sink.metric(PERC_FRAMES, float(len(frames)), 0)
-        key = (
-            None if path is None else fit_key(cfg, frames, states, device)
-        )  # no path: nothing to reuse or record
-        reused = path is not None and same_fit and path.exists() and _read_key(path.with_name(FIT_KEY)) == key
-        if reused:
-            log.info("perception: %s was fitted as this run would fit it; not refitted", path)
-            sink.artifact(ARTIFACT_MODEL, path)
-            model, fitted = PerceptionModel.load(path, device=device), {"reused": True}
-        else:
-            model, fitted = train_perception(
-                frames, states, p, sink, seed=cfg.seed, groups=groups, out_dir=run_dir, device=device
-            )
-        if path is not None:
-            if not reused:
-                write_text_whole(path.with_name(FIT_KEY), json.dumps(key))
-            _probe(cfg, model, run_dir, sink)
-        return model, fitted
-    if init is None:
-        raise ValueError(f"fit_perception: fine-tune {round_} needs the model to start from (init)")
+    sink.metric(PERC_FRAMES, float(len(frames)), 0)
+    key = None if path is None else fit_key(cfg, frames, states, device)  # no path: nothing to reuse or record
+    reused = path is not None and same_fit and path.exists() and _read_key(path.with_name(FIT_KEY)) == key
+    if reused:
+        log.info("perception: %s was fitted as this run would fit it; not refitted", path)
+        sink.artifact(ARTIFACT_MODEL, path)
+        model, fitted = PerceptionModel.load(path, device=device), {"reused": True}
+    else:
+        model, fitted = train_perception(
+            frames, states, cfg.perception, sink, seed=cfg.seed, groups=perception_groups(ds), out_dir=run_dir,
+            device=device, progress=progress,
+        )  # fmt: skip
+    if path is not None:
+        probe_fit(model, cfg.env, path.parent, sink)
+        if not reused:  # the fit is recorded once all it writes is written
+            write_text_whole(path.with_name(FIT_KEY), json.dumps(key))
+    return model, fitted
+
+
+def fine_tune_perception(
+    cfg: RunConfig,
+    ds: Dataset,
+    sink: Sink,
+    run_dir: Path | None,
+    device: str,
+    init: PerceptionModel,
+    kept: SimFrames,
+    round_: int,
+    progress: PhaseProgress | None = None,
+) -> tuple[PerceptionModel, dict[str, Any]]:
+    """§3.2's fine-tune number ``round_`` (≥ 1): ``init`` trained further on the exploration frames
+    and the RL simulator frames in ``kept``, ``perception.finetune_epochs`` epochs at
+    ``perception.finetune_lr`` from its own normaliser; the metrics continue the fit's steps and
+    ``perception.pt`` is replaced. Returns the model and the fit's report."""
     if run_dir is not None:  # perception.pt is about to be a fine-tuned model: no round-0 fit's any more
         (Path(run_dir) / FIT_KEY).unlink(missing_ok=True)
-    if kept is not None and kept.frames:
+    frames, states = ds.perception_frames()
+    groups = perception_groups(ds)
+    if kept.frames:
         f2, s2, g2 = kept.stacked()
         frames, states = np.concatenate([frames, f2]), np.concatenate([states, s2])
         groups = np.concatenate([groups, g2 + int(groups.max()) + 1])
+    p = cfg.perception
     tuned, report = train_perception(
         frames,
         states,
@@ -331,13 +333,12 @@ def fit_perception(
         epochs=p.finetune_epochs,
         step_offset=p.epochs + 1 + (round_ - 1) * (p.finetune_epochs + 1),
         device=device,
+        progress=progress,
     )
     if run_dir is not None:
-        _probe(cfg, tuned, run_dir, sink)
-    rl_frames = sum(map(len, kept.frames)) if kept is not None else 0
-    log.info(
-        "fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m")
-    )
+        probe_fit(tuned, cfg.env, run_dir, sink)
+    rl_frames = sum(map(len, kept.frames))
+    log.info("fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m"))
     return tuned, report
 
 
@@ -383,6 +384,7 @@ class Inputs:
         cfg: RunConfig,
         ds: Dataset,
         sink: Sink,
+        progress: Progress,
         run_dir: Path,
         device: str,
         *,
@@ -392,24 +394,25 @@ class Inputs:
         """Phase ``fit_perception``: the auto-encoder on the exploration frames (:func:`fit_perception`;
         nothing for ``input=gt``), and the run's inputs on it."""
         p = cfg.perception
-        report_progress(sink, PHASE_FIT_PERCEPTION, 0.0,
-                        f"auto-encoder n={p.n} m={p.m}" if self.perceived else "not needed for input=gt")  # fmt: skip
+        said = progress.of(PHASE_FIT_PERCEPTION)
+        said(0.0, f"auto-encoder n={p.n} m={p.m}" if self.perceived else "not needed for input=gt")
         model = (
-            fit_perception(cfg, ds, sink, run_dir, device, reuse=reuse, same_fit=same_fit)[0]
+            fit_perception(cfg, ds, sink, run_dir, device, reuse=reuse, same_fit=same_fit, progress=said)[0]
             if self.perceived
             else None
         )
-        refit = _Refit(cfg, ds, sink, run_dir, device)
+        refit = _Refit(cfg, ds, sink, said, run_dir, device)
         return LatentInputs(self, refit, model) if self.latent else StateInputs(self, refit, model)
 
 
 @dataclass(frozen=True)
 class _Refit:
-    """What a fine-tune fits on and reports to (:func:`fit_perception` with ``round_`` ≥ 1)."""
+    """What a fine-tune fits on and reports to (:func:`fine_tune_perception`)."""
 
     cfg: RunConfig
     ds: Dataset
     sink: Sink
+    progress: PhaseProgress
     run_dir: Path
     device: str
 
@@ -469,16 +472,11 @@ class RunInputs(ABC):
         ``observe``, the same observer) encodes with it from now on."""
         self.rounds += 1
         r = self._refit
-        report_progress(
-            r.sink,
-            PHASE_FIT_PERCEPTION,
-            1.0,
-            f"fine-tune {self.rounds} on {len(self.kept.frames)} RL episodes",
-        )
+        r.progress(1.0, f"fine-tune {self.rounds} on {len(self.kept.frames)} RL episodes")
         perceiver = self.test_observe
         assert isinstance(perceiver, PerceivedObserver)  # fine-tuning needs a perceived input
-        perceiver.model, _ = fit_perception(
-            r.cfg, r.ds, r.sink, r.run_dir, r.device, init=perceiver.model, kept=self.kept, round_=self.rounds
+        perceiver.model, _ = fine_tune_perception(
+            r.cfg, r.ds, r.sink, r.run_dir, r.device, perceiver.model, self.kept, self.rounds, r.progress
         )
 
     def final(self) -> tuple[tuple[str, ...], dict[str, Any] | None]:

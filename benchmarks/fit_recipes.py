@@ -34,14 +34,14 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
 
     from april import pipeline
     from april.bench.perception import oracle_frames
+    from april.checkpoint import load_policy
     from april.config import load_config
     from april.envs import make
     from april.envs.dataset import Dataset, collect_random, explore_options
     from april.evaluate import evaluate
-    from april.loop import EXPLORE_SEED_BASE, load_policy
     from april.metrics import NullSink
     from april.perception import evaluate_perception, train_perception
-    from april.splits import VALIDATION_EPISODES, VALIDATION_SEED
+    from april.splits import VALIDATION_EPISODES, VALIDATION_SEED, train_seed
     from april.variants import PerceivedObserver, perception_groups
 
     torch.set_num_threads(1)
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> dict[str, object]:
         ds = Dataset.load(explore)
     else:
         ds = collect_random(cfg.env.model_copy(update={"render": True}), cfg.explore_total,
-                            seed=EXPLORE_SEED_BASE + 1000 * cfg.seed, **explore_options(cfg.explore))  # fmt: skip
+                            seed=train_seed(cfg.seed), **explore_options(cfg.explore))  # fmt: skip
         ds.save(explore)
     policy_file = work / f"gt_s{a.seed}" / "policy.pt"
     if not policy_file.exists():

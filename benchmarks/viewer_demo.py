@@ -4,7 +4,7 @@ Two runs are written exactly as the server writes them (``server.jobs.sink.DBSin
 ground-truth-input run without a decoder, and a perceived-input run with a trained
 ``perception.pt`` and a fitted ``gp.pt``; each gets episodes of the scripted oracle (with action
 noise, so they take a few steps) driven in the real simulator, frames stored for the first, and a
-``policy.pt`` written by the loop's own checkpoint code (``april.loop.save_checkpoint``): an A2C of the
+``policy.pt`` written by the loop's own checkpoint code (``april.checkpoint.save_checkpoint``): an A2C of the
 run's input size with its input normaliser fitted to the run's inputs, not trained (the viewer's
 figures do not depend on what the policy learned; its "ask the policy" panel needs one to act).
 
@@ -82,7 +82,7 @@ def write_policy(cfg: RunConfig, records: list[EpisodeRecord], run_dir: Path) ->
     """``run_dir/policy.pt`` as the training loops write it: an A2C with the run's input size, its
     normaliser fitted to the policy inputs of ``records`` (s̄, or the recorded φ_enc), untrained."""
     from april.a2c import A2C
-    from april.loop import save_checkpoint
+    from april.checkpoint import save_checkpoint
     from april.variants import input_dim
 
     dim = input_dim(cfg)

@@ -12,8 +12,7 @@ import numpy as np
 
 from april.config import EnvConfig, ExploreConfig, load_config
 from april.decoder_checks import box_mask, centroid
-from april.envs.dataset import Dataset, collect_random, explore_options
-from april.loop import reuse_explore
+from april.envs.dataset import Dataset, collect_random, explore_options, reuse_explore
 
 K, GOALS = 3, 2
 CFG = EnvConfig(name="reach_obstacle", max_steps=6)  # 64 px: the 3.5 cm box is ~26 pixels

@@ -15,7 +15,7 @@ import torch
 from april.config import ConfigError, EnvConfig, PerceptionConfig, load_config
 from april.envs import make
 from april.envs.dataset import collect_random
-from april.metrics import PERC_ERR_PREFIX, PERC_LOSS_COND, PERC_LOSS_RECON, MemorySink
+from april.metrics import PERC_ERR_PREFIX, PERC_LOSS_COND, PERC_LOSS_RECON, MemorySink, Progress
 from april.perception import (
     ARTIFACT_MODEL,
     ARTIFACT_RECONSTRUCTIONS,
@@ -432,7 +432,8 @@ def test_the_fit_reports_its_progress_within_each_epoch(data: dict, monkeypatch:
         n=6, m=6, omega=1.0, epochs=2, batch_size=32, val_fraction=0.25, draw_epochs=0, **SMALL
     )
     sink = MemorySink()
-    train_perception(data["frames"], data["states"], cfg, sink, seed=0, groups=data["groups"])
+    said = Progress(sink).of("fit_perception")  # as a run hears it (its fit's share of the bar)
+    train_perception(data["frames"], data["states"], cfg, sink, seed=0, groups=data["groups"], progress=said)
     fit = [(f, msg) for phase, f, msg in sink.phases if phase == "fit_perception"]
     fractions = [f for f, _ in fit]
     assert fractions == sorted(fractions), fit

@@ -238,14 +238,14 @@ def _kind_config(kind: str, **budget: int):
 
 
 class EnvsMade:
-    """Every env the loop makes (real ones, through april.pipeline.make and april.loop.make), and which were closed."""
+    """Every env the loop makes (real ones, through april.pipeline.make and april.evaluate.make), and which were closed."""
 
     def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
         import april.pipeline as pipeline
 
         self.made: list[object] = []
         self.closed: set[int] = set()
-        import april.loop as loop
+        import april.evaluate as evaluate
 
         real = pipeline.make
 
@@ -262,7 +262,7 @@ class EnvsMade:
             return env
 
         monkeypatch.setattr(pipeline, "make", make)  # the training env
-        monkeypatch.setattr(loop, "make", make)  # the test and oracle envs
+        monkeypatch.setattr(evaluate, "make", make)  # the test and oracle envs
 
     def open(self) -> int:
         return sum(id(e) not in self.closed for e in self.made)

@@ -36,18 +36,20 @@ def test_run_fraction_adds_the_shares_of_the_phases_before() -> None:
         assert sum(s for _, s in shares) == pytest.approx(1.0)
 
 
-def test_report_progress_never_goes_back_and_a_new_run_starts_again() -> None:
+def test_progress_never_goes_back_and_a_new_run_starts_again() -> None:
     sink = M.MemorySink()
-    M.begin_progress(sink, M.SHARES_PERCEIVED, "start")
-    M.report_progress(sink, M.PHASE_FIT_PERCEPTION, 1.0, "fitted")
-    M.report_progress(sink, M.PHASE_UPDATE, 0.5)
-    M.report_progress(sink, M.PHASE_FIT_PERCEPTION, 0.5, "fine-tune epoch 1/2")  # a fine-tune in the loop
-    M.report_progress(sink, M.PHASE_DONE, 1.0)
+    progress = M.Progress(sink, M.SHARES_PERCEIVED)
+    progress(M.PHASE_EXPLORE, 0.0, "start")
+    progress.of(M.PHASE_FIT_PERCEPTION)(1.0, "fitted")
+    progress(M.PHASE_UPDATE, 0.5)
+    progress(M.PHASE_FIT_PERCEPTION, 0.5, "fine-tune epoch 1/2")  # a fine-tune in the loop
+    progress(M.PHASE_DONE, 1.0)
     fractions = [f for _, f, _ in sink.phases]
     assert fractions == pytest.approx([0.0, 0.62, 0.77, 0.77, 1.0])
     assert sink.phases[3] == (M.PHASE_FIT_PERCEPTION, pytest.approx(0.77), "fine-tune epoch 1/2")
-    M.begin_progress(sink, M.SHARES_GT)  # the same sink, the next run: from 0 again
-    M.report_progress(sink, M.PHASE_EXPLORE, 1.0)
+    again = M.Progress(sink, M.SHARES_GT)  # the same sink, the next run: from 0 again
+    again(M.PHASE_EXPLORE, 0.0)
+    again(M.PHASE_EXPLORE, 1.0)
     assert [f for _, f, _ in sink.phases[-2:]] == pytest.approx([0.0, 0.05])
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from april import pipeline, splits
+from april import splits
 from april.config import BudgetConfig, ConfigError, ExploreConfig, RunConfig, load_config
 
 
@@ -40,10 +40,6 @@ def test_the_three_ranges_are_disjoint_for_every_allowed_run() -> None:
     # a range of the defaults, by value
     assert list(splits.train_range(2, 3)) == [1_002_000, 1_002_001, 1_002_002]
     assert not splits.overlap(range(0, 5), range(5, 9)) and splits.overlap(range(0, 6), range(5, 9))
-
-
-def test_the_pipeline_draws_training_resets_from_the_train_range() -> None:
-    assert pipeline.EXPLORE_SEED_BASE == splits.TRAIN_SEED_BASE
 
 
 def test_config_defaults_test_on_test_and_monitor_on_validation() -> None:
@@ -97,14 +93,13 @@ def test_no_config_description_cites_a_test_split_figure() -> None:
 def test_a_real_runs_training_episodes_reset_from_its_train_range(tmp_path) -> None:  # noqa: ANN001
     """Issue 34: not the constants but the code that runs. A tiny real run (seed 3, gt input): each of
     its exploration episodes (read back from the run's explore.npz) starts where a reset with the next
-    seed of ``train_range(3, ·)`` starts; its RL simulator episodes (the loop's own sim_phase, on the
+    seed of ``train_range(3, ·)`` starts; its RL simulator episodes (the loop's own sim_episodes, on the
     trained policy) reset with seeds of that range too; its test episodes with test seeds."""
     import numpy as np
 
     from april.envs import make
     from april.envs.dataset import Dataset
-    from april.evaluate import observe_gt
-    from april.loop import sim_phase
+    from april.evaluate import observe_gt, sim_episodes
     from april.metrics import MemorySink
     from april.pipeline import EXPLORE_DATA, load_policy, run
 
@@ -131,9 +126,8 @@ def test_a_real_runs_training_episodes_reset_from_its_train_range(tmp_path) -> N
         # the RL loop's simulator episodes, from where the run's count stood
         counts = {"sim_episodes": len(firsts), "sim_steps": 0, "renders": 0}
         agent = load_policy(tmp_path / "policy.pt")
-        got = sim_phase(
-            env, agent.policy(deterministic=False), cfg, counts, MemorySink(), 1, observe_gt, True
-        )
+        first = splits.train_seed(cfg.seed, counts["sim_episodes"])  # as the loop asks it
+        got = sim_episodes(env, agent.policy(deterministic=False), cfg, first, counts, MemorySink(), 1, observe_gt, True)
     finally:
         env.close()
     assert got is not None

@@ -121,7 +121,7 @@ def test_imagined_latents_keep_aux_dims_and_relabel_goal_dims() -> None:
 
 def test_exploration_data_reused_only_when_collected_the_same_way(tmp_path) -> None:
     """A run folder's explore.npz is reused for the config that would collect it, not for another."""
-    from april.loop import reuse_explore
+    from april.envs.dataset import reuse_explore
 
     ov = [
         "env.name=reach_obstacle",

@@ -7,12 +7,14 @@ only one goal and a perception network trained on 15 goals cannot place a new on
 box, ``ExploreConfig.box_resamples`` more per step with only the box re-placed (same s̄). Every extra
 render is counted in ``renders`` (simulator time).
 
-Saved as one ``.npz`` with the env config (JSON) beside the arrays.
+Saved as one ``.npz`` with the env config (JSON) beside the arrays. :func:`explore` is a run's
+phase of that name: its data collected, or read back from the run folder.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -20,10 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from april.config import EnvConfig, ExploreConfig
+from april.config import EnvConfig, ExploreConfig, RunConfig
 from april.envs import REGISTRY, make
 from april.envs.policies import random_action
 from april.files import written_whole
+from april.metrics import PhaseProgress
+
+log = logging.getLogger(__name__)
 
 # how the goal re-renders were drawn (recorded_options), with the type each is read back as
 _OPTIONS: dict[str, type] = {
@@ -172,12 +177,12 @@ def collect_random(
     """
     if episodes < 0:
         raise ValueError(f"explore.episodes: must be ≥ 0, got {episodes}")
-    env = make(env_cfg)
-    rng = np.random.default_rng(seed)
-    goal_rng = np.random.default_rng(seed + 7919)
     options = recorded_options(
         env_cfg, goal_resamples, near_fraction, near_radius, obstacle_resample, box_resamples
     )
+    env = make(env_cfg)
+    rng = np.random.default_rng(seed)
+    goal_rng = np.random.default_rng(seed + 7919)
     obstacle_rng = np.random.default_rng(seed + 104729) if options["obstacle_resample"] else None
     box_rng = np.random.default_rng(seed + 130363) if options["box_resamples"] else None
     cols: dict[str, list] = {k: [] for k in ("s", "a", "s2", "r", "term", "ep", "q", "img", "ximg", "xs")}
@@ -236,3 +241,46 @@ def collect_random(
         env_config=env_cfg,
         **options,
     )
+
+
+# --- a run's explore phase (april.pipeline.run) ---------------------------------------------------
+
+
+def explore(
+    cfg: RunConfig, render: bool, seed: int, path: Path, progress: PhaseProgress, *, resume: bool, resumed: bool
+) -> Dataset:
+    """Phase ``explore``: a run's exploration data (``render``: with frames, for an image input) —
+    read back from ``path`` when resuming (with frames: whenever it is what this config would
+    collect, :func:`reuse_explore`), else ``cfg.explore_total`` random-policy episodes collected
+    from reset seeds ``seed``, ``seed + 1`` … (the run seed's training resets, :mod:`april.splits`)
+    and saved there."""
+    if render:  # rendered data (april reproduce's rows copy the base run's): the same episodes
+        ds = reuse_explore(path, cfg) if resume else None
+    else:
+        ds = Dataset.load(path) if resumed and path.exists() else None
+    progress(0.0, f"{cfg.explore_total} random episodes" + (" (rendered)" if render else ""))
+    if ds is None:
+        options = explore_options(cfg.explore) if render else {}  # gt: no images
+        env_cfg = cfg.env.model_copy(update={"render": render})
+        ds = collect_random(env_cfg, cfg.explore_total, seed, progress=lambda f: progress(f, ""), **options)
+        ds.save(path)
+    return ds
+
+
+def reuse_explore(path: Path, cfg: RunConfig) -> Dataset | None:
+    """The run folder's exploration data when it is what this config would collect, else None."""
+    if not path.exists():
+        return None
+    try:
+        ds = Dataset.load(path)
+    except Exception as e:  # noqa: BLE001 - a file it cannot read is one to collect again, not a failed run
+        log.warning("exploration data %s unreadable (%s: %s); collecting it again", path, type(e).__name__, e)
+        return None
+    options = recorded_options(cfg.env, **explore_options(cfg.explore))
+    same = (
+        ds.env_config == cfg.env.model_copy(update={"render": True})
+        and ds.n_episodes == cfg.explore_total
+        and len(ds.extra_images) == len(ds) * (cfg.explore.goal_resamples + options["box_resamples"])
+        and all(getattr(ds, k) == v for k, v in options.items())
+    )
+    return ds if same else None

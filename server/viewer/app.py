@@ -287,7 +287,7 @@ class _Models:
                 return self._policies[key], ""
         import torch
 
-        from april.loop import load_policy
+        from april.checkpoint import load_policy
 
         torch.set_num_threads(1)  # as for the decoder: a 6-d MLP, one thread beside the runs
         try:

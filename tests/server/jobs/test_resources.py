@@ -27,7 +27,7 @@ def test_resources_are_validated_at_the_field_and_do_not_block_a_resume():
         load_config(overrides={"resources.cpus": 0})
     with pytest.raises(ConfigError, match="resources.gpus"):
         load_config(overrides={"resources.gpus": -1})
-    from april.loop import _config_key
+    from april.checkpoint import config_key
 
     a, b = RunConfig(), load_config(overrides={"resources.cpus": 4})
-    assert _config_key(a) == _config_key(b)  # where it runs is not what it trains
+    assert config_key(a) == config_key(b)  # where it runs is not what it trains
