@@ -822,7 +822,7 @@ def parse_override(item: str) -> tuple[str, Any]:
 
 
 # Fields added after runs were stored, with the value that reproduces those runs. The keys that decide
-# whether stored work is reused — a checkpoint (april.loop), a perception fit (april.variants.fit_key),
+# whether stored work is reused — a checkpoint (april.checkpoint), a perception fit (april.variants.fit_key),
 # a kept reproduce seed (april.reproduce.running) — leave such a field out while it holds that value,
 # so adding it throws no stored work away; any other value is a new config, as it should be.
 NEUTRAL_NEW_FIELDS: dict[tuple[str, str], Any] = {("perception", "unconditioned_box"): False}

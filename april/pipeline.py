@@ -1,33 +1,39 @@
 """The APRiL procedure end to end (paper §3.3, §4.1), one run, reported to a Sink: the one training
-loop, for every RL input of Tables 2 and 3.
+loop, for every RL input of Tables 2 and 3, read top to bottom in :func:`run`.
 
 What differs between the kinds of run — whether the policy is trained on s̄ or on φ_enc(o_t)
 (with or without held free dims), and which sources feed Ω (GP-imagined episodes, simulator
 episodes, HER copies) — is read off the config once, as :class:`april.variants.Inputs`, and once
 the auto-encoder is fitted it is the run's :class:`april.variants.RunInputs` (``StateInputs`` or
-``LatentInputs``); the loop below (:mod:`april.loop`) asks them, and runs the same phases for all. The phases are the names the dashboard shows
-(``april.metrics.PHASE_*``):
+``LatentInputs``), which the loop asks and which hands back data only. :func:`run` holds the loop's
+state (Ω, the learner, the counters, the generator) as its own locals and calls each phase where
+its work is done: the dashboard's names (``april.metrics.PHASE_*``), each one call into its module:
 
 1. **explore**         ``explore.episodes`` random-policy simulator episodes (paper: 15), plus
-                        ``explore.perception_episodes`` for the auto-encoder (rendered inputs only).
-2. **fit_gp**          the GP dynamics model D̂ on those transitions (eq. 6-8); skipped by
-                        ``use_gp=False`` and where a latent input has no semantic dims to imagine.
+                        ``explore.perception_episodes`` for the auto-encoder (rendered inputs only;
+                        :func:`april.envs.dataset.explore`).
+2. **fit_gp**          the GP dynamics model D̂ on those transitions (eq. 6-8, :func:`april.gp.fit_gp`);
+                        skipped by ``use_gp=False`` and where a latent input has no semantic dims.
 3. **fit_perception**  the auto-encoder (eq. 9-11, :func:`april.variants.fit_perception`); a no-op
                         for ``input=gt``. The exploration episodes (s̄, or their frames encoded), with
                         ``her.k`` HER copies each where HER applies, seed the replay buffer Ω.
 4. loop ``budget.iterations`` times:
-   - **imagine**  ``budget.imagined_per_iter`` GP episodes with the current (stochastic) policy,
-     plus ``budget.sim_per_iter`` simulator episodes (a latent policy: render → encode → act)
-     while ``budget.max_sim_episodes`` allows;
-   - **relabel**  ``her.k`` HER copies of every new episode; all of them go into Ω;
+   - **imagine**  ``budget.imagined_per_iter`` GP episodes with the current (stochastic) policy
+     (``RunInputs.gp_episodes``), plus ``budget.sim_per_iter`` simulator episodes (a latent policy:
+     render → encode → act) while ``budget.max_sim_episodes`` allows
+     (:func:`april.evaluate.sim_episodes`);
+   - **relabel**  ``her.k`` HER copies of every new episode; all of them go into Ω
+     (:func:`april.replay.add_with_her`);
    - **update**   ``budget.updates_per_iter`` A2C steps on batches from Ω (eq. 2-5, value warm-up);
    - a latent run with ``perception.finetune``: a fine-tune every ``perception.finetune_every``
-     iterations, and Ω encoded again;
-   - a monitoring evaluation every ``budget.eval_every`` iterations (:func:`~april.loop.monitor`:
+     iterations (``RunInputs.fine_tune``), and Ω encoded again;
+   - a monitoring evaluation every ``budget.eval_every`` iterations (:func:`april.evaluate.monitor`:
      the validation resets, on the run's test-time input); a checkpoint every
-     ``budget.checkpoint_every`` (``policy.pt`` in the run folder).
+     ``budget.checkpoint_every`` (``policy.pt`` in the run folder, :mod:`april.checkpoint`).
 5. **evaluate**        the fixed test set (``budget.eval_episodes``) for the policy and the oracle
-                        (an s̄-trained perceived run with ``perception.finetune`` fine-tunes once first).
+                        (:func:`april.evaluate.evaluate_test_set`; an s̄-trained perceived run with
+                        ``perception.finetune`` fine-tunes once first), then ``final.json``
+                        (:func:`april.checkpoint.write_final`).
 
 Resuming (``resume=True`` and a ``policy.pt`` whose config matches): exploration data, the GP and
 the auto-encoder are read back from the run folder, the networks, optimiser, counters and generator

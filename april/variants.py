@@ -418,7 +418,7 @@ class _Refit:
 
 
 class RunInputs(ABC):
-    """One run's policy inputs as they stand, for the training loop (:mod:`april.loop`) to ask:
+    """One run's policy inputs as they stand, for the training loop (:func:`april.pipeline.run`) to ask:
     ``observe`` (training) and ``test_observe`` (monitoring and the test), Ω's episodes when it is
     (re)filled, GP episodes, and §3.2's fine-tunes of the auto-encoder on the RL simulator frames
     (``record``: those frames are kept, in :attr:`kept`). :class:`StateInputs` and
