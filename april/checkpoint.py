@@ -8,15 +8,14 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from april.a2c import A2C
 from april.config import A2CConfig, RunConfig, key_dump
-from april.evaluate import EvalResult
-from april.files import written_whole
+from april.files import write_text_whole, written_whole
 from april.metrics import (
     FINAL_LEN,
     FINAL_LEN_STD,
@@ -30,6 +29,9 @@ from april.metrics import (
     Sink,
     make_durable,
 )
+
+if TYPE_CHECKING:
+    from april.evaluate import EvalResult
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +141,7 @@ def write_final(
     for name in extra_artifacts:
         sink.artifact(name, run_dir / name)
     summary = {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), **(extra_json or {})}
-    (run_dir / FINAL).write_text(json.dumps(summary, indent=2, default=float) + "\n")
+    write_text_whole(run_dir / FINAL, json.dumps(summary, indent=2, default=float) + "\n")  # whole or not at all
     sink.artifact(FINAL, run_dir / FINAL)
     progress(PHASE_DONE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
     return final

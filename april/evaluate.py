@@ -230,13 +230,12 @@ def evaluate_test_set(cfg: RunConfig, policy: Policy, observe: Observe | None, r
     """The fixed test set (``budget.eval_episodes`` from ``budget.eval_seed``) on an env of its own,
     closed after: the policy's (``observe``: its test-time input, episodes recorded, the first
     ``budget.record_frames`` with frames) or, without ``observe``, the oracle's on s̄."""
-    budget = cfg.budget
+    budget, record = cfg.budget, observe is not None
     env = make(cfg.env, render=render)
     try:
-        if observe is None:
-            return evaluate(env, policy, budget.eval_episodes, budget.eval_seed)
         return evaluate(
-            env, policy, budget.eval_episodes, budget.eval_seed, observe, record=True, record_frames=budget.record_frames
-        )
+            env, policy, budget.eval_episodes, budget.eval_seed, observe_gt if observe is None else observe, record,
+            budget.record_frames if record else 0,
+        )  # fmt: skip
     finally:
         env.close()

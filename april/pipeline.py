@@ -165,7 +165,7 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         for step in range(done + 1, iters + 1):
             at = f"iteration {step}/{iters}"
             # imagine: GP episodes with the current (stochastic) policy, and the simulator's
-            progress(PHASE_IMAGINE, (step - 1) / max(iters, 1), at)
+            progress(PHASE_IMAGINE, (step - 1) / iters, at)
             new = []
             if model_env is not None and budget.imagined_per_iter > 0:
                 imagined = inputs.gp_episodes(model_env, agent.policy(), budget.imagined_per_iter, rng)
@@ -179,11 +179,11 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 inputs.saw(*got)
                 new.append(got[0])
             # relabel: her.k HER copies of every new episode; all of them go into Ω
-            progress(PHASE_RELABEL, (step - 1) / max(iters, 1), at)
+            progress(PHASE_RELABEL, (step - 1) / iters, at)
             for batch in new:
                 add_with_her(buffer, batch, her_k, env, rng)
             # update: A2C steps (eq. 2-5) on batches drawn uniformly over Ω's steps
-            progress(PHASE_UPDATE, (step - 0.5) / max(iters, 1), at)
+            progress(PHASE_UPDATE, (step - 0.5) / iters, at)
             stats: dict[str, float] = {}
             for _ in range(budget.updates_per_iter):
                 batch = buffer.sample(cfg.a2c.batch_size, rng)
