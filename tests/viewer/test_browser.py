@@ -18,8 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import msgspec
 import numpy as np
 import pytest
+import zstandard
 from viser import _messages as vm
 
 from benchmarks.viewer_demo import serve_dashboard
@@ -53,6 +55,22 @@ def _row(frame, label: str, what: str):
     return frame.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.{what}][1]{what}").first
 
 
+def _viser_messages(payload: bytes | str) -> list[dict]:
+    """The messages of one viser websocket frame (viser 1.1's wire format: 8 bytes decompressed
+    size, 8 bytes compressed size, the zstd-compressed msgpack ``{"messages": [...]}``, then the raw
+    binary buffers); a text frame carries none."""
+    if isinstance(payload, str) or len(payload) < 16:
+        return []
+    size = int.from_bytes(payload[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + size])
+    return list(msgspec.msgpack.decode(inner).get("messages", ()))
+
+
+def _updates_of(messages: list[dict], uuid: str) -> list[dict]:
+    """The property updates a frame's messages make to the GUI element ``uuid``."""
+    return [m["updates"] for m in messages if m.get("type") == "GuiUpdateMessage" and m.get("uuid") == uuid]
+
+
 def _session_at(viewer: Any, run: int, episode: int | None = None, timeout: float = 60) -> Any:
     """The viewer session that has selected ``run`` (and ``episode``) and finished loading."""
     deadline = time.monotonic() + timeout
@@ -75,6 +93,8 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page
     assert info["available"] and info["url"] == f"{dashboard.url}/viewer", info  # proxied, same origin
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    frames: list[bytes | str] = []  # every websocket frame the page (its viewer iframe too) receives
+    page.on("websocket", lambda ws: ws.on("framereceived", frames.append))
     page.goto(f"{dashboard.url}/#/runs/{run}")
 
     # the Run page embeds the viewer at this run, in a tab it names
@@ -154,7 +174,24 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page
         time.sleep(0.05)
     label_at, obs_at = viewer_frame.evaluate("() => [window.__aprilShownAt, window.__aprilObsAt]")
     print(f"label at {label_at - clicked_at} ms, observation at {obs_at - clicked_at if obs_at else None} ms")  # noqa: T201
-    assert obs_at is not None and abs(obs_at - label_at) < 300, (label_at, obs_at)
+    assert obs_at is not None, "the observation image never changed after the episode switch"
+    # the label and the new episode's first observation reach the browser in one websocket frame (one
+    # viser atomic group), so the client applies them together: the property issue 36.8's fix made.
+    # The DOM gap printed above is then the client's own image swap (70-112 ms alone, 383-399 ms in the
+    # full suite under software WebGL), so the wire is what is asserted; with the label sent on its own
+    # ahead of the episode's preparation (the bug), this fails on an idle machine too.
+    switched = _session_at(dashboard.state.viewer, run, second).playback
+    info_id, obs_id = switched.info._impl.uuid, switched.obs_image._impl.uuid
+    label = f"eval #{second_index}"
+    carrying = [
+        msgs
+        for msgs in map(_viser_messages, list(frames))
+        if any(label in str(u.get("_markdown", "")) for u in _updates_of(msgs, info_id))
+    ]
+    assert len(carrying) == 1, f"{len(carrying)} frames set the label {label!r}"
+    assert any("_data" in u for u in _updates_of(carrying[0], obs_id)), (
+        "the frame that sets the new episode's label does not carry its observation image"
+    )
     assert viewer_frame.evaluate("() => window.__aprilMark") == "loaded once"  # the same document
     assert iframe.get_attribute("src") == src  # the iframe was not navigated
     # the tab's address follows once the page's POST is answered, which may come after the label
