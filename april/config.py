@@ -196,9 +196,8 @@ class ExploreConfig(Section):
         description="Extra random-policy episodes, rendered with the same goal re-renders, whose frames "
         "train the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an "
         "s̄-trained policy see only the first `episodes`; a latent-input policy sees them all with "
-        "perception.latent_replay_all. They count as simulator episodes and renders. "
-        "15: the arm's paths leave the region 15 random walks cover, and the perceived gripper stops "
-        "following there (docs/results.md, appendix).",
+        "perception.latent_replay_all. They count as simulator episodes and renders. Why 15: "
+        "docs/design.md, Perception.",
     )
     goal_resamples: int = Field(
         4,
@@ -390,9 +389,8 @@ class PerceptionConfig(Section):
         description="Weight of the moving pixels in L_r (eq. 9, issue 26): each pixel weighs 1 + "
         "recon_weight · min(|o − ō| / 0.1, 1) (ō the training frames' mean image: what moves weighs more) "
         "+ goal_weight on the goal sphere's pixels, and L_r is the weighted mean. 0 and 0 (the default): "
-        "the paper's plain mean, under which the fit's decoder never draws the 5-pixel goal sphere; the "
-        "default draws it with a decoder of its own instead (draw_epochs), which leaves the encoder alone "
-        "(docs/design.md, Perception).",
+        "the paper's plain mean; the goal sphere is drawn by a decoder of its own instead (draw_epochs), "
+        "which leaves the encoder alone (docs/design.md, Perception).",
     )
     goal_weight: float = Field(
         0.0,
@@ -521,9 +519,8 @@ class PerceptionConfig(Section):
         True,
         description="Latent-input runs with GP episodes (latent_gp applies): the input dims after the "
         "six semantic ones (gt+perceived: the whole latent) hold the encoding of the episode's first "
-        "frame at every step, in simulator, imagined and test episodes alike. The GP cannot move "
-        "them, so imagined episodes always held them; moving in the simulator only, they misled the "
-        "policy (docs/results.md, appendix).",
+        "frame at every step, in simulator, imagined and test episodes alike, as the GP (which cannot "
+        "move them) holds them in imagined ones. Why: docs/design.md, Perception.",
     )
 
     @field_validator("kernel")

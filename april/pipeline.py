@@ -127,11 +127,11 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     # 1. explore: random-policy simulator episodes (paper §4.1), frames only for an image input
     seed = train_seed(cfg.seed)  # the run seed's training resets (april.splits)
     ds = explore(cfg, src.perceived, seed, run_dir / EXPLORE_DATA, progress.of(PHASE_EXPLORE), resume=resume, resumed=resumed)
+    # the exploration transitions Ω gets: all of them, or the first (the rest trains the auto-encoder only)
+    rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
     env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
     try:
-        # 2. fit_gp: D̂ on the exploration transitions Ω gets (eq. 6-8): all of them, or the first
-        # (the rest trains the auto-encoder only)
-        rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
+        # 2. fit_gp: D̂ on those transitions (eq. 6-8)
         gp = fit_gp(cfg, src.gp, rl_ds, sink, progress.of(PHASE_FIT_GP), run_dir / GP_FILE, device, reuse=resumed)
         model_env = None if gp is None else ModelEnv(gp, env)  # imagined episodes
         # 3. fit_perception: the auto-encoder (eq. 9-11), and the policy's inputs on it
