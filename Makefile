@@ -15,6 +15,11 @@ system:
 # uv is bootstrapped from scripts/uv-bootstrap.txt (exported from the lock, hashes checked), then
 # `uv sync --frozen` installs the lock and the project, resolving nothing. `make lock` re-resolves.
 export UV_PYTHON_DOWNLOADS := never
+# uv writes no .pyc by default, and where PYTHONDONTWRITEBYTECODE is set (as on the project's machines)
+# nothing ever does: every process then compiled torch from source, 4.5 s for `import torch` and
+# 6 s more for torch._dynamo (the renderer's); with the bytecode written at install, 3.1 s and 2.7 s
+# (docs/development.md). The Dockerfile sets the same.
+export UV_COMPILE_BYTECODE := 1
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 UV := $(BIN)/uv
 

@@ -18,7 +18,7 @@ from server.reproduce_store import ReproduceStore
 from server.settings import Settings
 
 TINY = {"env.max_steps": 15, "explore.episodes": 3, "explore.perception_episodes": 1, "budget.eval_episodes": 3,
-        "budget.iterations": 2}  # fmt: skip
+        "budget.iterations": 2, "budget.eval_every_episodes": 3}  # fmt: skip
 
 
 def test_the_atlas_points_are_the_issues() -> None:

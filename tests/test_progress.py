@@ -13,7 +13,7 @@ from april.pipeline import run
 
 TINY = {
     "threads": 1,
-    "budget": {"iterations": 3, "imagined_per_iter": 8, "updates_per_iter": 2, "eval_episodes": 2},
+    "budget": {"iterations": 3, "imagined_per_iter": 8, "updates_per_iter": 2, "eval_episodes": 2, "eval_every_episodes": 3},
     "explore": {"episodes": 2, "perception_episodes": 1, "goal_resamples": 1},
     "perception": {"epochs": 2},
     "gp": {"train_iters": 10},

@@ -33,6 +33,7 @@ TINY = {
     "explore.episodes": 3,
     "explore.perception_episodes": 1,
     "budget.eval_episodes": 3,
+    "budget.eval_every_episodes": 3,  # one monitoring point of 3 episodes, not 20
     "budget.iterations": 2,
 }
 GROUP = "reproduce-table2-quick"

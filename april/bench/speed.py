@@ -132,7 +132,8 @@ def quick_preset_run(device: str, quick: bool, work: Path) -> dict[str, Any]:
 
     over: dict[str, Any] = {"budget.eval_seed": VALIDATION_SEED, "device": device}
     if quick:
-        over.update({"budget.iterations": 2, "perception.epochs": 1, "budget.eval_episodes": 5})
+        over.update({"budget.iterations": 2, "perception.epochs": 1, "budget.eval_episodes": 5,
+                     "budget.eval_every_episodes": 3})  # fmt: skip
     cfg = load_config(overrides=over, preset="quick")
     t0 = time.perf_counter()
     final = run(cfg, NullSink(), work / "quick-preset", resume=False)
