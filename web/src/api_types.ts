@@ -1296,7 +1296,7 @@ export interface components {
             obstacle_resample: boolean;
             /**
              * Perception Episodes
-             * @description Extra random-policy episodes, rendered with the same goal re-renders, whose frames train the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an s̄-trained policy see only the first `episodes`; a latent-input policy sees them all with perception.latent_replay_all. They count as simulator episodes and renders. 15: the arm's paths leave the region 15 random walks cover, and the perceived gripper stops following there (docs/results.md, appendix).
+             * @description Extra random-policy episodes, rendered with the same goal re-renders, whose frames train the auto-encoder (runs with an image input; `gt` runs skip them). The GP, Ω and an s̄-trained policy see only the first `episodes`; a latent-input policy sees them all with perception.latent_replay_all. They count as simulator episodes and renders. Why 15: docs/design.md, Perception.
              * @default 15
              */
             perception_episodes: number;
@@ -1751,7 +1751,7 @@ export interface components {
             hidden: number;
             /**
              * Hold Free
-             * @description Latent-input runs with GP episodes (latent_gp applies): the input dims after the six semantic ones (gt+perceived: the whole latent) hold the encoding of the episode's first frame at every step, in simulator, imagined and test episodes alike. The GP cannot move them, so imagined episodes always held them; moving in the simulator only, they misled the policy (docs/results.md, appendix).
+             * @description Latent-input runs with GP episodes (latent_gp applies): the input dims after the six semantic ones (gt+perceived: the whole latent) hold the encoding of the episode's first frame at every step, in simulator, imagined and test episodes alike, as the GP (which cannot move them) holds them in imagined ones. Why: docs/design.md, Perception.
              * @default true
              */
             hold_free: boolean;
@@ -1812,7 +1812,7 @@ export interface components {
             recon_loss: "l1" | "bce";
             /**
              * Recon Weight
-             * @description Weight of the moving pixels in L_r (eq. 9, issue 26): each pixel weighs 1 + recon_weight · min(|o − ō| / 0.1, 1) (ō the training frames' mean image: what moves weighs more) + goal_weight on the goal sphere's pixels, and L_r is the weighted mean. 0 and 0 (the default): the paper's plain mean, under which the fit's decoder never draws the 5-pixel goal sphere; the default draws it with a decoder of its own instead (draw_epochs), which leaves the encoder alone (docs/design.md, Perception).
+             * @description Weight of the moving pixels in L_r (eq. 9, issue 26): each pixel weighs 1 + recon_weight · min(|o − ō| / 0.1, 1) (ō the training frames' mean image: what moves weighs more) + goal_weight on the goal sphere's pixels, and L_r is the weighted mean. 0 and 0 (the default): the paper's plain mean; the goal sphere is drawn by a decoder of its own instead (draw_epochs), which leaves the encoder alone (docs/design.md, Perception).
              * @default 0
              */
             recon_weight: number;
