@@ -141,7 +141,9 @@ def write_final(
     for name in extra_artifacts:
         sink.artifact(name, run_dir / name)
     summary = {"final": final, "counts": counts, "config": cfg.model_dump(mode="json"), **(extra_json or {})}
-    write_text_whole(run_dir / FINAL, json.dumps(summary, indent=2, default=float) + "\n")  # whole or not at all
+    write_text_whole(
+        run_dir / FINAL, json.dumps(summary, indent=2, default=float) + "\n"
+    )  # whole or not at all
     sink.artifact(FINAL, run_dir / FINAL)
     progress(PHASE_DONE, 1.0, f"avg length {result.avg_len:.2f}, success {result.success_rate:.0%}")
     return final

@@ -105,7 +105,8 @@ def reproduce(
     seeds: Annotated[
         int | None,
         typer.Option(
-            min=1, max=20,
+            min=1,
+            max=20,
             help=f"Seeds per row (intervals need ≥ 2, a claim's verdict ≥ 5); default {SEEDS}, the atlas 5.",
         ),
     ] = None,
@@ -226,15 +227,22 @@ def reproduce_store(db: str | None, no_db: bool) -> Any:
 def bench(
     name: Annotated[str, typer.Argument(help=f"One of: {', '.join(BENCHES)}.")],
     quick: Annotated[bool, typer.Option(help="Smaller sizes (smoke test of the benchmark itself).")] = False,
-    seeds: Annotated[int | None, typer.Option(min=1, max=20, help="speed: seeds of Table 2 per recipe.")] = None,
+    seeds: Annotated[
+        int | None, typer.Option(min=1, max=20, help="speed: seeds of Table 2 per recipe.")
+    ] = None,
     device: Annotated[str | None, typer.Option(help="speed: auto, cpu or cuda.")] = None,
     table3: Annotated[bool, typer.Option(help="speed: also time Table 3's seed on the new recipe.")] = False,
     only: Annotated[
         str | None,
-        typer.Option(help="speed: re-measure only these parts (quick, table3; comma-separated), the rest kept."),
+        typer.Option(
+            help="speed: re-measure only these parts (quick, table3; comma-separated), the rest kept."
+        ),
     ] = None,
     signed_tuning: Annotated[
-        bool, typer.Option(help="agent: tune the signed and clamped advantage alike on validation, then test both.")
+        bool,
+        typer.Option(
+            help="agent: tune the signed and clamped advantage alike on validation, then test both."
+        ),
     ] = False,
 ) -> None:
     """Run a benchmark; print its table and write results/NAME.json and results/NAME.md."""

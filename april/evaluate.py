@@ -214,7 +214,9 @@ def sim_episodes(
     return sim, recs
 
 
-def monitor(env: ReachEnv, policy: Policy, cfg: RunConfig, observe: Observe, sink: Sink, step: int) -> EvalResult:
+def monitor(
+    env: ReachEnv, policy: Policy, cfg: RunConfig, observe: Observe, sink: Sink, step: int
+) -> EvalResult:
     """A monitoring evaluation (``budget.eval_every``): ``budget.eval_every_episodes`` episodes from
     ``budget.monitor_seed`` (the validation resets, never the test ones), acting on ``observe``, the
     run's test-time input (a perceived run: render → encode → act), so the ``eval/*`` curve shows

@@ -659,7 +659,9 @@ def train_perception(
             if time.perf_counter() - reported >= PROGRESS_EVERY_S:  # the bar moves within an epoch too
                 reported = time.perf_counter()
                 within = (epoch + i / len(perm)) / work
-                say(within, f"epoch {epoch + 1}/{n_epochs}, batch {i // cfg.batch_size + 1}/{steps_per_epoch}")
+                say(
+                    within, f"epoch {epoch + 1}/{n_epochs}, batch {i // cfg.batch_size + 1}/{steps_per_epoch}"
+                )
             idx = torch.as_tensor(perm[i : i + cfg.batch_size])
             x, s = x_all[idx].to(device), s_all[idx].to(device)
             loss, l_r, l_c = step_loss(net, x, s, cfg)

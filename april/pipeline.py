@@ -126,13 +126,23 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
     progress = Progress(sink, SHARES_PERCEIVED if src.perceived else SHARES_GT)  # each phase's measured cost
     # 1. explore: random-policy simulator episodes (paper §4.1), frames only for an image input
     seed = train_seed(cfg.seed)  # the run seed's training resets (april.splits)
-    ds = explore(cfg, src.perceived, seed, run_dir / EXPLORE_DATA, progress.of(PHASE_EXPLORE), resume=resume, resumed=resumed)
+    ds = explore(
+        cfg,
+        src.perceived,
+        seed,
+        run_dir / EXPLORE_DATA,
+        progress.of(PHASE_EXPLORE),
+        resume=resume,
+        resumed=resumed,
+    )
     # the exploration transitions Ω gets: all of them, or the first (the rest trains the auto-encoder only)
     rl_ds = ds if src.replay_all else ds.first_episodes(cfg.explore.episodes)
     env = make(cfg.env, render=src.perceived)  # the training env (and the monitoring evaluations')
     try:
         # 2. fit_gp: D̂ on those transitions (eq. 6-8)
-        gp = fit_gp(cfg, src.gp, rl_ds, sink, progress.of(PHASE_FIT_GP), run_dir / GP_FILE, device, reuse=resumed)
+        gp = fit_gp(
+            cfg, src.gp, rl_ds, sink, progress.of(PHASE_FIT_GP), run_dir / GP_FILE, device, reuse=resumed
+        )
         model_env = None if gp is None else ModelEnv(gp, env)  # imagined episodes
         # 3. fit_perception: the auto-encoder (eq. 9-11), and the policy's inputs on it
         inputs = src.fit_encoder(cfg, ds, sink, progress, run_dir, device, reuse=resumed, same_fit=resume)
@@ -141,7 +151,12 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         if cfg.her.enabled and cfg.her.k > 0 and not src.her:
             log.info("HER off for input=%s, m=%d, ω=%g: no input dims are the goal",
                      cfg.input.value, cfg.perception.m, cfg.perception.omega)  # fmt: skip
-        counts = {"sim_episodes": ds.n_episodes, "sim_steps": len(ds), "imagined_steps": 0, "renders": ds.renders}
+        counts = {
+            "sim_episodes": ds.n_episodes,
+            "sim_steps": len(ds),
+            "imagined_steps": 0,
+            "renders": ds.renders,
+        }
         done, wall_before = 0, 0.0  # the last iteration done, seconds of earlier attempts
         horizon = cfg.env.max_steps
         episodes = inputs.episodes(rl_ds, horizon)
@@ -174,7 +189,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 sink.metric(RL_IMAGINED_SUCCESS, float(imagined.success.mean()), step)
                 new.append(imagined)
             first = train_seed(cfg.seed, counts["sim_episodes"])  # the run seed's next training reset
-            got = sim_episodes(env, agent.policy(), cfg, first, counts, sink, step, inputs.observe, inputs.record)
+            got = sim_episodes(
+                env, agent.policy(), cfg, first, counts, sink, step, inputs.observe, inputs.record
+            )
             if got is not None:  # None once budget.max_sim_episodes is spent
                 inputs.saw(*got)
                 new.append(got[0])
@@ -203,7 +220,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
                 monitor(env, agent.policy(budget.eval_deterministic), cfg, inputs.test_observe, sink, step)
             if step % budget.checkpoint_every == 0 or step == iters:
                 make_durable(sink)  # the points of the iterations a resume will skip are stored first
-                save_checkpoint(run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0)
+                save_checkpoint(
+                    run_dir, cfg, agent, rng, step, counts, wall_before + time.perf_counter() - t0
+                )
         if inputs.finetune_before_test():  # an s̄-trained perceived run: the RL frames used once
             inputs.fine_tune()
         # 5. evaluate: the fixed test set, the policy on its test-time input (episodes recorded)
@@ -216,7 +235,9 @@ def run(cfg: RunConfig, sink: Sink, run_dir: Path, resume: bool = True) -> dict[
         oracle = evaluate_test_set(cfg, oracle_policy, None, render=False)
         artifacts, extra = inputs.final()
         wall = wall_before + time.perf_counter() - t0
-        return write_final(sink, progress, run_dir, cfg, agent, rng, counts, wall, result, oracle, artifacts, extra)
+        return write_final(
+            sink, progress, run_dir, cfg, agent, rng, counts, wall, result, oracle, artifacts, extra
+        )
     finally:
         env.close()
 

@@ -104,7 +104,11 @@ def _fresh(out: Path) -> list[str]:
             f"{format_interval(t['mean_len'], t['ci_low'], t['ci_high'])} | {t['success']:.2f} |"
         )
     if data.get("claims"):
-        lines += ["", "| claim | diff A − B [95% interval, paired t over seeds] | verdict | seeds |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "| claim | diff A − B [95% interval, paired t over seeds] | verdict | seeds |",
+            "|---|---|---|---|",
+        ]
         lines += [
             f"| {c['claim']} | {format_interval(c['diff'], c['ci_low'], c['ci_high'])} | {c['verdict']} | {c['seeds']} |"
             for c in data["claims"]

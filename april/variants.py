@@ -279,7 +279,9 @@ def fit_perception(
         return PerceptionModel.load(path, device=device), {}
     frames, states = ds.perception_frames()
     sink.metric(PERC_FRAMES, float(len(frames)), 0)
-    key = None if path is None else fit_key(cfg, frames, states, device)  # no path: nothing to reuse or record
+    key = (
+        None if path is None else fit_key(cfg, frames, states, device)
+    )  # no path: nothing to reuse or record
     reused = path is not None and same_fit and path.exists() and _read_key(path.with_name(FIT_KEY)) == key
     if reused:
         log.info("perception: %s was fitted as this run would fit it; not refitted", path)
@@ -338,7 +340,9 @@ def fine_tune_perception(
     if run_dir is not None:
         probe_fit(tuned, cfg.env, run_dir, sink)
     rl_frames = sum(map(len, kept.frames))
-    log.info("fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m"))
+    log.info(
+        "fine-tune %d on %d frames (%d from RL): %s", round_, len(frames), rl_frames, report.get("err_m")
+    )
     return tuned, report
 
 

@@ -303,7 +303,10 @@ def measure(
                     f["server_cpu_ms_per_request"] = (
                         round(1000 * used / max(f["requests"], 1), 2) if used is not None else None
                     )
-                f["load_avg_1m_before"], f["load_avg_1m_after"] = round(before, 2), round(os.getloadavg()[0], 2)
+                f["load_avg_1m_before"], f["load_avg_1m_after"] = (
+                    round(before, 2),
+                    round(os.getloadavg()[0], 2),
+                )
                 by[g][str(n)] = f
                 log.warning("load %s: %s", g, json.dumps({k: v for k, v in f.items() if k != "routes"}))
         running = httpx.get(f"{base}/api/runs", params={"status": "running", "config": "false"}).json()[
@@ -354,8 +357,21 @@ def _profile(tmp: Path, ids: list[int], hey: Path, seconds: float, server_core: 
         for url in sorted(set(_urls(ids, 0)), key=_route):
             httpx.get(f"{srv.url}{url}", timeout=120).raise_for_status()
         assert srv.proc is not None
-        spy = [str(Path(sys.executable).with_name("py-spy")), "record", "--pid", str(srv.proc.pid), "--rate", "100",
-               "--duration", str(max(1, round(seconds))), "--format", "raw", "--output", str(out), "--nonblocking"]
+        spy = [
+            str(Path(sys.executable).with_name("py-spy")),
+            "record",
+            "--pid",
+            str(srv.proc.pid),
+            "--rate",
+            "100",
+            "--duration",
+            str(max(1, round(seconds))),
+            "--format",
+            "raw",
+            "--output",
+            str(out),
+            "--nonblocking",
+        ]
         if client_core is not None:  # the sampler beside the load generator, not on the server's core
             spy = ["taskset", "-c", str(client_core), *spy]
         sampler = subprocess.Popen(spy, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -406,7 +422,8 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
     data["targets"] = {
         "errors == 0": hi["errors"] == 0,
         "read_p95_ms < 200": hi["read_p95_ms"] is not None and hi["read_p95_ms"] < 200,
-        f"throughput at {counts[-1]} clients >= at {mid['clients']}": hi["throughput_rps"] >= mid["throughput_rps"],
+        f"throughput at {counts[-1]} clients >= at {mid['clients']}": hi["throughput_rps"]
+        >= mid["throughput_rps"],
     }
     cols = ["generator", "clients", "requests", "errors", "read_p95_ms", "throughput_rps",
             "server_cpu_ms_per_request", "load_avg_1m_before", "load_avg_1m_after"]  # fmt: skip
@@ -430,8 +447,9 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
         + markdown_table(rows, cols)
         + "\nhey's `read_p95_ms` is the largest of its four routes' p95 (an upper bound on the p95 over all "
         "requests: each route runs in its own hey process).\n\n### p95 by route (ms)\n\n"
-        + markdown_table(routes, ["generator", "clients", "list_p95_ms", "run_p95_ms", "metrics_p95_ms",
-                                  "compare_p95_ms"])  # fmt: skip
+        + markdown_table(
+            routes, ["generator", "clients", "list_p95_ms", "run_p95_ms", "metrics_p95_ms", "compare_p95_ms"]
+        )  # fmt: skip
     )
     prof = data.get("profile")
     if prof:
@@ -442,12 +460,10 @@ def run(quick: bool = False, **kw: Any) -> dict[str, Any]:
             "The five functions most often on top of the stack (their own time):\n\n"
             + markdown_table(prof["top5_by_own_time"], ["function", "samples", "share"])
             + "\nand the five of the server's own code (`server/`) most often anywhere in it (their cumulative "
-            "time):\n\n"
-            + markdown_table(prof["top5_by_cumulative_time"], ["function", "samples", "share"])
+            "time):\n\n" + markdown_table(prof["top5_by_cumulative_time"], ["function", "samples", "share"])
         )
-    body += (
-        f"\n## Targets (judged on `{judged}`)\n\n"
-        + markdown_table([{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()])
+    body += f"\n## Targets (judged on `{judged}`)\n\n" + markdown_table(
+        [{"target": k, "met": "yes" if v else "NO"} for k, v in data["targets"].items()]
     )
     write_results("load_quick" if quick else "load", data, body, title="Load (issues 23, 35)", command=command,
                   results_dir=results_dir)  # fmt: skip
@@ -462,8 +478,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--clients", type=str, help="comma-separated client counts (default 1,10,50)")
     p.add_argument("--results-dir", type=Path, help="write load.json / .md here (default results/): a trial "
                    "run that leaves the committed figures alone")  # fmt: skip
-    p.add_argument("--generators", type=str, help="comma-separated: own, hey (default own,hey; hey: `make loadgen`)")
-    p.add_argument("--profile-s", type=float, help="seconds of hey's 50 clients on a server py-spy samples (default 20; 0: none)")
+    p.add_argument(
+        "--generators", type=str, help="comma-separated: own, hey (default own,hey; hey: `make loadgen`)"
+    )
+    p.add_argument(
+        "--profile-s",
+        type=float,
+        help="seconds of hey's 50 clients on a server py-spy samples (default 20; 0: none)",
+    )
     a = p.parse_args(argv)
     kw: dict[str, Any] = {"command": " ".join(["python -m benchmarks.load", *(argv or sys.argv[1:])])}
     if a.duration is not None:

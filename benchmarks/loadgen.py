@@ -36,12 +36,16 @@ def hey_binary() -> Path | None:
 def hey_version(binary: Path) -> str:
     """'hey v0.1.5 (go1.26.8)' from the binary's build info (hey has no --version)."""
     try:
-        info = subprocess.run(["go", "version", "-m", str(binary)], capture_output=True, text=True, timeout=30).stdout
+        info = subprocess.run(
+            ["go", "version", "-m", str(binary)], capture_output=True, text=True, timeout=30
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return "hey (version unknown)"
     mod = re.search(r"^\s*mod\s+(\S+)\s+(\S+)", info, re.MULTILINE)
     go = re.search(r":\s*(go[\d.]+)", info)
-    return f"hey {mod.group(2) if mod else '?'} ({mod.group(1) if mod else '?'}, {go.group(1) if go else '?'})"
+    return (
+        f"hey {mod.group(2) if mod else '?'} ({mod.group(1) if mod else '?'}, {go.group(1) if go else '?'})"
+    )
 
 
 def parse_summary(text: str) -> dict[str, Any]:
@@ -50,7 +54,9 @@ def parse_summary(text: str) -> dict[str, Any]:
     status = {int(c): int(n) for c, n in re.findall(r"\[(\d{3})\]\s+(\d+) responses", text)}
     errors = 0
     if "Error distribution:" in text:
-        errors = sum(int(n) for n in re.findall(r"^\s*\[(\d+)\]\s", text.split("Error distribution:", 1)[1], re.M))
+        errors = sum(
+            int(n) for n in re.findall(r"^\s*\[(\d+)\]\s", text.split("Error distribution:", 1)[1], re.M)
+        )
 
     def pct(q: int) -> float | None:
         m = re.search(rf"^\s*{q}%+ in ([\d.]+) secs", text, re.MULTILINE)
@@ -83,7 +89,10 @@ def measure_hey(
     per: dict[str, dict[str, Any]] = {}
     t0 = time.perf_counter()
     if clients >= 4:
-        procs = {r: _hey(binary, base + urls[r], c, duration_s, core) for r, c in zip(ROUTES, split_clients(clients), strict=True)}
+        procs = {
+            r: _hey(binary, base + urls[r], c, duration_s, core)
+            for r, c in zip(ROUTES, split_clients(clients), strict=True)
+        }
         for r, p in procs.items():
             per[r] = parse_summary(p.communicate(timeout=duration_s + 120)[0])
     else:

@@ -127,8 +127,10 @@ async def _validation_error(request: Request, exc: Exception) -> Response:
         if refused is not None:
             return await _http_error(request, refused)
     documented = _documented_methods(request)
-    if documented and request.method not in documented and all(
-        tuple(e.get("loc", ()))[:1] == ("path",) for e in errors
+    if (
+        documented
+        and request.method not in documented
+        and all(tuple(e.get("loc", ()))[:1] == ("path",) for e in errors)
     ):
         return _method_not_allowed(request)
     detail: list[dict[str, Any]] = []
@@ -227,7 +229,9 @@ def _documented_methods(request: Request) -> set[str] | None:
     found: set[str] | None = None
     for pattern, types, methods in table:
         m = pattern.fullmatch(request.url.path)
-        if m and all(types.get(k) != "integer" or re.fullmatch(r"-?\d+", v) for k, v in m.groupdict().items()):
+        if m and all(
+            types.get(k) != "integer" or re.fullmatch(r"-?\d+", v) for k, v in m.groupdict().items()
+        ):
             found = (found or set()) | methods
     return found
 

@@ -11,7 +11,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.skipif(
-    shutil.which("docker-compose") is None, reason="docker-compose not installed (scripts/setup-system.sh installs it)"
+    shutil.which("docker-compose") is None,
+    reason="docker-compose not installed (scripts/setup-system.sh installs it)",
 )
 def test_compose_file_is_valid_and_wires_ray():
     env = {**os.environ, "APRIL_TOKEN": "test-token"}
@@ -33,7 +34,8 @@ def test_compose_file_is_valid_and_wires_ray():
 
 
 @pytest.mark.skipif(
-    shutil.which("docker-compose") is None, reason="docker-compose not installed (scripts/setup-system.sh installs it)"
+    shutil.which("docker-compose") is None,
+    reason="docker-compose not installed (scripts/setup-system.sh installs it)",
 )
 def test_the_postgres_profile_runs_a_dashboard_on_postgres():
     """``--profile postgres``: a PostgreSQL service with its volume and healthcheck, and a dashboard
@@ -56,4 +58,6 @@ def test_the_postgres_profile_runs_a_dashboard_on_postgres():
     assert {"april-pg", "april-pg-artifacts"} <= set(conf["volumes"])
     # only with the profile (docker-compose 1.29's `config` lists every service, so the profile is read)
     assert pg["profiles"] == ["postgres"] and dash["profiles"] == ["postgres"]
-    assert "profiles" not in conf["services"]["dashboard"] and "profiles" not in conf["services"]["ray-worker"]
+    assert (
+        "profiles" not in conf["services"]["dashboard"] and "profiles" not in conf["services"]["ray-worker"]
+    )

@@ -28,7 +28,9 @@ def test_the_lock_agrees_with_pyproject():
 
 
 def test_the_bootstrap_file_is_exported_from_the_lock():
-    out = _uv("export", "--frozen", "--only-group", "dev", "--no-emit-project", "--format", "requirements-txt")
+    out = _uv(
+        "export", "--frozen", "--only-group", "dev", "--no-emit-project", "--format", "requirements-txt"
+    )
     assert out.returncode == 0, out.stderr
     body = lambda s: [ln for ln in s.splitlines() if not ln.startswith("#")]  # noqa: E731
     assert body(out.stdout) == body((ROOT / "scripts" / "uv-bootstrap.txt").read_text()), (

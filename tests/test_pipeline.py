@@ -19,7 +19,13 @@ torch.set_num_threads(1)
 TINY = {
     "threads": 1,
     # one monitoring point of 3 episodes (the default 20 took 12 s of a perceived run)
-    "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3, "eval_every_episodes": 3},
+    "budget": {
+        "iterations": 2,
+        "imagined_per_iter": 16,
+        "updates_per_iter": 2,
+        "eval_episodes": 3,
+        "eval_every_episodes": 3,
+    },
     "explore": {"episodes": 2, "perception_episodes": 1},
     "gp": {"train_iters": 20},
 }

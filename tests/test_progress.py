@@ -13,7 +13,13 @@ from april.pipeline import run
 
 TINY = {
     "threads": 1,
-    "budget": {"iterations": 3, "imagined_per_iter": 8, "updates_per_iter": 2, "eval_episodes": 2, "eval_every_episodes": 3},
+    "budget": {
+        "iterations": 3,
+        "imagined_per_iter": 8,
+        "updates_per_iter": 2,
+        "eval_episodes": 2,
+        "eval_every_episodes": 3,
+    },
     "explore": {"episodes": 2, "perception_episodes": 1, "goal_resamples": 1},
     "perception": {"epochs": 2},
     "gp": {"train_iters": 10},
@@ -89,6 +95,8 @@ def test_a_real_small_run_moves_only_forward_and_ends_done(input_: str, tmp_path
     if input_ != "gt":  # the auto-encoder's epochs climb through its share, not the whole bar
         start = 0.27  # explore and fit_gp first, for every input (one loop)
         fit = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("epoch")]
-        drawing = [f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("drawing decoder")]
+        drawing = [
+            f for p, f, m in sink.phases if p == M.PHASE_FIT_PERCEPTION and m.startswith("drawing decoder")
+        ]
         assert fit and drawing and min(fit) > start and max(fit) < min(drawing)  # then the drawing decoder's
         assert max(drawing) == pytest.approx(start + 0.35)

@@ -44,9 +44,18 @@ def test_results_summary_judges_a_test_split_table_and_names_an_old_one(tmp_path
                ci_high=2.6, std_len=0.05, success=1.0, seeds=5, sim_episodes=15.0)  # fmt: skip
     claim = dict(claim="gt < (6,6) ω=1.0", paper=[3.1, 12.42], a_mean=2.5, b_mean=3.4, diff=-0.9, ci_low=-1.1,
                  ci_high=-0.7, p_improve=1.0, verdict="holds")  # fmt: skip
-    meta = {"split": "test", "test_seeds": {"first": 10000, "count": 100}, "command": "c", "date": "2026-12-17"}
-    (tmp_path / "table2.json").write_text(json.dumps({"meta": meta, "rows": [row], "claims": [claim], "seeds": 5}))
-    (tmp_path / "table3.json").write_text(json.dumps({"meta": {"date": "2026-12-15"}, "rows": [], "seeds": 3}))
+    meta = {
+        "split": "test",
+        "test_seeds": {"first": 10000, "count": 100},
+        "command": "c",
+        "date": "2026-12-17",
+    }
+    (tmp_path / "table2.json").write_text(
+        json.dumps({"meta": meta, "rows": [row], "claims": [claim], "seeds": 5})
+    )
+    (tmp_path / "table3.json").write_text(
+        json.dumps({"meta": {"date": "2026-12-15"}, "rows": [], "seeds": 3})
+    )
     text = summary(tmp_path)
     # a claim judged before issue 34 (no `method`) names its interval so
     assert (

@@ -190,12 +190,17 @@ def test_only_re_measures_the_named_part_and_carries_every_other_figure(tmp_path
     from april.results import write_results
 
     row = {"wall_s": 100.0, "phases": dict.fromkeys(PHASES, 1.0), "quality": {"avg_len": 3.0, "success": 1.0}}
-    per = {"v1": [{"total_s": 900.0, "rows": {"gt": row}}], "default": [{"total_s": 300.0, "rows": {"gt": row}}]}
+    per = {
+        "v1": [{"total_s": 900.0, "rows": {"gt": row}}],
+        "default": [{"total_s": 300.0, "rows": {"gt": row}}],
+    }
     earlier = summarise(per, {"wall_s": 1e6, "avg_len": 9.0, "success": 0.1, "eval_episodes": 30}, None)
     earlier.update(device="cpu", seeds=1, quick=True, load_avg_1m=0.0, validation_seed=50_000)
     with pytest.raises(ValueError, match="needs .*speed_quick.json"):
         remeasure("speed_quick", "quick", True, "cpu", results_dir=tmp_path)
-    write_results("speed_quick", earlier, report(earlier), command="april bench speed --quick", results_dir=tmp_path)
+    write_results(
+        "speed_quick", earlier, report(earlier), command="april bench speed --quick", results_dir=tmp_path
+    )
     with pytest.raises(ValueError, match="--only: one or more of quick, table3"):
         remeasure("speed_quick", "quick,turbo", True, "cpu", results_dir=tmp_path)
     before = json.loads((tmp_path / "speed_quick.json").read_text())

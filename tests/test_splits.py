@@ -127,7 +127,9 @@ def test_a_real_runs_training_episodes_reset_from_its_train_range(tmp_path) -> N
         counts = {"sim_episodes": len(firsts), "sim_steps": 0, "renders": 0}
         agent = load_policy(tmp_path / "policy.pt")
         first = splits.train_seed(cfg.seed, counts["sim_episodes"])  # as the loop asks it
-        got = sim_episodes(env, agent.policy(deterministic=False), cfg, first, counts, MemorySink(), 1, observe_gt, True)
+        got = sim_episodes(
+            env, agent.policy(deterministic=False), cfg, first, counts, MemorySink(), 1, observe_gt, True
+        )
     finally:
         env.close()
     assert got is not None

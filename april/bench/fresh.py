@@ -102,7 +102,9 @@ def summarise_seeds(by_seed: list[dict[str, dict[str, list[float]]]]) -> tuple[l
     claims = []
     for resets in ("fresh", "test"):
         a, b = mats[("gt", resets)], mats[("perceived", resets)]
-        claims.append(stats.compare_claim(f"gt < perceived ({resets} resets)", a.mean(axis=1), b.mean(axis=1), a, b))
+        claims.append(
+            stats.compare_claim(f"gt < perceived ({resets} resets)", a.mean(axis=1), b.mean(axis=1), a, b)
+        )
     # The ranges differ in how far the goals lie (the oracle's length says by how much), so a policy's
     # own fresh − test difference mixes that in; its excess over the oracle on the same resets does not.
     excess = {k: (mats[k] - mats[("oracle", k[1])]).mean(axis=1) for k in mats if k[0] != "oracle"}
@@ -110,7 +112,11 @@ def summarise_seeds(by_seed: list[dict[str, dict[str, list[float]]]]) -> tuple[l
         a, b = excess[(policy, "fresh")], excess[(policy, "test")]
         claims.append(stats.compare_claim(f"{policy} − oracle: fresh < test", a, b))
     a, b = mats[("oracle", "fresh")], mats[("oracle", "test")]
-    claims.append(stats.compare_claim("oracle: fresh < test (the resets' own difficulty)", a.mean(axis=1), b.mean(axis=1)))
+    claims.append(
+        stats.compare_claim(
+            "oracle: fresh < test (the resets' own difficulty)", a.mean(axis=1), b.mean(axis=1)
+        )
+    )
     return rows, [c.as_dict() for c in claims]
 
 
@@ -145,10 +151,11 @@ def run(quick: bool = False) -> dict[str, Any]:
         "encoding of the rendered frame, `oracle` is the scripted straight line on s̄. Each cell: mean over "
         "seeds [95% interval over seeds × resets, `april.stats`; none with one seed]. Lower is better; 50 on "
         f"failure. Wall time {wall:.0f} s, {jobs} seed(s) at a time, {threads} thread(s) each"
-        f"{' — QUICK smoke budget, not a result' if quick else ''}.\n\n" + markdown_table(table)
+        f"{' — QUICK smoke budget, not a result' if quick else ''}.\n\n"
+        + markdown_table(table)
         + "\n\nClaims, each A − B paired by seed (the verdict's interval is a paired t over the seeds, "
         f"`april.stats.compare_claim`; fewer than {stats.MIN_CLAIM_SEEDS} seeds get no verdict). "
-        "A policy's \"− oracle: fresh < test\" compares its excess over the scripted straight line on each range "
+        'A policy\'s "− oracle: fresh < test" compares its excess over the scripted straight line on each range '
         "(the ranges' goals lie at different distances: the oracle's own fresh − test says how far); reversed "
         "would be a generalisation gap, a policy further from the oracle on resets nothing chose.\n\n"
         + markdown_table(claim_table)

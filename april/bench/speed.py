@@ -217,7 +217,9 @@ def remeasure(name: str, only: str, quick: bool, dev: str, results_dir: Path | N
             oracle = oracle_frames(EnvConfig(), 3 if quick else ORACLE_EPISODES, VALIDATION_SEED)
             data["table3_new"] = table_seed(3, 0, "default", quick, dev, work, oracle)
             data["table3_new_s"] = data["table3_new"]["total_s"]
-    write_results(name, data, report(data), title="Speed: old and new recipe, side by side", results_dir=results_dir)
+    write_results(
+        name, data, report(data), title="Speed: old and new recipe, side by side", results_dir=results_dir
+    )
     typer.echo(report(data))
     return data
 

@@ -247,7 +247,14 @@ def collect_random(
 
 
 def explore(
-    cfg: RunConfig, render: bool, seed: int, path: Path, progress: PhaseProgress, *, resume: bool, resumed: bool
+    cfg: RunConfig,
+    render: bool,
+    seed: int,
+    path: Path,
+    progress: PhaseProgress,
+    *,
+    resume: bool,
+    resumed: bool,
 ) -> Dataset:
     """Phase ``explore``: a run's exploration data (``render``: with frames, for an image input) —
     read back from ``path`` when resuming (with frames: whenever it is what this config would

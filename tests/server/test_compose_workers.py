@@ -22,7 +22,9 @@ def test_no_worker_mounts_the_data_volume_and_workers_reach_the_dashboard_by_nam
     assert {"ray-head", "ray-worker"} <= set(services) - owners
     for name, svc in services.items():
         if name not in owners:
-            assert not svc.get("volumes"), f"{name} mounts {svc.get('volumes')}: workers must not share a disk"
+            assert not svc.get("volumes"), (
+                f"{name} mounts {svc.get('volumes')}: workers must not share a disk"
+            )
     assert services["postgres"]["profiles"] == services["dashboard-pg"]["profiles"] == ["postgres"]
     env = services["dashboard"]["environment"]
     assert env["APRIL_PUBLIC_URL"] == "http://dashboard:8000" and env["APRIL_EXECUTOR"] == "ray"

@@ -124,6 +124,8 @@ def test_a_runs_stored_progress_never_goes_down(tmp_path: Path) -> None:
             seen.append(crud.get_run(s, run_id=run_id).progress)
     assert seen == [0.2, 0.6, 0.6, 0.7]
     with read_session(engine) as s:
-        events = [e for e in crud.events_after(s, after_id=0, run_id=run_id, limit=100) if e.kind == "progress"]
+        events = [
+            e for e in crud.events_after(s, after_id=0, run_id=run_id, limit=100) if e.kind == "progress"
+        ]
     assert [json.loads(e.data)["fraction"] for e in events] == [0.2, 0.6, 0.6, 0.7]
     engine.dispose()

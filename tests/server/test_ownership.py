@@ -108,7 +108,9 @@ def _v3_database(path: Path) -> None:
         conn.exec_driver_sql("INSERT INTO schema_version (id, version) VALUES (1, 3)")
     engine.dispose()
     with sqlite3.connect(path) as db:
-        assert "AUTOINCREMENT" not in db.execute("SELECT sql FROM sqlite_master WHERE name='run'").fetchone()[0]
+        assert (
+            "AUTOINCREMENT" not in db.execute("SELECT sql FROM sqlite_master WHERE name='run'").fetchone()[0]
+        )
 
 
 def test_ids_are_never_reused_and_the_v4_migration_keeps_every_row(tmp_path: Path) -> None:
@@ -121,11 +123,15 @@ def test_ids_are_never_reused_and_the_v4_migration_keeps_every_row(tmp_path: Pat
     with write_session(engine) as s:
         crud.delete_run(s, run=s.get(Run, runs[2].id))
     with read_session(engine) as s:
-        events_before = s.connection().exec_driver_sql("SELECT id, kind, data FROM event ORDER BY id").fetchall()
+        events_before = (
+            s.connection().exec_driver_sql("SELECT id, kind, data FROM event ORDER BY id").fetchall()
+        )
     assert init_db(engine) == 3
     with sqlite3.connect(path) as db:
         for name in ("run", "event", "episode"):
-            sql = db.execute("SELECT sql FROM sqlite_master WHERE type='table' AND name=?", (name,)).fetchone()[0]
+            sql = db.execute(
+                "SELECT sql FROM sqlite_master WHERE type='table' AND name=?", (name,)
+            ).fetchone()[0]
             assert "AUTOINCREMENT" in sql, sql
         assert db.execute("SELECT count(*) FROM metric WHERE run_id = ?", (runs[0].id,)).fetchone() == (2,)
         assert db.execute("SELECT id, name FROM run ORDER BY id").fetchall() == [(1, "r0"), (2, "r1")]
@@ -164,7 +170,10 @@ def test_a_deleted_run_never_gives_its_ids_to_the_next(live: Live) -> None:
     ids = [i for i, _, _ in seen]
     assert ids == sorted(set(ids)), ids  # strictly rising: none reused
     assert [(k, d.get("status")) for _, k, d in seen] == [
-        ("status", "queued"), ("status", "cancelled"), ("deleted", None), ("status", "queued")
+        ("status", "queued"),
+        ("status", "cancelled"),
+        ("deleted", None),
+        ("status", "queued"),
     ]
 
 
@@ -175,14 +184,18 @@ def test_a_resume_cuts_the_event_log_like_the_metric_rows(tmp_path: Path) -> Non
         run = crud.create_run(s, cfg=crud.RunConfig(name="r"))
     for lo in range(0, 10, 3):  # batches straddling the checkpoint at step 4
         with write_session(engine) as s:
-            crud.add_metrics(s, run_id=run.id, points=[(k, i, float(i), 0.0) for i in range(lo, lo + 3) for k in "ab"])
+            crud.add_metrics(
+                s, run_id=run.id, points=[(k, i, float(i), 0.0) for i in range(lo, lo + 3) for k in "ab"]
+            )
             crud.add_event(s, run_id=run.id, kind="episode", data={"run_id": run.id, "count": 1})
     with write_session(engine) as s:
         assert crud.forget_after(s, run_id=run.id, after=4) == 2 * 7  # steps 5..11 of a and b
     with read_session(engine) as s:
         conn = s.connection()
         rows = sorted(conn.exec_driver_sql("SELECT key, step FROM metric").fetchall())
-        events = [(e.kind, e.data) for e in crud.events_after(s, after_id=0, run_id=run.id) if e.data is not None]
+        events = [
+            (e.kind, e.data) for e in crud.events_after(s, after_id=0, run_id=run.id) if e.data is not None
+        ]
         # stored once: the metrics events hold no copy of a point, the stream reads them from the rows
         copies = conn.exec_driver_sql("SELECT count(*) FROM event WHERE data LIKE '%points%'").scalar()
     assert copies == 0
@@ -246,7 +259,9 @@ def test_a_resumed_attempt_replaces_a_redone_point_instead_of_adding_one(tmp_pat
     with read_session(engine) as s:
         conn = s.connection()
         rows = sorted(conn.exec_driver_sql("SELECT key, step, value FROM metric").fetchall())
-        events = [json.loads(e.data) for e in crud.events_after(s, after_id=0) if e.kind == "metrics" and e.data]
+        events = [
+            json.loads(e.data) for e in crud.events_after(s, after_id=0) if e.kind == "metrics" and e.data
+        ]
     assert rows == [("final/avg_len", 24, 1.33), ("loop", 24, 1.0), ("x", 25, 5.0)]
     points = sorted((p[0], p[1], p[2]) for e in events for p in e["points"])
     assert points == rows

@@ -48,7 +48,11 @@ def _problems(path: Path) -> list[str]:
                 bad = [a.name for a in node.names if a.name not in ALLOWED_NAMES]
                 if bad:
                     out.append(f"{where}:{node.lineno} imports {', '.join(bad)} from {node.module}")
-        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in SQL_CALLS:
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr in SQL_CALLS
+        ):
             out.append(f"{where}:{node.lineno} calls .{node.func.attr}(…)")
         elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in ORM_CALLS
               and node.args and _names_a_table(node.args[0])):  # fmt: skip

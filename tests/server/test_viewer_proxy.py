@@ -34,7 +34,10 @@ def test_viewer_page_and_websocket_through_the_dashboard(make_settings: Callable
         assert info["direct_url"] == f"http://127.0.0.1:{info['port']}"
         # viser's own port answers only the proxy's per-process secret header
         bare = httpx.get(f"{info['direct_url']}/", timeout=10)
-        assert bare.status_code == 403 and b"<html" not in bare.content.lower(), (bare.status_code, bare.text[:200])
+        assert bare.status_code == 403 and b"<html" not in bare.content.lower(), (
+            bare.status_code,
+            bare.text[:200],
+        )
         secret = dict(server.server.config.app.state.viewer.headers)
         assert secret
         direct = httpx.get(f"{info['direct_url']}/", headers=secret, timeout=10)
@@ -53,7 +56,9 @@ def test_viewer_page_and_websocket_through_the_dashboard(make_settings: Callable
 def test_viewer_proxy_needs_the_token_and_says_when_the_viewer_is_off(
     make_settings: Callable[..., Settings],
 ) -> None:
-    settings = make_settings(dispatcher=False, viewer=True, viser_port=free_port(), token="s3cret-token-0123456789")
+    settings = make_settings(
+        dispatcher=False, viewer=True, viser_port=free_port(), token="s3cret-token-0123456789"
+    )
     with ThreadServer(settings) as lv, httpx.Client(base_url=lv.url, timeout=10) as anon:
         assert anon.get("/viewer/").status_code == 401
         assert lv.client.get("/viewer/").status_code == 200  # with the token

@@ -20,8 +20,13 @@ __all__ = ["TINY", "SSE", "Live", "ServerProcess", "ThreadServer", "free_port", 
 
 # A run through the whole pipeline (explore, GP, perception, A2C, evaluation) in seconds.
 TINY: dict[str, Any] = {
-    "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3,
-               "eval_every_episodes": 3},  # one monitoring point of 3 episodes (20: 12 s of a perceived run)
+    "budget": {
+        "iterations": 2,
+        "imagined_per_iter": 16,
+        "updates_per_iter": 2,
+        "eval_episodes": 3,
+        "eval_every_episodes": 3,
+    },  # one monitoring point of 3 episodes (20: 12 s of a perceived run)
     "explore": {"episodes": 2, "perception_episodes": 1},
     "gp": {"train_iters": 5},
     "threads": 1,

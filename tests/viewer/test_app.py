@@ -183,7 +183,9 @@ def test_a_damaged_network_file_is_named_not_raised(demo, tmp_path) -> None:
         damaged.write_bytes(cut)
         model, why = models.decoder(info)
         assert model is None
-        assert f"`{PERCEPTION_ARTIFACT}` ({len(cut)} bytes) cannot be read" in why and "Restore the file" in why
+        assert (
+            f"`{PERCEPTION_ARTIFACT}` ({len(cut)} bytes) cannot be read" in why and "Restore the file" in why
+        )
     agent, why = models.policy(info)
     assert agent is None and f"`{POLICY_ARTIFACT}` (16 bytes) cannot be read" in why
     damaged.write_bytes(data)  # restored: no failure was cached

@@ -236,7 +236,9 @@ def test_values_are_rounded_with_a_legend_and_labelled_reconstructions(page, das
     legend = frame.get_by_text("true gripper", exact=False).first  # drawn swatches, no emoji (issue 36)
     legend.wait_for(timeout=30_000)
     text = legend.inner_text()
-    assert "true goal" in text and "(red)" in text and "perceived gripper" in text and "perceived goal" in text
+    assert (
+        "true goal" in text and "(red)" in text and "perceived gripper" in text and "perceived goal" in text
+    )
     step = frame.get_by_text("perceived vs true: gripper", exact=False).first
     step.wait_for(timeout=30_000)
     assert re.search(r"perceived vs true: gripper \d+\.\d cm, goal \d+\.\d cm", step.inner_text())

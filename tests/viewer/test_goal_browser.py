@@ -121,9 +121,7 @@ def _same(a: dict[str, Any] | None, b: dict[str, Any]) -> bool:
     return a["n"] == 0 or (abs(a["cx"] - b["cx"]) < 1e-6 and abs(a["cy"] - b["cy"]) < 1e-6)
 
 
-def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(
-    page, dashboard, goal_demo
-) -> None:
+def test_moving_the_gx_slider_moves_the_red_sphere_in_the_decoded_image(page, dashboard, goal_demo) -> None:
     run = goal_demo.perceived_run
     info = httpx.get(f"{dashboard.url}/api/viewer").json()
     assert info["available"], info

@@ -15,7 +15,9 @@ from server.models import ARTIFACT_NAME_MAX, ARTIFACT_NAME_PATTERN, ArtifactPubl
 from server.store import crud
 
 router = APIRouter(prefix="/runs/{run_id}", tags=["artifacts"])
-_PLAIN = re.compile(ARTIFACT_NAME_PATTERN.removeprefix("^").removesuffix("$"))  # fullmatch: no $-before-newline
+_PLAIN = re.compile(
+    ARTIFACT_NAME_PATTERN.removeprefix("^").removesuffix("$")
+)  # fullmatch: no $-before-newline
 
 
 def check_name(name: str) -> None:

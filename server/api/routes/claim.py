@@ -97,7 +97,9 @@ def _side(session: SessionDep, field: str, ids: list[int], metric: str) -> tuple
 @router.get("/claim")
 def read_claim(
     session: SessionDep,
-    a: Annotated[list[RunIds], Query(min_length=1, description="Runs of A (repeat or comma-separate), one per seed.")],
+    a: Annotated[
+        list[RunIds], Query(min_length=1, description="Runs of A (repeat or comma-separate), one per seed.")
+    ],
     b: Annotated[list[RunIds], Query(min_length=1, description="Runs of B, on the same seeds as A.")],
     metric: Annotated[
         str, Query(min_length=1, max_length=200, description="A final metric key (lower is better).")

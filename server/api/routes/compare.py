@@ -39,8 +39,10 @@ async def read_compare(
     ] = [],  # noqa: B006
     ids: Annotated[
         list[str],
-        Query(description="Run ids (repeat or comma-separate).",
-              json_schema_extra={"items": {"type": "string", "pattern": f"^{IDS_LIST.pattern}$"}}),
+        Query(
+            description="Run ids (repeat or comma-separate).",
+            json_schema_extra={"items": {"type": "string", "pattern": f"^{IDS_LIST.pattern}$"}},
+        ),
     ] = [],  # noqa: B006
     format: Literal["json", "csv"] = "json",
 ) -> Response:

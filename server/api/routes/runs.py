@@ -51,8 +51,10 @@ async def list_runs(
     name: Annotated[str | None, Query(description="Substring of the run name.")] = None,
     param: Annotated[
         list[str],
-        Query(description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).",
-              json_schema_extra={"items": {"type": "string", "pattern": PARAM_ITEM}}),  # fmt: skip
+        Query(
+            description="Any config field by dotted path: `a2c.lr=0.001` (JSON value).",
+            json_schema_extra={"items": {"type": "string", "pattern": PARAM_ITEM}},
+        ),  # fmt: skip
     ] = [],  # noqa: B006
     sort: Annotated[Literal[crud.SORTABLE], Query()] = "id",  # type: ignore[valid-type]  # a Literal of the sortable columns
     order: Literal["asc", "desc"] = "desc",
@@ -70,8 +72,6 @@ async def list_runs(
         offset=offset, limit=limit, config=config,
     )  # fmt: skip
     return Response(body, media_type="application/json")
-
-
 
 
 def parse_param(item: str) -> tuple[str, Any]:

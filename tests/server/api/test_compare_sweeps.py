@@ -21,7 +21,11 @@ def test_grid_sweep_makes_the_cartesian_product_in_one_group(live: Live) -> None
     # (else the sweep is refused at submit, issue 36: test_bad_sweep_point_is_422_and_stores_nothing)
     base = {"input": "perceived", "perception": {"n": 6, "m": 6},
             "budget": {"sim_per_iter": 8, "max_sim_episodes": 400}}  # fmt: skip
-    body = {"group": "omega-sweep", "base": base, "grid": {"perception.omega": [0.0, 0.5, 1.0], "seed": [0, 1, 2]}}
+    body = {
+        "group": "omega-sweep",
+        "base": base,
+        "grid": {"perception.omega": [0.0, 0.5, 1.0], "seed": [0, 1, 2]},
+    }
     r = live.client.post("/api/sweeps", json=body)
     assert r.status_code == 201, r.text
     assert r.json()["count"] == 9 and r.json()["group"] == "omega-sweep"
@@ -55,7 +59,10 @@ def test_grid_sweeps_evaluate_on_validation_unless_asked_for_test(live: Live) ->
 
 def test_bad_sweep_point_is_422_and_stores_nothing(live: Live) -> None:
     sim = {"sim_per_iter": 8, "max_sim_episodes": 400}  # m < n learns from the simulator (issue 36)
-    body = {"base": {"input": "perceived", "budget": sim}, "grid": {"perception.m": [2, 7], "perception.n": [6]}}
+    body = {
+        "base": {"input": "perceived", "budget": sim},
+        "grid": {"perception.m": [2, 7], "perception.n": [6]},
+    }
     r = live.client.post("/api/sweeps", json=body)
     assert r.status_code == 422 and "perception.m" in r.json()["detail"][0]["msg"], r.text
     assert live.client.post("/api/sweeps", json={"grid": {}}).status_code == 422

@@ -34,14 +34,18 @@ def test_presets_list_the_recipes_and_a_run_takes_one(live: Live) -> None:
     cfg = r.json()["config"]
     assert cfg["seed"] == 3 and cfg["name"] == "quick" and cfg["input"] == "perceived"
     want = load_config(preset="quick").model_dump(mode="json")
-    assert cfg["budget"]["iterations"] == 4 and cfg["budget"]["eval_episodes"] == want["budget"]["eval_episodes"]
+    assert (
+        cfg["budget"]["iterations"] == 4 and cfg["budget"]["eval_episodes"] == want["budget"]["eval_episodes"]
+    )
     assert cfg["perception"]["epochs"] == want["perception"]["epochs"] and "preset" not in cfg
     assert cfg["explore"] == want["explore"]
     # without a preset nothing changes
     plain = live.client.post("/api/runs", json={"name": "plain"}).json()["config"]
-    assert plain["input"] == "gt" and plain["budget"]["iterations"] == live.client.get(
-        "/api/config/defaults"
-    ).json()["budget"]["iterations"]
+    assert (
+        plain["input"] == "gt"
+        and plain["budget"]["iterations"]
+        == live.client.get("/api/config/defaults").json()["budget"]["iterations"]
+    )
 
 
 def test_an_unknown_preset_is_refused_at_the_field(live: Live) -> None:
@@ -71,7 +75,9 @@ def test_no_earlier_run_says_so(live: Live) -> None:
 
 def _progress(live: Live, run_id: int) -> list[tuple[str, float]]:
     with _db(live) as db:
-        rows = db.execute("SELECT data FROM event WHERE run_id = ? AND kind = 'progress' ORDER BY id", (run_id,))
+        rows = db.execute(
+            "SELECT data FROM event WHERE run_id = ? AND kind = 'progress' ORDER BY id", (run_id,)
+        )
         return [(d["phase"], d["fraction"]) for d in (json.loads(r[0]) for r in rows)]
 
 

@@ -77,7 +77,9 @@ def test_oversize_query_integers_are_422(live: Live, path: str, params: dict[str
 
 
 def test_oversize_since_step_offset_and_event_id_on_a_run(live: Live, run_id: int) -> None:
-    _assert_422_shape(live.client.get(f"/api/runs/{run_id}/metrics", params={"since_step": BIG}), "since_step")
+    _assert_422_shape(
+        live.client.get(f"/api/runs/{run_id}/metrics", params={"since_step": BIG}), "since_step"
+    )
     _assert_422_shape(live.client.get(f"/api/runs/{run_id}/episodes", params={"offset": BIG}), "offset")
     assert live.client.get(f"/api/runs/{run_id}/metrics", params={"since_step": BIG - 1}).status_code == 200
     r = live.client.get(f"/api/runs/{run_id}/events", headers={"Last-Event-ID": str(BIG)})
@@ -86,7 +88,17 @@ def test_oversize_since_step_offset_and_event_id_on_a_run(live: Live, run_id: in
 
 @pytest.mark.parametrize(
     "param",
-    ['a2c.lr={"x":1}', "a2c.lr=[1,2]", "=1", " =1", "a2c..lr=1", "$.a2c=1", "a2c.lr[=1", "a2c.lr", "x" * 5000],
+    [
+        'a2c.lr={"x":1}',
+        "a2c.lr=[1,2]",
+        "=1",
+        " =1",
+        "a2c..lr=1",
+        "$.a2c=1",
+        "a2c.lr[=1",
+        "a2c.lr",
+        "x" * 5000,
+    ],
 )
 def test_bad_param_filters_are_422_with_a_message(live: Live, param: str) -> None:
     detail = _assert_422_shape(live.client.get("/api/runs", params={"param": param}), "param")
@@ -102,9 +114,9 @@ def test_good_param_filters_still_filter(live: Live, run_id: int) -> None:
         r = live.client.get("/api/runs", params={"param": param})
         assert r.status_code in (200, 422), (param, r.text)
     assert live.client.get("/api/runs", params={"param": f"seed={BIG}"}).status_code == 200
-    assert [r["id"] for r in live.client.get("/api/runs", params={"param": "name=target"}).json()["data"]] == [
-        run_id
-    ]
+    assert [
+        r["id"] for r in live.client.get("/api/runs", params={"param": "name=target"}).json()["data"]
+    ] == [run_id]
 
 
 @pytest.mark.parametrize(

@@ -60,7 +60,9 @@ def secured(make_settings: Callable[..., Settings]) -> Live:
 
 def test_a_batch_sent_twice_is_stored_once_and_streamed_once(secured: Live) -> None:
     run_id, token = claim(secured)
-    with httpx.Client(base_url=secured.url, timeout=httpx.Timeout(10, read=20), headers=secured.client.headers) as c:
+    with httpx.Client(
+        base_url=secured.url, timeout=httpx.Timeout(10, read=20), headers=secured.client.headers
+    ) as c:
         with c.stream("GET", f"/api/runs/{run_id}/events", params={"kinds": "metrics"}) as r:
             events = (e for e in sse_events(r) if e.event in ("ready", "metrics"))
             assert next(events).event == "ready"
@@ -99,7 +101,9 @@ def test_wrong_other_and_ended_tokens_are_refused_and_store_nothing(secured: Liv
     assert not (secured.settings.run_dir(run_id) / "policy.pt").exists()
     # the user token does not open the ingestion API, and a run token opens nothing else
     assert secured.client.get(f"/api/ingest/runs/{run_id}/start").status_code == 401
-    assert httpx.get(f"{secured.url}/api/runs", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    assert (
+        httpx.get(f"{secured.url}/api/runs", headers={"Authorization": f"Bearer {token}"}).status_code == 401
+    )
     # an ended (cancelled) run's token is refused with 409
     assert secured.client.post(f"/api/runs/{other_id}/cancel").status_code == 200
     engine = make_engine(secured.settings.database_url)
@@ -143,7 +147,9 @@ def test_finish_is_idempotent_and_ends_the_token(secured: Live) -> None:
     run = secured.client.get(f"/api/runs/{run_id}").json()
     assert run["status"] == "succeeded" and run["final"] == {"final/avg_len": 3.5, "final/success": None}
     assert ingest(secured, run_id, token, json=batch(1)).status_code == 409
-    assert ingest(secured, run_id, token, "/finish", json={"status": "failed", "error": "x"}).status_code == 409
+    assert (
+        ingest(secured, run_id, token, "/finish", json={"status": "failed", "error": "x"}).status_code == 409
+    )
 
 
 def test_invalid_batches_are_422_not_5xx(secured: Live) -> None:

@@ -69,7 +69,11 @@ def test_no_server_error_and_no_schema_violation(fuzz_server: Live) -> None:
     failures: dict[str, str] = {}
     assert set(POSITIVE_EXEMPT) <= {op.label for op in ops}, "an exemption names no operation"
     for op, mode in [(op, mode) for op in ops for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE)]:
-        checks = [c for c in CHECKS if not (op.label in POSITIVE_EXEMPT and c.__name__ == "positive_data_acceptance")]
+        checks = [
+            c
+            for c in CHECKS
+            if not (op.label in POSITIVE_EXEMPT and c.__name__ == "positive_data_acceptance")
+        ]
 
         @given(case=op.as_strategy(generation_mode=mode))
         @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck),

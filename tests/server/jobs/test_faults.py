@@ -69,7 +69,9 @@ def test_second_server_and_kill9_restart_leave_no_duplicate(
         gone_s = time.monotonic() - killed
         run_log = (settings.artifacts_dir / str(a["id"]) / "run.log").read_text()
         gone = "\n".join(line for line in run_log.splitlines() if "is gone" in line or "flushed in" in line)
-        assert not pid_alive(pid) and gone_s < 1.0, f"the orphaned worker took {gone_s:.2f} s (killed at {killed_at}):\n{gone}"
+        assert not pid_alive(pid) and gone_s < 1.0, (
+            f"the orphaned worker took {gone_s:.2f} s (killed at {killed_at}):\n{gone}"
+        )
         client = server.start()
         first = client.get(f"/api/runs/{a['id']}").json()
         assert first["status"] in ("queued", "running") and first["attempts"] >= 1

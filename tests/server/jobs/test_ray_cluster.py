@@ -84,7 +84,9 @@ def test_ray_workers_report_over_http_and_resume_elsewhere(
         # 2. a longer run, interrupted by a dashboard stop once a checkpoint was uploaded
         long = live.client.post("/api/runs", json=long_run(14)).json()
         ckpt = settings.run_dir(long["id"]) / "policy.pt"
-        wait_for(lambda: ckpt.exists() and metric_count(live.client, long["id"]) > 0, 240, "an uploaded checkpoint")
+        wait_for(
+            lambda: ckpt.exists() and metric_count(live.client, long["id"]) > 0, 240, "an uploaded checkpoint"
+        )
     finally:
         server.__exit__()
     stopped = live.client  # closed; read the database directly
@@ -92,7 +94,10 @@ def test_ray_workers_report_over_http_and_resume_elsewhere(
     engine = make_engine(settings.database_url)
     with read_session(engine) as s:
         run = crud.get_run(s, run_id=long["id"])
-        assert run is not None and run.status == "interrupted", (run.status if run else None, run.error if run else "")
+        assert run is not None and run.status == "interrupted", (
+            run.status if run else None,
+            run.error if run else "",
+        )
     engine.dispose()
     time.sleep(3)  # the dashboard stays away a few seconds
     with ThreadServer(settings) as live:
@@ -107,5 +112,7 @@ def test_ray_workers_report_over_http_and_resume_elsewhere(
         assert not [kv for kv, n in Counter(rows).items() if n > 1]  # nothing twice
         assert series["rl/buffer_episodes"]["steps"] == list(range(1, 15))  # nothing lost
         assert sorted(event_points(live.client, long["id"])) == sorted(rows)
-        assert len(live.client.get(f"/api/runs/{long['id']}/episodes").json()) == TINY["budget"]["eval_episodes"]
+        assert (
+            len(live.client.get(f"/api/runs/{long['id']}/episodes").json()) == TINY["budget"]["eval_episodes"]
+        )
     shutil.rmtree(home / "scratch", ignore_errors=True)

@@ -33,7 +33,13 @@ CONFIG: dict[str, Any] = {
     "input": "perceived",  # an auto-encoder fit (m = n, ω > 0: the policy on s̄, the test on φ_enc)
     # 100 A2C updates an iteration: steps 1 to 5 take seconds, not the tens of milliseconds a tiny
     # iteration takes on a quiet machine, so the kill at the first RL step lands before the checkpoint
-    "budget": {**TINY["budget"], "iterations": 8, "checkpoint_every": 5, "eval_every": 0, "updates_per_iter": 100},
+    "budget": {
+        **TINY["budget"],
+        "iterations": 8,
+        "checkpoint_every": 5,
+        "eval_every": 0,
+        "updates_per_iter": 100,
+    },
     "perception": {"epochs": 6},
 }
 
@@ -56,7 +62,9 @@ def _kill_and_retry(live: Live, db: Path, run_id: int, when: str) -> str:
     else:
         wait_for(ckpt.exists, 240, "the first checkpoint")
     os.kill(pid, signal.SIGKILL)
-    assert (when == "first RL step") != ckpt.exists(), f"killed at {when}, checkpoint present: {ckpt.exists()}"
+    assert (when == "first RL step") != ckpt.exists(), (
+        f"killed at {when}, checkpoint present: {ckpt.exists()}"
+    )
     assert live.wait_status(run_id, {"failed", "succeeded"}, 60)["status"] == "failed"
     assert live.client.post(f"/api/runs/{run_id}/retry").status_code == 200
     done = live.wait_status(run_id, {"failed", "succeeded", "cancelled"}, 300)
