@@ -13,22 +13,11 @@ from april import metrics as M
 from april.config import load_config
 from april.metrics import MemorySink
 from april.pipeline import CHECKPOINT, EXPLORE_DATA, load_policy, resolve_device, run
+from tests.support.server import TINY as SERVER_TINY
 
 torch.set_num_threads(1)
 
-TINY = {
-    "threads": 1,
-    # one monitoring point of 3 episodes (the default 20 took 12 s of a perceived run)
-    "budget": {
-        "iterations": 2,
-        "imagined_per_iter": 16,
-        "updates_per_iter": 2,
-        "eval_episodes": 3,
-        "eval_every_episodes": 3,
-    },
-    "explore": {"episodes": 2, "perception_episodes": 1},
-    "gp": {"train_iters": 20},
-}
+TINY = {**SERVER_TINY, "gp": {"train_iters": 20}}
 
 
 def test_tiny_run_reports_every_phase_metric_episode_and_artifact(tmp_path: Path) -> None:

@@ -16,18 +16,33 @@ import httpx
 from april_client.client import parse_sse
 from benchmarks.process import Live, ServerProcess, ThreadServer, free_port
 
-__all__ = ["TINY", "SSE", "Live", "ServerProcess", "ThreadServer", "free_port", "sse_events", "stored_counts"]
+__all__ = [
+    "TINY",
+    "TINY_BUDGET",
+    "TINY_EXPLORE",
+    "SSE",
+    "Live",
+    "ServerProcess",
+    "ThreadServer",
+    "free_port",
+    "sse_events",
+    "stored_counts",
+]
 
-# A run through the whole pipeline (explore, GP, perception, A2C, evaluation) in seconds.
+# A run through the whole pipeline (explore, GP, perception, A2C, evaluation) in seconds: its budget
+# and exploration, which every tiny run of the tests shares (one monitoring point of 3 episodes: the
+# default 20 took 12 s of a perceived run)
+TINY_BUDGET: dict[str, Any] = {
+    "iterations": 2,
+    "imagined_per_iter": 16,
+    "updates_per_iter": 2,
+    "eval_episodes": 3,
+    "eval_every_episodes": 3,
+}
+TINY_EXPLORE: dict[str, Any] = {"episodes": 2, "perception_episodes": 1}
 TINY: dict[str, Any] = {
-    "budget": {
-        "iterations": 2,
-        "imagined_per_iter": 16,
-        "updates_per_iter": 2,
-        "eval_episodes": 3,
-        "eval_every_episodes": 3,
-    },  # one monitoring point of 3 episodes (20: 12 s of a perceived run)
-    "explore": {"episodes": 2, "perception_episodes": 1},
+    "budget": TINY_BUDGET,
+    "explore": TINY_EXPLORE,
     "gp": {"train_iters": 5},
     "threads": 1,
 }

@@ -18,13 +18,12 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-import msgspec
 import numpy as np
 import pytest
-import zstandard
 from viser import _messages as vm
 
 from benchmarks.viewer_demo import serve_dashboard
+from benchmarks.viser_client import decode_window
 from benchmarks.web import CHROMIUM as WEB_CHROMIUM
 from server.viewer.scene import ROOT
 from tests.web.conftest import ensure_web_dist
@@ -53,17 +52,6 @@ def dashboard(demo) -> Iterator[Any]:
 def _row(frame, label: str, what: str):
     """The element ``what`` (xpath tail) in the GUI row whose label text is ``label``."""
     return frame.locator(f"xpath=//*[normalize-space(text())='{label}']/ancestor::*[.{what}][1]{what}").first
-
-
-def _viser_messages(payload: bytes | str) -> list[dict]:
-    """The messages of one viser websocket frame (viser 1.1's wire format: 8 bytes decompressed
-    size, 8 bytes compressed size, the zstd-compressed msgpack ``{"messages": [...]}``, then the raw
-    binary buffers); a text frame carries none."""
-    if isinstance(payload, str) or len(payload) < 16:
-        return []
-    size = int.from_bytes(payload[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(payload[16 : 16 + size])
-    return list(msgspec.msgpack.decode(inner).get("messages", ()))
 
 
 def _updates_of(messages: list[dict], uuid: str) -> list[dict]:
@@ -185,7 +173,7 @@ def test_run_page_embeds_the_viewer_drives_the_decoder_and_plays_an_episode(page
     label = f"eval #{second_index}"
     carrying = [
         msgs
-        for msgs in map(_viser_messages, list(frames))
+        for msgs in (decode_window(f) for f in list(frames) if isinstance(f, bytes))
         if any(label in str(u.get("_markdown", "")) for u in _updates_of(msgs, info_id))
     ]
     assert len(carrying) == 1, f"{len(carrying)} frames set the label {label!r}"

@@ -17,17 +17,13 @@ from typing import Any
 import pytest
 
 from april.results import REPO_ROOT
+from tests.support.server import TINY_BUDGET, TINY_EXPLORE
 
 WEB = REPO_ROOT / "web"
 ARTIFACTS = REPO_ROOT / "test-artifacts" / "web"
 
 # The brief's tiny run: the whole pipeline (explore, GP, perception, A2C, evaluation) in seconds.
-TINY: dict[str, Any] = {
-    "budget": {"iterations": 2, "imagined_per_iter": 16, "updates_per_iter": 2, "eval_episodes": 3,
-               "eval_every_episodes": 3},  # one monitoring point of 3 episodes (20: 12 s of a perceived run)
-    "explore": {"episodes": 2, "perception_episodes": 1},
-    "threads": 1,
-}
+TINY: dict[str, Any] = {"budget": TINY_BUDGET, "explore": TINY_EXPLORE, "threads": 1}
 
 
 def _newest_mtime(*roots: Path) -> float:
